@@ -1,0 +1,1 @@
+"""compare: circulations, drift and displacement statistics, and reports from track files."""

@@ -1,0 +1,1 @@
+"""sim: a Numba discrete-element model of the rotating spherical tumbler."""

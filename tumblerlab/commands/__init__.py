@@ -1,0 +1,1 @@
+"""Subcommands of ``tumbler`` that belong to no single package (track-file tools)."""

@@ -1,0 +1,566 @@
+"""The track file: tracer paths in the tumbler frame, in HDF5.
+
+This is the one data contract between the packages: :mod:`tracking` and
+:mod:`sim` write it, :mod:`compare` reads it, and ``tumbler import`` brings
+other engines' output into it. The layout is documented in
+``docs/trackfile.md`` and versioned by :data:`FORMAT_VERSION`.
+
+Layout (version 1)
+------------------
+::
+
+    /                          attrs: format = "tumblerlab-track",
+                                      format_version = 1,
+                                      + file-level metadata (defaults for every track)
+    /tracks/<name>/            group, attrs: per-track metadata (overrides the file's),
+                                      n_samples = samples committed so far
+    /tracks/<name>/t           float64 (n,)  time [s], strictly increasing
+    /tracks/<name>/x, y, z     float64 (n,)  position [m], tumbler frame
+    /tracks/<name>/<optional>  see OPTIONAL_COLUMNS, or a float column with a
+                                      ``unit`` attribute
+
+Datasets are chunked and resizable; :class:`TrackWriter` appends in chunks
+and flushes after each append, then raises ``n_samples``. A reader trusts
+only the first ``n_samples`` rows, so a producer killed between two appends
+leaves a readable file holding every committed sample.
+
+Positions may be NaN only where ``flags`` has the :data:`FLAG_LOST` bit.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import json
+import math
+import re
+from dataclasses import dataclass, field
+from datetime import datetime, timezone
+from pathlib import Path
+from typing import Iterator, Mapping
+
+import numpy as np
+import pandas as pd
+
+from ._version import __version__
+from .errors import TrackFileError
+
+__all__ = [
+    "FORMAT_NAME",
+    "FORMAT_VERSION",
+    "FLAG_LOST",
+    "FLAG_INTERPOLATED",
+    "FLAG_LOW_CONFIDENCE",
+    "REQUIRED_COLUMNS",
+    "OPTIONAL_COLUMNS",
+    "TrackMetadata",
+    "Track",
+    "TrackWriter",
+    "write_track",
+    "list_tracks",
+    "read_track",
+    "read_tracks",
+    "iter_tracks",
+    "read_metadata",
+]
+
+FORMAT_NAME = "tumblerlab-track"
+FORMAT_VERSION = 1
+
+#: ``flags`` bit: the tracer was not found in this sample; x, y, z are NaN.
+FLAG_LOST = 1
+#: ``flags`` bit: the position was interpolated, not measured.
+FLAG_INTERPOLATED = 2
+#: ``flags`` bit: measured, but with a poor fit (see the uncertainty columns).
+FLAG_LOW_CONFIDENCE = 4
+
+REQUIRED_COLUMNS = ("t", "x", "y", "z")
+_REQUIRED_UNITS = {"t": "s", "x": "m", "y": "m", "z": "m"}
+
+#: Optional per-sample columns with their dtype and unit.
+OPTIONAL_COLUMNS = {
+    "frame": (np.int64, "1"),       # image frame index or simulation step
+    "sigma_x": (np.float64, "m"),   # one-sigma uncertainty of x
+    "sigma_y": (np.float64, "m"),
+    "sigma_z": (np.float64, "m"),
+    "flags": (np.uint8, "1"),       # bit set of FLAG_*
+    "vx": (np.float64, "m/s"),
+    "vy": (np.float64, "m/s"),
+    "vz": (np.float64, "m/s"),
+}
+
+_NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
+_CHUNK = 4096
+
+
+@dataclass
+class TrackMetadata:
+    """What a comparison needs to know about a track, in SI units.
+
+    Parameters
+    ----------
+    source : {"experiment", "simulation"}
+        Where the path comes from.
+    wall_kind : {"smooth", "rough"}
+        Tumbler wall: geometrically smooth, or a monolayer of fixed particles.
+    wall_particle_diameter_m : float
+        Diameter of the wall particles [m]; 0 for a smooth wall.
+    tumbler_radius_m : float
+        Inner radius of the spherical tumbler [m].
+    fill_fraction : float
+        Volume fill fraction of the bed, in (0, 1).
+    omega_rad_s : float
+        Rotation rate [rad/s], positive about ``+x``.
+    bed_particle_diameter_m, bed_particle_density_kg_m3 : float
+        Mean bed-particle diameter [m] and density [kg/m^3].
+    tracer_diameter_m, tracer_density_kg_m3 : float
+        The tracked particle's diameter [m] and density [kg/m^3].
+    label : str
+        Short human label of the case (e.g. "smooth, experiment").
+    producer : str
+        The program that wrote the track (e.g. "tumblerlab.sim").
+    package_version : str
+        Version of the producer.
+    config_text : str
+        Full text of the configuration that produced the track.
+    created_utc : str
+        ISO 8601 creation time.
+    extra : dict
+        Further scalar metadata (str, int, float), kept as is.
+    """
+
+    source: str
+    wall_kind: str
+    wall_particle_diameter_m: float
+    tumbler_radius_m: float
+    fill_fraction: float
+    omega_rad_s: float
+    bed_particle_diameter_m: float
+    bed_particle_density_kg_m3: float
+    tracer_diameter_m: float
+    tracer_density_kg_m3: float
+    label: str = ""
+    producer: str = "tumblerlab"
+    package_version: str = __version__
+    config_text: str = ""
+    created_utc: str = field(default_factory=lambda: datetime.now(timezone.utc).isoformat())
+    extra: dict = field(default_factory=dict)
+
+    def validate(self, where: str = "metadata") -> "TrackMetadata":
+        """Check every field; raise :class:`TrackFileError` naming the bad one."""
+        if self.source not in ("experiment", "simulation"):
+            raise TrackFileError(f"{where}: 'source' must be 'experiment' or 'simulation'; "
+                                 f"got {self.source!r}")
+        if self.wall_kind not in ("smooth", "rough"):
+            raise TrackFileError(f"{where}: 'wall_kind' must be 'smooth' or 'rough'; "
+                                 f"got {self.wall_kind!r}")
+        positive = ["tumbler_radius_m", "bed_particle_diameter_m", "bed_particle_density_kg_m3",
+                    "tracer_diameter_m", "tracer_density_kg_m3"]
+        for name in positive + ["wall_particle_diameter_m", "fill_fraction", "omega_rad_s"]:
+            value = getattr(self, name)
+            if not isinstance(value, (int, float, np.floating, np.integer)) or \
+                    isinstance(value, bool) or not math.isfinite(value):
+                raise TrackFileError(f"{where}: '{name}' must be a finite number; got {value!r}")
+        for name in positive:
+            if getattr(self, name) <= 0:
+                raise TrackFileError(f"{where}: '{name}' must be > 0; got {getattr(self, name)}")
+        if not 0.0 < self.fill_fraction < 1.0:
+            raise TrackFileError(f"{where}: 'fill_fraction' must lie in (0, 1); "
+                                 f"got {self.fill_fraction}")
+        if self.wall_kind == "smooth" and self.wall_particle_diameter_m != 0:
+            raise TrackFileError(f"{where}: a smooth wall has 'wall_particle_diameter_m' = 0; "
+                                 f"got {self.wall_particle_diameter_m}")
+        if self.wall_kind == "rough" and self.wall_particle_diameter_m <= 0:
+            raise TrackFileError(f"{where}: a rough wall needs 'wall_particle_diameter_m' > 0; "
+                                 f"got {self.wall_particle_diameter_m}")
+        return self
+
+    def to_attrs(self) -> dict:
+        """Flat dict of HDF5-storable attributes (``extra`` as ``extra.<key>``)."""
+        out = {}
+        for f in dataclasses.fields(self):
+            if f.name == "extra":
+                continue
+            out[f.name] = getattr(self, f.name)
+        for key, value in self.extra.items():
+            out[f"extra.{key}"] = value
+        return out
+
+    @classmethod
+    def from_attrs(cls, attrs: Mapping, where: str = "metadata") -> "TrackMetadata":
+        """Build from stored attributes; raise naming the first missing field."""
+        kwargs, extra = {}, {}
+        names = {f.name: f for f in dataclasses.fields(cls)}
+        for key, value in attrs.items():
+            if isinstance(value, bytes):
+                value = value.decode()
+            if isinstance(value, np.generic):
+                value = value.item()
+            if key.startswith("extra."):
+                extra[key[6:]] = value
+            elif key in names and key != "extra":
+                kwargs[key] = value
+        for f in dataclasses.fields(cls):
+            required = f.default is dataclasses.MISSING and f.default_factory is dataclasses.MISSING
+            if required and f.name not in kwargs:
+                raise TrackFileError(f"{where}: metadata field '{f.name}' is missing")
+        meta = cls(**kwargs, extra=extra)
+        return meta.validate(where)
+
+    @property
+    def omega_rpm(self) -> float:
+        """Rotation rate in revolutions per minute (for display only)."""
+        return self.omega_rad_s * 60.0 / (2 * math.pi)
+
+    def describe(self) -> str:
+        """One-line human description of the case."""
+        wall = "smooth wall" if self.wall_kind == "smooth" else \
+            f"rough wall ({self.wall_particle_diameter_m * 1e3:g} mm)"
+        return (f"{self.source}, {wall}, R = {self.tumbler_radius_m:g} m, "
+                f"fill {self.fill_fraction:.0%}, {self.omega_rpm:.3g} rpm, "
+                f"bed d = {self.bed_particle_diameter_m * 1e3:g} mm, "
+                f"tracer d = {self.tracer_diameter_m * 1e3:g} mm")
+
+
+@dataclass
+class Track:
+    """One named path: samples as a DataFrame plus its metadata.
+
+    Attributes
+    ----------
+    name : str
+    data : pandas.DataFrame
+        Columns ``t`` [s], ``x``, ``y``, ``z`` [m] and any optional columns.
+    meta : TrackMetadata
+    units : dict
+        Unit of every column.
+    """
+
+    name: str
+    data: pd.DataFrame
+    meta: TrackMetadata
+    units: dict = field(default_factory=dict)
+
+    @property
+    def duration_s(self) -> float:
+        t = self.data["t"].to_numpy()
+        return float(t[-1] - t[0]) if len(t) > 1 else 0.0
+
+    @property
+    def sample_rate_hz(self) -> float:
+        """Median sample rate [Hz] (NaN for fewer than two samples)."""
+        t = self.data["t"].to_numpy()
+        return float(1.0 / np.median(np.diff(t))) if len(t) > 1 else float("nan")
+
+
+def _check_name(name: str) -> str:
+    if not isinstance(name, str) or not _NAME_RE.match(name):
+        raise TrackFileError(f"track name {name!r}: use letters, digits, '_', '.', '-' only")
+    return name
+
+
+def _open(path, mode):
+    import h5py
+
+    path = Path(path)
+    try:
+        return h5py.File(path, mode)
+    except FileNotFoundError:
+        raise TrackFileError(f"{path}: no such file") from None
+    except OSError as exc:
+        raise TrackFileError(f"{path}: not a readable HDF5 track file ({exc})") from None
+
+
+class TrackWriter:
+    """Write tracks to a track file, in chunks, flushing after every append.
+
+    Parameters
+    ----------
+    path : str or Path
+        File to write.
+    mode : {"w", "a"}
+        ``"w"`` creates (truncating), ``"a"`` appends to an existing track file.
+    file_metadata : TrackMetadata, optional
+        Case metadata shared by every track in the file; per-track metadata
+        given to :meth:`create_track` overrides it field by field.
+
+    Examples
+    --------
+    >>> with TrackWriter("run.h5", file_metadata=meta) as w:   # doctest: +SKIP
+    ...     w.create_track("tracer0")
+    ...     w.append("tracer0", t=t, x=x, y=y, z=z)
+    """
+
+    def __init__(self, path, mode: str = "w", file_metadata: TrackMetadata | None = None):
+        if mode not in ("w", "a"):
+            raise ValueError("mode must be 'w' or 'a'")
+        self.path = Path(path)
+        self._file = _open(self.path, mode)
+        root = self._file.attrs
+        if mode == "w" or "format" not in root:
+            root["format"] = FORMAT_NAME
+            root["format_version"] = FORMAT_VERSION
+        else:
+            _check_format(self._file, self.path)
+        if file_metadata is not None:
+            file_metadata.validate(f"{self.path}: file metadata")
+            for key, value in file_metadata.to_attrs().items():
+                root[key] = value
+        self._file.require_group("tracks")
+        self._columns: dict[str, tuple] = {}
+        self._last_t: dict[str, float] = {}
+        self._file.flush()
+
+    def __enter__(self):
+        return self
+
+    def __exit__(self, *exc):
+        self.close()
+
+    def close(self):
+        """Flush and close the file."""
+        if self._file is not None:
+            self._file.flush()
+            self._file.close()
+            self._file = None
+
+    def create_track(self, name: str, metadata: TrackMetadata | Mapping | None = None,
+                     columns=(), column_units: Mapping[str, str] | None = None):
+        """Create an empty track.
+
+        Parameters
+        ----------
+        name : str
+            Track name (letters, digits, ``_ . -``).
+        metadata : TrackMetadata or mapping, optional
+            Full metadata, or a mapping of fields that override the file's
+            (e.g. ``{"tracer_diameter_m": 3e-3}``). The effective metadata must
+            validate.
+        columns : sequence of str
+            Optional columns beyond t, x, y, z (see :data:`OPTIONAL_COLUMNS`);
+            any other name needs a unit in ``column_units`` and is float64.
+        column_units : mapping, optional
+            Unit of each extra column.
+        """
+        _check_name(name)
+        tracks = self._file["tracks"]
+        if name in tracks:
+            raise TrackFileError(f"{self.path}: track '{name}' already exists")
+        column_units = dict(column_units or {})
+        spec = {}
+        for col in REQUIRED_COLUMNS:
+            spec[col] = (np.float64, _REQUIRED_UNITS[col])
+        for col in columns:
+            if col in REQUIRED_COLUMNS:
+                continue
+            if col in OPTIONAL_COLUMNS:
+                spec[col] = OPTIONAL_COLUMNS[col]
+            elif col in column_units:
+                _check_name(col)
+                spec[col] = (np.float64, column_units[col])
+            else:
+                raise TrackFileError(f"{self.path}: track '{name}': column '{col}' is not a "
+                                     f"known optional column and has no unit in column_units")
+        group = tracks.create_group(name)
+        if isinstance(metadata, TrackMetadata):
+            attrs = metadata.validate(f"{self.path}: track '{name}'").to_attrs()
+        else:
+            attrs = dict(metadata or {})
+        effective = dict(self._file.attrs)
+        effective.update(attrs)
+        TrackMetadata.from_attrs(effective, f"{self.path}: track '{name}'")
+        for key, value in attrs.items():
+            group.attrs[key] = value
+        group.attrs["n_samples"] = 0
+        for col, (dtype, unit) in spec.items():
+            ds = group.create_dataset(col, shape=(0,), maxshape=(None,), dtype=dtype,
+                                      chunks=(_CHUNK,))
+            ds.attrs["unit"] = unit
+        self._columns[name] = tuple(spec)
+        self._file.flush()
+
+    def append(self, name: str, **columns):
+        """Append samples to a track and flush.
+
+        Every column of the track must be given, each a 1-D array of the same
+        length; ``t`` must continue strictly increasing.
+        """
+        group = self._group(name)
+        expected = self._columns.get(name) or tuple(k for k in group.keys())
+        missing = [c for c in expected if c not in columns]
+        unknown = [c for c in columns if c not in expected]
+        if missing or unknown:
+            raise TrackFileError(f"{self.path}: track '{name}': append needs exactly the columns "
+                                 f"{sorted(expected)}; missing {missing}, unknown {unknown}")
+        arrays = {c: np.atleast_1d(np.asarray(v)) for c, v in columns.items()}
+        lengths = {a.shape for a in arrays.values()}
+        if len(lengths) != 1 or len(next(iter(lengths))) != 1:
+            raise TrackFileError(f"{self.path}: track '{name}': columns must be 1-D arrays of "
+                                 f"one length; got shapes { {c: a.shape for c, a in arrays.items()} }")
+        t = arrays["t"].astype(float)
+        n_new = t.size
+        if n_new == 0:
+            return
+        last = self._last_t.get(name)
+        if last is None and group.attrs["n_samples"] > 0:
+            last = float(group["t"][int(group.attrs["n_samples"]) - 1])
+        if np.any(~np.isfinite(t)) or np.any(np.diff(t) <= 0) or (last is not None and t[0] <= last):
+            raise TrackFileError(f"{self.path}: track '{name}': 't' must be finite and strictly "
+                                 f"increasing across appends")
+        n_old = int(group.attrs["n_samples"])
+        for col, arr in arrays.items():
+            ds = group[col]
+            ds.resize((n_old + n_new,))
+            ds[n_old:] = arr.astype(ds.dtype, copy=False)
+        self._file.flush()
+        group.attrs["n_samples"] = n_old + n_new
+        self._file.flush()
+        self._last_t[name] = float(t[-1])
+
+    def _group(self, name):
+        try:
+            return self._file["tracks"][name]
+        except KeyError:
+            raise TrackFileError(f"{self.path}: no track '{name}'; create it first") from None
+
+
+def write_track(path, name: str, data, metadata: TrackMetadata, mode: str = "w",
+                column_units: Mapping[str, str] | None = None):
+    """Write one whole track (a DataFrame or a mapping of columns) to ``path``."""
+    if isinstance(data, pd.DataFrame):
+        cols = {c: data[c].to_numpy() for c in data.columns}
+    else:
+        cols = {c: np.asarray(v) for c, v in data.items()}
+    with TrackWriter(path, mode=mode) as w:
+        w.create_track(name, metadata, columns=[c for c in cols if c not in REQUIRED_COLUMNS],
+                       column_units=column_units)
+        w.append(name, **cols)
+
+
+# ---------------------------------------------------------------- reading
+
+def _check_format(f, path):
+    fmt = f.attrs.get("format")
+    if isinstance(fmt, bytes):
+        fmt = fmt.decode()
+    if fmt != FORMAT_NAME:
+        raise TrackFileError(f"{path}: not a tumblerlab track file (attribute 'format' is {fmt!r}, "
+                             f"expected {FORMAT_NAME!r})")
+    version = f.attrs.get("format_version")
+    if version is None or int(version) != FORMAT_VERSION:
+        raise TrackFileError(f"{path}: track format version {version!r} is not supported "
+                             f"(this tumblerlab {__version__} reads version {FORMAT_VERSION})")
+    if "tracks" not in f:
+        raise TrackFileError(f"{path}: group '/tracks' is missing")
+
+
+def list_tracks(path) -> list[str]:
+    """Names of the tracks in a file, in creation-independent sorted order."""
+    with _open(path, "r") as f:
+        _check_format(f, path)
+        return sorted(f["tracks"].keys())
+
+
+def read_metadata(path, name: str | None = None) -> TrackMetadata:
+    """Metadata of one track (default: the only or first track)."""
+    with _open(path, "r") as f:
+        _check_format(f, path)
+        name = _pick(f, path, name)
+        attrs = dict(f.attrs)
+        attrs.update(f["tracks"][name].attrs)
+        return TrackMetadata.from_attrs(attrs, f"{path}: track '{name}'")
+
+
+def _pick(f, path, name):
+    names = sorted(f["tracks"].keys())
+    if not names:
+        raise TrackFileError(f"{path}: the file holds no tracks")
+    if name is None:
+        return names[0]
+    if name not in f["tracks"]:
+        raise TrackFileError(f"{path}: no track '{name}' (tracks: {', '.join(names[:10])}"
+                             f"{', ...' if len(names) > 10 else ''})")
+    return name
+
+
+def _read_group(f, path, name) -> Track:
+    group = f["tracks"][name]
+    where = f"{path}: track '{name}'"
+    attrs = dict(f.attrs)
+    attrs.update(group.attrs)
+    if "n_samples" not in group.attrs:
+        raise TrackFileError(f"{where}: attribute 'n_samples' is missing")
+    n = int(group.attrs["n_samples"])
+    meta = TrackMetadata.from_attrs({k: v for k, v in attrs.items() if k != "n_samples"}, where)
+    data, units = {}, {}
+    for col in list(REQUIRED_COLUMNS) + sorted(set(group.keys()) - set(REQUIRED_COLUMNS)):
+        if col not in group:
+            raise TrackFileError(f"{where}: required column '{col}' is missing")
+        ds = group[col]
+        if ds.ndim != 1:
+            raise TrackFileError(f"{where}: column '{col}' must be 1-D; has shape {ds.shape}")
+        if ds.shape[0] < n:
+            raise TrackFileError(f"{where}: column '{col}' holds {ds.shape[0]} samples but "
+                                 f"n_samples says {n} (file damaged)")
+        expected_dtype = OPTIONAL_COLUMNS.get(col, (np.float64, None))[0]
+        kind = np.dtype(expected_dtype).kind
+        if ds.dtype.kind != kind and not (kind in "iu" and ds.dtype.kind in "iu"):
+            raise TrackFileError(f"{where}: column '{col}' has dtype {ds.dtype}, expected "
+                                 f"{np.dtype(expected_dtype)}")
+        try:
+            data[col] = ds[:n]
+        except OSError as exc:
+            raise TrackFileError(f"{where}: column '{col}' cannot be read ({exc})") from None
+        unit = ds.attrs.get("unit", "")
+        units[col] = unit.decode() if isinstance(unit, bytes) else str(unit)
+    _validate_samples(data, where)
+    return Track(name=name, data=pd.DataFrame(data), meta=meta, units=units)
+
+
+def _validate_samples(data, where):
+    t = data["t"]
+    if np.any(~np.isfinite(t)):
+        raise TrackFileError(f"{where}: column 't' holds NaN or infinite values")
+    if np.any(np.diff(t) <= 0):
+        i = int(np.argmax(np.diff(t) <= 0))
+        raise TrackFileError(f"{where}: column 't' is not strictly increasing at sample {i + 1}")
+    lost = np.zeros(t.shape, bool)
+    if "flags" in data:
+        lost = (data["flags"].astype(np.int64) & FLAG_LOST) != 0
+    for col in ("x", "y", "z"):
+        bad = ~np.isfinite(data[col]) & ~lost
+        if np.any(bad):
+            i = int(np.argmax(bad))
+            raise TrackFileError(f"{where}: column '{col}' is NaN at sample {i} "
+                                 f"(t = {t[i]:g} s) without the 'lost' flag")
+
+
+def read_track(path, name: str | None = None) -> Track:
+    """Read and validate one track (default: the first by name).
+
+    Raises
+    ------
+    TrackFileError
+        Naming the file, the track and the field, if anything is missing,
+        malformed, of an unknown version, or NaN without the lost flag.
+    """
+    with _open(path, "r") as f:
+        _check_format(f, path)
+        return _read_group(f, path, _pick(f, path, name))
+
+
+def iter_tracks(path) -> Iterator[Track]:
+    """Yield every track of a file in name order, one at a time."""
+    with _open(path, "r") as f:
+        _check_format(f, path)
+        for name in sorted(f["tracks"].keys()):
+            yield _read_group(f, path, name)
+
+
+def read_tracks(path) -> dict[str, Track]:
+    """Read every track of a file into a dict keyed by name."""
+    return {tr.name: tr for tr in iter_tracks(path)}
+
+
+def metadata_to_json(meta: TrackMetadata) -> str:
+    """Metadata as pretty JSON (used by ``tumbler export``)."""
+    return json.dumps(dataclasses.asdict(meta), indent=2, default=str)
