@@ -446,8 +446,10 @@ def _check_format(f, path):
         raise TrackFileError(f"{path}: not a tumblerlab track file (attribute 'format' is {fmt!r}, "
                              f"expected {FORMAT_NAME!r})")
     version = f.attrs.get("format_version")
-    if version is None or int(version) != FORMAT_VERSION:
-        raise TrackFileError(f"{path}: track format version {version!r} is not supported "
+    if isinstance(version, np.generic):
+        version = version.item()
+    if version is None or version != FORMAT_VERSION:
+        raise TrackFileError(f"{path}: track format version {version} is not supported "
                              f"(this tumblerlab {__version__} reads version {FORMAT_VERSION})")
     if "tracks" not in f:
         raise TrackFileError(f"{path}: group '/tracks' is missing")

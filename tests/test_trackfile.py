@@ -1,0 +1,198 @@
+"""The track file: round trip, chunked append, killed writers, validation messages."""
+
+import os
+import subprocess
+import sys
+import textwrap
+
+import h5py
+import numpy as np
+import pandas as pd
+import pytest
+
+from tumblerlab import trackfile as tf
+from tumblerlab.errors import TrackFileError
+
+
+def make_meta(**over):
+    kw = dict(source="simulation", wall_kind="rough", wall_particle_diameter_m=2e-3,
+              tumbler_radius_m=0.07, fill_fraction=0.3, omega_rad_s=np.pi / 2,
+              bed_particle_diameter_m=2e-3, bed_particle_density_kg_m3=1308.0,
+              tracer_diameter_m=3e-3, tracer_density_kg_m3=1308.0, config_text="[scene]\nx = 1\n",
+              extra={"seed": 7, "case": "demo"})
+    kw.update(over)
+    return tf.TrackMetadata(**kw)
+
+
+def sample_columns(n, t0=0.0, rng=None):
+    rng = rng or np.random.default_rng(0)
+    return dict(t=t0 + np.arange(n) * 0.01, x=rng.normal(size=n) * 0.01,
+                y=rng.normal(size=n) * 0.01, z=rng.normal(size=n) * 0.01)
+
+
+def test_round_trip_with_optional_columns(tmp_path):
+    path = tmp_path / "a.h5"
+    cols = sample_columns(100)
+    cols["frame"] = np.arange(100)
+    cols["sigma_x"] = np.full(100, 1e-4)
+    cols["flags"] = np.zeros(100, np.uint8)
+    cols["apparent_diameter_m"] = np.full(100, 3.1e-3)
+    meta = make_meta()
+    tf.write_track(path, "tracer", cols, meta, column_units={"apparent_diameter_m": "m"})
+    track = tf.read_track(path)
+    assert track.name == "tracer"
+    for key, value in cols.items():
+        np.testing.assert_array_equal(track.data[key].to_numpy(), value)
+    assert track.data["frame"].dtype == np.int64
+    assert track.units["apparent_diameter_m"] == "m" and track.units["t"] == "s"
+    assert track.meta == meta
+    assert track.meta.extra == {"seed": 7, "case": "demo"}
+    assert track.sample_rate_hz == pytest.approx(100.0)
+    assert track.duration_s == pytest.approx(0.99)
+
+
+def test_many_tracks_inherit_file_metadata(tmp_path):
+    path = tmp_path / "many.h5"
+    with tf.TrackWriter(path, file_metadata=make_meta()) as w:
+        for i in range(30):
+            over = {"tracer_diameter_m": 2e-3} if i else {}
+            w.create_track(f"p{i:04d}", over)
+            w.append(f"p{i:04d}", **sample_columns(10))
+    names = tf.list_tracks(path)
+    assert len(names) == 30 and names[0] == "p0000"
+    tracks = tf.read_tracks(path)
+    assert tracks["p0000"].meta.tracer_diameter_m == 3e-3
+    assert tracks["p0001"].meta.tracer_diameter_m == 2e-3
+    assert tracks["p0001"].meta.wall_kind == "rough"
+
+
+def test_chunked_append_equals_single_write(tmp_path):
+    cols = sample_columns(10_000)
+    with tf.TrackWriter(tmp_path / "c.h5") as w:
+        w.create_track("t0", make_meta())
+        for start in range(0, 10_000, 777):
+            w.append("t0", **{k: v[start:start + 777] for k, v in cols.items()})
+    got = tf.read_track(tmp_path / "c.h5").data
+    pd.testing.assert_frame_equal(got, pd.DataFrame(cols))
+
+
+def test_append_rejects_time_going_back_and_wrong_columns(tmp_path):
+    with tf.TrackWriter(tmp_path / "d.h5") as w:
+        w.create_track("t0", make_meta())
+        w.append("t0", **sample_columns(5))
+        with pytest.raises(TrackFileError, match="strictly increasing"):
+            w.append("t0", **sample_columns(5))
+        with pytest.raises(TrackFileError, match="missing"):
+            w.append("t0", t=[10.0], x=[0.0], y=[0.0])
+    # append mode continues the same track
+    with tf.TrackWriter(tmp_path / "d.h5", mode="a") as w:
+        w.append("t0", **sample_columns(5, t0=1.0))
+    assert len(tf.read_track(tmp_path / "d.h5").data) == 10
+
+
+PRODUCER = textwrap.dedent("""
+    import os, sys
+    import numpy as np
+    from tumblerlab import trackfile as tf
+    meta = tf.TrackMetadata(source="experiment", wall_kind="smooth", wall_particle_diameter_m=0.0,
+        tumbler_radius_m=0.07, fill_fraction=0.3, omega_rad_s=0.68,
+        bed_particle_diameter_m=2e-3, bed_particle_density_kg_m3=2500.0,
+        tracer_diameter_m=3e-3, tracer_density_kg_m3=2500.0)
+    w = tf.TrackWriter(sys.argv[1])
+    w.create_track("tracer", meta)
+    for k in range(int(sys.argv[2])):
+        t = k * 100 + np.arange(100) * 0.01
+        w.append("tracer", t=t, x=t * 0, y=t * 0, z=t * 0 - 0.05)
+    os._exit(9)   # killed: no close, no flush at exit
+""")
+
+
+def test_killed_writer_leaves_readable_file(tmp_path):
+    path = tmp_path / "killed.h5"
+    proc = subprocess.run([sys.executable, "-c", PRODUCER, str(path), "7"])
+    assert proc.returncode == 9
+    track = tf.read_track(path)
+    assert len(track.data) == 700
+    assert track.data["t"].iloc[-1] == pytest.approx(600.99)
+
+
+def test_truncated_file_gives_clear_error(tmp_path):
+    path = tmp_path / "trunc.h5"
+    tf.write_track(path, "tracer", sample_columns(50_000), make_meta())
+    size = os.path.getsize(path)
+    with open(path, "r+b") as fh:
+        fh.truncate(size // 2)
+    with pytest.raises(TrackFileError, match=str(path.name)):
+        tf.read_track(path)
+
+
+def test_wrong_version_and_not_a_track_file(tmp_path):
+    path = tmp_path / "v.h5"
+    tf.write_track(path, "tracer", sample_columns(5), make_meta())
+    with h5py.File(path, "a") as f:
+        f.attrs["format_version"] = 99
+    with pytest.raises(TrackFileError, match="version 99"):
+        tf.read_track(path)
+    other = tmp_path / "other.h5"
+    with h5py.File(other, "w") as f:
+        f["data"] = np.zeros(3)
+    with pytest.raises(TrackFileError, match="not a tumblerlab track file"):
+        tf.read_track(other)
+    with pytest.raises(TrackFileError, match="no such file"):
+        tf.read_track(tmp_path / "missing.h5")
+
+
+def test_missing_metadata_is_named(tmp_path):
+    path = tmp_path / "m.h5"
+    tf.write_track(path, "tracer", sample_columns(5), make_meta())
+    with h5py.File(path, "a") as f:
+        del f["tracks/tracer"].attrs["fill_fraction"]
+    with pytest.raises(TrackFileError, match=r"track 'tracer'.*'fill_fraction' is missing"):
+        tf.read_track(path)
+
+
+def test_missing_column_and_wrong_shape_are_named(tmp_path):
+    path = tmp_path / "col.h5"
+    tf.write_track(path, "tracer", sample_columns(5), make_meta())
+    with h5py.File(path, "a") as f:
+        del f["tracks/tracer/z"]
+    with pytest.raises(TrackFileError, match="required column 'z' is missing"):
+        tf.read_track(path)
+    with h5py.File(path, "a") as f:
+        f["tracks/tracer/z"] = np.zeros((5, 2))
+    with pytest.raises(TrackFileError, match="'z' must be 1-D"):
+        tf.read_track(path)
+
+
+def test_nan_only_where_flagged_lost(tmp_path):
+    cols = sample_columns(20)
+    cols["x"][5] = np.nan
+    cols["flags"] = np.zeros(20, np.uint8)
+    path = tmp_path / "nan.h5"
+    tf.write_track(path, "tracer", cols, make_meta())
+    with pytest.raises(TrackFileError, match=r"'x' is NaN at sample 5 .* without the 'lost' flag"):
+        tf.read_track(path)
+    cols["flags"][5] = tf.FLAG_LOST
+    tf.write_track(path, "tracer", cols, make_meta())
+    track = tf.read_track(path)
+    assert np.isnan(track.data["x"][5])
+
+
+@pytest.mark.parametrize("field, value, message", [
+    ("source", "lab", "'source' must be"),
+    ("wall_kind", "bumpy", "'wall_kind' must be"),
+    ("wall_particle_diameter_m", 2e-3, "smooth wall"),
+    ("fill_fraction", 1.5, "'fill_fraction' must lie in"),
+    ("tumbler_radius_m", -1.0, "'tumbler_radius_m' must be > 0"),
+    ("omega_rad_s", float("nan"), "'omega_rad_s' must be a finite number"),
+])
+def test_metadata_validation(field, value, message):
+    kw = {"wall_kind": "smooth", "wall_particle_diameter_m": 0.0, field: value}
+    with pytest.raises(TrackFileError, match=message):
+        make_meta(**kw).validate()
+
+
+def test_bad_track_name(tmp_path):
+    with tf.TrackWriter(tmp_path / "n.h5") as w:
+        with pytest.raises(TrackFileError, match="track name"):
+            w.create_track("a/b", make_meta())
