@@ -24,6 +24,7 @@ from .errors import TumblerError
 COMMAND_MODULES = [
     "tumblerlab.commands.info",
     "tumblerlab.commands.export",
+    "sim.peers.cli",
 ]
 
 
