@@ -1,0 +1,88 @@
+"""LIGGGHTS export: deck contents, and (when LIGGGHTS is installed) a run whose dump imports."""
+
+import json
+import math
+import os
+import shutil
+import subprocess
+
+import numpy as np
+import pytest
+
+from sim.peers.dump import import_dumps
+from sim.peers.liggghts import LiggghtsScene, icosphere, write_liggghts_deck
+from tumblerlab.trackfile import TrackMetadata, read_track
+
+R, D = 0.02, 0.004
+
+
+def small_scene(kind, duration_s=0.001):
+    rng = np.random.default_rng(0)
+    g = np.arange(-R, R, 1.1 * D)
+    pts = np.array([(x, y, z) for x in g for y in g for z in g
+                    if math.sqrt(x * x + y * y + z * z) < R - D and z < 0])
+    radii = D / 2 * rng.uniform(0.95, 1.05, len(pts))
+    tracer = np.zeros(len(pts), bool)
+    tracer[0] = True
+    wc = wr = None
+    if kind == "rough":
+        v, _ = icosphere(3)
+        wc, wr = v * (R + 0.001), np.full(len(v), 0.001)
+    return LiggghtsScene(R, math.pi / 2, 9.81, 1e-4, 0.87, 0.7, 0.5, 2 / 7, 2e-6, duration_s,
+                         pts, radii, np.full(len(pts), 1308.0), tracer, kind, wc, wr,
+                         tracer_dump_interval_s=1e-4, label=kind)
+
+
+@pytest.mark.parametrize("kind", ["smooth", "rough"])
+def test_deck_encodes_the_paper_contact_law(tmp_path, kind):
+    scene = small_scene(kind)
+    rec = write_liggghts_deck(tmp_path, scene)
+    deck = (tmp_path / "in.tumbler").read_text()
+    assert "model hooke/stiffness tangential history" in deck
+    assert "limitForce off" in deck and "tangential_damping off" in deck
+    n = rec["n_types"]
+    kn, gamman, mu = (np.array(rec[k]) for k in ("kn_N_m", "gamman_1_s", "mu"))
+    masses = np.array(rec["type_mass_kg"])
+    # k_n per type pair reproduces t_c for the representative masses; walls: m_eff = m_i
+    gamma = math.log(0.87) / 1e-4
+    m_eff = masses[0] * masses[1] / (masses[0] + masses[1])
+    assert kn[0, 1] == pytest.approx(m_eff * ((math.pi / 1e-4) ** 2 + gamma ** 2), rel=1e-12)
+    assert kn[0, n - 1] == pytest.approx(masses[0] * ((math.pi / 1e-4) ** 2 + gamma ** 2))
+    np.testing.assert_allclose(gamman, -2 * gamma)
+    assert mu[0, 0] == 0.7 and mu[0, n - 1] == 0.5
+    np.testing.assert_allclose(np.array(rec["kt_N_m"]), 2 / 7 * kn)
+    assert rec["max_contact_time_error"] < 0.03
+    if kind == "rough":
+        assert f"neigh_modify exclude type {n} {n}" in deck and "move rotate" in deck
+        assert rec["n_wall_particles"] == 642
+    else:
+        assert (tmp_path / "sphere.stl").exists() and rec["stl_sag_m"] < 0.005 * 0.95 * D
+
+
+@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+                    reason="LIGGGHTS (Debian package 'liggghts') is not installed")
+@pytest.mark.parametrize("kind", ["smooth", "rough"])
+def test_exported_scene_runs_in_liggghts_and_imports(tmp_path, kind):
+    scene = small_scene(kind)
+    rec = write_liggghts_deck(tmp_path, scene)
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    proc = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
+                           "in.tumbler"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    meta = TrackMetadata(source="simulation", wall_kind=kind,
+                         wall_particle_diameter_m=0.002 if kind == "rough" else 0.0,
+                         tumbler_radius_m=R, fill_fraction=0.3, omega_rad_s=math.pi / 2,
+                         bed_particle_diameter_m=D, bed_particle_density_kg_m3=1308.0,
+                         tracer_diameter_m=D, tracer_density_kg_m3=1308.0, label="LIGGGHTS")
+    out = tmp_path / "tracer.h5"
+    summary = import_dumps([tmp_path / "tracer.dump"], out, meta,
+                           timestep_s=rec["timestep_s_for_import"], progress=False)
+    assert summary["tracks"] == 1 and summary["snapshots"] == 11
+    tr = read_track(out)
+    t = tr.data["t"].to_numpy()
+    z0 = scene.positions_m[0, 2]
+    # the tracer starts at rest with a 0.4 mm gap below it: free fall for 1 ms (5 um)
+    np.testing.assert_allclose(tr.data["z"], z0 - 0.5 * 9.81 * t ** 2, atol=1e-9)
+    assert tr.meta.tracer_diameter_m == pytest.approx(2 * scene.radii_m[0], rel=1e-6)
