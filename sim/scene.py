@@ -1,0 +1,515 @@
+"""The scene file: a TOML description of one tumbler simulation, in SI units.
+
+A scene has one table per concept (``[tumbler]``, ``[wall]``, ``[bed]``,
+``[contact]``, ``[time]``, ``[settle]``, ``[steady]``, ``[output]``,
+``[checkpoint]``) and one ``[[tracer]]`` table per tracer particle, plus a
+top-level ``seed``. Every key has a default: the defaults are the standard
+case of d'Ortona et al. (2015) -- a 0.07 m sphere, 30 % full of 2 mm beads
+(uniform 0.95 d to 1.05 d) of density 1308 kg/m^3, e = 0.87, mu = 0.7,
+t_c = 1e-4 s, dt = t_c / 50, 15 rpm, g = 9.81 m/s^2 -- with one 3 mm,
+density-matched tracer started at random in the bed.
+
+Every value is validated: a wrong type, a value out of range or an unknown
+key raises :class:`tumblerlab.errors.ConfigError` naming the file, the key,
+the value and what was expected. :func:`resolve_scene` returns a
+:class:`Scene` in which every field is explicit; :func:`scene_to_toml` writes
+it back as TOML text that parses to the same scene (the output file stores
+this text). :func:`example_scene_text` is the commented default scene that
+``tumbler sim --example`` prints.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import tomllib
+from dataclasses import dataclass, field
+from importlib import resources
+from pathlib import Path
+
+from tumblerlab.errors import ConfigError
+from tumblerlab.frame import froude_number, rad_s_to_rpm, rpm_to_rad_s
+
+__all__ = [
+    "Scene",
+    "TumblerSpec",
+    "WallSpec",
+    "BedSpec",
+    "ContactSpec",
+    "TimeSpec",
+    "SettleSpec",
+    "SteadySpec",
+    "TracerSpec",
+    "OutputSpec",
+    "CheckpointSpec",
+    "WALL_PARTICLE_DIAMETER_RANGE_M",
+    "load_scene",
+    "parse_scene",
+    "resolve_scene",
+    "scene_to_toml",
+    "example_scene_text",
+    "default_scene",
+]
+
+#: Allowed diameters of rough-wall particles [m] (the paper's 0.25 mm to 6 mm).
+WALL_PARTICLE_DIAMETER_RANGE_M = (0.25e-3, 6e-3)
+
+
+def _num(lo=None, hi=None, lo_open=False, hi_open=False, integer=False, doc="", unit=""):
+    """Field metadata: the allowed range and a one-line description."""
+    return {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open,
+            "integer": integer, "doc": doc, "unit": unit}
+
+
+@dataclass
+class TumblerSpec:
+    """``[tumbler]``: the spherical container and its rotation."""
+
+    radius_m: float = field(default=0.07, metadata=_num(1e-3, 10.0, doc="inner radius R", unit="m"))
+    fill_fraction: float = field(default=0.30, metadata=_num(0.02, 0.8, doc="volume fill"))
+    omega_rad_s: float = field(default=float(rpm_to_rad_s(15.0)),
+                               metadata=_num(0.0, 100.0, lo_open=True, doc="rotation rate about +x",
+                                             unit="rad/s"))
+    gravity_m_s2: float = field(default=9.81, metadata=_num(0.0, 1000.0, lo_open=True,
+                                                            doc="gravity, along -z", unit="m/s^2"))
+
+
+@dataclass
+class WallSpec:
+    """``[wall]``: a smooth sphere, or a monolayer of fixed particles (rough)."""
+
+    kind: str = field(default="smooth", metadata={"choices": ("smooth", "rough"),
+                                                  "doc": "wall model"})
+    particle_diameter_m: float = field(default=0.0, metadata=_num(
+        0.0, WALL_PARTICLE_DIAMETER_RANGE_M[1], doc="rough-wall particle diameter d_w "
+        "(0 for smooth)", unit="m"))
+    backing_shell: bool = field(default=True, metadata={
+        "doc": "rough wall: a smooth shell at R + d_w behind the monolayer"})
+
+
+@dataclass
+class BedSpec:
+    """``[bed]``: the flowing particles."""
+
+    diameter_m: float = field(default=2e-3, metadata=_num(1e-5, 1.0, lo_open=True,
+                                                          doc="mean diameter d", unit="m"))
+    diameter_spread: float = field(default=0.05, metadata=_num(
+        0.0, 0.5, hi_open=True, doc="diameters uniform in [(1-s) d, (1+s) d]"))
+    density_kg_m3: float = field(default=1308.0, metadata=_num(1.0, 1e5, doc="density",
+                                                               unit="kg/m^3"))
+    packing_fraction: float = field(default=0.60, metadata=_num(
+        0.3, 0.74, doc="solid fraction assumed to turn the fill into a particle count"))
+
+
+@dataclass
+class ContactSpec:
+    """``[contact]``: the linear spring-dashpot model with Coulomb friction."""
+
+    collision_time_s: float = field(default=1e-4, metadata=_num(1e-8, 1.0, lo_open=True,
+                                                                doc="collision time t_c", unit="s"))
+    restitution: float = field(default=0.87, metadata=_num(0.01, 1.0, doc="restitution e"))
+    mu_particle: float = field(default=0.7, metadata=_num(0.0, 10.0, doc="particle friction"))
+    mu_wall: float = field(default=0.7, metadata=_num(0.0, 10.0, doc="wall friction"))
+    ks_over_kn: float = field(default=2.0 / 7.0, metadata=_num(
+        0.0, 1.0, doc="tangential over normal stiffness"))
+
+
+@dataclass
+class TimeSpec:
+    """``[time]``: integration step and the length of the rotating phase."""
+
+    time_step_s: float = field(default=0.0, metadata=_num(
+        0.0, 1.0, doc="integration step dt (0: collision_time_s / 50)", unit="s"))
+    duration_s: float = field(default=10.0, metadata=_num(
+        0.0, 1e7, lo_open=True, doc="simulated time of rotation after settling", unit="s"))
+
+
+@dataclass
+class SettleSpec:
+    """``[settle]``: the bed falls at rest before the tumbler turns.
+
+    The bed counts as settled once the time exceeds the free-fall time across
+    the sphere, ``sqrt(4 R / g)``, and the rms speed of the bed is below
+    ``rms_speed_m_s``; settling stops at ``max_duration_s`` regardless.
+    """
+
+    rms_speed_m_s: float = field(default=0.005, metadata=_num(
+        0.0, 10.0, lo_open=True, doc="rms bed speed below which the bed is settled", unit="m/s"))
+    check_interval_s: float = field(default=0.01, metadata=_num(
+        0.0, 10.0, lo_open=True, doc="how often the criterion is checked", unit="s"))
+    max_duration_s: float = field(default=3.0, metadata=_num(
+        0.0, 1e4, lo_open=True, doc="longest settling", unit="s"))
+
+
+@dataclass
+class SteadySpec:
+    """``[steady]``: when the flow counts as steady.
+
+    The kinetic energy and the free-surface angle are averaged over
+    consecutive windows of ``window_s``; the flow is steady at the end of the
+    first window whose means differ from the previous window's by less than
+    ``ke_rel_tol`` (relative) and ``angle_tol_rad``.
+    """
+
+    window_s: float = field(default=0.5, metadata=_num(0.0, 1e4, lo_open=True,
+                                                       doc="averaging window", unit="s"))
+    ke_rel_tol: float = field(default=0.05, metadata=_num(0.0, 1.0, lo_open=True,
+                                                          doc="relative drift of kinetic energy"))
+    angle_tol_rad: float = field(default=0.00873, metadata=_num(
+        0.0, 1.0, lo_open=True, doc="drift of the free-surface angle", unit="rad"))
+
+
+@dataclass
+class TracerSpec:
+    """``[[tracer]]``: one tracked particle with its own size and density."""
+
+    name: str = field(default="tracer0", metadata={"doc": "track name"})
+    diameter_m: float = field(default=3e-3, metadata=_num(1e-5, 1.0, lo_open=True,
+                                                          doc="tracer diameter", unit="m"))
+    density_kg_m3: float = field(default=0.0, metadata=_num(
+        0.0, 1e5, doc="tracer density (0: the bed's, density-matched)", unit="kg/m^3"))
+    start_position_m: list | None = field(default=None, metadata={
+        "doc": "[x, y, z] where the tracer starts when rotation begins (absent: random)"})
+
+
+@dataclass
+class OutputSpec:
+    """``[output]``: what the run writes, and how often (simulated seconds)."""
+
+    tracer_interval_s: float = field(default=0.01, metadata=_num(
+        0.0, 1e4, lo_open=True, doc="tracer sample interval", unit="s"))
+    bed_track_fraction: float = field(default=0.0, metadata=_num(
+        0.0, 1.0, doc="share of bed particles whose paths are written"))
+    bed_track_interval_s: float = field(default=0.05, metadata=_num(
+        0.0, 1e4, lo_open=True, doc="bed-path sample interval", unit="s"))
+    snapshot_interval_s: float = field(default=0.0, metadata=_num(
+        0.0, 1e6, doc="interval of snapshots of all particles (0: none)", unit="s"))
+    diagnostics_interval_s: float = field(default=0.01, metadata=_num(
+        0.0, 1e4, lo_open=True, doc="interval of the diagnostics", unit="s"))
+    record_settling: bool = field(default=False, metadata={
+        "doc": "also write diagnostics while the bed settles"})
+
+
+@dataclass
+class CheckpointSpec:
+    """``[checkpoint]``: periodic checkpoints, in wall-clock seconds."""
+
+    interval_wall_s: float = field(default=300.0, metadata=_num(
+        0.0, 1e6, lo_open=True, doc="wall-clock time between checkpoints", unit="s"))
+
+
+@dataclass
+class Scene:
+    """A fully resolved scene: every field explicit, SI units."""
+
+    seed: int = 1
+    title: str = "standard case"
+    tumbler: TumblerSpec = field(default_factory=TumblerSpec)
+    wall: WallSpec = field(default_factory=WallSpec)
+    bed: BedSpec = field(default_factory=BedSpec)
+    contact: ContactSpec = field(default_factory=ContactSpec)
+    time: TimeSpec = field(default_factory=TimeSpec)
+    settle: SettleSpec = field(default_factory=SettleSpec)
+    steady: SteadySpec = field(default_factory=SteadySpec)
+    tracers: list = field(default_factory=lambda: [TracerSpec()])
+    output: OutputSpec = field(default_factory=OutputSpec)
+    checkpoint: CheckpointSpec = field(default_factory=CheckpointSpec)
+    source: str = ""
+
+    @property
+    def dt_s(self) -> float:
+        """Integration time step [s]."""
+        return self.time.time_step_s
+
+    @property
+    def wall_particle_diameter_m(self) -> float:
+        """Rough-wall particle diameter [m]; 0 for a smooth wall."""
+        return self.wall.particle_diameter_m if self.wall.kind == "rough" else 0.0
+
+
+_SECTIONS = {
+    "tumbler": TumblerSpec, "wall": WallSpec, "bed": BedSpec, "contact": ContactSpec,
+    "time": TimeSpec, "settle": SettleSpec, "steady": SteadySpec, "output": OutputSpec,
+    "checkpoint": CheckpointSpec,
+}
+_TOP_KEYS = ("seed", "title")
+
+
+# ------------------------------------------------------------------ parsing
+
+def load_scene(path) -> Scene:
+    """Read, validate and resolve a scene file.
+
+    Parameters
+    ----------
+    path : str or Path
+        TOML scene file.
+
+    Returns
+    -------
+    Scene
+
+    Raises
+    ------
+    ConfigError
+        Naming the file and key for a TOML syntax error, an unknown key, a
+        wrong type or a value out of range.
+    """
+    path = Path(path)
+    try:
+        text = path.read_text()
+    except FileNotFoundError:
+        raise ConfigError(f"{path}: no such scene file") from None
+    except (OSError, UnicodeDecodeError) as exc:
+        raise ConfigError(f"{path}: cannot read the scene file ({exc})") from None
+    return parse_scene(text, str(path))
+
+
+def parse_scene(text: str, where: str = "<scene>") -> Scene:
+    """Parse scene TOML text (``where`` names it in messages); see :func:`load_scene`."""
+    try:
+        data = tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+    scene = resolve_scene(data, where)
+    scene.source = where
+    return scene
+
+
+def default_scene() -> Scene:
+    """The standard case with every default, resolved."""
+    return resolve_scene({}, "<defaults>")
+
+
+def resolve_scene(data: dict, where: str = "<scene>") -> Scene:
+    """Validate a parsed scene mapping and fill in every default.
+
+    Parameters
+    ----------
+    data : dict
+        The mapping ``tomllib`` returns.
+    where : str
+        Name of the source, used in error messages.
+    """
+    if not isinstance(data, dict):
+        raise ConfigError(f"{where}: the scene must be a TOML table")
+    known = set(_SECTIONS) | set(_TOP_KEYS) | {"tracer"}
+    for key in data:
+        if key not in known:
+            raise ConfigError(f"{where}: unknown key '{key}' (allowed at the top level: "
+                              f"{', '.join(sorted(known))})")
+    scene = Scene()
+    if "seed" in data:
+        seed = data["seed"]
+        if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2 ** 63:
+            raise ConfigError(f"{where}: seed = {seed!r}: expected an integer in [0, 2^63)")
+        scene.seed = seed
+    if "title" in data:
+        if not isinstance(data["title"], str):
+            raise ConfigError(f"{where}: title = {data['title']!r}: expected a string")
+        scene.title = data["title"]
+    for name, cls in _SECTIONS.items():
+        table = data.get(name, {})
+        if not isinstance(table, dict):
+            raise ConfigError(f"{where}: '{name}' must be a table [{name}]")
+        table = dict(table)
+        if name == "tumbler":
+            table = _tumbler_rate(table, where)
+        setattr(scene, name, _build(cls, table, f"{where}: [{name}]"))
+    if "tracer" in data:
+        tracers = data["tracer"]
+        if not isinstance(tracers, list) or not all(isinstance(t, dict) for t in tracers):
+            raise ConfigError(f"{where}: 'tracer' must be an array of tables [[tracer]]")
+        scene.tracers = [_build(TracerSpec, t, f"{where}: [[tracer]] #{i + 1}")
+                         for i, t in enumerate(tracers)]
+    _check_scene(scene, where)
+    return scene
+
+
+def _tumbler_rate(table, where):
+    """Accept the rotation rate as ``omega_rad_s`` or, at the edge, as ``rpm``."""
+    if "rpm" in table:
+        if "omega_rad_s" in table:
+            raise ConfigError(f"{where}: [tumbler] give the rotation rate once: either "
+                              f"omega_rad_s or rpm, not both")
+        rpm = table.pop("rpm")
+        if not _is_number(rpm) or not 0 < rpm <= 1000:
+            raise ConfigError(f"{where}: [tumbler] rpm = {rpm!r}: expected a number in "
+                              f"(0, 1000]")
+        table["omega_rad_s"] = float(rpm_to_rad_s(float(rpm)))
+    return table
+
+
+def _is_number(value):
+    return isinstance(value, (int, float)) and not isinstance(value, bool) and \
+        math.isfinite(value)
+
+
+def _build(cls, table, where):
+    fields = {f.name: f for f in dataclasses.fields(cls)}
+    for key in table:
+        if key not in fields:
+            raise ConfigError(f"{where}: unknown key '{key}' (allowed: {', '.join(fields)})")
+    kwargs = {}
+    for key, value in table.items():
+        kwargs[key] = _check_value(fields[key], value, where)
+    return cls(**kwargs)
+
+
+def _describe_range(meta):
+    lo, hi = meta.get("lo"), meta.get("hi")
+    left = "(" if meta.get("lo_open") else "["
+    right = ")" if meta.get("hi_open") else "]"
+    unit = f" {meta['unit']}" if meta.get("unit") else ""
+    return f"a number in {left}{lo:g}, {hi:g}{right}{unit}"
+
+
+def _check_value(f, value, where):
+    meta = f.metadata
+    key = f.name
+    if "choices" in meta:
+        if value not in meta["choices"]:
+            raise ConfigError(f"{where} {key} = {value!r}: expected one of "
+                              f"{', '.join(repr(c) for c in meta['choices'])}")
+        return value
+    if f.type in ("bool", bool):
+        if not isinstance(value, bool):
+            raise ConfigError(f"{where} {key} = {value!r}: expected true or false")
+        return value
+    if key == "name":
+        if not isinstance(value, str) or not value or \
+                not all(c.isalnum() or c in "_.-" for c in value):
+            raise ConfigError(f"{where} {key} = {value!r}: expected a track name of letters, "
+                              f"digits, '_', '.', '-'")
+        return value
+    if key == "start_position_m":
+        if not isinstance(value, list) or len(value) != 3 or not all(_is_number(v) for v in value):
+            raise ConfigError(f"{where} {key} = {value!r}: expected [x, y, z] in metres")
+        return [float(v) for v in value]
+    if not _is_number(value):
+        raise ConfigError(f"{where} {key} = {value!r}: expected {_describe_range(meta)}")
+    lo, hi = meta["lo"], meta["hi"]
+    bad = (value < lo or value > hi or (meta["lo_open"] and value == lo)
+           or (meta["hi_open"] and value == hi))
+    if bad:
+        raise ConfigError(f"{where} {key} = {value!r}: expected {_describe_range(meta)}")
+    return float(value)
+
+
+def _check_scene(scene: Scene, where: str):
+    """Checks that involve several fields; fills derived defaults."""
+    R = scene.tumbler.radius_m
+    d = scene.bed.diameter_m
+    fr = froude_number(scene.tumbler.omega_rad_s, R, scene.tumbler.gravity_m_s2)
+    if fr >= 1.0:
+        raise ConfigError(f"{where}: [tumbler] omega_rad_s = {scene.tumbler.omega_rad_s:g} "
+                          f"({rad_s_to_rpm(scene.tumbler.omega_rad_s):.4g} rpm) centrifuges "
+                          f"the bed: expected a Froude number omega^2 R / g < 1, got {fr:.3g}")
+    if d * (1 + scene.bed.diameter_spread) > R / 3:
+        raise ConfigError(f"{where}: [bed] diameter_m = {d:g}: expected the largest bed "
+                          f"particle below R / 3 = {R / 3:g} m")
+    wall = scene.wall
+    if wall.kind == "rough":
+        lo, hi = WALL_PARTICLE_DIAMETER_RANGE_M
+        if not lo <= wall.particle_diameter_m <= hi:
+            raise ConfigError(f"{where}: [wall] particle_diameter_m = {wall.particle_diameter_m!r}:"
+                              f" a rough wall needs a number in [{lo:g}, {hi:g}] m")
+        if wall.particle_diameter_m > R / 4:
+            raise ConfigError(f"{where}: [wall] particle_diameter_m = {wall.particle_diameter_m:g}"
+                              f": expected at most R / 4 = {R / 4:g} m")
+    elif wall.particle_diameter_m != 0.0:
+        raise ConfigError(f"{where}: [wall] particle_diameter_m = {wall.particle_diameter_m!r}: "
+                          f"a smooth wall has no particles; expected 0 or kind = \"rough\"")
+    c = scene.contact
+    if scene.time.time_step_s == 0.0:
+        scene.time.time_step_s = c.collision_time_s / 50.0
+    if scene.time.time_step_s > c.collision_time_s / 10.0:
+        raise ConfigError(f"{where}: [time] time_step_s = {scene.time.time_step_s:g}: expected "
+                          f"at most collision_time_s / 10 = {c.collision_time_s / 10:g} s "
+                          f"(0 selects collision_time_s / 50)")
+    dt = scene.time.time_step_s
+    out = scene.output
+    for key in ("tracer_interval_s", "bed_track_interval_s", "diagnostics_interval_s"):
+        if getattr(out, key) < dt:
+            raise ConfigError(f"{where}: [output] {key} = {getattr(out, key):g}: expected at "
+                              f"least the time step {dt:g} s")
+    if 0.0 < out.snapshot_interval_s < dt:
+        raise ConfigError(f"{where}: [output] snapshot_interval_s = {out.snapshot_interval_s:g}:"
+                          f" expected 0 (none) or at least the time step {dt:g} s")
+    if scene.settle.check_interval_s < dt:
+        raise ConfigError(f"{where}: [settle] check_interval_s = "
+                          f"{scene.settle.check_interval_s:g}: expected at least the time step "
+                          f"{dt:g} s")
+    if scene.steady.window_s < out.diagnostics_interval_s * 4:
+        raise ConfigError(f"{where}: [steady] window_s = {scene.steady.window_s:g}: expected at "
+                          f"least 4 diagnostics intervals ({4 * out.diagnostics_interval_s:g} s)")
+    names = set()
+    for i, tr in enumerate(scene.tracers):
+        w = f"{where}: [[tracer]] #{i + 1}"
+        if tr.name in names:
+            raise ConfigError(f"{w} name = {tr.name!r}: tracer names must be unique")
+        names.add(tr.name)
+        if tr.name.startswith("bed_"):
+            raise ConfigError(f"{w} name = {tr.name!r}: names starting with 'bed_' are kept for "
+                              f"bed-particle paths")
+        if tr.density_kg_m3 == 0.0:
+            tr.density_kg_m3 = scene.bed.density_kg_m3
+        if tr.diameter_m > R / 3:
+            raise ConfigError(f"{w} diameter_m = {tr.diameter_m:g}: expected below R / 3 = "
+                              f"{R / 3:g} m")
+        if tr.start_position_m is not None:
+            x, y, z = tr.start_position_m
+            reach = math.sqrt(x * x + y * y + z * z) + tr.diameter_m / 2
+            if reach > R:
+                raise ConfigError(f"{w} start_position_m = {tr.start_position_m}: the tracer "
+                                  f"must lie inside the sphere (|r| + d/2 <= {R:g} m)")
+
+
+# ------------------------------------------------------------------ writing
+
+def _fmt(value):
+    if isinstance(value, bool):
+        return "true" if value else "false"
+    if isinstance(value, int):
+        return str(value)
+    if isinstance(value, float):
+        return repr(value)
+    if isinstance(value, str):
+        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
+    if isinstance(value, list):
+        return "[" + ", ".join(_fmt(v) for v in value) + "]"
+    raise TypeError(f"cannot write {value!r} as TOML")
+
+
+def scene_to_toml(scene: Scene) -> str:
+    """The fully resolved scene as TOML text (parses back to an equal scene).
+
+    Floats are written with ``repr``, so they round-trip exactly.
+    """
+    lines = ["# tumblerlab scene, fully resolved (SI units)",
+             f"seed = {_fmt(scene.seed)}", f"title = {_fmt(scene.title)}", ""]
+    for name in _SECTIONS:
+        lines.append(f"[{name}]")
+        for f in dataclasses.fields(getattr(scene, name)):
+            lines.append(f"{f.name} = {_fmt(getattr(getattr(scene, name), f.name))}")
+        lines.append("")
+    for tr in scene.tracers:
+        lines.append("[[tracer]]")
+        for f in dataclasses.fields(tr):
+            value = getattr(tr, f.name)
+            if value is not None:
+                lines.append(f"{f.name} = {_fmt(value)}")
+        lines.append("")
+    return "\n".join(lines)
+
+
+def scene_to_dict(scene: Scene) -> dict:
+    """Plain nested dict of the resolved scene (without ``source``)."""
+    out = dataclasses.asdict(scene)
+    out.pop("source", None)
+    return out
+
+
+def example_scene_text() -> str:
+    """The commented default scene (the packaged ``sim/example_scene.toml``)."""
+    return resources.files("sim").joinpath("example_scene.toml").read_text()
