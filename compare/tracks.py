@@ -1,0 +1,204 @@
+"""Cases from track files: read tracks, split them, group the circulations by case.
+
+A *case* is one experimental or simulated condition, identified by the metadata that
+define it (:data:`CASE_FIELDS`): source, wall kind and roughness, tumbler radius, fill,
+rotation rate and particle sizes. Tracks with equal case fields belong together whatever
+file they are in (a DEM run tagging many particles, or several X-ray recordings).
+Tracks are read only through :mod:`tumblerlab.trackfile`.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+import pandas as pd
+
+from tumblerlab.errors import TumblerError
+from tumblerlab.trackfile import TrackMetadata, iter_tracks
+
+from .circulations import CirculationOptions, track_circulations
+
+__all__ = ["CASE_FIELDS", "case_key", "case_label", "case_id", "CaseData",
+           "load_circulations", "metadata_columns"]
+
+#: Metadata fields whose values define a case.
+CASE_FIELDS = ("source", "wall_kind", "wall_particle_diameter_m", "tumbler_radius_m",
+               "fill_fraction", "omega_rad_s", "bed_particle_diameter_m", "tracer_diameter_m")
+
+
+def case_key(meta: TrackMetadata) -> tuple:
+    """Hashable key of a case; floats rounded to 6 significant digits."""
+    out = []
+    for name in CASE_FIELDS:
+        v = getattr(meta, name)
+        out.append(float(f"{v:.6g}") if isinstance(v, float) else v)
+    return tuple(out)
+
+
+def case_label(meta: TrackMetadata) -> str:
+    """Human label: the metadata's ``label``, else source, wall, fill and rate."""
+    if meta.label:
+        return meta.label
+    wall = "smooth" if meta.wall_kind == "smooth" else \
+        f"rough {meta.wall_particle_diameter_m * 1e3:g} mm"
+    return (f"{meta.source}, {wall}, fill {meta.fill_fraction:.0%}, "
+            f"{meta.omega_rpm:.3g} rpm")
+
+
+def case_id(meta: TrackMetadata) -> str:
+    """Short file-name-safe identifier of a case."""
+    wall = "smooth" if meta.wall_kind == "smooth" else \
+        f"rough{meta.wall_particle_diameter_m * 1e3:g}mm"
+    return (f"{meta.source[:3]}-{wall}-f{meta.fill_fraction * 100:.0f}"
+            f"-{meta.omega_rpm:.3g}rpm-d{meta.tracer_diameter_m * 1e3:g}mm").replace(".", "p")
+
+
+def metadata_columns(meta: TrackMetadata) -> dict:
+    """Case metadata as table columns (SI, plus ``omega_rpm`` for reading)."""
+    cols = {name: getattr(meta, name) for name in CASE_FIELDS}
+    cols["omega_rpm"] = meta.omega_rpm
+    cols["bed_particle_density_kg_m3"] = meta.bed_particle_density_kg_m3
+    cols["tracer_density_kg_m3"] = meta.tracer_density_kg_m3
+    cols["label"] = case_label(meta)
+    return cols
+
+
+@dataclass
+class CaseData:
+    """Everything read for the comparison.
+
+    Attributes
+    ----------
+    circulations : pandas.DataFrame
+        One row per circulation of every track: ``file``, ``track``, ``case``
+        (the case label), case metadata columns, then the circulation columns of
+        :data:`compare.circulations.CIRCULATION_COLUMNS`.
+    metadata : dict
+        Case label -> :class:`TrackMetadata` of its first track.
+    segments : dict
+        Case label -> list of ``(t [s], positions [m] (K, 3), start_x_m)`` of sample
+        complete circulations (for trajectory figures).
+    tracks : pandas.DataFrame
+        One row per track: file, track, case, samples, duration, rate, fixed-bed share,
+        counts by status.
+    """
+
+    circulations: pd.DataFrame
+    metadata: dict
+    segments: dict = field(default_factory=dict)
+    tracks: pd.DataFrame = field(default_factory=pd.DataFrame)
+
+    @property
+    def complete(self) -> pd.DataFrame:
+        """Only the complete circulations (those that enter the statistics)."""
+        return self.circulations[self.circulations["status"] == "complete"]
+
+
+def _expand(paths):
+    out = []
+    for p in paths:
+        p = Path(p)
+        if p.is_dir():
+            found = sorted(p.glob("*.h5"))
+            if not found:
+                raise TumblerError(f"{p}: directory holds no .h5 track files")
+            out.extend(found)
+        else:
+            out.append(p)
+    if not out:
+        raise TumblerError("no track files given")
+    return out
+
+
+def load_circulations(paths, options: CirculationOptions | None = None, *,
+                      segments_per_case: int = 0, segment_abs_x_range_m=(0.025, 0.035),
+                      rng=None, progress: bool = False) -> CaseData:
+    """Read track files, split every track into circulations and group them by case.
+
+    Parameters
+    ----------
+    paths : sequence of str or Path
+        Track files (or directories of ``*.h5``).
+    options : CirculationOptions, optional
+    segments_per_case : int
+        How many complete circulations per case to keep as trajectory segments, chosen at
+        random (with ``rng``) among those starting at ``|x|`` within
+        ``segment_abs_x_range_m`` (all if none does).
+    segment_abs_x_range_m : (float, float)
+        Range [m] of ``|start x|`` for trajectory segments (the paper's Fig. 8 uses
+        2.5-3.5 cm).
+    rng : numpy.random.Generator or int, optional
+    progress : bool
+        Show a tqdm progress bar over tracks.
+
+    Returns
+    -------
+    CaseData
+    """
+    rng = np.random.default_rng(rng)
+    files = _expand(paths)
+    tables, metas, track_rows = [], {}, []
+    candidates: dict[str, list] = {}
+    bar = None
+    if progress:
+        from tqdm import tqdm
+        bar = tqdm(desc="tracks", unit="track")
+    for path in files:
+        for track in iter_tracks(path):
+            where = f"{path}: track '{track.name}'"
+            res = track_circulations(track, options, where)
+            label = case_label(track.meta)
+            key = case_key(track.meta)
+            known = metas.get(label)
+            if known is not None and case_key(known) != key:
+                raise TumblerError(f"{where}: label {label!r} is already used by a different "
+                                   f"case ({known.describe()}); give the cases distinct labels")
+            metas.setdefault(label, track.meta)
+            table = res.table
+            counts = table["status"].value_counts()
+            track_rows.append({
+                "file": str(path), "track": track.name, "case": label,
+                "samples": len(track.data), "duration_s": track.duration_s,
+                "sample_rate_hz": track.sample_rate_hz,
+                "fixed_bed_fraction": float(np.mean(res.is_bed)) if res.is_bed.size else np.nan,
+                "bed_tolerance_m_s": res.bed_tolerance_m_s,
+                **{f"n_{s}": int(counts.get(s, 0)) for s in
+                   ("complete", "partial", "gap", "no_flowing_layer")},
+            })
+            if len(table):
+                front = pd.DataFrame({"file": str(path), "track": track.name, "case": label,
+                                      **metadata_columns(track.meta)}, index=table.index)
+                tables.append(pd.concat([front, table], axis=1))
+            if segments_per_case > 0:
+                _collect_segments(res, label, candidates, segment_abs_x_range_m,
+                                  segments_per_case)
+            if bar is not None:
+                bar.update(1)
+    if bar is not None:
+        bar.close()
+    if tables:
+        circ = pd.concat(tables, ignore_index=True)
+    else:
+        circ = pd.DataFrame(columns=["file", "track", "case"])
+    segments = {}
+    for label, items in candidates.items():
+        in_range = [s for s in items if s[3]]
+        pool = in_range or items
+        pick = rng.choice(len(pool), size=min(segments_per_case, len(pool)), replace=False)
+        segments[label] = [pool[i][:3] for i in sorted(pick)]
+    return CaseData(circ, metas, segments, pd.DataFrame(track_rows))
+
+
+def _collect_segments(res, label, candidates, x_range, per_case, cap_factor=20):
+    """Keep candidate trajectory segments (bounded number per case)."""
+    pool = candidates.setdefault(label, [])
+    cap = max(per_case * cap_factor, per_case)
+    lo, hi = x_range
+    for i in np.flatnonzero(res.table["status"].to_numpy() == "complete"):
+        if len(pool) >= cap:
+            break
+        t, p = res.segment(int(i))
+        x0 = float(res.table["start_x_m"].iat[i])
+        pool.append((t, p, x0, lo <= abs(x0) <= hi))

@@ -1,0 +1,131 @@
+"""Circulation splitting against the kinematic model's exact truth."""
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare.circulations import CirculationOptions, classify_fixed_bed, track_circulations
+from compare.kinematic import curve_extremum, kinematic_metadata, kinematic_track
+from compare.tracks import load_circulations
+from tumblerlab.errors import TumblerError
+
+
+def matched(result_table, truth, tol_s=0.2):
+    """Complete circulations matched to truth rows by start time."""
+    comp = result_table[result_table["status"] == "complete"].reset_index(drop=True)
+    j = np.searchsorted(comp["start_time_s"].to_numpy(), truth["start_time_s"].to_numpy())
+    j = np.clip(j, 0, max(len(comp) - 1, 0))
+    rows = []
+    for i, (jj, t0) in enumerate(zip(j, truth["start_time_s"])):
+        for cand in (jj - 1, jj):
+            if 0 <= cand < len(comp) and abs(comp["start_time_s"].iat[cand] - t0) < tol_s:
+                rows.append((i, cand))
+    ti, ci = (np.array(v, int) for v in zip(*rows)) if rows else (np.zeros(0, int),) * 2
+    return truth.iloc[ti].reset_index(drop=True), comp.iloc[ci].reset_index(drop=True)
+
+
+def varied_track(n=12, seed=0, **kw):
+    rng = np.random.default_rng(seed)
+    params = dict(drift_m=rng.normal(0.4e-3, 1e-3, n + 1),
+                  curvature_m=rng.uniform(2e-3, 8e-3, n + 1),
+                  start_rho_m=rng.uniform(0.045, 0.058, n + 2))
+    params.update(kw)
+    return kinematic_track(n, **params)
+
+
+@pytest.mark.parametrize("rate_hz, offset_s", [(100.0, 0.0), (97.3, 0.0123), (1000.0, 3e-4),
+                                               (29.97, 0.011)])
+def test_noiseless_exact(rate_hz, offset_s):
+    k = varied_track(sample_rate_hz=rate_hz, t_offset_s=offset_s)
+    table = track_circulations(k.to_track()).table
+    comp = table[table["status"] == "complete"].reset_index(drop=True)
+    assert len(comp) == len(k.truth)                                # exact count
+    assert table["status"].iat[-1] == "partial"                    # flagged, not counted
+    assert (table["status"] == "partial").sum() == 1
+    truth = k.truth
+    for col in ("drift_m", "displacement_m", "start_x_m", "start_rho_m", "start_depth_m",
+                "start_wall_distance_m"):
+        assert np.max(np.abs(comp[col] - truth[col])) < 1e-6, col
+    assert np.max(np.abs(comp["start_time_s"] - truth["start_time_s"])) < 1e-9
+    assert np.max(np.abs(comp["period_s"] - truth["period_s"])) < 1e-9
+    dt = 1.0 / rate_hz
+    # entry and exit each resolved to within one sample interval
+    assert np.max(np.abs(comp["flowing_time_s"] - truth["flowing_time_s"])) <= 2 * dt
+    step = 0.25 * dt                                                 # flow speed x dt
+    assert np.max(np.abs(comp["path_length_m"] - truth["path_length_m"])) <= 2.5 * step
+    assert np.all(comp["flowing_passes"] == 1)
+
+
+def test_poleward_sign_on_both_sides_and_high_fill():
+    for x0, fill in ((0.03, 0.3), (-0.02, 0.6)):
+        meta = kinematic_metadata(fill_fraction=fill)
+        k = kinematic_track(6, start_x_m=x0, fill_fraction=fill, drift_m=1e-3,
+                            curvature_m=-3e-3, meta=meta, sample_rate_hz=200.0)
+        table = track_circulations(k.to_track()).table
+        comp = table[table["status"] == "complete"]
+        assert len(comp) == 6
+        np.testing.assert_allclose(comp["drift_m"], 1e-3, atol=1e-9)   # poleward positive
+        # equatorward curvature: the largest excursion is negative
+        np.testing.assert_allclose(comp["displacement_m"], curve_extremum(1e-3, -3e-3),
+                                   atol=1e-6)
+        assert np.all(np.sign(comp["start_x_m"]) == np.sign(x0))
+
+
+def test_classification_tolerance():
+    k = kinematic_track(3, sample_rate_hz=100.0)
+    t, p = k.t_s, k.positions_m
+    is_bed, speed = classify_fixed_bed(t, p, k.meta.omega_rad_s, 0.02)
+    # fixed-bed samples are exactly stationary in the rotating frame
+    assert np.nanmin(speed[is_bed]) < 1e-12
+    # far from the transitions the flowing layer moves at least 0.1 m/s relative to the bed
+    flow_fraction = 1 - is_bed.mean()
+    truth_fraction = k.truth["flowing_time_s"].sum() / (t[-1] - t[0])
+    assert abs(flow_fraction - truth_fraction) < 0.05
+
+
+def test_noise_gaps_and_rate_within_bounds():
+    sigma = 2e-4                                      # X-ray-like: 0.2 mm, 30 Hz
+    k = varied_track(n=30, seed=3, sample_rate_hz=30.0, t_offset_s=0.017, noise_m=sigma,
+                     rng=11, lost_intervals_s=[(10.0, 10.4), (31.0, 31.2)])
+    res = track_circulations(k.to_track(), CirculationOptions(smoothing_s=0.15))
+    table = res.table
+    # circulations touching a lost interval are flagged, the rest are found
+    assert 1 <= (table["status"] == "gap").sum() <= 4
+    truth, comp = matched(table, k.truth)
+    assert len(comp) >= len(k.truth) - 4
+    assert (table["status"] == "complete").sum() == len(comp)       # no spurious ones
+    err = comp["drift_m"] - truth["drift_m"]
+    # two start fits of ~9 samples each: sqrt(2/9) sigma ~ 0.1 mm rms
+    assert np.sqrt(np.mean(err ** 2)) < 0.2e-3
+    assert np.max(np.abs(err)) < 0.6e-3
+    derr = comp["displacement_m"] - truth["displacement_m"]
+    assert np.sqrt(np.mean(derr ** 2)) < 0.4e-3
+    assert np.max(np.abs(comp["period_s"] - truth["period_s"])) < 0.02
+    assert np.max(np.abs(comp["flowing_time_s"] - truth["flowing_time_s"])) < 0.1
+
+
+def test_load_from_files_groups_cases(tmp_path):
+    smooth = kinematic_track(5, meta=kinematic_metadata(wall_kind="smooth"))
+    rough = kinematic_track(4, drift_m=4e-3, meta=kinematic_metadata(wall_kind="rough"))
+    smooth.write(tmp_path / "a.h5", "tracer0")
+    smooth.write(tmp_path / "a.h5", "tracer1", mode="a")
+    rough.write(tmp_path / "b.h5", "tracer0")
+    data = load_circulations([tmp_path / "a.h5", tmp_path / "b.h5"], segments_per_case=3,
+                             rng=0)
+    counts = data.complete.groupby("case").size()
+    assert sorted(counts.to_dict().values()) == [4, 10]
+    assert set(data.segments) == set(counts.index)
+    t, p, x0 = data.segments[next(iter(data.segments))][0]
+    assert p.shape == (t.size, 3) and abs(p[0, 0] - x0) < 1e-12
+    assert set(data.tracks["n_complete"]) == {5, 4}
+    assert {"omega_rpm", "wall_kind", "label", "file", "track"} <= set(data.circulations)
+
+
+def test_bad_input_is_a_tumbler_error(tmp_path):
+    with pytest.raises(TumblerError, match="omega_rad_s"):
+        k = kinematic_track(2, meta=kinematic_metadata(omega_rad_s=-1.0))
+        track_circulations(k.to_track())
+    with pytest.raises(TumblerError, match="smoothing_s"):
+        CirculationOptions(smoothing_s=-1).validate()
+    with pytest.raises(TumblerError):
+        load_circulations([tmp_path / "missing.h5"])
