@@ -183,11 +183,17 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     else:
         circ = pd.DataFrame(columns=["file", "track", "case"])
     segments = {}
+    lo, hi = segment_abs_x_range_m
     for label, items in candidates.items():
+        # at random among starts in the range, then the nearest to it
         in_range = [s for s in items if s[3]]
-        pool = in_range or items
-        pick = rng.choice(len(pool), size=min(segments_per_case, len(pool)), replace=False)
-        segments[label] = [pool[i][:3] for i in sorted(pick)]
+        pick = rng.choice(len(in_range), size=min(segments_per_case, len(in_range)),
+                          replace=False)
+        chosen = [in_range[i] for i in sorted(pick)]
+        outside = sorted((s for s in items if not s[3]),
+                         key=lambda s: max(lo - abs(s[2]), abs(s[2]) - hi))
+        chosen += outside[:segments_per_case - len(chosen)]
+        segments[label] = [s[:3] for s in chosen]
     return CaseData(circ, metas, segments, pd.DataFrame(track_rows))
 
 

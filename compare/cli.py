@@ -1,0 +1,159 @@
+"""``tumbler circulations``, ``tumbler compare`` and ``tumbler batch``.
+
+Heavy imports (pandas, scipy, matplotlib, dask) happen inside the handlers so that
+``tumbler --help`` stays fast.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+from tumblerlab.errors import TumblerError
+
+
+def register(sub):
+    _register_circulations(sub)
+    _register_compare(sub)
+    _register_batch(sub)
+
+
+def _add_circulation_options(p):
+    g = p.add_argument_group("circulation splitting")
+    g.add_argument("--smoothing-s", type=float, default=0.0, metavar="S",
+                   help="smoothing window [s] for noisy (X-ray) tracks; 0 (default) for DEM")
+    g.add_argument("--bed-tolerance-m-s", type=float, default=None, metavar="V",
+                   help="largest speed [m/s] relative to the solid body of a fixed-bed "
+                        "sample (default 0.2 omega R)")
+    g.add_argument("--max-gap-s", type=float, default=None, metavar="S",
+                   help="a time step longer than this [s] is a gap (default 5 sample "
+                        "intervals)")
+
+
+def _options(args):
+    from .circulations import CirculationOptions
+
+    return CirculationOptions(bed_tolerance_m_s=args.bed_tolerance_m_s,
+                              smoothing_s=args.smoothing_s,
+                              max_gap_s=args.max_gap_s).validate("options")
+
+
+# ------------------------------------------------------------------ circulations
+
+def _register_circulations(sub):
+    p = sub.add_parser("circulations", help="split tracks into circulations and write one "
+                                            "CSV row per circulation")
+    p.add_argument("tracks", nargs="+", help="track files (.h5)")
+    p.add_argument("-o", "--output", required=True, help="CSV file to write")
+    _add_circulation_options(p)
+    p.set_defaults(func=run_circulations)
+
+
+def run_circulations(args):
+    from .tracks import load_circulations
+
+    data = load_circulations(args.tracks, _options(args), progress=len(args.tracks) > 1)
+    out = Path(args.output)
+    if out.parent and not out.parent.exists():
+        out.parent.mkdir(parents=True)
+    data.circulations.to_csv(out, index=False)
+    circ = data.circulations
+    counts = circ["status"].value_counts().to_dict() if len(circ) else {}
+    print(f"{out}: {len(circ)} circulation(s) from {len(data.tracks)} track(s): "
+          + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
+    return 0
+
+
+# ------------------------------------------------------------------ compare
+
+def _range(text, name):
+    return None if text is None else tuple(text)
+
+
+def _register_compare(sub):
+    p = sub.add_parser("compare", help="per-case drift/displacement statistics and the "
+                                       "comparison report (HTML, Markdown, CSV, PNG)")
+    p.add_argument("tracks", nargs="+", help="track files (.h5) or directories of them")
+    p.add_argument("-o", "--output", required=True, help="report directory")
+    p.add_argument("--title", default="Per-circulation drift and displacement")
+    g = p.add_argument_group("selection and statistics")
+    g.add_argument("--abs-x-range-m", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="only starts with LO <= |x| <= HI [m] (e.g. 0.025 0.035 as Fig. 8)")
+    g.add_argument("--depth-range-m", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="only starts with depth below the free surface in [LO, HI] m")
+    g.add_argument("--wall-distance-range-m", type=float, nargs=2, metavar=("LO", "HI"),
+                   help="only starts with distance from the wall in [LO, HI] m")
+    g.add_argument("--x-bin-m", type=float, default=0.01, help="|x| bin width [m]")
+    g.add_argument("--depth-bin-m", type=float, default=0.005, help="depth bin width [m]")
+    g.add_argument("--resamples", type=int, default=2000, help="bootstrap resamples")
+    g.add_argument("--confidence", type=float, default=0.95)
+    g.add_argument("--segments", type=int, default=7,
+                   help="trajectory segments drawn per case")
+    g.add_argument("--seed", type=int, default=0)
+    _add_circulation_options(p)
+    p.set_defaults(func=run_compare)
+
+
+def report_options(args):
+    from .report import ReportOptions
+
+    for name in ("x_bin_m", "depth_bin_m"):
+        if getattr(args, name) <= 0:
+            raise TumblerError(f"--{name.replace('_', '-')} must be > 0")
+    if args.resamples < 100:
+        raise TumblerError(f"--resamples must be >= 100; got {args.resamples}")
+    if not 0 < args.confidence < 1:
+        raise TumblerError(f"--confidence must lie in (0, 1); got {args.confidence}")
+    return ReportOptions(title=args.title, abs_x_range_m=_range(args.abs_x_range_m, "x"),
+                         depth_range_m=_range(args.depth_range_m, "depth"),
+                         wall_distance_range_m=_range(args.wall_distance_range_m, "wall"),
+                         x_bin_m=args.x_bin_m, depth_bin_m=args.depth_bin_m,
+                         n_resamples=args.resamples, confidence=args.confidence,
+                         segments_per_case=args.segments, seed=args.seed)
+
+
+def run_compare(args):
+    from .report import build_report
+    from .tracks import load_circulations
+
+    ropts = report_options(args)
+    data = load_circulations(args.tracks, _options(args),
+                             segments_per_case=ropts.segments_per_case, rng=ropts.seed,
+                             progress=True)
+    res = build_report(data, args.output, ropts)
+    n = int((data.circulations["status"] == "complete").sum()) if len(data.circulations) else 0
+    print(f"{res.directory / 'report.html'}: {len(data.metadata)} case(s), {n} complete "
+          f"circulation(s), {len(res.files)} files")
+    return 0
+
+
+# ------------------------------------------------------------------ batch
+
+def _register_batch(sub):
+    p = sub.add_parser("batch", help="run many track, sim and compare jobs from one TOML "
+                                     "file, in parallel or on a Dask cluster")
+    p.add_argument("batch_file", help="batch file (.toml)")
+    p.add_argument("-o", "--output", required=True, help="output directory")
+    p.add_argument("--workers", type=int, default=None,
+                   help="parallel local jobs (default: the batch file's, else the cores)")
+    p.add_argument("--scheduler", default=None,
+                   help="Dask scheduler address (tcp://host:8786); default local processes")
+    p.add_argument("--force", action="store_true", help="rerun jobs even if up to date")
+    p.add_argument("--dry-run", action="store_true", help="list the jobs and exit")
+    p.set_defaults(func=run_batch)
+
+
+def run_batch(args):
+    from .batch import load_batch, run_jobs
+
+    spec = load_batch(args.batch_file, args.output)
+    if args.dry_run:
+        for job in spec.jobs:
+            print(f"{job.name}\t{job.kind}\t{', '.join(str(o) for o in job.outputs)}")
+        return 0
+    summary = run_jobs(spec, workers=args.workers, scheduler=args.scheduler, force=args.force)
+    failed = summary[summary["status"] == "failed"]
+    print(f"{Path(args.output) / 'summary.html'}: {len(summary)} job(s), "
+          + ", ".join(f"{v} {k}" for k, v in summary["status"].value_counts().items()))
+    for row in failed.itertuples():
+        print(f"  failed {row.name}: {row.reason}")
+    return 1 if len(failed) else 0
