@@ -1,0 +1,284 @@
+"""The tumbler driver (settle -> rotate -> output -> checkpoint/resume) on a stand-in engine.
+
+The stand-in implements the engine contract (sim.engine.Engine & co.) with
+plain numpy, frictionless, for a few dozen particles: it lets these tests check
+the driver -- schedules, output layout, track metadata, checkpoint and
+bit-for-bit resume -- independently of the real engine, whose physics is
+tested in test_sim_tumbler_physics.py.
+"""
+
+from __future__ import annotations
+
+import math
+from types import SimpleNamespace
+
+import h5py
+import numpy as np
+import pytest
+
+from sim.checkpoint import checkpoint_path, load_checkpoint
+from sim.output import read_diagnostics, read_results, read_snapshot
+from sim.scene import parse_scene
+from sim.tumbler import run_scene
+from tumblerlab.errors import TumblerError
+from tumblerlab.trackfile import iter_tracks, list_tracks, read_track
+
+
+class FakeLaw:
+    def __init__(self, t_c_s, restitution, mu_particle, mu_wall, ks_over_kn):
+        self.t_c_s = t_c_s
+        self.gamma_n = math.log(restitution) / t_c_s
+
+    def normal_stiffness(self, m_eff):
+        return m_eff * ((math.pi / self.t_c_s) ** 2 + self.gamma_n ** 2)
+
+
+class FakeSphereWall:
+    def __init__(self, radius_m, omega_rad_s):
+        self.radius_m, self.omega_rad_s = radius_m, omega_rad_s
+
+
+class FakeParticleWall:
+    def __init__(self, centres_m, radii_m, omega_rad_s):
+        self.centres_m = np.asarray(centres_m, float)
+        self.radii_m = np.asarray(radii_m, float)
+        self.omega_rad_s = omega_rad_s
+
+
+class FakeEngine:
+    """Frictionless spring-dashpot DEM, O(N^2), semi-implicit Euler."""
+
+    def __init__(self, positions_m, velocities_m_s, radii_m, densities_kg_m3, law, dt_s,
+                 gravity_m_s2=(0.0, 0.0, -9.81), walls=(), angular_velocities_rad_s=None,
+                 threads=None, skin_m=None, time_s=0.0):
+        self.x = np.array(positions_m, float)
+        self.v = np.array(velocities_m_s, float)
+        self.r = np.array(radii_m, float)
+        self.m = 4 / 3 * np.pi * self.r ** 3 * np.asarray(densities_kg_m3, float)
+        self.w = np.zeros_like(self.x) if angular_velocities_rad_s is None else \
+            np.array(angular_velocities_rad_s, float)
+        self.law, self.dt, self.g = law, dt_s, np.asarray(gravity_m_s2, float)
+        self.walls = walls
+        self.time_s, self.step_count = float(time_s), 0
+        self._overlap = 0.0
+        self._contacts = 0
+
+    def _forces(self):
+        x, v, r, m = self.x, self.v, self.r, self.m
+        f = m[:, None] * self.g
+        d = x[:, None, :] - x[None, :, :]
+        dist = np.linalg.norm(d, axis=2) + np.eye(len(x))
+        overlap = r[:, None] + r[None, :] - dist
+        np.fill_diagonal(overlap, -1)
+        i, j = np.nonzero(overlap > 0)
+        self._contacts = len(i) // 2
+        self._overlap = float(np.max(overlap[i, j] / (2 * np.minimum(r[i], r[j])), initial=0))
+        if len(i):
+            n = d[i, j] / dist[i, j][:, None]
+            meff = m[i] * m[j] / (m[i] + m[j])
+            vn = np.einsum("ij,ij->i", v[i] - v[j], n)
+            fn = self.law.normal_stiffness(meff) * overlap[i, j] + 2 * self.law.gamma_n * meff * vn
+            np.add.at(f, i, fn[:, None] * n)
+        for wall in self.walls:
+            if isinstance(wall, FakeSphereWall):
+                rr = np.linalg.norm(x, axis=1)
+                ov = rr + r - wall.radius_m
+                k = ov > 0
+                if np.any(k):
+                    n = -x[k] / rr[k][:, None]
+                    vw = np.zeros((k.sum(), 3))
+                    vw[:, 1] = -wall.omega_rad_s * x[k, 2]
+                    vw[:, 2] = wall.omega_rad_s * x[k, 1]
+                    vn = np.einsum("ij,ij->i", v[k] - vw, n)
+                    fn = self.law.normal_stiffness(m[k]) * ov[k] + 2 * self.law.gamma_n * m[k] * vn
+                    f[k] += fn[:, None] * n
+                    self._overlap = max(self._overlap, float(np.max(ov[k] / (2 * r[k]))))
+        return f
+
+    def run(self, n_steps):
+        for _ in range(int(n_steps)):
+            self.v += self._forces() / self.m[:, None] * self.dt
+            self.x += self.v * self.dt
+            self.step_count += 1
+            self.time_s += self.dt
+
+    positions_m = property(lambda self: self.x.copy())
+    velocities_m_s = property(lambda self: self.v.copy())
+    angular_velocities_rad_s = property(lambda self: self.w.copy())
+    radii_m = property(lambda self: self.r.copy())
+    masses_kg = property(lambda self: self.m.copy())
+
+    def kinetic_energy_j(self):
+        return 0.5 * float(np.sum(self.m * np.sum(self.v ** 2, axis=1)))
+
+    def max_overlap_ratio(self):
+        return self._overlap
+
+    def n_contacts(self):
+        return self._contacts
+
+    timings_s = {}
+
+    def get_state(self):
+        return {"x": self.x.copy(), "v": self.v.copy(), "w": self.w.copy(), "r": self.r.copy(),
+                "m": self.m.copy(), "dt": self.dt, "g": self.g.copy(), "time_s": self.time_s,
+                "step_count": self.step_count}
+
+    @classmethod
+    def from_state(cls, state, law, walls, threads=None):
+        eng = cls.__new__(cls)
+        eng.x, eng.v, eng.w = state["x"].copy(), state["v"].copy(), state["w"].copy()
+        eng.r, eng.m, eng.dt, eng.g = state["r"].copy(), state["m"].copy(), state["dt"], state["g"]
+        eng.law, eng.walls = law, walls
+        eng.time_s, eng.step_count = state["time_s"], state["step_count"]
+        eng._overlap, eng._contacts = 0.0, 0
+        return eng
+
+
+FAKE = SimpleNamespace(Engine=FakeEngine, ContactLaw=FakeLaw, SphereWall=FakeSphereWall,
+                       ParticleWall=FakeParticleWall)
+
+TINY = """
+seed = 7
+title = "tiny"
+[tumbler]
+radius_m = 0.02
+fill_fraction = 0.15
+rpm = 30.0
+[bed]
+diameter_m = 0.004
+[contact]
+collision_time_s = 0.005
+mu_particle = 0.0
+mu_wall = 0.0
+[time]
+duration_s = 0.2
+[settle]
+rms_speed_m_s = 0.05
+check_interval_s = 0.01
+max_duration_s = 0.3
+[steady]
+window_s = 0.05
+[output]
+tracer_interval_s = 0.002
+bed_track_fraction = 0.25
+bed_track_interval_s = 0.01
+snapshot_interval_s = 0.1
+diagnostics_interval_s = 0.005
+[[tracer]]
+name = "tracer0"
+diameter_m = 0.005
+[[tracer]]
+name = "tracerB"
+diameter_m = 0.003
+density_kg_m3 = 2000.0
+start_position_m = [0.0, 0.0, -0.012]
+"""
+
+
+@pytest.fixture(scope="module")
+def tiny_run(tmp_path_factory):
+    path = tmp_path_factory.mktemp("run") / "run.h5"
+    scene = parse_scene(TINY, "tiny.toml")
+    result = run_scene(scene, path, api=FAKE, progress=False)
+    return path, result, scene
+
+
+def test_run_finishes_and_writes_tracks_readable_by_trackfile(tiny_run):
+    path, result, scene = tiny_run
+    assert result.status == "finished"
+    names = list_tracks(path)
+    assert "tracer0" in names and "tracerB" in names
+    bed = [n for n in names if n.startswith("bed_")]
+    assert len(bed) == round(0.25 * result.results["n_bed"])
+    tr = read_track(path, "tracer0")
+    # 0.2 s at 2 ms: samples at t = 0, 0.002, ..., 0.2
+    assert len(tr.data) == 101
+    assert np.allclose(np.diff(tr.data["t"]), 0.002)
+    assert tr.meta.source == "simulation" and tr.meta.producer == "tumblerlab.sim"
+    assert tr.meta.tracer_diameter_m == 0.005
+    assert tr.meta.omega_rad_s == pytest.approx(math.pi)
+    assert "[tumbler]" in tr.meta.config_text
+    trb = read_track(path, "tracerB")
+    assert trb.meta.tracer_density_kg_m3 == 2000.0 and trb.meta.tracer_diameter_m == 0.003
+    # tracer B starts where the scene put it
+    assert np.allclose(trb.data[["x", "y", "z"]].to_numpy()[0], [0, 0, -0.012])
+    for track in iter_tracks(path):
+        xyz = track.data[["x", "y", "z"]].to_numpy()
+        assert np.all(np.linalg.norm(xyz, axis=1) < 0.02)
+    bt = read_track(path, bed[0])
+    assert len(bt.data) == 21
+    assert bt.meta.tracer_diameter_m == pytest.approx(2 * read_snapshot(path, 0)["radii_m"][
+        bt.meta.extra["particle_id"]])
+
+
+def test_output_holds_scene_diagnostics_snapshots_provenance(tiny_run):
+    path, result, scene = tiny_run
+    with h5py.File(path, "r") as f:
+        toml_text = f["sim"].attrs["scene_toml"]
+        prov = dict(f["sim"]["provenance"].attrs)
+        snaps = f["sim"]["snapshots"]
+        assert snaps["positions_m"].shape[0] == 3  # t = 0, 0.1, 0.2
+        assert snaps["positions_m"].shape[1] == result.results["n_bed"] + 2
+    resolved = parse_scene(toml_text)
+    assert resolved.tumbler.radius_m == 0.02 and resolved.seed == 7
+    assert prov["producer"] == "tumblerlab.sim" and "numba" in prov
+    diag = read_diagnostics(path)
+    assert len(diag) == 41 and set(diag["phase"]) == {1}
+    assert np.all(diag["kinetic_energy_j"] >= 0) and np.all(diag["n_contacts"] >= 0)
+    res = read_results(path)
+    assert res["settle"]["duration_s"] >= math.sqrt(4 * 0.02 / 9.81) - 1e-9
+    assert 0 < res["settle"]["fill_fraction_reached"] < 0.5
+    assert res["n_bed_nominal"] >= res["n_bed"]
+    snap = read_snapshot(path, 2)
+    tr = read_track(path, "tracer0")
+    row = int(tr.meta.extra["particle_id"])
+    assert np.array_equal(snap["positions_m"][row], tr.data[["x", "y", "z"]].to_numpy()[-1])
+
+
+def test_interrupted_run_resumes_bit_for_bit(tiny_run, tmp_path):
+    path_full, _, _ = tiny_run
+    path = tmp_path / "cut.h5"
+    scene = parse_scene(TINY, "tiny.toml")
+    scene.checkpoint.interval_wall_s = 1e-6   # checkpoint at every chunk
+    first = run_scene(scene, path, api=FAKE, progress=False, stop_after_wall_s=0.0)
+    assert first.status == "interrupted"
+    engine_state, loop = load_checkpoint(checkpoint_path(path))
+    assert loop["phase"] in ("settle", "rotate")
+    for _ in range(50):   # keep interrupting until it finishes
+        again = parse_scene(TINY, "tiny.toml")
+        again.checkpoint.interval_wall_s = 1e-6
+        res = run_scene(again, path, api=FAKE, progress=False, resume=True,
+                        stop_after_wall_s=0.3)
+        if res.status == "finished":
+            break
+    assert res.status == "finished"
+    for name in ("tracer0", "tracerB"):
+        a = read_track(path_full, name).data
+        b = read_track(path, name).data
+        assert a.shape == b.shape
+        assert np.array_equal(a.to_numpy(), b.to_numpy())
+    assert len(read_diagnostics(path)) == len(read_diagnostics(path_full))
+
+
+def test_resume_refuses_another_scene_and_extends_duration(tiny_run, tmp_path):
+    path, _, _ = tiny_run
+    import shutil
+
+    copy = tmp_path / "copy.h5"
+    shutil.copy(path, copy)
+    shutil.copy(checkpoint_path(path), checkpoint_path(copy))
+    other = parse_scene(TINY.replace("seed = 7", "seed = 8"), "other.toml")
+    with pytest.raises(TumblerError, match="different scene"):
+        run_scene(other, copy, api=FAKE, progress=False, resume=True)
+    longer = run_scene(parse_scene(TINY, "tiny.toml"), copy, api=FAKE, progress=False,
+                       resume=True, duration_s=0.25)
+    assert longer.status == "finished"
+    tr = read_track(copy, "tracer0")
+    assert len(tr.data) == 126 and tr.data["t"].iloc[-1] == pytest.approx(0.25)
+
+
+def test_resume_without_checkpoint_is_a_user_error(tmp_path):
+    with pytest.raises(TumblerError, match="no checkpoint"):
+        run_scene(parse_scene(TINY, "tiny.toml"), tmp_path / "none.h5", api=FAKE,
+                  progress=False, resume=True)
