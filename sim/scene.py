@@ -349,7 +349,8 @@ def _build(cls, table, where):
     fields = {f.name: f for f in dataclasses.fields(cls)}
     for key in table:
         if key not in fields:
-            raise ConfigError(f"{where}: unknown key '{key}' (allowed: {', '.join(fields)})")
+            allowed = list(fields) + (["rpm"] if cls is TumblerSpec else [])
+            raise ConfigError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
     kwargs = {}
     for key, value in table.items():
         kwargs[key] = _check_value(fields[key], value, where)

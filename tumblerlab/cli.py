@@ -25,6 +25,7 @@ COMMAND_MODULES = [
     "tumblerlab.commands.info",
     "tumblerlab.commands.export",
     "sim.peers.cli",
+    "sim.cli",
     "compare.cli",
 ]
 

@@ -1,0 +1,71 @@
+"""``tumbler sim SCENE.toml -o RUN.h5``: run a tumbler scene (settle, then rotate).
+
+``tumbler sim --example`` prints the commented default scene (the paper's
+standard case). A run shows a progress bar of simulated time, steps/s and
+ETA, writes periodic checkpoints next to the output (``RUN.h5.checkpoint``)
+and one on SIGINT/SIGTERM; ``--resume`` continues from it.
+"""
+
+from __future__ import annotations
+
+
+def register(sub):
+    p = sub.add_parser("sim", help="simulate a rotating spherical tumbler (DEM) from a TOML "
+                                   "scene; --example prints the default scene")
+    p.add_argument("scene", nargs="?", help="scene file (.toml)")
+    p.add_argument("-o", "--output", help="output HDF5 file (tracks, snapshots, diagnostics)")
+    p.add_argument("--duration", type=float, default=None, metavar="S",
+                   help="simulated rotation time [s] (overrides [time] duration_s; with "
+                        "--resume, extends or shortens the run)")
+    p.add_argument("--threads", type=int, default=None, metavar="N",
+                   help="engine threads (a resumed run is bit-identical at the same count)")
+    p.add_argument("--resume", action="store_true",
+                   help="continue from OUTPUT.checkpoint")
+    p.add_argument("--example", action="store_true",
+                   help="print the commented default scene and exit")
+    p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from pathlib import Path
+
+    from tumblerlab.errors import TumblerError
+
+    from .scene import example_scene_text, load_scene
+
+    if args.example:
+        print(example_scene_text(), end="")
+        return 0
+    if not args.scene:
+        raise TumblerError("give a scene file (tumbler sim SCENE.toml -o RUN.h5), or --example")
+    if not args.output:
+        raise TumblerError("give the output file with -o RUN.h5")
+    if args.threads is not None and args.threads < 1:
+        raise TumblerError(f"--threads {args.threads}: expected a positive integer")
+    out = Path(args.output)
+    if out.exists() and not args.resume:
+        from .checkpoint import checkpoint_path
+
+        if checkpoint_path(out).exists():
+            raise TumblerError(f"{out}: exists with a checkpoint; continue it with --resume, "
+                               f"or remove it to start afresh")
+    scene = load_scene(args.scene)
+    from .tumbler import run_scene
+
+    result = run_scene(scene, out, duration_s=args.duration, threads=args.threads,
+                       resume=args.resume, progress=not args.no_progress)
+    res = result.results
+    if result.status == "interrupted":
+        print(f"tumbler sim: interrupted ({res.get('interrupted_by')}) at rotation time "
+              f"{result.time_s:.4g} s; checkpoint written. Continue with:\n"
+              f"  tumbler sim {args.scene} -o {out} --resume", flush=True)
+        return 130
+    settle = res.get("settle", {})
+    steady = res.get("steady_time_s")
+    print(f"{out}: {res.get('n_bed')} bed particles + {res.get('n_tracers')} tracer(s), "
+          f"{result.time_s:.4g} s of rotation; fill reached "
+          f"{settle.get('fill_fraction_reached', float('nan')):.3f} (packing "
+          f"{settle.get('packing_fraction_reached', float('nan')):.3f}); steady flow "
+          + (f"from t = {steady:.3g} s" if steady is not None else "not detected"))
+    return 0
