@@ -76,7 +76,7 @@ from pathlib import Path
 from tumblerlab.errors import ConfigError
 
 __all__ = ["Job", "BatchSpec", "load_batch", "run_jobs", "execute_job", "toml_dumps",
-           "job_is_up_to_date"]
+           "job_is_up_to_date", "job_argv", "write_summary"]
 
 _KINDS = ("track", "sim", "compare", "command")
 _SAFE = re.compile(r"[^A-Za-z0-9_.\-]+")
@@ -419,6 +419,23 @@ def _run_cli(argv, timeout_s, cwd=None):
         raise RuntimeError(f"exit status {proc.returncode}: {tail}")
 
 
+def job_argv(job: Job, output) -> list[str]:
+    """Command line of a track or sim job writing ``output`` (the other packages' CLI)."""
+    p = job.params
+    cli = [sys.executable, "-m", "tumblerlab.cli"]
+    if job.kind == "track":
+        argv = cli + ["track", p["stack"], "--geometry", p["geometry"], "-o", str(output)]
+    elif job.kind == "sim":
+        argv = cli + ["sim", p["scene"], "-o", str(output)]
+        if p.get("duration_s") is not None:
+            argv += ["--duration", str(p["duration_s"])]
+        if p.get("threads") is not None:
+            argv += ["--threads", str(p["threads"])]
+    else:
+        raise ValueError(f"job {job.name}: no command line for kind {job.kind!r}")
+    return argv + list(p.get("args", []))
+
+
 def _execute(job: Job):
     p = job.params
     timeout = p.get("timeout_s")
@@ -426,16 +443,7 @@ def _execute(job: Job):
         out = Path(job.outputs[0])
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = _partial(out)
-        cli = [sys.executable, "-m", "tumblerlab.cli"]
-        if job.kind == "track":
-            argv = cli + ["track", p["stack"], "--geometry", p["geometry"], "-o", str(tmp)]
-        else:
-            argv = cli + ["sim", p["scene"], "-o", str(tmp)]
-            if p.get("duration_s") is not None:
-                argv += ["--duration", str(p["duration_s"])]
-            if p.get("threads") is not None:
-                argv += ["--threads", str(p["threads"])]
-        _run_cli(argv + list(p.get("args", [])), timeout)
+        _run_cli(job_argv(job, tmp), timeout)
         if not tmp.exists():
             raise RuntimeError(f"the {job.kind} command wrote no {tmp.name}")
         os.replace(tmp, out)
@@ -531,6 +539,10 @@ class _LocalPool:
         return future.result()
 
     def close(self, cancel=False):
+        if cancel:
+            # an interrupted batch must not wait for running jobs: stop their workers
+            for proc in list((getattr(self._pool, "_processes", None) or {}).values()):
+                proc.terminate()
         self._pool.shutdown(wait=not cancel, cancel_futures=cancel)
 
 
@@ -549,9 +561,11 @@ class _DaskPool:
 
     @staticmethod
     def wait(futures):
-        from distributed import wait
-
-        return wait(list(futures), return_when="FIRST_COMPLETED").done
+        while True:                 # the client is not the default one: poll its futures
+            done = {f for f in futures if f.done()}
+            if done:
+                return done
+            time.sleep(0.05)
 
     @staticmethod
     def result(future):

@@ -159,8 +159,10 @@ def two_sample(a, b, *, n_resamples=2000, confidence=0.95, rng=None) -> dict:
         _bootstrap_stats(b, "mean", n_resamples, rng)
     alpha = 1 - confidence
     lo, hi = np.quantile(reps, [alpha / 2, 1 - alpha / 2])
-    if np.std(a) == 0 and np.std(b) == 0:
-        t_stat, t_p = (0.0, 1.0) if out["difference"] == 0 else (np.inf, 0.0)
+    scale = max(abs(out["mean_a"]), abs(out["mean_b"]), np.finfo(float).tiny)
+    if max(np.std(a), np.std(b)) <= 1e-9 * scale:     # constant samples: no t statistic
+        same = abs(out["difference"]) <= 1e-9 * scale
+        t_stat, t_p = (0.0, 1.0) if same else (np.copysign(np.inf, out["difference"]), 0.0)
     else:
         t_stat, t_p = stats.ttest_ind(a, b, equal_var=False)
     u_stat, u_p = stats.mannwhitneyu(a, b, alternative="two-sided")
