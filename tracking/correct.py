@@ -1,0 +1,334 @@
+"""Magnification correction: depth from size, de-projection, solid-body refinement.
+
+Depth from size
+    The core of diameter ``D`` casting a shadow ``d_img`` wide (across the
+    radial direction) lies at ``L = D / (2 sin(alpha))`` along its ray, with
+    ``tan(alpha) = d_img p cos(gamma) / (2 SDD)`` (``L = SDD D / d_img`` on the
+    central ray); its depth is ``w = L cos(gamma)`` and its lateral position
+    ``X = u w / SDD`` (:meth:`Geometry.deproject`).
+
+Solid-body refinement
+    In the fixed bed the tracer turns rigidly about the axis at ``omega``:
+    ``P(t) = (x0, rho cos(phi0 + omega t), rho sin(phi0 + omega t))``. Frames
+    whose measured image velocity matches ``omega x P`` are grouped into
+    segments; each segment's ``(x0, rho, phi0)`` is fitted to the image
+    positions and the depths from size together (weighted least squares),
+    and the depth of each frame is replaced by the fitted one. The mean
+    difference between depth from size and fitted depth checks the
+    calibration (core diameter, distances).
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass, field
+
+import numpy as np
+
+from .geometry import Geometry
+
+__all__ = ["positions_and_sigmas", "classify_solid_body", "SolidBodyResult",
+           "refine_solid_body", "depth_sigma_from_radius"]
+
+
+def depth_sigma_from_radius(geometry: Geometry, radius_px, sigma_radius_px, uv_px):
+    """One-sigma depth error [m] propagated from the apparent radius' error."""
+    r = np.asarray(radius_px, float)
+    dr = 1e-4 * r
+    w1 = geometry.depth_from_apparent_diameter(2 * (r + dr), uv_px)
+    w0 = geometry.depth_from_apparent_diameter(2 * (r - dr), uv_px)
+    return np.abs((w1 - w0) / (2 * dr)) * np.asarray(sigma_radius_px, float)
+
+
+def positions_and_sigmas(geometry: Geometry, uv_px, depth_m, sigma_uv_px, sigma_depth_m):
+    """Tumbler-frame positions and their one-sigma errors.
+
+    Parameters
+    ----------
+    uv_px : ndarray (n, 2)
+    depth_m : ndarray (n,)
+    sigma_uv_px : ndarray (n, 2)
+    sigma_depth_m : ndarray (n,)
+
+    Returns
+    -------
+    positions_m, sigmas_m : ndarray (n, 3)
+        ``x, y, z`` and ``sigma_x, sigma_y, sigma_z`` (errors of u, v and
+        depth propagated through the de-projection, taken independent).
+    """
+    g = geometry
+    uv = np.asarray(uv_px, float)
+    w = np.asarray(depth_m, float)
+    pos = g.deproject(uv, w)
+    e_u, e_v, b = g.basis
+    k = g.pixel_size_m / g.source_to_detector_m
+    lat = (uv - g.principal_point) * k
+    d_du = (w * k)[:, None] * e_u
+    d_dv = (w * k)[:, None] * e_v
+    d_dw = b + lat[:, :1] * e_u + lat[:, 1:] * e_v
+    var = ((d_du * np.asarray(sigma_uv_px)[:, :1]) ** 2 + (d_dv * np.asarray(sigma_uv_px)[:, 1:])
+           ** 2 + (d_dw * np.asarray(sigma_depth_m)[:, None]) ** 2)
+    return pos, np.sqrt(var)
+
+
+def _local_velocity(t, pos, valid, half):
+    """Velocity (n, 3) by a local linear fit over +-``half`` valid neighbours (NaN if too few)."""
+    n = len(t)
+    vel = np.full((n, 3), np.nan)
+    idx = np.flatnonzero(valid)
+    if len(idx) < 3:
+        return vel
+    for k, i in enumerate(idx):
+        lo, hi = max(0, k - half), min(len(idx), k + half + 1)
+        sel = idx[lo:hi]
+        if len(sel) < max(3, half):
+            continue
+        tt = t[sel] - t[i]
+        if np.ptp(tt) <= 0:
+            continue
+        a = np.vstack([np.ones_like(tt), tt]).T
+        coef, *_ = np.linalg.lstsq(a, pos[sel], rcond=None)
+        vel[i] = coef[1]
+    return vel
+
+
+def classify_solid_body(geometry: Geometry, t_s, positions_m, valid, omega_rad_s,
+                        *, tolerance=0.2, half_window=None):
+    """Which frames move as a solid body with the tumbler.
+
+    A frame is in the fixed bed when its velocity (local linear fit over
+    about 0.2 rad of rotation) matches ``omega x P`` in the image plane
+    (where positions are precise) to within ``tolerance`` of the solid-body
+    speed plus 1 mm/s.
+
+    Returns
+    -------
+    ndarray of bool (n,)
+    """
+    t = np.asarray(t_s, float)
+    pos = np.asarray(positions_m, float)
+    valid = np.asarray(valid, bool) & np.all(np.isfinite(pos), axis=1)
+    if half_window is None:
+        dt = np.median(np.diff(t)) if len(t) > 1 else 1.0
+        half_window = int(max(3, round(0.1 / max(abs(omega_rad_s) * dt, 1e-9))))
+    vel = _local_velocity(t, pos, valid, half_window)
+    v_sb = np.zeros_like(pos)
+    v_sb[:, 1] = -omega_rad_s * pos[:, 2]
+    v_sb[:, 2] = omega_rad_s * pos[:, 1]
+    e_u, e_v, _ = geometry.basis
+    diff = vel - v_sb
+    lateral = np.hypot(diff @ e_u, diff @ e_v)
+    speed = np.abs(omega_rad_s) * np.hypot(pos[:, 1], pos[:, 2])
+    ok = lateral < tolerance * speed + 1e-3
+    return valid & np.isfinite(lateral) & ok
+
+
+@dataclass
+class SolidBodyResult:
+    """Outcome of :func:`refine_solid_body`.
+
+    Attributes
+    ----------
+    depth_m, sigma_depth_m : ndarray (n,)
+        Refined depth and its error where ``in_fixed_bed``, the input elsewhere.
+    in_fixed_bed : ndarray of bool (n,)
+        Frames in a fitted solid-body segment.
+    segment : ndarray of int (n,)
+        Segment index, -1 outside.
+    segments : list of dict
+        Per segment: first/last frame, ``x0_m``, ``rho_m``, ``phi0_rad``,
+        ``rms_uv_px``, ``depth_bias_m`` (size minus fit) and, when fitted,
+        ``omega_rad_s``.
+    depth_bias_m, depth_bias_err_m : float
+        Weighted mean of (depth from size - fitted depth) over all segments and
+        its error: the calibration check (NaN without segments).
+    omega_fit_rad_s, omega_fit_err_rad_s : float
+        Rotation rate fitted from the segments (NaN when not estimated).
+    """
+
+    depth_m: np.ndarray
+    sigma_depth_m: np.ndarray
+    in_fixed_bed: np.ndarray
+    segment: np.ndarray
+    segments: list = field(default_factory=list)
+    depth_bias_m: float = math.nan
+    depth_bias_err_m: float = math.nan
+    omega_fit_rad_s: float = math.nan
+    omega_fit_err_rad_s: float = math.nan
+
+
+def _runs(mask):
+    """(start, stop) of runs of True in a boolean array."""
+    m = np.concatenate([[False], np.asarray(mask, bool), [False]])
+    d = np.diff(m.astype(np.int8))
+    return list(zip(np.flatnonzero(d == 1), np.flatnonzero(d == -1)))
+
+
+def _circle(params, t, t_ref, omega):
+    x0, rho, phi0 = params[:3]
+    om = params[3] if len(params) > 3 else omega
+    phi = phi0 + om * (t - t_ref)
+    return np.stack([np.full_like(t, x0), rho * np.cos(phi), rho * np.sin(phi)], axis=-1)
+
+
+def _fit_segment(geometry, t, uv, w, s_uv, s_w, omega, fit_omega):
+    from scipy.optimize import least_squares
+
+    pos0 = geometry.deproject(uv, w)
+    t_ref = float(t[0])
+    rho0 = float(np.median(np.hypot(pos0[:, 1], pos0[:, 2])))
+    phi = np.unwrap(np.arctan2(pos0[:, 2], pos0[:, 1]))
+    om0 = omega if omega is not None and np.isfinite(omega) else \
+        float(np.polyfit(t - t_ref, phi, 1)[0])
+    phi0 = float(np.angle(np.mean(np.exp(1j * (phi - om0 * (t - t_ref))))))
+    p0 = [float(np.median(pos0[:, 0])), rho0, phi0] + ([om0] if fit_omega else [])
+
+    def resid(p, s_uv_eff):
+        pts = _circle(p, t, t_ref, om0)
+        uvp, wp = geometry.project(pts)
+        return np.concatenate([((uvp - uv) / s_uv_eff).ravel(), (wp - w) / s_w])
+
+    s_eff = np.maximum(s_uv, 1e-3)
+    sol = least_squares(resid, p0, args=(s_eff,), method="lm")
+    # the bed creeps and the tracer rattles: let the image residuals set their own scale
+    rms = np.sqrt(np.mean(((resid(sol.x, s_eff)[:2 * len(t)]).reshape(-1, 2) * s_eff) ** 2, axis=0))
+    s_eff = np.maximum(s_eff, rms[None, :])
+    sol = least_squares(resid, sol.x, args=(s_eff,), method="lm")
+    r = resid(sol.x, s_eff)
+    dof = max(len(r) - len(sol.x), 1)
+    red = float(np.sum(r ** 2) / dof)
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * max(red, 1e-12)
+    except np.linalg.LinAlgError:
+        return None
+    pts = _circle(sol.x, t, t_ref, om0)
+    uvp, wp = geometry.project(pts)
+    # depth at each frame along the measured ray: project the model point on the ray
+    jw = np.empty((len(t), len(sol.x)))
+    for k in range(len(sol.x)):
+        dp = np.zeros(len(sol.x))
+        dp[k] = 1e-6 * max(abs(sol.x[k]), 1e-3)
+        _, w1 = geometry.project(_circle(sol.x + dp, t, t_ref, om0))
+        _, w2 = geometry.project(_circle(sol.x - dp, t, t_ref, om0))
+        jw[:, k] = (w1 - w2) / (2 * dp[k])
+    s_wfit = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jw, cov, jw), 0))
+    out = dict(x0_m=float(sol.x[0]), rho_m=float(abs(sol.x[1])), phi0_rad=float(sol.x[2]),
+               t_ref_s=t_ref, rms_uv_px=float(np.sqrt(np.mean((uvp - uv) ** 2))),
+               reduced_chi2=red, depth_fit=wp, sigma_depth_fit=s_wfit)
+    if fit_omega:
+        out["omega_rad_s"] = float(sol.x[3])
+        out["omega_err_rad_s"] = float(math.sqrt(cov[3, 3]))
+    return out
+
+
+def refine_solid_body(geometry: Geometry, t_s, uv_px, depth_m, sigma_uv_px, sigma_depth_m,
+                      valid, omega_rad_s=None, *, min_angle_rad=0.25, trim_frames=2,
+                      fit_omega=False) -> SolidBodyResult:
+    """Refine the depth of fixed-bed frames by a solid-body fit (see module notes).
+
+    Parameters
+    ----------
+    t_s : ndarray (n,)
+    uv_px, sigma_uv_px : ndarray (n, 2)
+    depth_m, sigma_depth_m : ndarray (n,)
+        Depth from size and its error.
+    valid : ndarray of bool (n,)
+        Measured (not lost) frames.
+    omega_rad_s : float or None
+        Known rotation rate; ``None`` estimates it (and sets ``fit_omega``).
+    min_angle_rad : float
+        Shortest segment, in rotation angle.
+    trim_frames : int
+        Frames dropped at each end of a segment (transitions).
+    fit_omega : bool
+        Also fit the rotation rate per segment (a calibration check).
+    """
+    t = np.asarray(t_s, float)
+    uv = np.asarray(uv_px, float)
+    w = np.asarray(depth_m, float)
+    s_uv = np.asarray(sigma_uv_px, float)
+    s_w = np.asarray(sigma_depth_m, float)
+    valid = np.asarray(valid, bool)
+    n = len(t)
+    res = SolidBodyResult(depth_m=w.copy(), sigma_depth_m=s_w.copy(),
+                          in_fixed_bed=np.zeros(n, bool), segment=np.full(n, -1))
+    if omega_rad_s is None:
+        fit_omega = True
+        omega_rad_s = estimate_omega_from_positions(t, geometry.deproject(uv, w), valid)
+        if not np.isfinite(omega_rad_s):
+            return res
+    pos = geometry.deproject(uv, w)
+    solid = classify_solid_body(geometry, t, pos, valid, omega_rad_s)
+    dt = float(np.median(np.diff(t))) if n > 1 else 1.0
+    min_frames = max(8, int(math.ceil(min_angle_rad / max(abs(omega_rad_s) * dt, 1e-12))))
+    biases, bias_w, omegas, omega_w = [], [], [], []
+    for start, stop in _runs(solid):
+        a, b = start + trim_frames, stop - trim_frames
+        if b - a < min_frames:
+            continue
+        sl = slice(a, b)
+        fit = _fit_segment(geometry, t[sl], uv[sl], w[sl], s_uv[sl], s_w[sl], omega_rad_s,
+                           fit_omega)
+        if fit is None:
+            continue
+        seg_id = len(res.segments)
+        res.depth_m[sl] = fit.pop("depth_fit")
+        res.sigma_depth_m[sl] = fit.pop("sigma_depth_fit")
+        res.in_fixed_bed[sl] = True
+        res.segment[sl] = seg_id
+        d = w[sl] - res.depth_m[sl]
+        wt = 1.0 / np.maximum(s_w[sl], 1e-9) ** 2
+        fit["depth_bias_m"] = float(np.sum(wt * d) / np.sum(wt))
+        fit.update(first_frame=int(a), last_frame=int(b - 1))
+        biases.append(fit["depth_bias_m"])
+        bias_w.append(np.sum(wt))
+        if fit_omega:
+            omegas.append(fit["omega_rad_s"])
+            omega_w.append(1.0 / max(fit["omega_err_rad_s"], 1e-12) ** 2)
+        res.segments.append(fit)
+    if biases:
+        bw = np.asarray(bias_w)
+        res.depth_bias_m = float(np.sum(bw * biases) / np.sum(bw))
+        spread = float(np.std(biases) / math.sqrt(len(biases))) if len(biases) > 1 else 0.0
+        res.depth_bias_err_m = float(max(1.0 / math.sqrt(np.sum(bw)), spread))
+    if omegas:
+        ow = np.asarray(omega_w)
+        res.omega_fit_rad_s = float(np.sum(ow * omegas) / np.sum(ow))
+        spread = float(np.std(omegas) / math.sqrt(len(omegas))) if len(omegas) > 1 else 0.0
+        res.omega_fit_err_rad_s = float(max(1.0 / math.sqrt(np.sum(ow)), spread))
+    return res
+
+
+def estimate_omega_from_positions(t_s, positions_m, valid):
+    """Rotation rate [rad/s] from the steady azimuthal advance in the fixed bed.
+
+    The tracer spends most of a circulation turning with the bed at
+    ``omega`` (``dphi/dt > 0``, ``x`` nearly constant) and a short time in the
+    flowing layer (``dphi/dt < 0``). ``omega`` is the densest value of the
+    positive azimuthal rates, refined by their median near the mode. Returns
+    NaN when there is no such motion.
+    """
+    t = np.asarray(t_s, float)
+    pos = np.asarray(positions_m, float)
+    idx = np.flatnonzero(np.asarray(valid, bool) & np.all(np.isfinite(pos), axis=1))
+    if len(idx) < 10:
+        return math.nan
+    phi = np.arctan2(pos[idx, 2], pos[idx, 1])
+    step = max(1, len(idx) // 2000)
+    k = 5
+    tt = t[idx]
+    rates = []
+    for i in range(0, len(idx) - k, step):
+        if idx[i + k] - idx[i] != k:
+            continue
+        dphi = np.angle(np.exp(1j * (phi[i + k] - phi[i])))
+        rates.append(dphi / (tt[i + k] - tt[i]))
+    rates = np.asarray(rates)
+    rates = rates[rates > 0]
+    if len(rates) < 5:
+        return math.nan
+    hist, edges = np.histogram(rates, bins=max(10, int(np.sqrt(len(rates)))))
+    j = int(np.argmax(hist))
+    mode = 0.5 * (edges[j] + edges[j + 1])
+    near = rates[np.abs(rates - mode) < 0.15 * mode]
+    return float(np.median(near)) if len(near) else float(mode)

@@ -1,0 +1,113 @@
+"""Detection of the tracer with a filter matched to its expected shadow.
+
+The template is the tracer's expected attenuation profile (a disk of the
+expected apparent diameter, slightly smoothed) minus its mean over a square
+twice as wide, so a smooth background gives no response; it is normalised
+to unit L2 norm, so the response divided by the noise of the response map
+is a signal-to-noise ratio. The whole frame is searched for the first frame
+and after a loss; otherwise a small window around the predicted position.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+
+import numpy as np
+
+__all__ = ["MatchedFilter", "Candidate"]
+
+
+@dataclass
+class Candidate:
+    """A detection: position ``(u, v)`` [px] in frame coordinates and its SNR."""
+
+    u: float
+    v: float
+    snr: float
+
+
+class MatchedFilter:
+    """Matched filter for a tracer shadow of diameter ``diameter_px``.
+
+    Parameters
+    ----------
+    diameter_px : float
+        Expected apparent diameter [px].
+    """
+
+    def __init__(self, diameter_px: float):
+        self.diameter_px = float(diameter_px)
+        half = int(math.ceil(self.diameter_px)) + 1
+        y, x = np.mgrid[-half:half + 1, -half:half + 1].astype(float)
+        rho = np.hypot(x, y)
+        r = 0.5 * self.diameter_px
+        disk = np.clip(r + 0.5 - rho, 0.0, 1.0)  # anti-aliased disk
+        k = disk - disk.mean()
+        self.kernel = (k / np.linalg.norm(k)).astype(np.float32)
+        self.half = half
+
+    def response(self, attenuation) -> np.ndarray:
+        """Correlation of an attenuation image with the template (same shape)."""
+        import cv2
+
+        img = np.ascontiguousarray(attenuation, dtype=np.float32)
+        return cv2.filter2D(img, cv2.CV_32F, self.kernel, borderType=cv2.BORDER_REFLECT)
+
+    @staticmethod
+    def noise(resp) -> float:
+        """Robust standard deviation of a response map (median absolute deviation)."""
+        r = resp[::2, ::2] if resp.size > 40000 else resp
+        med = np.median(r)
+        return float(1.4826 * np.median(np.abs(r - med))) + 1e-12
+
+    def search(self, attenuation, mask=None, max_candidates=5, noise=None, origin=(0, 0)):
+        """Best candidates of an image, strongest first.
+
+        Parameters
+        ----------
+        attenuation : ndarray (rows, cols)
+        mask : ndarray of bool, optional
+            Where a tracer may be (e.g. inside the container's outline).
+        max_candidates : int
+        noise : float, optional
+            Noise of the response; estimated from the image when omitted.
+        origin : (int, int)
+            ``(row0, col0)`` of the image in the frame.
+
+        Returns
+        -------
+        list of Candidate
+        """
+        resp = self.response(attenuation)
+        sigma = self.noise(resp) if noise is None else noise
+        h = self.half
+        work = resp.copy()
+        border = np.ones_like(work, bool)
+        if work.shape[0] > 2 * h and work.shape[1] > 2 * h:
+            border[h:-h, h:-h] = False
+        work[border] = -np.inf
+        if mask is not None:
+            work[~mask] = -np.inf
+        out = []
+        for _ in range(max_candidates):
+            k = int(np.argmax(work))
+            i, j = divmod(k, work.shape[1])
+            if not np.isfinite(work[i, j]):
+                break
+            di, dj = _subpixel(resp, i, j)
+            out.append(Candidate(u=origin[1] + j + dj, v=origin[0] + i + di,
+                                 snr=float(resp[i, j] / sigma)))
+            work[max(i - 2 * h, 0):i + 2 * h + 1, max(j - 2 * h, 0):j + 2 * h + 1] = -np.inf
+        return out
+
+
+def _subpixel(resp, i, j):
+    """Parabolic peak offset (rows, cols) within [-0.5, 0.5] around ``[i, j]``."""
+    def offset(a, b, c):
+        den = a - 2 * b + c
+        return 0.0 if den >= 0 else float(np.clip(0.5 * (a - c) / den, -0.5, 0.5))
+    rows, cols = resp.shape
+    di = offset(resp[i - 1, j], resp[i, j], resp[i + 1, j]) if 0 < i < rows - 1 else 0.0
+    dj = offset(resp[i, j - 1], resp[i, j], resp[i, j + 1]) if 0 < j < cols - 1 else 0.0
+    return di, dj

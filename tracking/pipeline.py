@@ -1,0 +1,510 @@
+"""The tracking pipeline: a recording in, the tracer's path in the tumbler frame out.
+
+Loop order (per frame ``i``)::
+
+    predict (u, v) from the last two measured frames          (link.Predictor)
+    if there is a prediction:
+        read a window around it, -> attenuation, matched filter (detect)
+    if nothing was found there: read the whole frame, search it whole
+        and verify the candidates by a model fit, strongest first
+    queue the fit window (4 x the apparent diameter) of the detection
+    every ``batch_frames`` frames:
+        fit all queued windows in parallel (refine, numba prange)
+        gate the fits (status, size inside the tumbler, chi-square)
+        depth from size, de-projection, append to track 'tracer.size_depth'
+    after the last frame:
+        solid-body refinement of the fixed bed (correct)
+        write track 'tracer'; QA figure
+
+Frames that cannot be read, or where the tracer is not found, get
+``FLAG_LOST`` and NaN positions. A frame of another shape or dtype stops the
+run with a :class:`~tumblerlab.errors.TumblerError`, after the frames before
+it are written.
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+from tumblerlab.errors import ConfigError, TumblerError
+from tumblerlab.trackfile import (FLAG_LOST, FLAG_LOW_CONFIDENCE, TrackMetadata, TrackWriter)
+
+from .calibrate import estimate_axis_angle, estimate_outline, estimate_polarity
+from .correct import (SolidBodyResult, depth_sigma_from_radius, positions_and_sigmas,
+                      refine_solid_body)
+from .detect import MatchedFilter
+from .geometry import Geometry
+from .io import FrameReadError, FrameSource, open_stack
+from .link import ChiSquareGate, Predictor
+from .preprocess import Corrector, load_reference_frame
+from .refine import FIT_OK, SphereFitter
+
+__all__ = ["TrackOptions", "TrackResult", "track", "SIZE_DEPTH_SUFFIX"]
+
+#: Suffix of the track written while tracking (depth from size alone).
+SIZE_DEPTH_SUFFIX = ".size_depth"
+
+_EXTRA_COLUMNS = {"u_px": "px", "v_px": "px", "apparent_diameter_px": "px", "depth_m": "m",
+                  "sigma_depth_m": "m", "fixed_bed": "1", "snr": "1"}
+_COLUMNS = ["frame", "sigma_x", "sigma_y", "sigma_z", "flags"] + list(_EXTRA_COLUMNS)
+
+
+@dataclass
+class TrackOptions:
+    """Settings of :func:`track`.
+
+    Parameters
+    ----------
+    batch_frames : int
+        Frames fitted together (in parallel) and appended per write.
+    window_factor : float
+        Fit window side in apparent diameters (the nearest, largest one).
+    min_snr : float
+        Matched-filter signal-to-noise ratio a detection needs.
+    chi2_factor : float
+        A fit is rejected above this many times the running median chi-square.
+    solid_body : bool
+        Refine the fixed bed's depth by the solid-body fit.
+    estimate_centre : bool
+        Replace the geometry's ``centre_px`` by the container outline's centre.
+    estimate_axis : bool
+        Replace ``axis_angle_rad`` by the estimate from the fixed bed.
+    polarity : {None, 1, -1}
+        ``None`` estimates it from the first frame.
+    track_name : str
+    """
+
+    batch_frames: int = 64
+    window_factor: float = 4.0
+    min_snr: float = 8.0
+    chi2_factor: float = 5.0
+    solid_body: bool = True
+    estimate_centre: bool = False
+    estimate_axis: bool = False
+    polarity: int | None = None
+    track_name: str = "tracer"
+
+
+@dataclass
+class TrackResult:
+    """What :func:`track` did.
+
+    Attributes
+    ----------
+    path : Path
+        The track file.
+    n_frames, n_found, n_lost, n_unreadable : int
+    frame_rate_hz : float
+    geometry : Geometry
+        The geometry used (after any estimated replacement).
+    solid : SolidBodyResult or None
+    calibration : dict
+        Estimates from the recording (polarity, outline, omega, axis angle).
+    columns : dict of ndarray
+        The written columns of the final track.
+    elapsed_s : float
+    """
+
+    path: Path
+    n_frames: int
+    n_found: int
+    n_lost: int
+    n_unreadable: int
+    frame_rate_hz: float
+    geometry: Geometry
+    solid: SolidBodyResult | None
+    calibration: dict = field(default_factory=dict)
+    columns: dict = field(default_factory=dict)
+    elapsed_s: float = 0.0
+
+    @property
+    def frames_per_s(self) -> float:
+        return self.n_frames / self.elapsed_s if self.elapsed_s > 0 else math.nan
+
+
+def _full_scale(src: FrameSource, frame0) -> float:
+    if src.dtype == np.uint8:
+        return 255.0
+    if src.dtype.kind in "ui" and float(np.max(frame0)) < 4096:
+        return 4095.0
+    return 65535.0 if src.dtype.kind in "ui" else float(np.max(frame0))
+
+
+class _Run:
+    """State of one tracking run (kept small: per-frame arrays of a few floats)."""
+
+    def __init__(self, src, geometry, corrector, options, rate, writer, progress):
+        self.src, self.g, self.corr, self.opt = src, geometry, corrector, options
+        self.rate, self.writer = rate, writer
+        n = len(src)
+        self.n = n
+        self.uv = np.full((n, 2), np.nan)
+        self.radius = np.full(n, np.nan)
+        self.err = np.full((n, 6), np.nan)
+        self.chi2 = np.full(n, np.nan)
+        self.snr = np.full(n, np.nan)
+        self.edge = np.zeros(n, bool)
+        self.unreadable = np.zeros(n, bool)
+        self.fitter = SphereFitter(geometry)
+        d_min, d_max = geometry.diameter_range_px()
+        self.d_mid = float(geometry.apparent_diameter_px(geometry.source_to_axis_m))
+        self.filter = MatchedFilter(self.d_mid)
+        side = int(math.ceil(options.window_factor * d_max))
+        self.win = side + (side % 2)
+        rows, cols = geometry.image_shape_px
+        self.rows, self.cols = rows, cols
+        vv, uu = np.mgrid[0:rows, 0:cols]
+        uc, vc = geometry.centre_px
+        r_in = geometry.outline_radius_px() * geometry.tumbler_radius_m / geometry.outer_radius_m
+        self.mask = np.hypot(uu - uc, vv - vc) < 0.99 * r_in
+        self.predictor = Predictor()
+        self.gate = ChiSquareGate(options.chi2_factor)
+        self.last_radius = 0.5 * self.d_mid
+        self.pending = []   # (frame, r0, c0, t, wbase, uv0)
+        self.written = 0
+        self.name = options.track_name + SIZE_DEPTH_SUFFIX
+        self.full_searches = 0
+        self.progress = progress
+
+    # --------------------------------------------------------------- windows
+    def _corner(self, uv, side):
+        r0 = int(round(uv[1])) - side // 2
+        c0 = int(round(uv[0])) - side // 2
+        r0c = min(max(r0, 0), self.rows - side)
+        c0c = min(max(c0, 0), self.cols - side)
+        return r0c, c0c, (r0c != r0 or c0c != c0)
+
+    def _inside(self, uv):
+        return -0.5 <= uv[0] <= self.cols - 0.5 and -0.5 <= uv[1] <= self.rows - 0.5
+
+    def _window_search(self, i, pred, unc):
+        side = min(self.win + 2 * int(math.ceil(unc)) + 2 * self.filter.half,
+                   min(self.rows, self.cols))
+        side -= side % 2
+        r0, c0, _ = self._corner(pred, side)
+        raw = self.src.read_window(i, r0, r0 + side, c0, c0 + side)
+        att = self.corr.attenuation(raw, r0, c0)
+        cands = self.filter.search(att, max_candidates=1, origin=(r0, c0))
+        if cands and cands[0].snr >= self.opt.min_snr:
+            return cands[0]
+        return None
+
+    def _fit_window(self, i, uv):
+        r0, c0, clipped = self._corner(uv, self.win)
+        raw = self.src.read_window(i, r0, r0 + self.win, c0, c0 + self.win)
+        t, wbase = self.corr.transmission(raw, r0, c0)
+        return r0, c0, t, wbase, clipped
+
+    def _background0(self, t):
+        return float(np.median(np.concatenate([t[0], t[-1], t[:, 0], t[:, -1]])))
+
+    def _full_search(self, i):
+        """Search frame ``i`` whole; verify candidates by fitting; True if found."""
+        self.full_searches += 1
+        frame = self.src.read(i)
+        att = self.corr.attenuation(frame)
+        for cand in self.filter.search(att, mask=self.mask, max_candidates=4):
+            if cand.snr < self.opt.min_snr:
+                break
+            uv = np.array([cand.u, cand.v])
+            r0, c0, t, wbase, clipped = self._fit_window(i, uv)
+            res = self.fitter.fit(t[None], wbase[None], np.array([[r0, c0]]), uv[None],
+                                  np.array([0.5 * self.d_mid]), np.array([self._background0(t)]))
+            if self._accept(res, 0):
+                self._store(i, res, 0, cand.snr, clipped)
+                return True
+        return False
+
+    # ------------------------------------------------------------- gating
+    def _accept(self, res, k):
+        if res.status[k] != FIT_OK:
+            return False
+        if not self._inside(res.uv_px[k]):
+            return False
+        return self.gate.accept(res.chi2[k])
+
+    def _store(self, i, res, k, snr, clipped):
+        self.uv[i] = res.uv_px[k]
+        self.radius[i] = res.radius_px[k]
+        self.err[i] = res.err[k]
+        self.chi2[i] = res.chi2[k]
+        self.snr[i] = snr
+        self.edge[i] = clipped
+        self.gate.record(res.chi2[k])
+        self.last_radius = float(res.radius_px[k])
+        self.predictor.update(i, res.uv_px[k])
+
+    # ---------------------------------------------------------------- loop
+    def step(self, i):
+        """Detect in frame ``i`` (fits are queued; see :meth:`flush`)."""
+        try:
+            pred = self.predictor.predict(i)
+            cand = None
+            if pred is not None and self._inside(pred[0]):
+                cand = self._window_search(i, *pred)
+            if cand is None:
+                self.flush()  # the full search needs the fitted history
+                self._full_search(i)
+                return
+            uv = np.array([cand.u, cand.v])
+            r0, c0, t, wbase, clipped = self._fit_window(i, uv)
+            self.pending.append((i, r0, c0, t, wbase, uv, cand.snr, clipped))
+            self.predictor.update(i, uv)
+        except FrameReadError:
+            self.unreadable[i] = True
+        if len(self.pending) >= self.opt.batch_frames:
+            self.flush()
+
+    def flush(self):
+        """Fit the queued windows, gate them and store the accepted ones."""
+        if not self.pending:
+            return
+        frames = [p[0] for p in self.pending]
+        data = np.stack([p[3] for p in self.pending])
+        wbase = np.stack([p[4] for p in self.pending])
+        origins = np.array([[p[1], p[2]] for p in self.pending])
+        uv0 = np.stack([p[5] for p in self.pending])
+        bg0 = np.array([self._background0(p[3]) for p in self.pending])
+        res = self.fitter.fit(data, wbase, origins, uv0, np.full(len(frames), self.last_radius),
+                              bg0)
+        hist = list(self.predictor._hist)
+        for k, i in enumerate(frames):
+            if self._accept(res, k):
+                self._store(i, res, k, self.pending[k][6], self.pending[k][7])
+        # the predictor continues from the fitted positions where they exist
+        self.predictor.reset()
+        for f, uv in hist:
+            self.predictor.update(f, self.uv[f] if np.isfinite(self.uv[f, 0]) else uv)
+        self.pending = []
+
+    # -------------------------------------------------------------- output
+    def columns(self, upto, depth=None, sigma_depth=None, fixed_bed=None):
+        """Track columns of frames ``[0, upto)``."""
+        sl = slice(0, upto)
+        uv = self.uv[sl]
+        found = np.isfinite(uv[:, 0])
+        r = self.radius[sl]
+        w_size = np.where(found, self.g.depth_from_apparent_diameter(2 * np.where(found, r, 1.0),
+                                                                      np.where(found[:, None], uv, 0.0)),
+                          np.nan)
+        s_w_size = depth_sigma_from_radius(self.g, np.where(found, r, 1.0), self.err[sl, 2],
+                                           np.where(found[:, None], uv, 0.0))
+        w = w_size if depth is None else depth[sl]
+        s_w = s_w_size if sigma_depth is None else sigma_depth[sl]
+        pos, sig = positions_and_sigmas(self.g, np.where(found[:, None], uv, 0.0),
+                                        np.where(found, w, 1.0), self.err[sl, :2],
+                                        np.where(found, s_w, 0.0))
+        pos[~found] = np.nan
+        sig[~found] = np.nan
+        flags = np.zeros(upto, np.uint8)
+        flags[~found] |= FLAG_LOST
+        ref = self.gate.reference
+        low = found & ((self.chi2[sl] > 2.5 * ref) | self.edge[sl])
+        flags[low] |= FLAG_LOW_CONFIDENCE
+        frame = np.arange(upto)
+        cols = dict(t=frame / self.rate, x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], frame=frame,
+                    sigma_x=sig[:, 0], sigma_y=sig[:, 1], sigma_z=sig[:, 2], flags=flags,
+                    u_px=uv[:, 0], v_px=uv[:, 1], apparent_diameter_px=2 * r,
+                    depth_m=np.where(found, w, np.nan), sigma_depth_m=np.where(found, s_w, np.nan),
+                    fixed_bed=(np.zeros(upto) if fixed_bed is None else
+                               fixed_bed[sl].astype(float)),
+                    snr=self.snr[sl])
+        return cols, w_size, s_w_size
+
+    def write_through(self, upto):
+        """Append the size-depth track's rows up to frame ``upto``."""
+        if upto <= self.written:
+            return
+        cols, _, _ = self.columns(upto)
+        self.writer.append(self.name, **{k: v[self.written:upto] for k, v in cols.items()})
+        self.written = upto
+
+
+def _resolve_geometry(geometry):
+    if isinstance(geometry, Geometry):
+        return geometry
+    return Geometry.from_toml(geometry)
+
+
+def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None, qa_dir=None,
+          options: TrackOptions | None = None, progress=True) -> TrackResult:
+    """Track the tracer through a recording and write its path.
+
+    Parameters
+    ----------
+    stack : str, Path or FrameSource
+        The recording (see :func:`tracking.io.open_stack`).
+    geometry : Geometry, str or Path
+        The geometry, or its TOML file.
+    out_path : str or Path
+        Track file to write (tracks ``<name>`` and ``<name>.size_depth``).
+    flat, dark : ndarray, str or Path, optional
+        Open-beam and dark frames.
+    frame_rate_hz : float, optional
+        Overrides the recording's and the geometry file's frame rate.
+    qa_dir : str or Path, optional
+        Folder for the QA figure.
+    options : TrackOptions, optional
+    progress : bool
+        Show a progress bar.
+
+    Returns
+    -------
+    TrackResult
+    """
+    from tqdm import tqdm
+
+    start = time.perf_counter()
+    options = options or TrackOptions()
+    g = _resolve_geometry(geometry)
+    src = stack if isinstance(stack, FrameSource) else open_stack(stack)
+    try:
+        if tuple(src.shape) != tuple(g.image_shape_px):
+            raise ConfigError(f"{g.path}: image_shape_px = {list(g.image_shape_px)} but "
+                              f"{src.path} has frames of {list(src.shape)} (rows, cols)")
+        rate = frame_rate_hz or src.frame_rate_hz or g.frame_rate_hz
+        if not rate or not np.isfinite(rate) or rate <= 0:
+            raise TumblerError(f"{src.path}: the recording does not tell its frame rate; give "
+                               f"--frame-rate or [recording] frame_rate_hz in {g.path}")
+        if len(src) < 1:
+            raise TumblerError(f"{src.path}: the recording has no frames")
+        flat_a = _reference(flat, src.shape, "flat")
+        dark_a = _reference(dark, src.shape, "dark")
+        frame0 = src.read(0)
+        full_scale = _full_scale(src, frame0)
+        calib = {}
+        polarity = options.polarity
+        if polarity is None:
+            polarity, contrast = estimate_polarity(frame0 if flat_a is None else
+                                                   np.asarray(frame0, float) / flat_a * np.mean(flat_a),
+                                                   g, dark_a, full_scale)
+            calib["polarity_contrast"] = contrast
+        calib["polarity"] = int(polarity)
+        i0 = None if flat_a is not None else Corrector.estimate_i0(frame0, dark_a, polarity,
+                                                                   full_scale)
+        corr = Corrector(src.shape, flat_a, dark_a, i0, polarity, full_scale)
+        outline = estimate_outline(corr.attenuation(frame0))
+        if outline is not None:
+            calib.update(outline_centre_u_px=outline.centre_px[0],
+                         outline_centre_v_px=outline.centre_px[1],
+                         outline_centre_err_px=outline.centre_err_px,
+                         outline_radius_px=outline.radius_px,
+                         outline_radius_err_px=outline.radius_err_px,
+                         outline_radius_expected_px=g.outline_radius_px())
+            sod, sod_err = outline.source_to_axis_m(g)
+            calib.update(source_to_axis_from_outline_m=sod, source_to_axis_from_outline_err_m=sod_err)
+            if options.estimate_centre:
+                g = g.replace(centre_px=tuple(outline.centre_px))
+        elif options.estimate_centre:
+            raise TumblerError(f"{src.path}: frame 0 shows no closed container outline, so the "
+                               f"centre cannot be estimated; give centre_px in {g.path}")
+        out_path = Path(out_path)
+        meta = TrackMetadata(source="experiment", **g.case_metadata(),
+                             producer="tumblerlab.tracking",
+                             config_text=g.source_text or g.to_toml(),
+                             extra={"stack": str(src.path), "depth_method": "size"})
+        writer = TrackWriter(out_path, "w", file_metadata=meta)
+        run = _Run(src, g, corr, options, float(rate), writer, progress)
+        writer.create_track(run.name, columns=_COLUMNS, column_units=_EXTRA_COLUMNS)
+        bar = tqdm(total=len(src), desc="track", unit="frame", disable=not progress)
+        i = 0
+        try:
+            for i in range(len(src)):
+                run.step(i)
+                if (i + 1) % options.batch_frames == 0:
+                    run.flush()
+                    run.write_through(i + 1)
+                    bar.update(i + 1 - bar.n)
+            i = len(src)
+        except TumblerError as exc:
+            run.flush()
+            run.write_through(i)
+            writer.close()
+            bar.close()
+            raise TumblerError(f"{exc} (frames 0..{i - 1} were tracked and written to "
+                               f"{out_path}, track '{run.name}')") from None
+        run.flush()
+        run.write_through(len(src))
+        bar.update(len(src) - bar.n)
+        bar.close()
+        result = _finish(run, g, options, calib, writer, out_path, meta)
+        writer.close()
+        if qa_dir is not None:
+            from .qa import qa_figure
+
+            calib["qa_figure"] = str(qa_figure(result, src, corr, qa_dir))
+        result.elapsed_s = time.perf_counter() - start
+        return result
+    finally:
+        src.close()
+
+
+def _reference(value, shape, what):
+    if value is None:
+        return None
+    if isinstance(value, (str, Path)):
+        return load_reference_frame(value, shape, what)
+    arr = np.asarray(value, np.float64)
+    if arr.shape != tuple(shape):
+        raise TumblerError(f"{what} frame: shape {arr.shape}, the recording's frames {tuple(shape)}")
+    return arr
+
+
+def _finish(run, g, options, calib, writer, out_path, meta):
+    """Solid-body refinement, axis estimate, the final track."""
+    n = run.n
+    cols, w_size, s_w_size = run.columns(n)
+    found = np.isfinite(run.uv[:, 0])
+    t = np.arange(n) / run.rate
+    solid = None
+    depth, s_depth, fixed = w_size, s_w_size, np.zeros(n, bool)
+    if options.solid_body and found.sum() >= 10:
+        solid = refine_solid_body(g, t, np.where(found[:, None], run.uv, 0.0),
+                                  np.where(found, w_size, 1.0), np.where(found[:, None], run.err[:, :2], 1.0),
+                                  np.where(found, s_w_size, 1.0), found, g.omega_rad_s)
+        angle, angle_err = estimate_axis_angle(g, np.where(found[:, None], run.uv, 0.0),
+                                               np.where(solid.in_fixed_bed, solid.depth_m, 1.0),
+                                               solid.segment)
+        if np.isfinite(angle):
+            # the axis' sense is not in the images: take the one nearer the geometry's
+            alt = angle + math.pi if angle <= 0 else angle - math.pi
+            if abs(math.remainder(alt - g.axis_angle_rad, 2 * math.pi)) < \
+                    abs(math.remainder(angle - g.axis_angle_rad, 2 * math.pi)):
+                angle = alt
+            calib.update(axis_angle_estimate_rad=angle, axis_angle_err_rad=angle_err)
+        if options.estimate_axis and np.isfinite(angle):
+            g = g.replace(axis_angle_rad=angle)
+            run.g = g
+            solid = refine_solid_body(g, t, np.where(found[:, None], run.uv, 0.0),
+                                      np.where(found, w_size, 1.0),
+                                      np.where(found[:, None], run.err[:, :2], 1.0),
+                                      np.where(found, s_w_size, 1.0), found, g.omega_rad_s)
+        depth, s_depth, fixed = solid.depth_m, solid.sigma_depth_m, solid.in_fixed_bed
+        calib.update(depth_bias_m=solid.depth_bias_m, depth_bias_err_m=solid.depth_bias_err_m,
+                     n_fixed_bed_segments=len(solid.segments))
+        if np.isfinite(solid.omega_fit_rad_s):
+            calib.update(omega_estimate_rad_s=solid.omega_fit_rad_s,
+                         omega_estimate_err_rad_s=solid.omega_fit_err_rad_s)
+    cols, _, _ = run.columns(n, depth, s_depth, fixed)
+    omega = g.omega_rad_s if g.omega_rad_s is not None else calib.get("omega_estimate_rad_s", 0.0)
+    extra = {"stack": meta.extra["stack"], "depth_method": "size+solid_body" if solid else "size",
+             "n_frames": n, "n_found": int(found.sum()), "n_unreadable": int(run.unreadable.sum()),
+             "full_frame_searches": run.full_searches}
+    extra.update({k: (float(v) if isinstance(v, (float, np.floating)) else v)
+                  for k, v in calib.items() if v is not None and not (isinstance(v, float) and
+                                                                      not math.isfinite(v))})
+    final_meta = TrackMetadata(source="experiment", **g.case_metadata(omega),
+                               producer="tumblerlab.tracking", config_text=meta.config_text,
+                               extra=extra)
+    writer.create_track(options.track_name, final_meta, columns=_COLUMNS,
+                        column_units=_EXTRA_COLUMNS)
+    writer.append(options.track_name, **cols)
+    return TrackResult(path=out_path, n_frames=n, n_found=int(found.sum()),
+                       n_lost=int(n - found.sum()), n_unreadable=int(run.unreadable.sum()),
+                       frame_rate_hz=run.rate, geometry=g, solid=solid, calibration=calib,
+                       columns=cols)

@@ -1,0 +1,129 @@
+"""Flat/dark correction and conversion to attenuation ``-ln(I / I0)``.
+
+``transmission = (raw - dark) / (flat - dark)`` (the fraction of the open
+beam that reaches each pixel) and ``attenuation = -ln(transmission)``. Without
+a flat, ``I0`` is one number: a high percentile of the first frame (the open
+beam around the container) -- then detector non-uniformity stays in the
+images and only the local background plane of the fit absorbs it. An
+inverted recording (polarity -1, attenuating objects bright) is turned back
+with ``raw -> full_scale - raw`` first.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+from tumblerlab.errors import TumblerError
+
+__all__ = ["Corrector", "load_reference_frame"]
+
+
+def load_reference_frame(path, shape, what: str) -> np.ndarray:
+    """Read a flat or dark frame (any single image, or the mean of a stack).
+
+    Raises
+    ------
+    TumblerError
+        When it cannot be read or its shape differs from the recording's.
+    """
+    from .io import open_stack, read_image
+
+    path = Path(path)
+    if not path.exists():
+        raise TumblerError(f"{path}: {what} frame not found")
+    try:
+        img = read_image(path) if path.is_file() and path.suffix.lower() == ".png" else None
+        if img is None:
+            with open_stack(path) as src:
+                acc = np.zeros(src.shape)
+                for i in range(len(src)):
+                    acc += src.read(i)
+                img = acc / len(src)
+    except TumblerError as exc:
+        raise TumblerError(f"{what} frame: {exc}") from None
+    img = np.asarray(img, np.float64)
+    if img.shape != tuple(shape):
+        raise TumblerError(f"{path}: the {what} frame has shape {img.shape}, the recording's "
+                           f"frames {tuple(shape)}")
+    return img
+
+
+class Corrector:
+    """Turns raw windows into transmission and attenuation.
+
+    Parameters
+    ----------
+    shape : (int, int)
+        Frame shape (rows, cols).
+    flat, dark : ndarray (rows, cols) or None
+        Open-beam and dark frames [ADU].
+    i0 : float or None
+        Open-beam level when there is no flat (see module notes).
+    polarity : {+1, -1}
+        -1 for a recording in which attenuating objects are bright.
+    full_scale : float
+        The largest sample value (for polarity -1).
+    """
+
+    def __init__(self, shape, flat=None, dark=None, i0=None, polarity=1, full_scale=65535.0):
+        self.shape = tuple(shape)
+        self.polarity = int(polarity)
+        self.full_scale = float(full_scale)
+        self.dark = np.zeros(self.shape) if dark is None else np.asarray(dark, np.float64)
+        if flat is not None:
+            span = np.asarray(flat, np.float64) - self.dark
+            if np.any(span <= 0):
+                n = int(np.sum(span <= 0))
+                raise TumblerError(f"flat frame: {n} pixels are not brighter than the dark "
+                                   f"frame; expected flat > dark everywhere")
+            self.span = span
+            self.has_flat = True
+        else:
+            if i0 is None or not np.isfinite(i0) or i0 <= 0:
+                raise TumblerError("flat/dark correction: give a flat frame or an open-beam "
+                                   "level i0 > 0")
+            self.span = None
+            self.i0 = float(i0)
+            self.has_flat = False
+
+    @staticmethod
+    def estimate_i0(frame, dark=None, polarity=1, full_scale=65535.0) -> float:
+        """Open-beam level of a frame without flat: its 99.5th percentile above dark."""
+        f = np.asarray(frame, np.float64)
+        if polarity < 0:
+            f = full_scale - f
+        if dark is not None:
+            f = f - dark
+        return float(np.percentile(f, 99.5))
+
+    def _signal(self, raw, sl):
+        r = np.asarray(raw, np.float64)
+        if self.polarity < 0:
+            r = self.full_scale - r
+        return r - self.dark[sl]
+
+    def transmission(self, raw, r0=0, c0=0):
+        """Transmission and base weights of a window whose corner is ``[r0, c0]``.
+
+        Returns
+        -------
+        t : ndarray
+            ``(raw - dark) / (flat - dark)``.
+        wbase : ndarray
+            ``flat - dark`` [ADU] (or ``i0``): the inverse variance of ``t`` is
+            ``wbase / (gain t)`` for Poisson noise.
+        """
+        h, w = np.shape(raw)
+        sl = (slice(r0, r0 + h), slice(c0, c0 + w))
+        sig = self._signal(raw, sl)
+        if self.has_flat:
+            span = self.span[sl]
+            return sig / span, span
+        return sig / self.i0, np.full(sig.shape, self.i0)
+
+    def attenuation(self, raw, r0=0, c0=0, floor=1e-4):
+        """``-ln(transmission)`` of a window, the transmission clipped at ``floor``."""
+        t, _ = self.transmission(raw, r0, c0)
+        return -np.log(np.clip(t, floor, None))
