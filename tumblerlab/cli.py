@@ -27,6 +27,7 @@ COMMAND_MODULES = [
     "sim.peers.cli",
     "sim.cli",
     "compare.cli",
+    "tracking.cli",
 ]
 
 
