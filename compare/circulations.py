@@ -48,7 +48,8 @@ circulations enter the statistics.
 from __future__ import annotations
 
 import math
-from dataclasses import dataclass, replace
+from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 import pandas as pd
@@ -347,10 +348,9 @@ def track_circulations(track: Track, options: CirculationOptions | None = None,
     t_all, p_all, valid = _valid_samples(track)
     t, p = t_all[valid], p_all[valid]
     tol = opts.bed_tolerance_m_s or opts.bed_tolerance_fraction * omega * radius
-    empty = CirculationResult(_empty_table(), t, p, np.zeros(t.size, bool),
-                              np.zeros((0, 2), int), tol)
     if t.size < 3:
-        return empty
+        return CirculationResult(_empty_table(), t, p, np.zeros(t.size, bool),
+                                 np.zeros((0, 2), int), tol)
     dt = float(np.median(np.diff(t)))
     max_gap = opts.max_gap_s or 5 * dt
     # a gap follows sample i if the step is long or lost samples were dropped after it
@@ -363,7 +363,7 @@ def track_circulations(track: Track, options: CirculationOptions | None = None,
     brk, tc, xc, rc = _find_starts(t, p, is_bed, gap_after, omega, opts.smoothing_s)
     ps = _smooth_positions(t, p, gap_after, opts.smoothing_s)
     if brk.size == 0:
-        return replace(empty, positions_m=ps, is_bed=is_bed)
+        return CirculationResult(_empty_table(), t, ps, is_bed, np.zeros((0, 2), int), tol)
     half_width = _half_width(opts.smoothing_s, dt)
     table, ranges = _measure(t, ps, is_bed, gap_after, brk, tc, xc, rc, meta, half_width)
     return CirculationResult(table, t, ps, is_bed, ranges, tol)
@@ -374,10 +374,15 @@ def _empty_table():
                          for c in CIRCULATION_COLUMNS})
 
 
+@lru_cache(maxsize=64)
+def _fill_level(fill_fraction, radius_m):
+    return fill_level_z(fill_fraction, radius_m)
+
+
 def _measure(t, p, is_bed, gap_after, brk, tc, xc, rc, meta, half_width):
     n, m = t.size, brk.size
     radius = float(meta.tumbler_radius_m)
-    z_fill = fill_level_z(meta.fill_fraction, radius)
+    z_fill = _fill_level(float(meta.fill_fraction), radius)
     # circulation j holds samples brk[j]+1 .. brk[j+1]; the last one runs to the end
     first = brk + 1
     last = np.concatenate([brk[1:], [n - 1]])

@@ -25,7 +25,7 @@ bed, at axial position ``x_k`` and distance ``rho_k`` from the axis. Then
 
 The truth follows in closed form: drift ``drift_k``; displacement the extreme poleward
 offset of the axial curve (the largest in magnitude, signed); period, time in the flowing
-layer and path length in the flowing layer (by dense quadrature, relative error < 1e-9).
+layer and path length in the flowing layer (a 20,000-segment polyline, relative error < 1e-8).
 
 The track starts ``lead_in_rad`` of bed rotation before the first start (a fragment that
 is not a circulation) and ends ``trailing_fraction`` of a period after the last complete
@@ -273,7 +273,7 @@ def _flow_xyz(geo, k, s):
     return x, y, z
 
 
-def _flow_path_length(geo, k, n_points=200_001):
+def _flow_path_length(geo, k, n_points=20_001):
     s = np.linspace(0.0, 1.0, n_points)
     x, y, z = _flow_xyz(geo, k, s)
     return float(np.sum(np.sqrt(np.diff(x) ** 2 + np.diff(y) ** 2 + np.diff(z) ** 2)))

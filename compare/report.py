@@ -256,7 +256,7 @@ def _fig_periods(circ: pd.DataFrame, path: Path, colours):
     values = circ["period_s"].to_numpy(float)
     values = values[np.isfinite(values)]
     if values.size:
-        lo, hi = np.percentile(values, [0.5, 99.5])
+        lo, hi = float(np.min(values)), float(np.max(values))
         bins = np.linspace(lo, hi + 1e-9, 40)
         for case, group in circ.groupby("case", sort=False):
             ax.hist(group["period_s"], bins=bins, histtype="step", density=True, lw=1.4,

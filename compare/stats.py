@@ -7,10 +7,13 @@ Conventions
   statistics assume the flow is mirror-symmetric about the equator (``x = 0``). The
   assumption is checked per case by :func:`fold_check` (the two halves compared with the
   same tests as the cases).
-- **Bootstrap.** Percentile intervals from ``n_resamples`` resamples with replacement
-  (default 2000, confidence 0.95), drawn from a :class:`numpy.random.Generator`; a given
-  seed reproduces every interval. The interval of a difference of means resamples both
-  samples independently.
+- **Bootstrap.** Intervals of means are percentile bootstrap intervals from
+  ``n_resamples`` resamples with replacement (default 2000, confidence 0.95), drawn from
+  a :class:`numpy.random.Generator`; a given seed reproduces every interval. Quantities
+  of the same circulations share resamples. The interval of a difference of means
+  resamples both samples independently. Intervals of medians are distribution-free
+  order-statistic intervals (:func:`median_ci`); :func:`bootstrap_ci` also bootstraps
+  medians on request.
 - **Two-sample tests.** Welch's t test (unequal variances) on the means and the
   Mann-Whitney U test (two-sided) on the distributions, both from :mod:`scipy.stats`.
 """
@@ -24,7 +27,8 @@ from tumblerlab.errors import TumblerError
 
 from .tracks import CASE_FIELDS
 
-__all__ = ["QUANTITIES", "bootstrap_ci", "describe_sample", "two_sample", "bin_edges",
+__all__ = ["QUANTITIES", "bootstrap_ci", "median_ci", "describe_sample", "describe_columns",
+           "two_sample", "two_sample_columns", "bin_edges",
            "case_statistics", "fold_check", "pair_cases", "compare_pairs", "verdict",
            "select_starts"]
 
@@ -105,29 +109,108 @@ def bootstrap_ci(values, statistic: str = "mean", *, n_resamples: int = 2000,
     return low, high
 
 
+def median_ci(values, confidence=0.95):
+    """Distribution-free interval of the median from order statistics.
+
+    ``[x_(l), x_(n - l + 1)]`` with ``l`` the ``(1 - confidence) / 2`` quantile of
+    Binomial(n, 1/2): coverage at least ``confidence`` for any continuous distribution.
+    NaN when ``n`` is too small for the level (fewer than 6 values at 95 %).
+    """
+    from scipy.stats import binom
+
+    v = np.sort(np.asarray(values, float))
+    n = v.size
+    if n < 2:
+        return np.nan, np.nan
+    low_rank = int(binom.ppf((1 - confidence) / 2, n, 0.5))
+    if low_rank < 1:
+        return np.nan, np.nan
+    return float(v[low_rank - 1]), float(v[n - low_rank])
+
+
+def describe_columns(matrix, *, n_resamples=2000, confidence=0.95, rng=None) -> list[dict]:
+    """:func:`describe_sample` of each row of ``matrix`` (k, n), sharing the resamples.
+
+    All rows describe the same ``n`` circulations (e.g. drift, displacement, period), so
+    one set of resamples serves them all; non-finite columns are dropped first.
+    """
+    m = np.atleast_2d(np.asarray(matrix, float))
+    m = m[:, np.all(np.isfinite(m), axis=0)]
+    n = m.shape[1]
+    out = []
+    if n > 1:
+        low, high = bootstrap_ci(m, "mean", n_resamples=n_resamples, confidence=confidence,
+                                 rng=_rng(rng))
+    for i, v in enumerate(m):
+        d = {"count": n,
+             "mean": float(np.mean(v)) if n else np.nan,
+             "median": float(np.median(v)) if n else np.nan,
+             "std": float(np.std(v, ddof=1)) if n > 1 else np.nan,
+             "mean_ci_low": float(low[i]) if n > 1 else np.nan,
+             "mean_ci_high": float(high[i]) if n > 1 else np.nan}
+        d["median_ci_low"], d["median_ci_high"] = median_ci(v, confidence)
+        out.append(d)
+    return out
+
+
 def describe_sample(values, *, n_resamples=2000, confidence=0.95, rng=None) -> dict:
-    """Count, mean, median, standard deviation and bootstrap intervals of one sample.
+    """Count, mean, median, standard deviation and confidence intervals of one sample.
 
     Returns
     -------
     dict
-        ``count, mean, median, std`` (ddof = 1), ``mean_ci_low, mean_ci_high``,
-        ``median_ci_low, median_ci_high`` (NaN where undefined).
+        ``count, mean, median, std`` (ddof = 1); ``mean_ci_low, mean_ci_high``
+        (percentile bootstrap); ``median_ci_low, median_ci_high`` (order statistics,
+        :func:`median_ci`). NaN where undefined; non-finite values are dropped.
     """
     v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    rng = _rng(rng)
-    n = v.size
-    out = {"count": n,
-           "mean": float(np.mean(v)) if n else np.nan,
-           "median": float(np.median(v)) if n else np.nan,
-           "std": float(np.std(v, ddof=1)) if n > 1 else np.nan}
-    lo, hi = bootstrap_ci(v, "mean", n_resamples=n_resamples, confidence=confidence, rng=rng) \
-        if n > 1 else (np.nan, np.nan)
-    out.update(mean_ci_low=lo, mean_ci_high=hi)
-    lo, hi = bootstrap_ci(v, "median", n_resamples=n_resamples, confidence=confidence,
-                          rng=rng) if n > 1 else (np.nan, np.nan)
-    out.update(median_ci_low=lo, median_ci_high=hi)
+    return describe_columns(v[np.isfinite(v)][None, :], n_resamples=n_resamples,
+                            confidence=confidence, rng=rng)[0]
+
+
+def two_sample_columns(a, b, *, n_resamples=2000, confidence=0.95, rng=None) -> list[dict]:
+    """:func:`two_sample` for each row of ``a`` (k, n_a) against ``b`` (k, n_b).
+
+    Rows are quantities of the same circulations, so the resamples are shared;
+    columns with a non-finite value are dropped first.
+    """
+    from scipy import stats
+
+    a = np.atleast_2d(np.asarray(a, float))
+    b = np.atleast_2d(np.asarray(b, float))
+    a = a[:, np.all(np.isfinite(a), axis=0)]
+    b = b[:, np.all(np.isfinite(b), axis=0)]
+    na, nb = a.shape[1], b.shape[1]
+    k = a.shape[0]
+    enough = na >= 2 and nb >= 2
+    if enough:
+        rng = _rng(rng)
+        reps = _bootstrap_stats(a, "mean", n_resamples, rng) - \
+            _bootstrap_stats(b, "mean", n_resamples, rng)
+        alpha = 1 - confidence
+        lows, highs = np.quantile(reps, [alpha / 2, 1 - alpha / 2], axis=-1)
+    out = []
+    for i in range(k):
+        va, vb = a[i], b[i]
+        r = {"n_a": na, "n_b": nb,
+             "mean_a": float(np.mean(va)) if na else np.nan,
+             "mean_b": float(np.mean(vb)) if nb else np.nan}
+        r["difference"] = r["mean_a"] - r["mean_b"]
+        if not enough:
+            r.update(ci_low=np.nan, ci_high=np.nan, welch_t=np.nan, welch_p=np.nan,
+                     mannwhitney_u=np.nan, mannwhitney_p=np.nan)
+            out.append(r)
+            continue
+        scale = max(abs(r["mean_a"]), abs(r["mean_b"]), np.finfo(float).tiny)
+        if max(np.std(va), np.std(vb)) <= 1e-9 * scale:   # constant samples: no t statistic
+            same = abs(r["difference"]) <= 1e-9 * scale
+            t_stat, t_p = (0.0, 1.0) if same else (np.copysign(np.inf, r["difference"]), 0.0)
+        else:
+            t_stat, t_p = stats.ttest_ind(va, vb, equal_var=False)
+        u_stat, u_p = stats.mannwhitneyu(va, vb, alternative="two-sided")
+        r.update(ci_low=float(lows[i]), ci_high=float(highs[i]), welch_t=float(t_stat),
+                 welch_p=float(t_p), mannwhitney_u=float(u_stat), mannwhitney_p=float(u_p))
+        out.append(r)
     return out
 
 
@@ -140,35 +223,10 @@ def two_sample(a, b, *, n_resamples=2000, confidence=0.95, rng=None) -> dict:
         ``n_a, n_b, mean_a, mean_b, difference, ci_low, ci_high, welch_t, welch_p,
         mannwhitney_u, mannwhitney_p`` (NaN where a sample has fewer than 2 values).
     """
-    from scipy import stats
-
     a = np.asarray(a, float)
     b = np.asarray(b, float)
-    a, b = a[np.isfinite(a)], b[np.isfinite(b)]
-    out = {"n_a": a.size, "n_b": b.size,
-           "mean_a": float(np.mean(a)) if a.size else np.nan,
-           "mean_b": float(np.mean(b)) if b.size else np.nan}
-    out["difference"] = out["mean_a"] - out["mean_b"]
-    nan = dict(ci_low=np.nan, ci_high=np.nan, welch_t=np.nan, welch_p=np.nan,
-               mannwhitney_u=np.nan, mannwhitney_p=np.nan)
-    if a.size < 2 or b.size < 2:
-        out.update(nan)
-        return out
-    rng = _rng(rng)
-    reps = _bootstrap_stats(a, "mean", n_resamples, rng) - \
-        _bootstrap_stats(b, "mean", n_resamples, rng)
-    alpha = 1 - confidence
-    lo, hi = np.quantile(reps, [alpha / 2, 1 - alpha / 2])
-    scale = max(abs(out["mean_a"]), abs(out["mean_b"]), np.finfo(float).tiny)
-    if max(np.std(a), np.std(b)) <= 1e-9 * scale:     # constant samples: no t statistic
-        same = abs(out["difference"]) <= 1e-9 * scale
-        t_stat, t_p = (0.0, 1.0) if same else (np.copysign(np.inf, out["difference"]), 0.0)
-    else:
-        t_stat, t_p = stats.ttest_ind(a, b, equal_var=False)
-    u_stat, u_p = stats.mannwhitneyu(a, b, alternative="two-sided")
-    out.update(ci_low=float(lo), ci_high=float(hi), welch_t=float(t_stat), welch_p=float(t_p),
-               mannwhitney_u=float(u_stat), mannwhitney_p=float(u_p))
-    return out
+    return two_sample_columns(a[np.isfinite(a)][None, :], b[np.isfinite(b)][None, :],
+                              n_resamples=n_resamples, confidence=confidence, rng=rng)[0]
 
 
 def bin_edges(values, width, *, start=0.0):
@@ -231,11 +289,12 @@ def case_statistics(circ: pd.DataFrame, *, x_bin_m=0.01, depth_bin_m=0.005, min_
                 if len(part) >= min_count:
                     subsets.append((binning, e[i], e[i + 1], part))
         for binning, lo, hi, part in subsets:
-            for q in QUANTITIES:
+            described = describe_columns(part[list(QUANTITIES)].to_numpy(float).T,
+                                         n_resamples=n_resamples, confidence=confidence,
+                                         rng=rng)
+            for q, d in zip(QUANTITIES, described):
                 rows.append({"case": case, "binning": binning, "bin_low_m": lo,
-                             "bin_high_m": hi, "quantity": q,
-                             **describe_sample(part[q].to_numpy(), n_resamples=n_resamples,
-                                               confidence=confidence, rng=rng)})
+                             "bin_high_m": hi, "quantity": q, **d})
     return pd.DataFrame(rows)
 
 
@@ -251,12 +310,13 @@ def fold_check(circ: pd.DataFrame, *, n_resamples=2000, confidence=0.95, rng=Non
     rng = _rng(rng)
     rows = []
     for case, group in circ.groupby("case", sort=False):
-        neg = group[group["start_x_m"] < 0]
-        pos = group[group["start_x_m"] > 0]
-        for q in QUANTITIES:
-            rows.append({"case": case, "quantity": q,
-                         **two_sample(neg[q], pos[q], n_resamples=n_resamples,
-                                      confidence=confidence, rng=rng)})
+        cols = list(QUANTITIES)
+        neg = group.loc[group["start_x_m"] < 0, cols].to_numpy(float).T
+        pos = group.loc[group["start_x_m"] > 0, cols].to_numpy(float).T
+        res = two_sample_columns(neg, pos, n_resamples=n_resamples, confidence=confidence,
+                                 rng=rng)
+        for q, r in zip(cols, res):
+            rows.append({"case": case, "quantity": q, **r})
     return pd.DataFrame(rows)
 
 
@@ -329,10 +389,11 @@ def compare_pairs(circ: pd.DataFrame, pairs: list[dict], *, n_resamples=2000,
     empty = circ.iloc[:0]
     for pair in pairs:
         ga, gb = groups.get(pair["a"], empty), groups.get(pair["b"], empty)
-        for q in QUANTITIES:
-            res = two_sample(ga[q], gb[q], n_resamples=n_resamples, confidence=confidence,
-                             rng=rng)
-            row = {**pair, "quantity": q, **res}
+        cols = list(QUANTITIES)
+        res = two_sample_columns(ga[cols].to_numpy(float).T, gb[cols].to_numpy(float).T,
+                                 n_resamples=n_resamples, confidence=confidence, rng=rng)
+        for q, r in zip(cols, res):
+            row = {**pair, "quantity": q, **r}
             row["verdict"] = verdict(row, confidence)
             rows.append(row)
     return pd.DataFrame(rows)
