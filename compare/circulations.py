@@ -41,8 +41,10 @@ time and path length in the flowing layer
 
 Status of a circulation: ``complete`` (counted), ``partial`` (the track ends before the
 next start), ``gap`` (a gap longer than ``max_gap_s`` or lost samples inside: a start may
-have been missed), ``no_flowing_layer`` (the tracer never left the bed). Only ``complete``
-circulations enter the statistics.
+have been missed), ``no_flowing_layer`` (the tracer never left the bed), ``missed_start``
+(two passes through the flowing layer in more than 1.6 times the track's median period
+of single-pass circulations: a start was not seen). Only ``complete`` circulations enter
+the statistics; the number of passes is in ``flowing_passes``.
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ from tumblerlab.trackfile import FLAG_LOST, Track
 __all__ = ["CirculationOptions", "CirculationResult", "classify_fixed_bed",
            "split_circulations", "track_circulations", "CIRCULATION_COLUMNS", "STATUSES"]
 
-STATUSES = ("complete", "partial", "gap", "no_flowing_layer")
+STATUSES = ("complete", "partial", "gap", "no_flowing_layer", "missed_start")
 
 #: Per-circulation columns (besides the track name and case metadata).
 CIRCULATION_COLUMNS = (
@@ -418,12 +420,16 @@ def _measure(t, p, is_bed, gap_after, brk, tc, xc, rc, meta, half_width):
     end_better = np.abs(drift) > np.abs(disp)
     disp = np.where(end_better & np.isfinite(drift), drift, disp)
 
-    status = np.full(m, "complete", dtype=object)
-    status[passes == 0] = "no_flowing_layer"
-    status[gaps > 0] = "gap"
-    status[-1] = "partial"
     period = np.full(m, np.nan)
     period[:-1] = np.diff(tc)
+    status = np.full(m, "complete", dtype=object)
+    status[passes == 0] = "no_flowing_layer"
+    # two passes through the layer in a period far above the track's usual one: a start
+    # below the axis was not seen (e.g. the tracer was classed flowing there)
+    usual = np.nanmedian(period[:-1][passes[:-1] == 1]) if np.any(passes[:-1] == 1) else np.nan
+    status[(passes >= 2) & (period > 1.6 * usual)] = "missed_start"
+    status[gaps > 0] = "gap"
+    status[-1] = "partial"
     for arr in (drift, disp, period):
         arr[-1] = np.nan
     r3 = np.sqrt(xc ** 2 + rc ** 2)

@@ -18,7 +18,7 @@ import pandas as pd
 from tumblerlab.errors import TumblerError
 from tumblerlab.trackfile import TrackMetadata, iter_tracks
 
-from .circulations import CirculationOptions, track_circulations
+from .circulations import STATUSES, CirculationOptions, track_circulations
 
 __all__ = ["CASE_FIELDS", "case_key", "case_label", "case_id", "CaseData",
            "load_circulations", "metadata_columns"]
@@ -165,7 +165,7 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
                 "fixed_bed_fraction": float(np.mean(res.is_bed)) if res.is_bed.size else np.nan,
                 "bed_tolerance_m_s": res.bed_tolerance_m_s,
                 **{f"n_{s}": int(counts.get(s, 0)) for s in
-                   ("complete", "partial", "gap", "no_flowing_layer")},
+                   STATUSES},
             })
             if len(table):
                 front = pd.DataFrame({"file": str(path), "track": track.name, "case": label,

@@ -129,3 +129,15 @@ def test_bad_input_is_a_tumbler_error(tmp_path):
         CirculationOptions(smoothing_s=-1).validate()
     with pytest.raises(TumblerError):
         load_circulations([tmp_path / "missing.h5"])
+
+
+def test_hidden_start_is_flagged_not_counted():
+    k = kinematic_track(8, sample_rate_hz=100.0)
+    t_hide = k.truth["start_time_s"].iat[4]
+    near = np.abs(k.t_s - t_hide) < 0.15
+    k.positions_m[near] += np.random.default_rng(0).normal(0, 5e-3, (near.sum(), 3))
+    table = track_circulations(k.to_track()).table
+    assert (table["status"] == "missed_start").sum() == 1
+    comp = table[table["status"] == "complete"]
+    assert len(comp) == 6
+    assert comp["period_s"].max() < 1.1 * k.truth["period_s"].max()
