@@ -40,6 +40,7 @@ from __future__ import annotations
 
 import math
 from dataclasses import dataclass
+from functools import lru_cache
 
 import numpy as np
 
@@ -157,8 +158,8 @@ def _equator_half_gap(rc, n, d):
     return hi
 
 
-def rough_wall_centres(radius_m: float, wall_diameter_m: float, *, max_stretch=None,
-                       first_ring=None):
+def rough_wall_centres(radius_m: float, wall_diameter_m: float, *, bed_radius_m=0.0,
+                       max_stretch=None, first_ring=None):
     """Centres of the rough-wall particles lining a sphere of inner radius ``radius_m``.
 
     Parameters
@@ -168,14 +169,20 @@ def rough_wall_centres(radius_m: float, wall_diameter_m: float, *, max_stretch=N
         tumbler's inner radius ``R``).
     wall_diameter_m : float
         Wall-particle diameter ``d_w`` [m].
+    bed_radius_m : float, optional
+        Radius [m] of the smallest bed particle: when given, the construction
+        prefers a wall whose holes it cannot pass (see below).
     max_stretch : float, optional
         Largest relative excess of the spacing along a ring over ``d_w``
-        before the ring count is raised (see the module notes). Default: the
-        value of a small set (0.04 to 0.14) that gives the most particles.
+        before the ring count is raised (see the module notes).
     first_ring : int, optional
         1: a particle on each pole; 2 to 4: start with a ring of that many
-        touching particles around the pole. Default: the choice that gives
-        the most particles, ties broken by the smaller count-changes.
+        touching particles around the pole.
+
+    Both default to the best of a small set of candidates: the densest, or,
+    given ``bed_radius_m``, the densest whose holes that bed particle cannot
+    pass (else the one with the smallest holes) among those within 10 % of the
+    hexagonal density.
 
     Returns
     -------
@@ -189,16 +196,11 @@ def rough_wall_centres(radius_m: float, wall_diameter_m: float, *, max_stretch=N
                          f"{radius_m}")
     d = float(wall_diameter_m)
     rc = float(radius_m) + d / 2
-    stretches = (0.04, 0.06, 0.08, 0.1, 0.12, 0.14) if max_stretch is None else (max_stretch,)
-    firsts = (1, 3, 4) if first_ring is None else (first_ring,)
-    best = None
-    for st in stretches:
-        for fr in firsts:
-            rings = _north_rings(rc, d, st, fr)
-            count = sum(n for _, n, _ in rings)
-            if best is None or count > best[0]:
-                best = (count, rings)
-    rings = best[1]
+    if max_stretch is None or first_ring is None:
+        st, fr = _best_parameters(float(radius_m), d, float(bed_radius_m))
+        max_stretch = st if max_stretch is None else max_stretch
+        first_ring = fr if first_ring is None else first_ring
+    rings = _north_rings(rc, d, max_stretch, first_ring)
     t_last, n_last, _ = rings[-1]
     h = _equator_half_gap(rc, n_last, d)
     stretch = (math.pi / 2 - h) / t_last
@@ -218,6 +220,41 @@ def rough_wall_centres(radius_m: float, wall_diameter_m: float, *, max_stretch=N
     # exact radius (round-off of the trigonometry)
     centres *= rc / np.linalg.norm(centres, axis=1)[:, None]
     return centres
+
+
+@lru_cache(maxsize=64)
+def _best_parameters(radius_m, d, bed_radius_m):
+    """(max_stretch, first_ring) of the best wall for this sphere, d_w and bed.
+
+    Candidates are ranked by their count. Without a bed radius, the densest.
+    With one: the densest candidate within 10 % of hexagonal whose largest
+    hole is smaller than the bed radius; if none is, the one with the smallest
+    hole among those within 10 % (ties within 0.005 d_w broken by density).
+    Walls of more than 150,000 particles: the densest (their holes are far
+    below the size of a bed that fills a tumbler).
+    """
+    rc = radius_m + d / 2
+    hex_n = hexagonal_count(radius_m, d)
+    scored = []
+    for st in (0.02, 0.04, 0.06, 0.08, 0.1, 0.12, 0.14):
+        for fr in (1, 3, 4):
+            count = sum(n for _, n, _ in _north_rings(rc, d, st, fr))
+            scored.append((2 * count / hex_n, st, fr))  # north rings: half the wall
+    scored.sort(reverse=True)
+    good = [c for c in scored if c[0] >= 0.9]
+    if bed_radius_m <= 0 or hex_n > 150_000 or not good:
+        return scored[0][1], scored[0][2]
+    holes = []
+    for ratio, st, fr in good:
+        rep = check_wall(rough_wall_centres(radius_m, d, max_stretch=st, first_ring=fr),
+                         radius_m, d)
+        if rep.max_hole_radius_m < bed_radius_m:
+            return st, fr
+        holes.append((rep.max_hole_radius_m / d, -rep.density_ratio, st, fr))
+    smallest = min(h[0] for h in holes)
+    near = [h for h in holes if h[0] <= smallest + 0.005]
+    _, _, st, fr = min(near, key=lambda h: h[1])
+    return st, fr
 
 
 @dataclass

@@ -111,7 +111,7 @@ class ContactSpec:
     mu_particle: float = field(default=0.7, metadata=_num(0.0, 10.0, doc="particle friction"))
     mu_wall: float = field(default=0.7, metadata=_num(0.0, 10.0, doc="wall friction"))
     ks_over_kn: float = field(default=2.0 / 7.0, metadata=_num(
-        0.0, 1.0, doc="tangential over normal stiffness"))
+        0.0, 1.0, lo_open=True, doc="tangential over normal stiffness"))
 
 
 @dataclass

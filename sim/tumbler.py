@@ -138,7 +138,10 @@ def wall_centres(scene: Scene):
         return None
     from .roughwall import rough_wall_centres
 
-    return rough_wall_centres(scene.tumbler.radius_m, scene.wall.particle_diameter_m)
+    r_min = min([scene.bed.diameter_m * (1 - scene.bed.diameter_spread)]
+                + [tr.diameter_m for tr in scene.tracers]) / 2
+    return rough_wall_centres(scene.tumbler.radius_m, scene.wall.particle_diameter_m,
+                              bed_radius_m=r_min)
 
 
 def make_walls(scene: Scene, omega_rad_s: float, api, centres=None):

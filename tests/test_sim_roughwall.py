@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+import math
+
 import numpy as np
 import pytest
 
@@ -35,11 +37,26 @@ def test_paper_counts():
     assert rep.min_distance_m >= 0.25e-3 * (1 - 1e-9)
 
 
-def test_no_bed_particle_passes_a_2mm_wall():
-    # 2 mm wall, 2 mm beds (smallest 1.9 mm): every gap is far too small to pass
-    rep = check_wall(rough_wall_centres(0.07, 2e-3), 0.07, 2e-3)
+@pytest.mark.parametrize("dw", [2e-3, 3e-3, 4e-3])
+def test_no_bed_particle_passes_walls_up_to_4mm(dw):
+    # 2 mm beds (smallest 1.9 mm): given the bed radius, the construction picks a wall
+    # whose every gap is too small to pass
+    rep = check_wall(rough_wall_centres(0.07, dw, bed_radius_m=0.95e-3), 0.07, dw)
     assert not rep.passes(0.95e-3)
-    assert rep.passes(0.9 * rep.max_hole_radius_m)
+    assert rep.passes(0.99 * rep.max_hole_radius_m)
+    assert rep.density_ratio >= 0.9
+
+
+def test_largest_hole_and_density_of_an_octahedron():
+    # six particles at the vertices of an octahedron: equilateral faces of edge sqrt(2) Rc,
+    # so the largest empty circle has radius sqrt(2/3) Rc
+    d, R = 1e-3, 0.02
+    rc = R + d / 2
+    pts = rc * np.vstack([np.eye(3), -np.eye(3)])
+    rep = check_wall(pts, R, d)
+    assert rep.max_hole_radius_m == pytest.approx(math.sqrt(2 / 3) * rc - d / 2, rel=1e-12)
+    assert rep.min_distance_m == pytest.approx(math.sqrt(2) * rc)
+    assert rep.density_ratio == pytest.approx(6 / hexagonal_count(R, d))
 
 
 def test_wall_is_symmetric_about_the_equator_and_rings_about_x():

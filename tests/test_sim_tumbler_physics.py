@@ -1,0 +1,188 @@
+"""Physics of small tumbler scenes on the real engine (sim.engine).
+
+A 0.025 m sphere, 30 % full of 4 mm beads (about 350), t_c = 1e-3 s so that
+dt = 2e-5 s, 15 rpm; smooth and 4 mm rough walls. Checked:
+
+- the deep bed turns as a solid body: near the wall, below the axis, the
+  particles' speed is within 15 % of omega rho;
+- no particle ever leaves the tumbler (every snapshot);
+- the free-surface angle becomes steady, and is nearly the same for smooth
+  and rough walls (the paper's Fig. 15: roughness does not change the angle
+  of repose), and agrees between the centre-of-mass and plane-fit estimates;
+- the resumed run reproduces the uninterrupted tracer path bit for bit
+  (through the ``tumbler sim`` command, SIGINT and ``--resume``).
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import signal
+import subprocess
+import sys
+import time
+
+import h5py
+import numpy as np
+import pytest
+
+from sim.output import read_diagnostics, read_results
+from sim.scene import parse_scene
+from sim.tumbler import run_scene
+from tumblerlab.frame import angle_from_below_axis
+from tumblerlab.trackfile import read_track
+
+SMALL = """
+seed = 3
+title = "small {wall}"
+[tumbler]
+radius_m = 0.025
+fill_fraction = 0.3
+rpm = 15.0
+[wall]
+kind = "{wall}"
+particle_diameter_m = {dw}
+[bed]
+diameter_m = 0.004
+[contact]
+collision_time_s = 0.001
+[time]
+duration_s = {duration}
+[settle]
+rms_speed_m_s = 0.01
+max_duration_s = 1.0
+[steady]
+window_s = 0.25
+ke_rel_tol = 0.2
+angle_tol_rad = 0.035
+[output]
+tracer_interval_s = 0.01
+diagnostics_interval_s = 0.01
+snapshot_interval_s = 0.25
+bed_track_fraction = 0.05
+bed_track_interval_s = 0.05
+[[tracer]]
+diameter_m = 0.005
+"""
+
+
+def small_scene(wall, duration=2.5):
+    dw = 0.004 if wall == "rough" else 0.0
+    return parse_scene(SMALL.format(wall=wall, dw=dw, duration=duration), f"small-{wall}.toml")
+
+
+@pytest.fixture(scope="module")
+def runs(tmp_path_factory):
+    out = {}
+    for wall in ("smooth", "rough"):
+        path = tmp_path_factory.mktemp(wall) / "run.h5"
+        result = run_scene(small_scene(wall), path, progress=False, threads=2)
+        out[wall] = (path, result)
+    return out
+
+
+def _snapshots(path):
+    with h5py.File(path, "r") as f:
+        s = f["sim"]["snapshots"]
+        return (s["t_s"][()], s["positions_m"][()], s["velocities_m_s"][()],
+                f["sim"]["particles"]["radii_m"][()], f["sim"]["particles"]["is_tracer"][()])
+
+
+@pytest.mark.parametrize("wall", ["smooth", "rough"])
+def test_no_particle_leaves_the_tumbler(runs, wall):
+    path, result = runs[wall]
+    assert result.status == "finished"
+    t, p, v, r, _ = _snapshots(path)
+    R = 0.025
+    reach = np.linalg.norm(p, axis=2) + r[None, :]
+    # smooth: the wall overlap stays a small fraction of a diameter; rough: a bed particle
+    # may nestle between wall particles (beyond R) but never crosses their centres' sphere
+    limit = R + 0.02 * 0.004 if wall == "smooth" else R + 0.004 / 2
+    assert reach.max() <= limit
+    if wall == "rough":
+        assert np.linalg.norm(p, axis=2).max() < R
+    diag = read_diagnostics(path)
+    assert diag["max_overlap_ratio"].max() < 0.02
+    tr = read_track(path, "tracer0").data
+    assert np.all(np.linalg.norm(tr[["x", "y", "z"]].to_numpy(), axis=1) < R)
+
+
+@pytest.mark.parametrize("wall", ["smooth", "rough"])
+def test_deep_bed_turns_as_a_solid_body(runs, wall):
+    path, _ = runs[wall]
+    t, p, v, r, is_tracer = _snapshots(path)
+    omega = 15 * 2 * math.pi / 60
+    ratios = []
+    for k in range(len(t)):
+        if t[k] < 1.0:
+            continue
+        rho = np.hypot(p[k, :, 1], p[k, :, 2])
+        deep = (rho > 0.025 - 0.006) & (np.abs(angle_from_below_axis(p[k])) < math.radians(30)) \
+            & ~is_tracer.astype(bool)
+        speed = np.linalg.norm(v[k, deep], axis=1)
+        ratios.append(np.median(speed / (omega * rho[deep])))
+    assert len(ratios) >= 4
+    assert np.median(ratios) == pytest.approx(1.0, abs=0.15)
+
+
+def test_surface_angle_steady_and_same_for_smooth_and_rough(runs):
+    angles = {}
+    for wall, (path, result) in runs.items():
+        res = read_results(path)
+        assert res["steady_time_s"] is not None, wall
+        assert res["steady_time_s"] < 2.5
+        diag = read_diagnostics(path)
+        late = diag[diag["t_s"] > 1.5]["surface_angle_rad"].to_numpy()
+        # steady: the first and second half of the late window agree within 2 degrees
+        half = len(late) // 2
+        assert abs(late[:half].mean() - late[half:].mean()) < math.radians(2.0)
+        angles[wall] = late.mean()
+        assert math.radians(10) < angles[wall] < math.radians(45), wall
+    # Fig. 15 of the paper: the angle of repose does not depend on the roughness
+    assert abs(angles["smooth"] - angles["rough"]) < math.radians(4.0)
+
+
+def test_settling_and_fill_reached(runs):
+    for wall, (path, result) in runs.items():
+        res = read_results(path)
+        assert res["settle"]["settled"], wall
+        assert res["settle"]["fill_fraction_reached"] == pytest.approx(0.30, abs=0.06)
+        assert 0.5 < res["settle"]["packing_fraction_reached"] < 0.7
+        if wall == "rough":
+            assert res["wall"]["density_ratio"] > 0.85
+            assert res["n_wall_particles"] == res["wall"]["count"]
+
+
+def test_cli_sigint_then_resume_is_bit_identical(tmp_path):
+    scene = tmp_path / "s.toml"
+    scene.write_text(SMALL.format(wall="smooth", dw=0.0, duration=0.6)
+                     .replace("[checkpoint]", "") + "\n[checkpoint]\ninterval_wall_s = 0.5\n")
+    env = dict(os.environ, PYTHONUNBUFFERED="1")
+    full = tmp_path / "full.h5"
+    cmd = [sys.executable, "-m", "tumblerlab.cli", "sim", str(scene), "--threads", "2",
+           "--no-progress"]
+    subprocess.run(cmd + ["-o", str(full)], check=True, env=env, capture_output=True)
+    cut = tmp_path / "cut.h5"
+    proc = subprocess.Popen(cmd + ["-o", str(cut)], env=env, stdout=subprocess.PIPE,
+                            stderr=subprocess.PIPE, text=True)
+    # wait until the rotation has begun (the checkpoint at its start exists), then interrupt
+    ckpt = tmp_path / "cut.h5.checkpoint"
+    deadline = time.time() + 120
+    while time.time() < deadline and proc.poll() is None:
+        if ckpt.exists():
+            with h5py.File(ckpt, "r") as f:
+                if '"phase": "rotate"' in f.attrs["loop"]:
+                    break
+        time.sleep(0.05)
+    time.sleep(0.3)
+    proc.send_signal(signal.SIGINT)
+    out, err = proc.communicate(timeout=120)
+    if proc.returncode == 0:
+        pytest.fail("the run finished before it could be interrupted; lengthen the scene")
+    assert proc.returncode == 130, err
+    assert "--resume" in out
+    subprocess.run(cmd + ["-o", str(cut), "--resume"], check=True, env=env,
+                   capture_output=True)
+    a = read_track(full, "tracer0").data.to_numpy()
+    b = read_track(cut, "tracer0").data.to_numpy()
+    assert a.shape == b.shape and np.array_equal(a, b)
