@@ -1,1 +1,37 @@
-"""compare: circulations, drift and displacement statistics, and reports from track files."""
+"""compare: circulations, drift and displacement statistics, and reports from track files.
+
+The public names below are importable from ``compare`` directly; they load their module
+on first use, so that ``import compare`` (and ``tumbler --help``) stays fast.
+
+- :mod:`compare.kinematic`: ``kinematic_track``, ``kinematic_metadata`` (synthetic truth)
+- :mod:`compare.circulations`: ``CirculationOptions``, ``track_circulations``,
+  ``split_circulations``, ``classify_fixed_bed``
+- :mod:`compare.tracks`: ``load_circulations``, ``CaseData``, ``case_label``
+- :mod:`compare.stats`: ``bootstrap_ci``, ``describe_sample``, ``two_sample``,
+  ``case_statistics``, ``pair_cases``, ``compare_pairs``, ``fold_check``
+- :mod:`compare.report`: ``ReportOptions``, ``build_report``
+- :mod:`compare.batch`: ``load_batch``, ``run_jobs``
+"""
+
+from importlib import import_module
+
+_EXPORTS = {
+    "kinematic": ("kinematic_track", "kinematic_metadata", "KinematicTrack"),
+    "circulations": ("CirculationOptions", "CirculationResult", "track_circulations",
+                     "split_circulations", "classify_fixed_bed"),
+    "tracks": ("load_circulations", "CaseData", "case_label", "CASE_FIELDS"),
+    "stats": ("bootstrap_ci", "describe_sample", "two_sample", "case_statistics",
+              "pair_cases", "compare_pairs", "fold_check"),
+    "report": ("ReportOptions", "build_report"),
+    "batch": ("load_batch", "run_jobs"),
+}
+_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
+
+__all__ = sorted(_WHERE)
+
+
+def __getattr__(name):
+    module = _WHERE.get(name)
+    if module is None:
+        raise AttributeError(f"module 'compare' has no attribute {name!r}")
+    return getattr(import_module(f".{module}", __name__), name)

@@ -65,8 +65,14 @@ def run_circulations(args):
 
 # ------------------------------------------------------------------ compare
 
-def _range(text, name):
-    return None if text is None else tuple(text)
+def _range(values):
+    """An optional ``(low, high)`` pair [m] from ``nargs=2``; low must not exceed high."""
+    if values is None:
+        return None
+    low, high = values
+    if not low <= high:
+        raise TumblerError(f"range {low} {high}: the first value must not exceed the second")
+    return (low, high)
 
 
 def _register_compare(sub):
@@ -103,9 +109,9 @@ def report_options(args):
         raise TumblerError(f"--resamples must be >= 100; got {args.resamples}")
     if not 0 < args.confidence < 1:
         raise TumblerError(f"--confidence must lie in (0, 1); got {args.confidence}")
-    return ReportOptions(title=args.title, abs_x_range_m=_range(args.abs_x_range_m, "x"),
-                         depth_range_m=_range(args.depth_range_m, "depth"),
-                         wall_distance_range_m=_range(args.wall_distance_range_m, "wall"),
+    return ReportOptions(title=args.title, abs_x_range_m=_range(args.abs_x_range_m),
+                         depth_range_m=_range(args.depth_range_m),
+                         wall_distance_range_m=_range(args.wall_distance_range_m),
                          x_bin_m=args.x_bin_m, depth_bin_m=args.depth_bin_m,
                          n_resamples=args.resamples, confidence=args.confidence,
                          segments_per_case=args.segments, seed=args.seed)

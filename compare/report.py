@@ -16,7 +16,8 @@ and writes, into one directory::
     fig_drift_vs_depth.png     drift and displacement against start depth
     fig_periods.png            period distributions
 
-Figures use matplotlib's Agg backend (no display needed).
+Figures are drawn on matplotlib's Agg canvas without pyplot (no display, no global
+state, so reports can be built in threads, e.g. on a Dask worker).
 """
 
 from __future__ import annotations
@@ -179,6 +180,16 @@ def _fold_display(fold: pd.DataFrame) -> pd.DataFrame:
 
 # ------------------------------------------------------------------ figures
 
+def _figure(size):
+    """A figure on the Agg canvas, outside pyplot (no global state: thread-safe)."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from matplotlib.figure import Figure
+
+    fig = Figure(figsize=size)
+    FigureCanvasAgg(fig)
+    return fig
+
+
 def _colours(labels):
     import matplotlib
 
@@ -187,14 +198,12 @@ def _colours(labels):
 
 
 def _fig_trajectories(data: CaseData, path: Path):
-    import matplotlib.pyplot as plt
-
     labels = list(data.segments) or list(data.metadata)
     n = max(len(labels), 1)
     cols = min(n, 4)
     rows = int(math.ceil(n / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(3.4 * cols, 3.6 * rows), squeeze=False,
-                             sharex=True, sharey=True)
+    fig = _figure((3.4 * cols, 3.6 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False, sharex=True, sharey=True)
     for ax in axes.ravel()[n:]:
         ax.set_visible(False)
     for ax, label in zip(axes.ravel(), labels):
@@ -211,14 +220,12 @@ def _fig_trajectories(data: CaseData, path: Path):
                  "end = square", fontsize=9)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _fig_against(circ: pd.DataFrame, table: pd.DataFrame, binning: str, column: str,
                  xlabel: str, path: Path, colours):
-    import matplotlib.pyplot as plt
-
-    fig, axes = plt.subplots(1, 2, figsize=(10, 4))
+    fig = _figure((10, 4))
+    axes = fig.subplots(1, 2)
     for ax, q in zip(axes, ("drift_m", "displacement_m")):
         name, unit, scale = stats.QUANTITIES[q]
         n_cases = max(circ["case"].nunique(), 1)
@@ -246,13 +253,11 @@ def _fig_against(circ: pd.DataFrame, table: pd.DataFrame, binning: str, column: 
         axes[0].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 def _fig_periods(circ: pd.DataFrame, path: Path, colours):
-    import matplotlib.pyplot as plt
-
-    fig, ax = plt.subplots(figsize=(6, 4))
+    fig = _figure((6, 4))
+    ax = fig.subplots()
     values = circ["period_s"].to_numpy(float)
     values = values[np.isfinite(values)]
     if values.size:
@@ -267,7 +272,6 @@ def _fig_periods(circ: pd.DataFrame, path: Path, colours):
     ax.set_ylabel("probability density (1/s)")
     fig.tight_layout()
     fig.savefig(path, dpi=110)
-    plt.close(fig)
 
 
 # ------------------------------------------------------------------ the report
@@ -296,9 +300,6 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
     -------
     ReportResult
     """
-    import matplotlib
-
-    matplotlib.use("Agg")
     o = options or ReportOptions()
     out = Path(out_dir)
     out.mkdir(parents=True, exist_ok=True)

@@ -1,7 +1,6 @@
 """Circulation splitting against the kinematic model's exact truth."""
 
 import numpy as np
-import pandas as pd
 import pytest
 
 from compare.circulations import CirculationOptions, classify_fixed_bed, track_circulations
@@ -141,3 +140,55 @@ def test_hidden_start_is_flagged_not_counted():
     comp = table[table["status"] == "complete"]
     assert len(comp) == 6
     assert comp["period_s"].max() < 1.1 * k.truth["period_s"].max()
+
+
+def reference_measures(res, smoothing_s):
+    """Slow, loop-by-loop bookkeeping of the vectorised per-circulation sums."""
+    t, p, bed = res.t_s, res.positions_m, res.is_bed
+    flow = ~bed
+    n = t.size
+    dt_med = np.median(np.diff(t))
+    k = max(1, int(round(0.5 * smoothing_s / dt_med))) if smoothing_s > 0 else 1
+    gap = np.zeros(n, bool)
+    gap[:-1] = np.diff(t) > 5 * dt_med
+    both = [bool(flow[i] and flow[i + 1] and not gap[i]) for i in range(n - 1)]
+    rows = []
+    for j, (first, last) in enumerate(res.sample_ranges):
+        time_s = length = 0.0
+        passes = 0
+        for i in range(first - 1, last):
+            if bed[i] and flow[i + 1]:
+                passes += 1
+            if not both[i]:
+                continue
+            starts_run = i == 0 or not both[i - 1]
+            ends_run = i == n - 2 or not both[i + 1]
+            w = 0.5 if (starts_run or ends_run) else 1.0
+            dt = t[i + 1] - t[i]
+            trim = (k - 1) * (int(starts_run) + int(ends_run))
+            time_s += max(w * dt - trim * dt, 0.0)
+            length += w * np.linalg.norm(p[i + 1] - p[i])
+        x0 = res.table["start_x_m"].iat[j]
+        offsets = [(p[i, 0] - x0) * np.sign(x0) for i in range(first, last + 1)]
+        best = max(offsets, key=abs)
+        rows.append((time_s, length, passes, best))
+    return rows
+
+
+@pytest.mark.parametrize("smoothing_s", [0.0, 0.1])
+def test_vectorised_sums_match_slow_reference(smoothing_s):
+    k = varied_track(n=10, seed=5, sample_rate_hz=60.0, noise_m=1e-4, rng=2,
+                     lost_intervals_s=[(6.0, 6.2)])
+    res = track_circulations(k.to_track(), CirculationOptions(smoothing_s=smoothing_s))
+    ref = reference_measures(res, smoothing_s)
+    table = res.table
+    assert len(ref) == len(table) >= 8
+    for j, (time_s, length, passes, best) in enumerate(ref):
+        assert table["flowing_time_s"].iat[j] == pytest.approx(time_s, abs=1e-12)
+        assert table["path_length_m"].iat[j] == pytest.approx(length, abs=1e-12)
+        assert table["flowing_passes"].iat[j] == passes
+        if table["status"].iat[j] == "complete":
+            disp = table["displacement_m"].iat[j]
+            # the parabola refinement only ever moves the extreme sample outwards, a little
+            assert abs(disp) >= abs(best) - 1e-15 or abs(table["drift_m"].iat[j]) > abs(best)
+            assert abs(disp - best) < 0.5e-3

@@ -5,7 +5,6 @@ import re
 
 import numpy as np
 import pandas as pd
-import pytest
 
 from compare.kinematic import kinematic_metadata, kinematic_track
 from compare.report import ReportOptions, build_report, markdown_table
