@@ -52,6 +52,7 @@ def run_circulations(args):
     from .tracks import load_circulations
 
     data = load_circulations(args.tracks, _options(args), progress=len(args.tracks) > 1)
+    _print_warnings(data)
     out = Path(args.output)
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True)
@@ -61,6 +62,13 @@ def run_circulations(args):
     print(f"{out}: {len(circ)} circulation(s) from {len(data.tracks)} track(s): "
           + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
     return 0
+
+
+def _print_warnings(data):
+    import sys
+
+    for line in data.warnings:
+        print(f"warning: {line}", file=sys.stderr)
 
 
 # ------------------------------------------------------------------ compare
@@ -125,6 +133,7 @@ def run_compare(args):
     data = load_circulations(args.tracks, _options(args),
                              segments_per_case=ropts.segments_per_case, rng=ropts.seed,
                              progress=True)
+    _print_warnings(data)
     res = build_report(data, args.output, ropts)
     n = int((data.circulations["status"] == "complete").sum()) if len(data.circulations) else 0
     print(f"{res.directory / 'report.html'}: {len(data.metadata)} case(s), {n} complete "

@@ -382,7 +382,8 @@ def _sections(data, o, overview, agree, comp, fold):
               f"Intervals: percentile bootstrap, {o.n_resamples} resamples, seed {o.seed}; "
               "tests: Welch t and Mann-Whitney U (two-sided).")
     cases = [f"{label}: {meta.describe()}" for label, meta in data.metadata.items()]
-    return [
+    warn = [("Warnings", "\n".join(data.warnings), None)] if data.warnings else []
+    return warn + [
         ("Cases", "\n".join(cases), None),
         ("Method", method + " " + fold_note + f" Statistics use {sel}.", None),
         ("Per-case statistics", f"Means with {o.confidence:.0%} bootstrap CI; binned "

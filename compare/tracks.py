@@ -83,12 +83,16 @@ class CaseData:
     tracks : pandas.DataFrame
         One row per track: file, track, case, samples, duration, rate, fixed-bed share,
         counts by status.
+    warnings : list of str
+        Tracks that look wrong (no circulation in a long track, an implausible fixed-bed
+        share), one line each.
     """
 
     circulations: pd.DataFrame
     metadata: dict
     segments: dict = field(default_factory=dict)
     tracks: pd.DataFrame = field(default_factory=pd.DataFrame)
+    warnings: list = field(default_factory=list)
 
     @property
     def complete(self) -> pd.DataFrame:
@@ -139,7 +143,7 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     """
     rng = np.random.default_rng(rng)
     files = _expand(paths)
-    tables, metas, track_rows = [], {}, []
+    tables, metas, track_rows, warnings = [], {}, [], []
     candidates: dict[str, list] = {}
     bar = None
     if progress:
@@ -167,6 +171,9 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
                 **{f"n_{s}": int(counts.get(s, 0)) for s in
                    STATUSES},
             })
+            warning = _track_warning(track, res, where)
+            if warning:
+                warnings.append(warning)
             if len(table):
                 front = pd.DataFrame({"file": str(path), "track": track.name, "case": label,
                                       **metadata_columns(track.meta)}, index=table.index)
@@ -194,7 +201,22 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
                          key=lambda s: max(lo - abs(s[2]), abs(s[2]) - hi))
         chosen += outside[:segments_per_case - len(chosen)]
         segments[label] = [s[:3] for s in chosen]
-    return CaseData(circ, metas, segments, pd.DataFrame(track_rows))
+    return CaseData(circ, metas, segments, pd.DataFrame(track_rows), warnings)
+
+
+def _track_warning(track, res, where):
+    """One line if a track's split looks wrong, else ''."""
+    turn_s = 2 * np.pi / track.meta.omega_rad_s
+    n_complete = int(np.sum(res.table["status"].to_numpy() == "complete"))
+    share = float(np.mean(res.is_bed)) if res.is_bed.size else float("nan")
+    hint = ("noisy data needs --smoothing-s; else check omega_rad_s and the bed "
+            f"tolerance ({res.bed_tolerance_m_s:.3g} m/s)")
+    if track.duration_s > 3 * turn_s and n_complete == 0:
+        return (f"{where}: no complete circulation in {track.duration_s:.3g} s "
+                f"(fixed-bed share {share:.0%}); {hint}")
+    if track.duration_s > turn_s and not 0.3 <= share <= 0.97:
+        return f"{where}: implausible fixed-bed share {share:.0%}; {hint}"
+    return ""
 
 
 def _collect_segments(res, label, candidates, x_range, per_case, cap_factor=20):

@@ -192,3 +192,14 @@ def test_vectorised_sums_match_slow_reference(smoothing_s):
             # the parabola refinement only ever moves the extreme sample outwards, a little
             assert abs(disp) >= abs(best) - 1e-15 or abs(table["drift_m"].iat[j]) > abs(best)
             assert abs(disp - best) < 0.5e-3
+
+
+def test_noisy_track_without_smoothing_is_warned(tmp_path):
+    k = kinematic_track(6, sample_rate_hz=100.0, noise_m=1.5e-3, rng=0)
+    k.write(tmp_path / "noisy.h5", "tracer0")
+    data = load_circulations([tmp_path / "noisy.h5"])
+    assert len(data.warnings) == 1 and "--smoothing-s" in data.warnings[0]
+    assert "noisy.h5" in data.warnings[0]
+    clean = kinematic_track(6, sample_rate_hz=100.0)
+    clean.write(tmp_path / "clean.h5", "tracer0")
+    assert load_circulations([tmp_path / "clean.h5"]).warnings == []
