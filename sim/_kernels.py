@@ -29,17 +29,20 @@ CHUNK = 256  # particles per chunk of the displacement check
 
 
 @njit(cache=True, inline="always")
-def _contact(nx, ny, nz, delta, vx, vy, vz, meff, kpm, cpm, ks_ratio, mu, dt, hist, h,
+def _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm, cpm, ks_ratio, mu, dt, hist, h,
              frictional):
     """Force on ``i`` of one contact, and its tangential part.
 
-    ``n`` points from the partner to ``i``; ``v`` is the velocity of ``i``'s
-    contact point relative to the partner's. Updates ``hist[h]`` (the
-    tangential displacement) when frictional.
+    ``n`` points from the partner to ``i``; ``v`` is the half-step velocity
+    of ``i``'s contact point relative to the partner's (it increments the
+    tangential displacement: midpoint rule over the step); ``vn_pred`` is the
+    predicted normal relative velocity at the end of the step (it sets the
+    normal damping). Updates ``hist[h]`` (the tangential displacement) when
+    frictional.
     """
     kn = meff * kpm
     vn = vx * nx + vy * ny + vz * nz
-    fn = kn * delta - meff * cpm * vn
+    fn = kn * delta - meff * cpm * vn_pred
     fx = fn * nx
     fy = fn * ny
     fz = fn * nz
@@ -92,8 +95,8 @@ def _contact(nx, ny, nz, delta, vx, vy, vz, meff, kpm, cpm, ks_ratio, mu, dt, hi
 
 
 @njit(cache=True, parallel=True)
-def _drift(pos, vel, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, cos_t, sin_t,
-           use_rot, frictional, chunk_max):
+def _drift(pos, vel, vpred, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, cos_t,
+           sin_t, use_rot, frictional, chunk_max):
     n = pos.shape[0]
     nch = chunk_max.shape[0]
     hdt = 0.5 * dt
@@ -107,6 +110,9 @@ def _drift(pos, vel, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, co
             vel[i, 0] = vx
             vel[i, 1] = vy
             vel[i, 2] = vz
+            vpred[i, 0] = vx + hdt * force[i, 0] * im
+            vpred[i, 1] = vy + hdt * force[i, 1] * im
+            vpred[i, 2] = vz + hdt * force[i, 2] * im
             x = pos[i, 0] + dt * vx
             y = pos[i, 1] + dt * vy
             z = pos[i, 2] + dt * vz
@@ -137,7 +143,7 @@ def _drift(pos, vel, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, co
 
 
 @njit(cache=True, parallel=True)
-def _pair_forces(pos, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, force, torque,
+def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, frow, trow,
                  kpm, cpm, ks_ratio, mu, dt, frictional):
     n = pos.shape[0]
     for i in prange(n):
@@ -177,6 +183,8 @@ def _pair_forces(pos, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, force
             delta = rs - d
             mj = mass[j]
             meff = mi * mj / (mi + mj)
+            vn_pred = (vpred[i, 0] - vpred[j, 0]) * nx + (vpred[i, 1] - vpred[j, 1]) * ny \
+                + (vpred[i, 2] - vpred[j, 2]) * nz
             vx = vel[i, 0] - vel[j, 0]
             vy = vel[i, 1] - vel[j, 1]
             vz = vel[i, 2] - vel[j, 2]
@@ -191,8 +199,8 @@ def _pair_forces(pos, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, force
                 vx -= wy * nz - wz * ny
                 vy -= wz * nx - wx * nz
                 vz -= wx * ny - wy * nx
-            fx, fy, fz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, meff, kpm, cpm,
-                                              ks_ratio, mu, dt, hist, p, frictional)
+            fx, fy, fz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm,
+                                              cpm, ks_ratio, mu, dt, hist, p, frictional)
             pf[p, 0] = fx
             pf[p, 1] = fy
             pf[p, 2] = fz
@@ -211,17 +219,17 @@ def _pair_forces(pos, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, force
                 bx -= a * qx
                 by -= a * qy
                 bz -= a * qz
-        force[i, 0] = ax
-        force[i, 1] = ay
-        force[i, 2] = az
-        torque[i, 0] = bx
-        torque[i, 1] = by
-        torque[i, 2] = bz
+        frow[i, 0] = ax
+        frow[i, 1] = ay
+        frow[i, 2] = az
+        trow[i, 0] = bx
+        trow[i, 1] = by
+        trow[i, 2] = bz
 
 
 @njit(cache=True, parallel=True)
-def _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf, pq,
-                     force, torque, gx, gy, gz,
+def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf, pq,
+                     frow, trow, force, torque, gx, gy, gz,
                      sw_kind, sw_par, sw_hist,
                      wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                      kpm, cpm, ks_ratio, mu_wall, dt, frictional):
@@ -229,12 +237,12 @@ def _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair,
     hdt = 0.5 * dt
     n_sw = sw_kind.shape[0]
     for i in prange(n):
-        fx = force[i, 0]
-        fy = force[i, 1]
-        fz = force[i, 2]
-        bx = torque[i, 0]
-        by = torque[i, 1]
-        bz = torque[i, 2]
+        fx = frow[i, 0]
+        fy = frow[i, 1]
+        fz = frow[i, 2]
+        bx = trow[i, 0]
+        by = trow[i, 1]
+        bz = trow[i, 2]
         ri = rad[i]
         for k in range(col_ptr[i], col_ptr[i + 1]):
             p = col_pair[k]
@@ -281,6 +289,7 @@ def _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair,
                     sw_hist[w, i, 2] = 0.0
                 continue
             a = ri - 0.5 * delta
+            vn_pred = vpred[i, 0] * nx + vpred[i, 1] * ny + vpred[i, 2] * nz
             vx = vel[i, 0]
             vy = vel[i, 1]
             vz = vel[i, 2]
@@ -294,8 +303,8 @@ def _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair,
                 vx -= a * (wy * nz - wz * ny)
                 vy -= a * (wz * nx - wx * nz)
                 vz -= a * (wx * ny - wy * nx)
-            cfx, cfy, cfz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, mi, kpm, cpm,
-                                                 ks_ratio, mu_wall, dt, sw_hist[w], i,
+            cfx, cfy, cfz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, mi, kpm,
+                                                 cpm, ks_ratio, mu_wall, dt, sw_hist[w], i,
                                                  frictional)
             fx += cfx
             fy += cfy
@@ -327,6 +336,8 @@ def _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair,
             nz = dz / d
             delta = rs - d
             a = ri - 0.5 * delta
+            vn_pred = vpred[i, 0] * nx + (vpred[i, 1] + w_omega * cz) * ny \
+                + (vpred[i, 2] - w_omega * cy) * nz
             vx = vel[i, 0]
             vy = vel[i, 1]
             vz = vel[i, 2]
@@ -339,11 +350,8 @@ def _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair,
                 vx -= a * (wy * nz - wz * ny)
                 vy -= a * (wz * nx - wx * nz)
                 vz -= a * (wx * ny - wy * nx)
-            else:
-                vy += w_omega * cz
-                vz -= w_omega * cy
-            cfx, cfy, cfz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, mi, kpm, cpm,
-                                                 ks_ratio, mu_wall, dt, whist, p, frictional)
+            cfx, cfy, cfz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, mi, kpm,
+                                                 cpm, ks_ratio, mu_wall, dt, whist, p, frictional)
             fx += cfx
             fy += cfy
             fz += cfz
@@ -400,7 +408,7 @@ def _perf_counter():
 
 @njit(cache=True)
 def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
-            pos, vel, angv, force, torque, rad, mass, inv_m, inv_i,
+            pos, vel, vpred, angv, force, torque, frow, trow, rad, mass, inv_m, inv_i,
             ref_pos, ref_rot, use_rot, chunk_max,
             row_ptr, pair_j, col_ptr, col_pair, pf, pq, hist,
             gx, gy, gz, sw_kind, sw_par, sw_hist,
@@ -424,20 +432,19 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
         if not (s == 0 and start_mid_step):
             if timed:
                 t_a = _now()
-            _drift(pos, vel, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, c1, s1,
-                   use_rot, frictional, chunk_max)
+            _drift(pos, vel, vpred, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, c1,
+                   s1, use_rot, frictional, chunk_max)
             m = _max_of(chunk_max)
             if timed:
-                t_b = _now()
-                timings[1] += t_b - t_a
+                timings[1] += _now() - t_a
             if not m <= skin2_quarter:
                 return s, True
         if timed:
             t_a = _now()
-        _pair_forces(pos, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, force, torque,
+        _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, frow, trow,
                      kpm, cpm, ks_ratio, mu_p, dt, frictional)
-        _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf, pq,
-                         force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
+        _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf,
+                         pq, frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
                          wrow_ptr, wall_idx, wpos, wrad, w_omega, c1, s1, whist,
                          kpm, cpm, ks_ratio, mu_w, dt, frictional)
         if timed:
@@ -445,20 +452,20 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
     return n_steps, False
 
 
-def compute_forces(pos, vel, angv, force, torque, rad, mass, inv_m, inv_i,
+def compute_forces(pos, vel, angv, force, torque, frow, trow, rad, mass, inv_m, inv_i,
                    row_ptr, pair_j, col_ptr, col_pair, pf, pq, hist,
                    gx, gy, gz, sw_kind, sw_par, sw_hist,
                    wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                    kpm, cpm, ks_ratio, mu_p, mu_w, frictional):
     """Forces and torques at the current state, without changing velocities (dt = 0 kick).
 
-    Used to initialise the engine. The tangential springs are advanced by
-    ``V_s * 0``, i.e. left unchanged.
+    Used to initialise the engine: the damping uses the current velocities and
+    the tangential springs are advanced by ``V_s * 0``, i.e. left unchanged.
     """
-    _pair_forces(pos, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, force, torque,
+    _pair_forces(pos, vel, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, frow, trow,
                  kpm, cpm, ks_ratio, mu_p, 0.0, frictional)
-    _gather_and_kick(pos, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf, pq,
-                     force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
+    _gather_and_kick(pos, vel, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf, pq,
+                     frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
                      wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                      kpm, cpm, ks_ratio, mu_w, 0.0, frictional)
 

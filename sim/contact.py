@@ -44,7 +44,15 @@ elastic stick regime its restoring force. The paper does not give ``k_s``; the
 default is ``k_s = 2/7 k_n`` (per pair), for which the tangential oscillation
 of a sphere stuck to a wall has the same period as the normal one, so sticking
 contacts end with the contact point's tangential velocity reversed.
-There is no tangential damping. Friction coefficients are separate for
+There is no tangential damping.
+
+Gross sliding (Chung & Ooi 2011, test 4) follows ``v_t' = v_t - mu (1 + e) v_n``
+within 1 % for weakly damped contacts (``e >= 0.8``, the paper's 0.87). For
+strongly damped ones (``e <= 0.5``) two features of this linear law show: the
+normal force jumps to ``c_n v_n`` at first touch, so the spring needs a
+moment to reach the Coulomb limit, and the short attractive end phase still
+carries friction. Measured at ``e = 0.5``, ``mu = 0.1``, ``tan(theta) = 2 x``
+the sliding limit: the spin is 5.6 % above the Chung & Ooi value. Friction coefficients are separate for
 particle-particle (``mu_particle``) and particle-wall (``mu_wall``) contacts.
 
 Torque arm
@@ -157,3 +165,50 @@ class ContactLaw:
         if m_j_kg == math.inf:
             return m_i_kg
         return m_i_kg * m_j_kg / (m_i_kg + m_j_kg)
+
+
+
+def oblique_wall_rebound(law, v_normal_m_s, v_tangential_m_s, radius_m):
+    """Closed-form rebound of a non-spinning sphere hitting a flat wall obliquely.
+
+    Parameters
+    ----------
+    law : ContactLaw
+        Uses ``restitution``, ``mu_wall``, ``ks_over_kn`` and ``t_c_s``.
+    v_normal_m_s : float
+        Approach speed along the wall normal [m/s] (> 0).
+    v_tangential_m_s : float
+        Tangential speed [m/s] (>= 0).
+    radius_m : float
+        Sphere radius [m].
+
+    Returns
+    -------
+    v_t_after_m_s : float
+        Tangential velocity of the centre after the impact [m/s].
+    spin_after_rad_s : float
+        Spin after the impact [rad/s], about ``n x t`` (``n`` the wall normal,
+        ``t`` the direction of the tangential velocity): the rolling sense.
+    regime : str
+        ``"sliding"`` when ``tan(theta) >= 3.5 mu (1 + e)`` (Chung & Ooi 2011,
+        test 4): the contact slides throughout, ``v_t' = v_t - mu (1 + e) v_n``
+        and ``spin' = 5 mu (1 + e) v_n / (2 R)``.
+        ``"sticking"`` when ``sqrt(k_s / (3.5 k_n)) tan(theta) < 0.8 mu``: the
+        spring force stays well below the Coulomb limit (for an undamped
+        contact their ratio is constant and equal to ``sqrt(k_s/(3.5 k_n))
+        tan(theta)``); the contact point then oscillates on the tangential
+        spring with ``omega_t**2 = 3.5 k_s / m`` and leaves with its tangential
+        velocity multiplied by ``cos(omega_t t_c)``.
+        ``"partial"`` otherwise (no closed form; NaNs are returned).
+    """
+    e, mu = law.restitution, law.mu_wall
+    tan_theta = v_tangential_m_s / v_normal_m_s
+    if tan_theta >= 3.5 * mu * (1 + e):
+        dv = mu * (1 + e) * v_normal_m_s
+        return v_tangential_m_s - dv, 2.5 * dv / radius_m, "sliding"
+    if math.sqrt(law.ks_over_kn / 3.5) * tan_theta < 0.8 * mu:
+        omega_t = math.sqrt(3.5 * law.ks_over_kn * law.stiffness_per_mass)
+        u_after = v_tangential_m_s * math.cos(omega_t * law.t_c_s)
+        impulse_per_mass = (v_tangential_m_s - u_after) / 3.5
+        return v_tangential_m_s - impulse_per_mass, 2.5 * impulse_per_mass / radius_m, "sticking"
+    return math.nan, math.nan, "partial"

@@ -220,6 +220,13 @@ class Engine:
         self._inv_i = 1.0 / (0.4 * self._mass * self._rad ** 2)
         self._min_diameter = 2.0 * float(self._rad.min())
 
+    def _alloc_scratch(self, n):
+        """Per-step work arrays (fully rewritten every step, never part of the state)."""
+        if getattr(self, "_vpred", None) is None or self._vpred.shape[0] != n:
+            self._vpred = np.zeros((n, 3))
+            self._frow = np.zeros((n, 3))
+            self._trow = np.zeros((n, 3))
+
     def _build_wall_grid(self):
         from .neighbours import build_wall_grid
 
@@ -287,6 +294,7 @@ class Engine:
             self._ref_rot = np.zeros((0, 3))
         self._ref_pos = self._pos.copy()
         self._chunk_max = np.zeros((n + 255) // 256)
+        self._alloc_scratch(n)
         self.n_rebuilds += 1
         self.timings_s["neighbour_search"] += time.perf_counter() - t_start
 
@@ -302,7 +310,8 @@ class Engine:
         gx, gy, gz = (float(v) for v in self.gravity_m_s2)
         sw_kind, sw_par, sw_hist, wrow, widx, wpos, wrad, wom, c, s, whist = \
             self._kernel_walls(self._angle(self._step))
-        compute_forces(self._pos, self._vel, self._angv, self._force, self._torque, self._rad,
+        compute_forces(self._pos, self._vel, self._angv, self._force, self._torque, self._frow,
+                       self._trow, self._rad,
                        self._mass, self._inv_m, self._inv_i, self._row_ptr, self._pair_j,
                        self._col_ptr, self._col_pair, self._pf, self._pq, self._hist,
                        gx, gy, gz, sw_kind, sw_par, sw_hist, wrow, widx, wpos, wrad, wom, c, s,
@@ -353,7 +362,8 @@ class Engine:
                 done, mid = advance(
                     chunk, self._mid_step, self._step, self._time0, self.dt_s,
                     0.25 * self.skin_m ** 2,
-                    self._pos, self._vel, self._angv, self._force, self._torque, self._rad,
+                    self._pos, self._vel, self._vpred, self._angv, self._force, self._torque,
+                    self._frow, self._trow, self._rad,
                     self._mass, self._inv_m, self._inv_i, self._ref_pos, self._ref_rot,
                     self._wgrid is not None, self._chunk_max,
                     self._row_ptr, self._pair_j, self._col_ptr, self._col_pair, self._pf,
@@ -570,4 +580,5 @@ class Engine:
         eng._pf = np.zeros((eng._pair_j.shape[0], 3))
         eng._pq = np.zeros((eng._pair_j.shape[0] if eng._fric else 0, 4))
         eng._chunk_max = np.zeros((n + 255) // 256)
+        eng._alloc_scratch(n)
         return eng
