@@ -35,14 +35,45 @@ def _sphere_interval(s, d, cx, cy, cz, radius):
     return -bb - r, -bb + r
 
 
+@njit(cache=True, inline="always")
+def _log_cosh(x):
+    ax = abs(x)
+    return ax + math.log1p(math.exp(-2.0 * ax)) - math.log(2.0)
+
+
+@njit(cache=True, inline="always")
+def _bed_length(ns, nd, t0, t1, plane_h, width):
+    """Integral over ``t0 < t < t1`` of the bed's solid fraction along a ray.
+
+    The fraction is ``(1 - tanh(s / width)) / 2`` at signed height ``s`` above
+    the free surface: a surface rough and dilated over about ``width``.
+    """
+    if width <= 0.0:
+        lo, hi = t0, t1
+        if abs(nd) < 1e-15:
+            return (t1 - t0) if ns <= plane_h else 0.0
+        tc = (plane_h - ns) / nd
+        if nd > 0:
+            hi = min(hi, tc)
+        else:
+            lo = max(lo, tc)
+        return max(hi - lo, 0.0)
+    a0 = (ns + nd * t0 - plane_h) / width
+    a1 = (ns + nd * t1 - plane_h) / width
+    if abs(a1 - a0) < 1e-9:
+        return (t1 - t0) * 0.5 * (1.0 - math.tanh(0.5 * (a0 + a1)))
+    return 0.5 * (t1 - t0) - 0.5 * (t1 - t0) * (_log_cosh(a1) - _log_cosh(a0)) / (a1 - a0)
+
+
 @njit(cache=True, parallel=True)
 def background_attenuation(rows, cols, up, vp, pix_over_sdd, eu, ev, b, s,
-                           radius_m, wall_m, mu_wall, mu_bed, plane_n, plane_h):
+                           radius_m, wall_m, mu_wall, mu_bed, plane_n, plane_h, surface_width_m):
     """Attenuation ``-ln T`` (rows, cols) of the container wall and the bed.
 
-    The bed is the part of the inner sphere with ``plane_n . p <= plane_h``
-    (a flat free surface), of uniform effective attenuation ``mu_bed`` [1/m];
-    the wall is the shell between ``radius_m`` and ``radius_m + wall_m``.
+    The bed is the part of the inner sphere below the plane
+    ``plane_n . p = plane_h`` (the free surface, softened over
+    ``surface_width_m``), of effective attenuation ``mu_bed`` [1/m]; the wall
+    is the shell between ``radius_m`` and ``radius_m + wall_m``.
     """
     out = np.zeros((rows, cols))
     for i in prange(rows):
@@ -58,18 +89,7 @@ def background_attenuation(rows, cols, up, vp, pix_over_sdd, eu, ev, b, s,
                 a -= mu_wall * (i1 - i0)
                 ns = plane_n[0] * s[0] + plane_n[1] * s[1] + plane_n[2] * s[2]
                 nd = plane_n[0] * d[0] + plane_n[1] * d[1] + plane_n[2] * d[2]
-                lo, hi = i0, i1
-                if abs(nd) < 1e-15:
-                    if ns > plane_h:
-                        hi = lo
-                else:
-                    tc = (plane_h - ns) / nd
-                    if nd > 0:
-                        hi = min(hi, tc)
-                    else:
-                        lo = max(lo, tc)
-                if hi > lo:
-                    a += mu_bed * (hi - lo)
+                a += mu_bed * _bed_length(ns, nd, i0, i1, plane_h, surface_width_m)
             out[i, j] = a
     return out
 

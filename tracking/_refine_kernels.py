@@ -2,7 +2,8 @@
 
 Model of one window (pixels ``(u, v)``)::
 
-    m(u, v) = (c0 + c1 (u - u_ref) + c2 (v - v_ref)) * S(rho(u, v); r)
+    m(u, v) = B(u - u_ref, v - v_ref) * S(rho(u, v); r)
+    B(x, y) = c0 + c1 x + c2 y + c3 x^2 + c4 y^2 + c5 x y   (the local background)
     S(rho; r) = 1 - H(rho; r)
     H(rho; r) = int_0^r (1 - exp(-tau sqrt(1 - s^2 / r^2))) K_sigma(rho, s) ds
     K_sigma(rho, s) = s / sigma^2 exp(-(rho - s)^2 / (2 sigma^2)) i0e(rho s / sigma^2)
@@ -24,7 +25,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-N_PARAMS = 6  # uc, vc, r, c0, c1, c2
+N_PARAMS = 9  # uc, vc, r, c0, c1, c2, c3, c4, c5
 
 #: status codes of a fit
 FIT_OK = 0
@@ -111,7 +112,9 @@ def model_window(rows, cols, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights
             q = -du * erv + dv * eru
             rho = math.sqrt(q * q + cg * cg * a * a)
             hv, _ = _interp(tab_h, n_rho, h, rho)
-            out[i, j] = (p[3] + p[4] * (u0 + j - uref) + p[5] * (v0 + i - vref)) * (1.0 - hv)
+            x, y = u0 + j - uref, v0 + i - vref
+            bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
+            out[i, j] = bg * (1.0 - hv)
 
 
 @njit(cache=True)
@@ -138,7 +141,7 @@ def _normal_equations(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, w
             hv, dhdrho = _interp(tab_h, n_rho, h, rho)
             dhdr, _ = _interp(tab_dh, n_rho, h, rho)
             s = 1.0 - hv
-            bg = p[3] + p[4] * x + p[5] * y
+            bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
             m = bg * s
             if rho > 1e-9:
                 drho_du = (q * (-erv) + cg * cg * ar * eru) / rho
@@ -151,6 +154,9 @@ def _normal_equations(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, w
             jac[3] = s
             jac[4] = s * x
             jac[5] = s * y
+            jac[6] = s * x * x
+            jac[7] = s * y * y
+            jac[8] = s * x * y
             w = wbase[i, j] / max(data[i, j], floor)
             res = data[i, j] - m
             chi2 += w * res * res
@@ -294,8 +300,8 @@ def fit_batch(data, wbase, origins, params, sigma, tau, er, cg, nodes, weights, 
         the model factor).
     origins : int64 ndarray (n, 2)
         ``(row0, col0)`` of each window in the frame.
-    params : ndarray (n, 6)
-        Initial ``uc, vc, r, c0, c1, c2``; overwritten by the fit.
+    params : ndarray (n, 9)
+        Initial ``uc, vc, r, c0 .. c5``; overwritten by the fit.
     sigma, cg : ndarray (n,)
         Blur [px] and off-axis cosine per window.
     tau : float

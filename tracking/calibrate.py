@@ -33,8 +33,10 @@ class Outline:
     centre_px : (float, float)
         ``(u, v)`` of the circle's centre, with one-sigma ``centre_err_px``.
     radius_px, radius_err_px : float
-        Radius and its one-sigma error (fit scatter plus a 0.5 px allowance
-        for where on the blurred edge the threshold falls).
+        Radius and its one-sigma error (fit scatter plus a 2.5 px allowance
+        for where on the blurred, sqrt-shaped edge of the wall the threshold
+        falls: the scale from the outline is a check to about 1 %, the centre is
+        good to a few hundredths of a pixel).
     n_points : int
         Edge points fitted.
     """
@@ -109,8 +111,20 @@ def estimate_outline(attenuation, threshold=None) -> Outline | None:
     import cv2
     from skimage.filters import threshold_otsu
 
-    a = np.asarray(attenuation, np.float64)
-    level = threshold_otsu(a[::2, ::2]) if threshold is None else threshold
+    from scipy.ndimage import gaussian_filter
+
+    a = gaussian_filter(np.asarray(attenuation, np.float64), 1.0)
+    if threshold is None:
+        # the silhouette's outer edge: just above the open beam (a bed inside may be far
+        # darker than the container, so not Otsu's mid-level)
+        sub = a[::2, ::2]
+        outside = sub[sub <= np.percentile(sub, 4)]          # the open beam's corners
+        lo = float(np.median(outside))
+        noise = float(1.4826 * np.median(np.abs(outside - lo)))
+        mid = float(threshold_otsu(sub))
+        level = lo + min(max(8 * noise, 0.01), 0.5 * (mid - lo))
+    else:
+        level = threshold
     mask = (a > level).astype(np.uint8)
     contours, _ = cv2.findContours(mask, cv2.RETR_EXTERNAL, cv2.CHAIN_APPROX_NONE)
     if not contours:
@@ -129,12 +143,6 @@ def estimate_outline(attenuation, threshold=None) -> Outline | None:
     uc, vc = sol[0] / 2, sol[1] / 2
     radius = math.sqrt(sol[2] + uc ** 2 + vc ** 2)
     uc, vc, radius = _refine_edge(a, level, uc, vc, radius)
-    if threshold is None:
-        # the silhouette's outer edge: just above the open beam, not Otsu's mid-level
-        inside = np.median(a[mask > 0])
-        outside = np.median(a[mask == 0])
-        level = outside + 0.05 * (inside - outside)
-        uc, vc, radius = _refine_edge(a, level, uc, vc, radius)
     ang = np.linspace(0, 2 * np.pi, 720, endpoint=False)
     pts_r = _edge_radii(a, level, uc, vc, radius, ang)
     ok = np.isfinite(pts_r)
@@ -145,7 +153,7 @@ def estimate_outline(attenuation, threshold=None) -> Outline | None:
     n = int(ok.sum())
     return Outline(centre_px=(float(uc), float(vc)),
                    centre_err_px=float(scatter * math.sqrt(2.0 / n)),
-                   radius_px=float(radius), radius_err_px=float(math.hypot(scatter / math.sqrt(n), 0.5)),
+                   radius_px=float(radius), radius_err_px=float(math.hypot(scatter / math.sqrt(n), 2.5)),
                    n_points=n)
 
 

@@ -49,8 +49,8 @@ class RenderSettings:
         Mean open-beam photons per pixel per frame.
     gain_adu_per_photon : float or None
         Detector gain; ``None`` scales the open beam to 80 % of full scale.
-    dark_adu : float
-        Dark offset [ADU].
+    dark_adu : float or None
+        Dark offset [ADU]; ``None``: 100 for 16 bit, 2 for 8 bit.
     bit_depth : {8, 16}
         Output sample depth.
     bed_attenuation_1_m, wall_attenuation_1_m : float
@@ -60,6 +60,9 @@ class RenderSettings:
         Bed volume fraction; ``None`` takes the geometry's ``[case]``.
     repose_angle_rad : float
         Tilt of the free surface about ``x``; it rises towards ``+y``.
+    surface_width_m : float
+        Width over which the bed's solid fraction falls to zero across the
+        free surface (a rough, dilated surface; 0 for a sharp plane).
     flat_nonuniformity : float
         Relative amplitude of the smooth gain variation across the detector.
     pixel_gain_scatter : float
@@ -81,12 +84,13 @@ class RenderSettings:
 
     photons_per_pixel: float = 2.0e4
     gain_adu_per_photon: float | None = None
-    dark_adu: float = 100.0
+    dark_adu: float | None = None
     bit_depth: int = 16
     bed_attenuation_1_m: float = 15.0
     wall_attenuation_1_m: float = 20.0
     fill_fraction: float | None = None
     repose_angle_rad: float = math.radians(30.0)
+    surface_width_m: float = 3e-3
     flat_nonuniformity: float = 0.05
     pixel_gain_scatter: float = 0.01
     gain_gradient_per_px: tuple = (0.0, 0.0)
@@ -100,10 +104,15 @@ class RenderSettings:
             raise TumblerError(f"render: bit_depth must be 8 or 16; got {self.bit_depth}")
         return 2 ** self.bit_depth - 1
 
+    def dark(self) -> float:
+        if self.dark_adu is not None:
+            return float(self.dark_adu)
+        return 2.0 if self.bit_depth == 8 else 100.0
+
     def gain(self) -> float:
         if self.gain_adu_per_photon is not None:
             return float(self.gain_adu_per_photon)
-        return 0.8 * (self.full_scale() - self.dark_adu) / (
+        return 0.8 * (self.full_scale() - self.dark()) / (
             self.photons_per_pixel * (1 + 3 * self.flat_nonuniformity))
 
 
@@ -158,7 +167,7 @@ class Renderer:
         att = fk.background_attenuation(rows, cols, self._pp[0], self._pp[1], self._pix_over_sdd,
                                         self._eu, self._ev, self._b, self._s, g.tumbler_radius_m,
                                         g.wall_thickness_m, s.wall_attenuation_1_m,
-                                        s.bed_attenuation_1_m, n, h)
+                                        s.bed_attenuation_1_m, n, h, s.surface_width_m)
         t = np.exp(-att)
         from scipy.ndimage import gaussian_filter
         t = gaussian_filter(t, float(g.blur_sigma_px(g.source_to_axis_m)), mode="nearest")
@@ -215,7 +224,7 @@ class Renderer:
 
     def to_adu(self, photons):
         """Detector output (noise already applied to ``photons``) as uint8/uint16."""
-        adu = photons * self._gain + self.settings.dark_adu
+        adu = photons * self._gain + self.settings.dark()
         dtype = np.uint8 if self.settings.bit_depth == 8 else np.uint16
         return np.clip(np.rint(adu), 0, self.full_scale).astype(dtype)
 
@@ -231,12 +240,12 @@ class Renderer:
         n = self.settings.flat_frames
         if self.settings.noise and n > 0:
             lam = self.rng.poisson(lam * n) / n
-        return (lam * self._gain + self.settings.dark_adu).astype(np.float32)
+        return (lam * self._gain + self.settings.dark()).astype(np.float32)
 
     def dark(self):
         """Dark frame [ADU] (float32)."""
         rows, cols = self.geometry.image_shape_px
-        return np.full((rows, cols), self.settings.dark_adu, np.float32)
+        return np.full((rows, cols), self.settings.dark(), np.float32)
 
 
 def _multiply_clipped(image, r0, c0, patch):
@@ -352,7 +361,8 @@ def cramer_rao_bound(renderer: Renderer, position_m, step_px=0.01):
 
     Fisher information of the pixel counts ``lambda_i`` (Poisson) with respect
     to the image position ``(u, v)``, the depth (through the apparent size)
-    and a background scale, ``F_jk = sum_i d_j lambda_i d_k lambda_i / lambda_i``,
+    and the nuisance parameters of an unknown local background (its level and
+    its slopes and curvatures in ``u`` and ``v``, as any estimator must find them), ``F_jk = sum_i d_j lambda_i d_k lambda_i / lambda_i``,
     with derivatives by central differences of the noise-free renderer.
 
     Returns
@@ -378,8 +388,14 @@ def cramer_rao_bound(renderer: Renderer, position_m, step_px=0.01):
         hi = renderer.expected_photons(p + step)[sl]
         lo = renderer.expected_photons(p - step)[sl]
         derivs.append((hi - lo) / (2 * scale))
-    derivs.append(lam0[sl])  # d lambda / d (log background scale)
     lam = lam0[sl]
+    rr, cc = np.mgrid[sl[0], sl[1]]
+    derivs.append(lam)                       # d lambda / d (log background scale)
+    derivs.append(lam * (cc - uv[0]))        # ... / d (background slope along u)
+    derivs.append(lam * (rr - uv[1]))        # ... / d (background slope along v)
+    derivs.append(lam * (cc - uv[0]) ** 2)   # ... / d (background curvatures)
+    derivs.append(lam * (rr - uv[1]) ** 2)
+    derivs.append(lam * (cc - uv[0]) * (rr - uv[1]))
     fisher = np.array([[np.sum(a * c / lam) for c in derivs] for a in derivs])
     cov = np.linalg.inv(fisher)
     return np.sqrt(np.diag(cov)[:3])
@@ -387,6 +403,7 @@ def cramer_rao_bound(renderer: Renderer, position_m, step_px=0.01):
 
 def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
                      radii_m=(0.045, 0.055), x_m=-0.03, flowing_speed_m_s=0.15,
+                     layer_depth_m=5e-3,
                      axial_step_m=0.0, repose_angle_rad=math.radians(30.0),
                      fill_fraction=None, start_angle_rad=None, rng=None):
     """A kinematic tracer path through the fixed bed and the flowing layer.
@@ -396,7 +413,7 @@ def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
     ``x``; when it reaches the free surface (the plane through the fill level
     tilted by ``repose_angle_rad``, rising towards ``+y``) it runs straight
     down the surface at ``flowing_speed_m_s`` to where its next circle meets
-    the surface, with an axial step of ``axial_step_m`` (times a standard
+    the surface (``layer_depth_m`` below it), with an axial step of ``axial_step_m`` (times a standard
     normal when ``rng`` is given).
 
     Returns
@@ -437,8 +454,9 @@ def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
         dx = axial_step_m * (gen.standard_normal() if gen is not None else 1.0)
         x = x + dx
         p_entry = np.array([x, rho * math.cos(phi_in), rho * math.sin(phi_in)])
+        sink = -layer_depth_m * np.array([0.0, -math.sin(beta), math.cos(beta)])
         dur = float(np.linalg.norm(p_entry - p_exit)) / flowing_speed_m_s
-        segs.append((t0, t0 + dur, "layer", (p_exit, p_entry)))
+        segs.append((t0, t0 + dur, "layer", (p_exit, p_entry, sink)))
         t0 += dur
         phi = phi_in
     for s0, s1, kind, data in segs:
@@ -451,7 +469,8 @@ def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
             out[sel, 2] = rb * np.cos(ang)
             out[sel, 3] = rb * np.sin(ang)
         else:
-            a, b = data
+            a, b, sink = data
             f = (tt / (s1 - s0))[:, None]
-            out[sel, 1:] = a + f * (b - a)
+            # straight down the surface, dipping ``layer_depth_m`` below it mid-way
+            out[sel, 1:] = a + f * (b - a) + np.sin(np.pi * f) * sink
     return out

@@ -53,6 +53,8 @@ class FrameSource:
     shape: tuple
     dtype: np.dtype
     frame_rate_hz: float | None = None
+    #: set when the file ends early (truncated): what is wrong, else None
+    damaged: str | None = None
 
     def __len__(self) -> int:
         raise TypeError("abstract")
@@ -128,11 +130,18 @@ class TiffStack(FrameSource):
     def __init__(self, path):
         import tifffile
 
+        import logging
+
         self.path = Path(path)
+        records = []
+        handler = logging.Handler()
+        handler.emit = records.append
+        logger = logging.getLogger("tifffile")
+        logger.addHandler(handler)
         try:
             self._tif = tifffile.TiffFile(self.path)
             pages = self._tif.pages
-            self._n = len(pages)
+            self._n = len(pages)   # walks the whole chain of pages
             first = pages.first
             self.shape = tuple(first.shape[-2:])
             if len(first.shape) != 2:
@@ -143,6 +152,12 @@ class TiffStack(FrameSource):
             raise
         except Exception as exc:
             raise TumblerError(f"{self.path}: not a readable TIFF ({exc})") from None
+        finally:
+            logger.removeHandler(handler)
+        problems = [r.getMessage() for r in records if r.levelno >= logging.WARNING]
+        #: why the chain of pages ended early (a truncated or damaged file), or None
+        self.damaged = (f"the TIFF is damaged after page {self._n - 1} ({problems[0]})"
+                        if problems else None)
         self.frame_rate_hz = _tiff_frame_rate(self._tif)
         self._memmap = None
         try:

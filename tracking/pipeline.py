@@ -67,7 +67,9 @@ class TrackOptions:
     min_snr : float
         Matched-filter signal-to-noise ratio a detection needs.
     chi2_factor : float
-        A fit is rejected above this many times the running median chi-square.
+        A fit is rejected above this many times the running median chi-square
+        (a structured background raises it a few times; a false detection by
+        orders of magnitude).
     solid_body : bool
         Refine the fixed bed's depth by the solid-body fit.
     estimate_centre : bool
@@ -82,7 +84,7 @@ class TrackOptions:
     batch_frames: int = 64
     window_factor: float = 4.0
     min_snr: float = 8.0
-    chi2_factor: float = 5.0
+    chi2_factor: float = 25.0
     solid_body: bool = True
     estimate_centre: bool = False
     estimate_axis: bool = False
@@ -145,7 +147,7 @@ class _Run:
         self.n = n
         self.uv = np.full((n, 2), np.nan)
         self.radius = np.full(n, np.nan)
-        self.err = np.full((n, 6), np.nan)
+        self.err = np.full((n, 9), np.nan)
         self.chi2 = np.full(n, np.nan)
         self.snr = np.full(n, np.nan)
         self.edge = np.zeros(n, bool)
@@ -439,6 +441,9 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
 
             calib["qa_figure"] = str(qa_figure(result, src, corr, qa_dir))
         result.elapsed_s = time.perf_counter() - start
+        if src.damaged:
+            raise TumblerError(f"{src.path}: {src.damaged}; the {len(src)} readable frames were "
+                               f"tracked and written to {out_path}")
         return result
     finally:
         src.close()
@@ -464,26 +469,29 @@ def _finish(run, g, options, calib, writer, out_path, meta):
     solid = None
     depth, s_depth, fixed = w_size, s_w_size, np.zeros(n, bool)
     if options.solid_body and found.sum() >= 10:
-        solid = refine_solid_body(g, t, np.where(found[:, None], run.uv, 0.0),
-                                  np.where(found, w_size, 1.0), np.where(found[:, None], run.err[:, :2], 1.0),
-                                  np.where(found, s_w_size, 1.0), found, g.omega_rad_s)
-        angle, angle_err = estimate_axis_angle(g, np.where(found[:, None], run.uv, 0.0),
-                                               np.where(solid.in_fixed_bed, solid.depth_m, 1.0),
-                                               solid.segment)
-        if np.isfinite(angle):
+        uv0 = np.where(found[:, None], run.uv, 0.0)
+        args = (uv0, np.where(found, w_size, 1.0), np.where(found[:, None], run.err[:, :2], 1.0),
+                np.where(found, s_w_size, 1.0), found)
+        solid = refine_solid_body(g, t, *args[:4], args[4], g.omega_rad_s)
+        # the axis direction: first from the depths from size (independent of the angle),
+        # then, when it is to be used, iterated with the refined depths
+        depth_for_axis = np.where(found, w_size, 1.0)
+        for rounds in range(3 if options.estimate_axis else 1):
+            angle, angle_err = estimate_axis_angle(g, uv0, depth_for_axis, solid.segment)
+            if not np.isfinite(angle):
+                break
             # the axis' sense is not in the images: take the one nearer the geometry's
             alt = angle + math.pi if angle <= 0 else angle - math.pi
             if abs(math.remainder(alt - g.axis_angle_rad, 2 * math.pi)) < \
                     abs(math.remainder(angle - g.axis_angle_rad, 2 * math.pi)):
                 angle = alt
             calib.update(axis_angle_estimate_rad=angle, axis_angle_err_rad=angle_err)
-        if options.estimate_axis and np.isfinite(angle):
+            if not options.estimate_axis:
+                break
             g = g.replace(axis_angle_rad=angle)
             run.g = g
-            solid = refine_solid_body(g, t, np.where(found[:, None], run.uv, 0.0),
-                                      np.where(found, w_size, 1.0),
-                                      np.where(found[:, None], run.err[:, :2], 1.0),
-                                      np.where(found, s_w_size, 1.0), found, g.omega_rad_s)
+            solid = refine_solid_body(g, t, *args[:4], args[4], g.omega_rad_s)
+            depth_for_axis = np.where(solid.in_fixed_bed, solid.depth_m, depth_for_axis)
         depth, s_depth, fixed = solid.depth_m, solid.sigma_depth_m, solid.in_fixed_bed
         calib.update(depth_bias_m=solid.depth_bias_m, depth_bias_err_m=solid.depth_bias_err_m,
                      n_fixed_bed_segments=len(solid.segments))

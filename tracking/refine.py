@@ -3,7 +3,8 @@
 The model is the projected Beer-Lambert sphere of the opaque core, blurred
 by the focal spot and the detector (plus the pixel's own box, as a Gaussian
 of variance 1/12 px^2), on a local background plane, fitted to the
-transmission ``I / I0`` of a small window by Levenberg-Marquardt with
+transmission ``I / I0`` of a small window (the background a quadratic
+surface: the bed's thickness curves near the wall) by Levenberg-Marquardt with
 Poisson weights (see :mod:`tracking._refine_kernels`). Its competitor is
 trackpy's centroid refinement (:func:`refine_trackpy`); on rendered stacks
 the model fit is the better of the two (``BENCHMARKS.md``), and it alone
@@ -36,10 +37,11 @@ class FitResult:
         Shadow centre ``(u, v)`` [px].
     radius_px : ndarray (n,)
         Half the shadow's width across the radial direction [px].
-    background : ndarray (n, 3)
-        Plane ``c0, c1, c2`` of the local transmission.
-    err : ndarray (n, 6)
-        One-sigma errors of ``uc, vc, r, c0, c1, c2``.
+    background : ndarray (n, 6)
+        Local background ``c0 + c1 x + c2 y + c3 x^2 + c4 y^2 + c5 x y`` of the
+        transmission (``x, y`` [px] from the window's centre).
+    err : ndarray (n, 9)
+        One-sigma errors of ``uc, vc, r, c0 .. c5``.
     chi2 : ndarray (n,)
         Reduced chi-square (in units of the detector gain).
     status : ndarray (n,) of int
@@ -162,7 +164,9 @@ class SphereFitter:
         out = np.empty(shape)
         tab = np.empty(self.n_tab)
         tab2 = np.empty(self.n_tab)
-        p = np.array([uv_px[0], uv_px[1], radius_px, *background], float)
+        p = np.zeros(rk.N_PARAMS)
+        p[:3] = uv_px[0], uv_px[1], radius_px
+        p[3:3 + len(background)] = background
         rk.model_window(shape[0], shape[1], float(origin[0]), float(origin[1]), p, sigma[0],
                         self.tau, er[0, 0], er[0, 1], cg[0], self.nodes, self.weights, _H_PX, out,
                         tab, tab2)

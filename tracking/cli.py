@@ -1,0 +1,74 @@
+"""``tumbler track``: the tracer's 3-D path from an X-ray recording."""
+
+from __future__ import annotations
+
+import math
+
+
+def register(subparsers):
+    p = subparsers.add_parser(
+        "track", help="track the X-ray tracer through a recording into a track file",
+        description="Track one X-ray-opaque tracer through a cone-beam recording (multi-page "
+                    "TIFF, folder of TIFF/PNG frames, AVI/MP4, FILE.h5[:/dataset]) and write its "
+                    "path in the tumbler frame (SI units) with per-sample uncertainties and "
+                    "flags. Depth comes from the apparent size of the opaque core and, in the "
+                    "fixed bed, from a solid-body fit.")
+    p.add_argument("stack", help="the recording")
+    p.add_argument("--geometry", required=True, metavar="GEOM.toml",
+                   help="geometry file (distances, pixel size, view, tumbler, tracer, [case])")
+    p.add_argument("-o", "--output", required=True, metavar="TRACK.h5", help="track file to write")
+    p.add_argument("--qa", metavar="DIR", help="write a QA figure into DIR")
+    p.add_argument("--flat", metavar="FILE", help="open-beam (flat) frame or stack")
+    p.add_argument("--dark", metavar="FILE", help="dark frame or stack")
+    p.add_argument("--frame-rate", type=float, metavar="HZ",
+                   help="frame rate [Hz] when the recording does not tell it")
+    p.add_argument("--polarity", choices=["auto", "normal", "inverted"], default="auto",
+                   help="normal: attenuating objects dark (default: estimated)")
+    p.add_argument("--estimate-centre", action="store_true",
+                   help="use the container outline's centre instead of centre_px")
+    p.add_argument("--estimate-axis", action="store_true",
+                   help="use the axis direction estimated from the fixed bed")
+    p.add_argument("--no-solid-body", action="store_true",
+                   help="depth from size only (no fixed-bed refinement)")
+    p.add_argument("--min-snr", type=float, default=8.0,
+                   help="matched-filter SNR a detection needs (default 8)")
+    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from tumblerlab.errors import TumblerError
+
+    from .pipeline import TrackOptions, track
+
+    if args.frame_rate is not None and not (math.isfinite(args.frame_rate) and args.frame_rate > 0):
+        raise TumblerError(f"--frame-rate must be > 0; got {args.frame_rate}")
+    options = TrackOptions(min_snr=args.min_snr, solid_body=not args.no_solid_body,
+                           estimate_centre=args.estimate_centre, estimate_axis=args.estimate_axis,
+                           polarity={"auto": None, "normal": 1, "inverted": -1}[args.polarity])
+    res = track(args.stack, args.geometry, args.output, flat=args.flat, dark=args.dark,
+                frame_rate_hz=args.frame_rate, qa_dir=args.qa, options=options,
+                progress=not args.quiet)
+    c = res.calibration
+    print(f"{res.path}: {res.n_frames} frames at {res.frame_rate_hz:g} Hz, tracer found in "
+          f"{res.n_found}, lost in {res.n_lost} ({res.n_unreadable} unreadable); "
+          f"{res.frames_per_s:.0f} frames/s")
+    if res.solid is not None:
+        print(f"  fixed bed: {len(res.solid.segments)} solid-body segments, "
+              f"{int(res.solid.in_fixed_bed.sum())} frames; depth from size minus fit = "
+              f"{res.solid.depth_bias_m * 1e3:.2f} +- {res.solid.depth_bias_err_m * 1e3:.2f} mm")
+    if "outline_radius_px" in c:
+        print(f"  container outline: centre ({c['outline_centre_u_px']:.2f}, "
+              f"{c['outline_centre_v_px']:.2f}) px, radius {c['outline_radius_px']:.2f} +- "
+              f"{c['outline_radius_err_px']:.2f} px (geometry: {c['outline_radius_expected_px']:.2f})"
+              f" -> source_to_axis {c['source_to_axis_from_outline_m']:.4f} +- "
+              f"{c['source_to_axis_from_outline_err_m']:.4f} m")
+    if "axis_angle_estimate_rad" in c:
+        print(f"  axis angle from the fixed bed: {c['axis_angle_estimate_rad']:.5f} +- "
+              f"{c['axis_angle_err_rad']:.5f} rad")
+    if "omega_estimate_rad_s" in c:
+        print(f"  rotation rate from the fixed bed: {c['omega_estimate_rad_s']:.4f} +- "
+              f"{c['omega_estimate_err_rad_s']:.4f} rad/s")
+    if "qa_figure" in c:
+        print(f"  QA figure: {c['qa_figure']}")
+    return 0

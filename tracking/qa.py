@@ -1,0 +1,104 @@
+"""QA figure of a tracking run: a detection, the path before and after correction."""
+
+from __future__ import annotations
+
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["qa_figure"]
+
+
+def qa_figure(result, source, corrector, out_dir, frame=None) -> Path:
+    """Write ``<out_dir>/tracking_qa.png`` and return its path.
+
+    Panels: (a) the attenuation image of one frame with the fitted shadow
+    outline (and a zoom on it); (b) the top view (or side view) of the path
+    before correction -- lateral positions at the axis' magnification,
+    ``X = u * SOD / SDD`` -- and after (depth-resolved de-projection), fixed-bed
+    samples marked; (c) depth along the beam from size and after the solid-body
+    fit, against time.
+
+    Parameters
+    ----------
+    result : TrackResult
+    source : FrameSource
+        The recording (still open or re-openable).
+    corrector : Corrector
+    out_dir : str or Path
+    frame : int, optional
+        Frame to show (default: the first with a detection).
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    c = result.columns
+    g = result.geometry
+    found = np.isfinite(c["u_px"])
+    if frame is None:
+        frame = int(np.argmax(found)) if found.any() else 0
+    fig, axes = plt.subplots(1, 3, figsize=(16, 5.2))
+    ax = axes[0]
+    att = corrector.attenuation(source.read(frame))
+    ax.imshow(att, cmap="gray", origin="upper")
+    ax.set_title(f"frame {frame}: attenuation -ln(I/I0)")
+    if found[frame]:
+        u, v, d = c["u_px"][frame], c["v_px"][frame], c["apparent_diameter_px"][frame]
+        ang = np.linspace(0, 2 * np.pi, 100)
+        ax.plot(u + 0.5 * d * np.cos(ang), v + 0.5 * d * np.sin(ang), "r-", lw=0.8)
+        ins = ax.inset_axes([0.62, 0.62, 0.36, 0.36])
+        h = int(3 * d)
+        r0, c0 = max(int(v) - h, 0), max(int(u) - h, 0)
+        ins.imshow(att[r0:int(v) + h, c0:int(u) + h], cmap="gray",
+                   extent=(c0 - 0.5, int(u) + h - 0.5, int(v) + h - 0.5, r0 - 0.5))
+        ins.plot(u + 0.5 * d * np.cos(ang), v + 0.5 * d * np.sin(ang), "r-", lw=0.8)
+        ins.plot(u, v, "r+")
+        ins.set_xticks([])
+        ins.set_yticks([])
+    ax.set_xlabel("u [px]")
+    ax.set_ylabel("v [px]")
+    # before / after
+    ax = axes[1]
+    e_u, e_v, b = g.basis
+    uv = np.column_stack([c["u_px"], c["v_px"]])
+    raw = g.deproject(np.where(found[:, None], uv, 0.0), np.full(len(uv), g.source_to_axis_m))
+    raw[~found] = np.nan
+    pos = np.column_stack([c["x"], c["y"], c["z"]])
+    lat = np.abs(b).argmax()
+    ix, iy = [k for k in range(3) if k != lat][:2]
+    names = "xyz"
+    fixed = c["fixed_bed"] > 0
+    ax.plot(raw[:, ix] * 1e3, raw[:, iy] * 1e3, "-", color="0.6", lw=0.8,
+            label="before: uniform magnification")
+    ax.plot(pos[:, ix] * 1e3, pos[:, iy] * 1e3, "-", color="C0", lw=0.8,
+            label="after: depth-corrected")
+    ax.plot(pos[fixed, ix] * 1e3, pos[fixed, iy] * 1e3, ".", color="C1", ms=2,
+            label="fixed bed (solid-body fit)")
+    ax.set_xlabel(f"{names[ix]} [mm]")
+    ax.set_ylabel(f"{names[iy]} [mm]")
+    ax.set_aspect("equal", adjustable="datalim")
+    ax.legend(fontsize=8, loc="best")
+    ax.set_title("path in the tumbler frame")
+    ax = axes[2]
+    t = c["t"]
+    ax.plot(t, g.depth_from_apparent_diameter(np.where(found, c["apparent_diameter_px"], 1.0),
+                                              np.where(found[:, None], uv, 0.0)) * 1e3
+            - g.source_to_axis_m * 1e3, ".", ms=2, color="0.5", label="from size")
+    ax.plot(t, c["depth_m"] * 1e3 - g.source_to_axis_m * 1e3, "-", lw=0.8, color="C0",
+            label="final (solid-body fit in the fixed bed)")
+    lost = ~found
+    if lost.any():
+        ax.plot(t[lost], np.zeros(lost.sum()), "x", color="C3", ms=3, label="lost")
+    ax.set_xlabel("t [s]")
+    ax.set_ylabel("depth - source_to_axis [mm]")
+    ax.legend(fontsize=8)
+    ax.set_title(f"{result.n_found}/{result.n_frames} frames found")
+    fig.tight_layout()
+    out = out_dir / "tracking_qa.png"
+    fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
