@@ -86,3 +86,41 @@ def test_exported_scene_runs_in_liggghts_and_imports(tmp_path, kind):
     # the tracer starts at rest with a 0.4 mm gap below it: free fall for 1 ms (5 um)
     np.testing.assert_allclose(tr.data["z"], z0 - 0.5 * 9.81 * t ** 2, atol=1e-9)
     assert tr.meta.tracer_diameter_m == pytest.approx(2 * scene.radii_m[0], rel=1e-6)
+
+
+SMALL_SCENE = """\
+seed = 3
+title = "small rough"
+[tumbler]
+radius_m = 0.025
+fill_fraction = 0.3
+[wall]
+kind = "rough"
+particle_diameter_m = 0.004
+[bed]
+diameter_m = 0.004
+[contact]
+collision_time_s = 1e-3
+[time]
+duration_s = 0.01
+[settle]
+max_duration_s = 0.01
+"""
+
+
+def test_export_from_scene_places_the_same_bed(tmp_path):
+    from sim.peers.export import export_to_liggghts
+    from sim.scene import parse_scene
+    from sim.tumbler import initial_bed, wall_centres
+
+    scene = parse_scene(SMALL_SCENE)
+    rec = export_to_liggghts(scene, tmp_path)
+    bed = initial_bed(scene, np.random.default_rng(scene.seed))
+    atoms = np.loadtxt((tmp_path / "bed.data").read_text().split("Atoms\n\n")[1].splitlines())
+    mobile = atoms[: rec["n_mobile"]]
+    np.testing.assert_allclose(mobile[:, 4:7], bed.positions_m, atol=1e-12)
+    np.testing.assert_allclose(mobile[:, 2], 2 * bed.radii_m, rtol=1e-8)
+    assert rec["n_wall_particles"] == len(wall_centres(scene))
+    assert rec["n_settle_steps"] == 500 and rec["n_steps"] == 500  # dt = t_c / 50
+    assert "reset_timestep 0" in (tmp_path / "in.tumbler").read_text()
+    assert parse_scene((tmp_path / "scene.toml").read_text()) == scene

@@ -70,6 +70,10 @@ class LiggghtsScene:
         Dump of every mobile particle (0 for none).
     n_size_types : int
         Atom types the bed is split into by mass.
+    settle_s : float
+        Settling time [s] under gravity in the still tumbler before the
+        rotation starts (0 when the positions are already settled); the step
+        counter is reset when the rotation starts, so dump times count from it.
     """
 
     tumbler_radius_m: float
@@ -92,6 +96,7 @@ class LiggghtsScene:
     tracer_dump_interval_s: float = 0.01
     all_dump_interval_s: float = 0.0
     n_size_types: int = 5
+    settle_s: float = 0.0
     max_sag_fraction: float = 0.005
     label: str = ""
     extra: dict = field(default_factory=dict)
@@ -292,19 +297,17 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         f"fix gravi all gravity {scene.gravity_m_s2:.9g} vector 0.0 0.0 -1.0",
     ]
     if scene.wall_kind == "rough":
-        lines += [
-            f"group wall type {wall_type}",
-            f"neigh_modify exclude type {wall_type} {wall_type}",
-            f"fix spin wall move rotate 0.0 0.0 0.0 1.0 0.0 0.0 {period_s:.12g}",
-        ]
+        lines += [f"group wall type {wall_type}",
+                  f"neigh_modify exclude type {wall_type} {wall_type}"]
+        spin = f"fix spin wall move rotate 0.0 0.0 0.0 1.0 0.0 0.0 {period_s:.12g}"
     else:
         lines += [
             f"fix cad all mesh/surface file sphere.stl type {wall_type}",
             "fix walls all wall/gran model hooke/stiffness tangential history mesh n_meshes 1 "
             "meshes cad tangential_damping off absolute_damping off limitForce off",
-            f"fix spin all move/mesh mesh cad rotate origin 0.0 0.0 0.0 axis 1.0 0.0 0.0 "
-            f"period {period_s:.12g}",
         ]
+        spin = (f"fix spin all move/mesh mesh cad rotate origin 0.0 0.0 0.0 axis 1.0 0.0 0.0 "
+                f"period {period_s:.12g}")
     lines += [
         "fix integr mobile nve/sphere",
         "compute ke mobile ke",
@@ -312,6 +315,11 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         "thermo 5000",
         "thermo_modify lost ignore norm no",
     ]
+    n_settle = int(round(scene.settle_s / scene.dt_s))
+    if n_settle > 0:
+        lines += [f"run {n_settle}", "reset_timestep 0"]
+    if scene.omega_rad_s:
+        lines.append(spin)
     if tracer_types:
         lines.append(f"dump dtracer tracer custom {tracer_every} tracer.dump id type x y z vx vy "
                      f"vz radius")
@@ -334,6 +342,7 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         "stl_facets": 20 * 4 ** level if scene.wall_kind == "smooth" else None,
         "stl_sag_m": _sag_fraction(level) * scene.tumbler_radius_m
         if scene.wall_kind == "smooth" else None,
+        "n_settle_steps": n_settle,
         "max_contact_time_error": _max_contact_time_error(scene, types, mass, type_mass),
         "wall_density_factor": WALL_DENSITY_FACTOR if scene.wall_kind == "rough" else None,
         "scene": {k: v for k, v in asdict(scene).items() if not isinstance(v, np.ndarray)
