@@ -50,8 +50,23 @@ def i0e(x):
 
 
 @njit(cache=True)
-def sphere_profile(r, sigma, tau, h, n_rho, nodes, weights, out_h, out_dh):
-    """Tables of ``H(k h; r)`` and ``dH/dr(k h; r)`` for ``k < n_rho``.
+def i1e(x):
+    """Exponentially scaled modified Bessel function ``I1(x) exp(-|x|)`` for ``x >= 0``."""
+    ax = abs(x)
+    if ax < 3.75:
+        t = (ax / 3.75) ** 2
+        p = ax * (0.5 + t * (0.87890594 + t * (0.51498869 + t * (0.15084934 + t * (
+            0.02658733 + t * (0.00301532 + t * 0.00032411))))))
+        return p * math.exp(-ax)
+    t = 3.75 / ax
+    p = 0.39894228 + t * (-0.03988024 + t * (-0.00362018 + t * (0.00163801 + t * (
+        -0.01031555 + t * (0.02282967 + t * (-0.02895312 + t * (0.01787654 - t * 0.00420059)))))))
+    return p / math.sqrt(ax)
+
+
+@njit(cache=True)
+def sphere_profile(r, sigma, tau, h, n_rho, nodes, weights, out_h, out_dh, out_ds):
+    """Tables of ``H``, ``dH/dr`` and ``dH/dsigma`` at ``rho = k h`` for ``k < n_rho``.
 
     ``tau`` is the core's optical depth through its centre, ``mu D``; the
     optical depth at ``s`` is ``tau sqrt(1 - s^2 / r^2)`` whatever the
@@ -62,22 +77,50 @@ def sphere_profile(r, sigma, tau, h, n_rho, nodes, weights, out_h, out_dh):
     invs2 = 1.0 / (sigma * sigma)
     cut = 7.0 * sigma
     nq = nodes.shape[0]
+    sn = np.empty(nq)
+    cn = np.empty(nq)
+    en = np.empty(nq)
+    for q in range(nq):
+        sn[q] = math.sin(nodes[q])
+        cn[q] = math.cos(nodes[q])
+        en[q] = math.exp(-tau * cn[q])
     for k in range(n_rho):
         rho = k * h
-        acc, dacc = 0.0, 0.0
+        acc, dacc, sacc = 0.0, 0.0, 0.0
         for q in range(nq):
-            st = math.sin(nodes[q])
-            ct = math.cos(nodes[q])
+            st = sn[q]
+            ct = cn[q]
             s = r * st
             d = rho - s
             if abs(d) > cut:
                 continue
-            kern = s * invs2 * math.exp(-d * d * inv2s2) * i0e(rho * s * invs2)
-            e = math.exp(-tau * ct)
+            x = rho * s * invs2
+            b0 = i0e(x)
+            kern = s * invs2 * math.exp(-d * d * inv2s2) * b0
+            e = en[q]
             acc += weights[q] * (1.0 - e) * kern * r * ct
             dacc += weights[q] * tau * e * st * st * kern
+            if b0 > 0.0:
+                dlog = (-2.0 + d * d * invs2 - 2.0 * x * (i1e(x) / b0 - 1.0)) / sigma
+                sacc += weights[q] * (1.0 - e) * kern * dlog * r * ct
         out_h[k] = acc
         out_dh[k] = dacc
+        out_ds[k] = sacc
+
+
+@njit(cache=True, inline="always")
+def blur_of_radius(r, bc):
+    """Model blur [px] of a core whose shadow has half-width ``r`` [px].
+
+    The focal-spot blur depends on the magnification, hence on the depth
+    that ``r`` implies: ``bc = (p cos(gamma) / SDD, D / 2, cos(gamma), SDD,
+    focal_spot_sigma / p, detector_blur^2 + 1/12)``.
+    """
+    tan_a = r * bc[0]
+    sin_a = tan_a / math.sqrt(1.0 + tan_a * tan_a)
+    w = bc[1] / sin_a * bc[2]
+    spot = bc[4] * (bc[3] / w - 1.0)
+    return math.sqrt(spot * spot + bc[5])
 
 
 @njit(cache=True, inline="always")
@@ -99,11 +142,12 @@ def _interp(table, n, h, rho):
 
 
 @njit(cache=True)
-def model_window(rows, cols, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
-                 out, tab_h, tab_dh):
+def model_window(rows, cols, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
+                 out, tab_h, tab_dh, tab_ds):
     """Evaluate the model (rows, cols) with parameters ``p`` into ``out``."""
+    sigma = blur_of_radius(p[2], bc)
     n_rho = min(tab_h.shape[0], int((p[2] + 8.0 * sigma) / h) + 4)
-    sphere_profile(p[2], sigma, tau, h, n_rho, nodes, weights, tab_h, tab_dh)
+    sphere_profile(p[2], sigma, tau, h, n_rho, nodes, weights, tab_h, tab_dh, tab_ds)
     uref, vref = u0 + 0.5 * (cols - 1), v0 + 0.5 * (rows - 1)
     for i in range(rows):
         for j in range(cols):
@@ -118,53 +162,111 @@ def model_window(rows, cols, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights
 
 
 @njit(cache=True)
-def _normal_equations(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
-                      tab_h, tab_dh, a_mat, g_vec, floor):
-    """Build ``J^T W J`` and ``J^T W (data - m)``; return the weighted chi-square."""
+def _far_sums(data, wbase, v0, u0, near, floor, af, bf):
+    """Constant sums of the pixels far from the tracer (where the model is the background).
+
+    Fills ``af`` (6, 6) with ``sum w b b^T`` and ``bf`` (6,) with ``sum w b d`` over
+    the background basis ``b = (1, x, y, x^2, y^2, x y)``; returns ``sum w d^2``.
+    Weights ``w = wbase / max(d, floor)`` depend on the data only, so these sums
+    hold for every iteration.
+    """
+    rows, cols = data.shape
+    uref, vref = u0 + 0.5 * (cols - 1), v0 + 0.5 * (rows - 1)
+    for a in range(6):
+        bf[a] = 0.0
+        for c in range(6):
+            af[a, c] = 0.0
+    cf = 0.0
+    jb = np.empty(6)
+    for i in range(rows):
+        for j in range(cols):
+            if near[i, j]:
+                continue
+            x, y = u0 + j - uref, v0 + i - vref
+            jb[0], jb[1], jb[2], jb[3], jb[4], jb[5] = 1.0, x, y, x * x, y * y, x * y
+            d = data[i, j]
+            w = wbase[i, j] / max(d, floor)
+            cf += w * d * d
+            for a in range(6):
+                bf[a] += w * jb[a] * d
+                for c in range(a, 6):
+                    af[a, c] += w * jb[a] * jb[c]
+    for a in range(6):
+        for c in range(a):
+            af[a, c] = af[c, a]
+    return cf
+
+
+@njit(cache=True)
+def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
+                      tab_h, tab_dh, tab_ds, a_mat, g_vec, floor, near_i, near_j, af, bf, cf):
+    """Build ``J^T W J`` and ``J^T W (data - m)``; return the weighted chi-square.
+
+    Only the pixels listed in ``near_i, near_j`` are evaluated; the others
+    enter through their constant sums ``af, bf, cf`` (see :func:`_far_sums`).
+    """
+    sigma = blur_of_radius(p[2], bc)
+    eps = 1e-4 * p[2]
+    dsdr = (blur_of_radius(p[2] + eps, bc) - blur_of_radius(p[2] - eps, bc)) / (2.0 * eps)
     rows, cols = data.shape
     n_rho = min(tab_h.shape[0], int((p[2] + 8.0 * sigma) / h) + 4)
-    sphere_profile(p[2], sigma, tau, h, n_rho, nodes, weights, tab_h, tab_dh)
+    sphere_profile(p[2], sigma, tau, h, n_rho, nodes, weights, tab_h, tab_dh, tab_ds)
+    rho_max = (n_rho - 3) * h
     uref, vref = u0 + 0.5 * (cols - 1), v0 + 0.5 * (rows - 1)
     for a in range(N_PARAMS):
         g_vec[a] = 0.0
         for b in range(N_PARAMS):
             a_mat[a, b] = 0.0
-    chi2 = 0.0
+    # far pixels: the model is the background B(x, y) = b . p[3:]
+    pb = p[3:]
+    chi2 = cf
+    for a in range(6):
+        acc = 0.0
+        for c in range(6):
+            a_mat[3 + a, 3 + c] = af[a, c]
+            acc += af[a, c] * pb[c]
+        g_vec[3 + a] = bf[a] - acc
+        chi2 += -2.0 * pb[a] * bf[a] + pb[a] * acc
     jac = np.empty(N_PARAMS)
-    for i in range(rows):
-        for j in range(cols):
-            x, y = u0 + j - uref, v0 + i - vref
-            du, dv = u0 + j - p[0], v0 + i - p[1]
-            ar = du * eru + dv * erv
-            q = -du * erv + dv * eru
-            rho = math.sqrt(q * q + cg * cg * ar * ar)
+    for k in range(near_i.shape[0]):
+        i, j = near_i[k], near_j[k]
+        x, y = u0 + j - uref, v0 + i - vref
+        du, dv = u0 + j - p[0], v0 + i - p[1]
+        ar = du * eru + dv * erv
+        q = -du * erv + dv * eru
+        rho = math.sqrt(q * q + cg * cg * ar * ar)
+        if rho < rho_max:
             hv, dhdrho = _interp(tab_h, n_rho, h, rho)
             dhdr, _ = _interp(tab_dh, n_rho, h, rho)
-            s = 1.0 - hv
-            bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
-            m = bg * s
-            if rho > 1e-9:
-                drho_du = (q * (-erv) + cg * cg * ar * eru) / rho
-                drho_dv = (q * eru + cg * cg * ar * erv) / rho
-            else:
-                drho_du, drho_dv = 0.0, 0.0
-            jac[0] = bg * dhdrho * drho_du   # d m / d uc = -bg dS/drho * (-drho/du)
-            jac[1] = bg * dhdrho * drho_dv
-            jac[2] = -bg * dhdr
-            jac[3] = s
-            jac[4] = s * x
-            jac[5] = s * y
-            jac[6] = s * x * x
-            jac[7] = s * y * y
-            jac[8] = s * x * y
-            w = wbase[i, j] / max(data[i, j], floor)
-            res = data[i, j] - m
-            chi2 += w * res * res
-            for a in range(N_PARAMS):
-                wa = w * jac[a]
-                g_vec[a] += wa * res
-                for b in range(a, N_PARAMS):
-                    a_mat[a, b] += wa * jac[b]
+            dhds, _ = _interp(tab_ds, n_rho, h, rho)
+            dhdr += dhds * dsdr          # the blur follows the depth that r implies
+        else:
+            hv, dhdrho, dhdr = tab_h[n_rho - 1], 0.0, 0.0
+        s = 1.0 - hv
+        bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
+        m = bg * s
+        if rho > 1e-9:
+            drho_du = (q * (-erv) + cg * cg * ar * eru) / rho
+            drho_dv = (q * eru + cg * cg * ar * erv) / rho
+        else:
+            drho_du, drho_dv = 0.0, 0.0
+        jac[0] = bg * dhdrho * drho_du   # d m / d uc = -bg dS/drho * (-drho/du)
+        jac[1] = bg * dhdrho * drho_dv
+        jac[2] = -bg * dhdr
+        jac[3] = s
+        jac[4] = s * x
+        jac[5] = s * y
+        jac[6] = s * x * x
+        jac[7] = s * y * y
+        jac[8] = s * x * y
+        w = wbase[i, j] / max(data[i, j], floor)
+        res = data[i, j] - m
+        chi2 += w * res * res
+        for a in range(N_PARAMS):
+            wa = w * jac[a]
+            g_vec[a] += wa * res
+            for b in range(a, N_PARAMS):
+                a_mat[a, b] += wa * jac[b]
     for a in range(N_PARAMS):
         for b in range(a):
             a_mat[a, b] = a_mat[b, a]
@@ -219,8 +321,8 @@ def _invert_diag(a_mat, out_diag):
 
 
 @njit(cache=True)
-def fit_one(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
-            r_min, r_max, max_iter, tab_h, tab_dh, out_err):
+def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
+            r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, out_err):
     """Levenberg-Marquardt fit of the model to one window; updates ``p`` in place.
 
     Returns ``(status, reduced chi-square, iterations)``; ``out_err`` gets
@@ -234,8 +336,32 @@ def fit_one(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
     step = np.empty(N_PARAMS)
     trial = np.empty(N_PARAMS)
     floor = 0.02 * abs(p[3]) + 1e-12
-    chi2 = _normal_equations(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights,
-                             h, tab_h, tab_dh, a_mat, g_vec, floor)
+    # pixels that can see the tracer during the fit: within r + 8 sigma (+ margin for the
+    # centre's and the radius' moves) of the start, in the compressed metric
+    r_near = 1.3 * p[2] + 8.0 * blur_of_radius(0.8 * p[2], bc) + 2.5
+    near = np.zeros((rows, cols), np.bool_)
+    n_near = 0
+    for i in range(rows):
+        for j in range(cols):
+            du, dv = u0 + j - p[0], v0 + i - p[1]
+            if du * du + dv * dv < (r_near / cg) ** 2:
+                near[i, j] = True
+                n_near += 1
+    near_i = np.empty(n_near, np.int64)
+    near_j = np.empty(n_near, np.int64)
+    k = 0
+    for i in range(rows):
+        for j in range(cols):
+            if near[i, j]:
+                near_i[k], near_j[k] = i, j
+                k += 1
+    af = np.empty((6, 6))
+    bf = np.empty(6)
+    cf = _far_sums(data, wbase, v0, u0, near, floor, af, bf)
+    p_start0, p_start1 = p[0], p[1]
+    chi2 = _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights,
+                             h, tab_h, tab_dh, tab_ds, a_mat, g_vec, floor, near_i, near_j,
+                             af, bf, cf)
     lam = 1e-3
     status = FIT_NOT_CONVERGED
     it = 0
@@ -247,8 +373,9 @@ def fit_one(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
             trial[k] = p[k] + step[k]
         if trial[2] < 0.3 * r_min:
             trial[2] = 0.3 * r_min
-        chi2_try = _normal_equations(data, wbase, v0, u0, trial, sigma, tau, eru, erv, cg, nodes,
-                                     weights, h, tab_h, tab_dh, a_try, g_try, floor)
+        chi2_try = _normal_equations(data, wbase, v0, u0, trial, bc, tau, eru, erv, cg, nodes,
+                                     weights, h, tab_h, tab_dh, tab_ds, a_try, g_try, floor,
+                                     near_i, near_j, af, bf, cf)
         if chi2_try <= chi2:
             for k in range(N_PARAMS):
                 p[k] = trial[k]
@@ -256,7 +383,7 @@ def fit_one(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
                 g_vec[a] = g_try[a]
                 for b in range(N_PARAMS):
                     a_mat[a, b] = a_try[a, b]
-            small = abs(step[0]) < 2e-5 and abs(step[1]) < 2e-5 and abs(step[2]) < 2e-5
+            small = abs(step[0]) < 1e-4 and abs(step[1]) < 1e-4 and abs(step[2]) < 1e-4
             chi2 = chi2_try
             lam = max(lam * 0.2, 1e-7)
             if small:
@@ -281,7 +408,8 @@ def fit_one(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
         for k in range(N_PARAMS):
             out_err[k] = math.sqrt(max(diag[k], 0.0) * max(red, 1e-12))
     margin = 1.0
-    if status != FIT_SINGULAR and (p[2] < r_min or p[2] > r_max or p[3] <= 0
+    moved = math.hypot(p[0] - p_start0, p[1] - p_start1)
+    if status != FIT_SINGULAR and (moved > 2.0 or p[2] < r_min or p[2] > r_max or p[3] <= 0
                                    or p[0] < u0 - margin or p[0] > u0 + cols - 1 + margin
                                    or p[1] < v0 - margin or p[1] > v0 + rows - 1 + margin):
         status = FIT_OUT_OF_RANGE
@@ -289,7 +417,7 @@ def fit_one(data, wbase, v0, u0, p, sigma, tau, eru, erv, cg, nodes, weights, h,
 
 
 @njit(cache=True, parallel=True)
-def fit_batch(data, wbase, origins, params, sigma, tau, er, cg, nodes, weights, h,
+def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
               r_min, r_max, max_iter, n_tab, out_err, out_chi2, out_status, out_iter):
     """Fit every window of a batch in parallel (one window per thread at a time).
 
@@ -302,8 +430,10 @@ def fit_batch(data, wbase, origins, params, sigma, tau, er, cg, nodes, weights, 
         ``(row0, col0)`` of each window in the frame.
     params : ndarray (n, 9)
         Initial ``uc, vc, r, c0 .. c5``; overwritten by the fit.
-    sigma, cg : ndarray (n,)
-        Blur [px] and off-axis cosine per window.
+    bc : ndarray (n, 6)
+        Blur coefficients per window (see :func:`blur_of_radius`).
+    cg : ndarray (n,)
+        Off-axis cosine per window.
     tau : float
         Central optical depth of the core, ``mu D``.
     er : ndarray (n, 2)
@@ -313,11 +443,12 @@ def fit_batch(data, wbase, origins, params, sigma, tau, er, cg, nodes, weights, 
     for b in prange(n):
         tab_h = np.empty(n_tab)
         tab_dh = np.empty(n_tab)
+        tab_ds = np.empty(n_tab)
         err = np.empty(N_PARAMS)
         p = params[b].copy()
         st, red, it = fit_one(data[b], wbase[b], float(origins[b, 0]), float(origins[b, 1]), p,
-                              sigma[b], tau, er[b, 0], er[b, 1], cg[b], nodes, weights, h,
-                              r_min, r_max, max_iter, tab_h, tab_dh, err)
+                              bc[b], tau, er[b, 0], er[b, 1], cg[b], nodes, weights, h,
+                              r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, err)
         for k in range(N_PARAMS):
             params[b, k] = p[k]
             out_err[b, k] = err[k]

@@ -185,9 +185,8 @@ class _Run:
         return -0.5 <= uv[0] <= self.cols - 0.5 and -0.5 <= uv[1] <= self.rows - 0.5
 
     def _window_search(self, i, pred, unc):
-        side = min(self.win + 2 * int(math.ceil(unc)) + 2 * self.filter.half,
-                   min(self.rows, self.cols))
-        side -= side % 2
+        side = max(self.win, 2 * int(math.ceil(unc)) + 2 * self.filter.half + 16)
+        side = min(side + side % 2, self.rows, self.cols)
         r0, c0, _ = self._corner(pred, side)
         raw = self.src.read_window(i, r0, r0 + side, c0, c0 + side)
         att = self.corr.attenuation(raw, r0, c0)

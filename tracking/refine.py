@@ -24,7 +24,7 @@ from .geometry import Geometry
 __all__ = ["SphereFitter", "FitResult", "refine_trackpy", "FIT_OK"]
 
 FIT_OK = rk.FIT_OK
-_H_PX = 0.1  # table step of the radial profile [px]
+_H_PX = 0.15  # table step of the radial profile [px]
 
 
 @dataclass
@@ -74,7 +74,7 @@ class SphereFitter:
         self.r_min = 0.5 * d_min * 0.8
         self.r_max = 0.5 * d_max * 1.25
         sigma_min = self.blur_px(geometry.source_to_axis_m + geometry.tumbler_radius_m)
-        n_nodes = int(min(256, max(48, math.ceil(6 * self.r_max / sigma_min))))
+        n_nodes = int(min(256, max(40, math.ceil(4 * self.r_max / sigma_min))))
         x, w = np.polynomial.legendre.leggauss(n_nodes)
         self.nodes = np.ascontiguousarray((x + 1) * (math.pi / 4))
         self.weights = np.ascontiguousarray(w * (math.pi / 4))
@@ -92,19 +92,23 @@ class SphereFitter:
         """Central optical depth ``mu D`` of the opaque core."""
         return float(self.geometry.core_attenuation_1_m * self.geometry.opaque_diameter_m)
 
-    def window_parameters(self, uv_px, radius_px):
-        """Per-window blur [px], radial direction and off-axis cosine."""
+    def window_parameters(self, uv_px):
+        """Per-window blur coefficients, radial direction and off-axis cosine."""
         g = self.geometry
         uv = np.atleast_2d(np.asarray(uv_px, float))
-        r = np.atleast_1d(np.asarray(radius_px, float))
-        depth = g.depth_from_apparent_diameter(2 * r, uv)
-        sigma = np.array([self.blur_px(w) for w in depth])
         d = uv - g.principal_point
         norm = np.hypot(d[:, 0], d[:, 1])
         er = np.where(norm[:, None] > 1e-9, d / np.maximum(norm, 1e-9)[:, None],
                       np.array([1.0, 0.0]))
-        cg = g.off_axis_cos(uv)
-        return sigma, np.ascontiguousarray(er), np.atleast_1d(cg)
+        cg = np.atleast_1d(g.off_axis_cos(uv))
+        bc = np.empty((len(uv), 6))
+        bc[:, 0] = g.pixel_size_m * cg / g.source_to_detector_m
+        bc[:, 1] = 0.5 * g.opaque_diameter_m
+        bc[:, 2] = cg
+        bc[:, 3] = g.source_to_detector_m
+        bc[:, 4] = g.focal_spot_sigma_m / g.pixel_size_m
+        bc[:, 5] = g.detector_blur_px ** 2 + 1.0 / 12.0
+        return bc, np.ascontiguousarray(er), cg
 
     def fit(self, data, wbase, origins, uv0_px, radius0_px, background0) -> FitResult:
         """Fit a batch of windows.
@@ -129,7 +133,7 @@ class SphereFitter:
         params[:, 0:2] = uv0_px
         params[:, 2] = radius0_px
         params[:, 3] = background0
-        sigma, er, cg = self.window_parameters(uv0_px, radius0_px)
+        bc, er, cg = self.window_parameters(uv0_px)
         err = np.empty((n, rk.N_PARAMS))
         chi2 = np.empty(n)
         status = np.empty(n, np.int64)
@@ -137,39 +141,26 @@ class SphereFitter:
         data = np.ascontiguousarray(data, dtype=np.float64)
         wbase = np.ascontiguousarray(wbase, dtype=np.float64)
         origins = np.ascontiguousarray(origins, dtype=np.int64)
-        rk.fit_batch(data, wbase, origins, params, sigma, self.tau, er, cg, self.nodes, self.weights,
+        rk.fit_batch(data, wbase, origins, params, bc, self.tau, er, cg, self.nodes, self.weights,
                      _H_PX, self.r_min, self.r_max, self.max_iter, self.n_tab, err, chi2, status,
                      iters)
-        # a second pass with the blur and attenuation of the fitted depth
-        sigma2, er2, cg2 = self.window_parameters(params[:, :2], params[:, 2])
-        redo = np.abs(sigma2 - sigma) > 1e-3 * sigma
-        if np.any(redo):
-            idx = np.flatnonzero(redo)
-            p2 = np.ascontiguousarray(params[idx])
-            e2, c2, s2, i2 = (np.empty((len(idx), rk.N_PARAMS)), np.empty(len(idx)),
-                              np.empty(len(idx), np.int64), np.empty(len(idx), np.int64))
-            rk.fit_batch(np.ascontiguousarray(data[idx]), np.ascontiguousarray(wbase[idx]),
-                         np.ascontiguousarray(origins[idx]), p2, sigma2[idx], self.tau,
-                         np.ascontiguousarray(er2[idx]), cg2[idx], self.nodes, self.weights,
-                         _H_PX, self.r_min, self.r_max, self.max_iter, self.n_tab, e2, c2, s2, i2)
-            params[idx], err[idx], chi2[idx], status[idx], iters[idx] = p2, e2, c2, s2, i2 + \
-                iters[idx]
         return FitResult(uv_px=params[:, :2].copy(), radius_px=params[:, 2].copy(),
                          background=params[:, 3:].copy(), err=err, chi2=chi2, status=status,
                          iterations=iters)
 
     def model(self, shape, origin, uv_px, radius_px, background):
         """The model window (rows, cols) for given parameters (for QA and tests)."""
-        sigma, er, cg = self.window_parameters(uv_px, radius_px)
+        bc, er, cg = self.window_parameters(uv_px)
         out = np.empty(shape)
         tab = np.empty(self.n_tab)
         tab2 = np.empty(self.n_tab)
+        tab3 = np.empty(self.n_tab)
         p = np.zeros(rk.N_PARAMS)
         p[:3] = uv_px[0], uv_px[1], radius_px
         p[3:3 + len(background)] = background
-        rk.model_window(shape[0], shape[1], float(origin[0]), float(origin[1]), p, sigma[0],
+        rk.model_window(shape[0], shape[1], float(origin[0]), float(origin[1]), p, bc[0],
                         self.tau, er[0, 0], er[0, 1], cg[0], self.nodes, self.weights, _H_PX, out,
-                        tab, tab2)
+                        tab, tab2, tab3)
         return out
 
 
