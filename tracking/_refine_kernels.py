@@ -416,7 +416,7 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
     return status, red, it
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, nogil=True)
 def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
               r_min, r_max, max_iter, n_tab, out_err, out_chi2, out_status, out_iter):
     """Fit every window of a batch in parallel (one window per thread at a time).

@@ -181,8 +181,8 @@ def _edge_radii(a, level, uc, vc, radius, ang):
 
 
 def _refine_edge(a, level, uc, vc, radius):
-    ang = np.linspace(0, 2 * np.pi, 720, endpoint=False)
-    for _ in range(3):
+    ang = np.linspace(0, 2 * np.pi, 360, endpoint=False)
+    for _ in range(2):
         r = _edge_radii(a, level, uc, vc, radius, ang)
         ok = np.isfinite(r)
         if ok.sum() < 50:

@@ -1,8 +1,8 @@
 """Detection of the tracer with a filter matched to its expected shadow.
 
 The template is the tracer's expected attenuation profile (a disk of the
-expected apparent diameter, slightly smoothed) minus its mean over a square
-twice as wide, so a smooth background gives no response; it is normalised
+expected apparent diameter, anti-aliased) minus its mean over a square
+1.6 times as wide, so a smooth background gives no response; it is normalised
 to unit L2 norm, so the response divided by the noise of the response map
 is a signal-to-noise ratio. The whole frame is searched for the first frame
 and after a loss; otherwise a small window around the predicted position.
@@ -38,7 +38,7 @@ class MatchedFilter:
 
     def __init__(self, diameter_px: float):
         self.diameter_px = float(diameter_px)
-        half = int(math.ceil(self.diameter_px)) + 1
+        half = int(math.ceil(0.8 * self.diameter_px)) + 1
         y, x = np.mgrid[-half:half + 1, -half:half + 1].astype(float)
         rho = np.hypot(x, y)
         r = 0.5 * self.diameter_px
@@ -57,7 +57,7 @@ class MatchedFilter:
     @staticmethod
     def noise(resp) -> float:
         """Robust standard deviation of a response map (median absolute deviation)."""
-        r = resp[::2, ::2] if resp.size > 40000 else resp
+        r = resp[::2, ::2] if resp.size > 2000 else resp
         med = np.median(r)
         return float(1.4826 * np.median(np.abs(r - med))) + 1e-12
 

@@ -172,6 +172,10 @@ class _Run:
         self.name = options.track_name + SIZE_DEPTH_SUFFIX
         self.full_searches = 0
         self.progress = progress
+        from concurrent.futures import ThreadPoolExecutor
+
+        self.pool = ThreadPoolExecutor(max_workers=1)
+        self._inflight = None
 
     # --------------------------------------------------------------- windows
     def _corner(self, uv, side):
@@ -229,7 +233,7 @@ class _Run:
             return False
         return self.gate.accept(res.chi2[k])
 
-    def _store(self, i, res, k, snr, clipped):
+    def _store(self, i, res, k, snr, clipped, predict=True):
         self.uv[i] = res.uv_px[k]
         self.radius[i] = res.radius_px[k]
         self.err[i] = res.err[k]
@@ -238,7 +242,8 @@ class _Run:
         self.edge[i] = clipped
         self.gate.record(res.chi2[k])
         self.last_radius = float(res.radius_px[k])
-        self.predictor.update(i, res.uv_px[k])
+        if predict:
+            self.predictor.update(i, res.uv_px[k])
 
     # ---------------------------------------------------------------- loop
     def step(self, i):
@@ -249,7 +254,6 @@ class _Run:
             if pred is not None and self._inside(pred[0]):
                 cand = self._window_search(i, *pred)
             if cand is None:
-                self.flush()  # the full search needs the fitted history
                 self._full_search(i)
                 return
             uv = np.array([cand.u, cand.v])
@@ -258,30 +262,45 @@ class _Run:
             self.predictor.update(i, uv)
         except FrameReadError:
             self.unreadable[i] = True
-        if len(self.pending) >= self.opt.batch_frames:
-            self.flush()
 
-    def flush(self):
-        """Fit the queued windows, gate them and store the accepted ones."""
-        if not self.pending:
+    def flush(self, wait=False):
+        """Send the queued windows to be fitted (in a worker thread, while the next
+        batch is detected); collect the batch sent before. ``wait`` collects all."""
+        if self.pending:
+            frames = [p[0] for p in self.pending]
+            data = np.stack([p[3] for p in self.pending])
+            wbase = np.stack([p[4] for p in self.pending])
+            origins = np.array([[p[1], p[2]] for p in self.pending])
+            uv0 = np.stack([p[5] for p in self.pending])
+            bg0 = np.array([self._background0(p[3]) for p in self.pending])
+            r0 = np.full(len(frames), self.last_radius)
+            fut = self.pool.submit(self.fitter.fit, data, wbase, origins, uv0, r0, bg0)
+            self._collect()
+            self._inflight = (fut, frames, [p[6] for p in self.pending],
+                              [p[7] for p in self.pending])
+            self.pending = []
+        if wait:
+            self._collect()
+
+    def _collect(self):
+        """Gate and store the fits of the batch in flight."""
+        if self._inflight is None:
             return
-        frames = [p[0] for p in self.pending]
-        data = np.stack([p[3] for p in self.pending])
-        wbase = np.stack([p[4] for p in self.pending])
-        origins = np.array([[p[1], p[2]] for p in self.pending])
-        uv0 = np.stack([p[5] for p in self.pending])
-        bg0 = np.array([self._background0(p[3]) for p in self.pending])
-        res = self.fitter.fit(data, wbase, origins, uv0, np.full(len(frames), self.last_radius),
-                              bg0)
-        hist = list(self.predictor._hist)
+        fut, frames, snrs, clipped = self._inflight
+        self._inflight = None
+        res = fut.result()
         for k, i in enumerate(frames):
             if self._accept(res, k):
-                self._store(i, res, k, self.pending[k][6], self.pending[k][7])
-        # the predictor continues from the fitted positions where they exist
-        self.predictor.reset()
-        for f, uv in hist:
-            self.predictor.update(f, self.uv[f] if np.isfinite(self.uv[f, 0]) else uv)
-        self.pending = []
+                self._store(i, res, k, snrs[k], clipped[k], predict=False)
+
+    def settled(self, upto):
+        """Frames below this index have their final measurement."""
+        out = upto
+        if self.pending:
+            out = min(out, self.pending[0][0])
+        if self._inflight is not None:
+            out = min(out, self._inflight[1][0])
+        return out
 
     # -------------------------------------------------------------- output
     def columns(self, upto, depth=None, sigma_depth=None, fixed_bed=None):
@@ -419,17 +438,19 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                 run.step(i)
                 if (i + 1) % options.batch_frames == 0:
                     run.flush()
-                    run.write_through(i + 1)
+                    run.write_through(run.settled(i + 1))
                     bar.update(i + 1 - bar.n)
             i = len(src)
         except TumblerError as exc:
-            run.flush()
+            run.flush(wait=True)
             run.write_through(i)
+            run.pool.shutdown()
             writer.close()
             bar.close()
             raise TumblerError(f"{exc} (frames 0..{i - 1} were tracked and written to "
                                f"{out_path}, track '{run.name}')") from None
-        run.flush()
+        run.flush(wait=True)
+        run.pool.shutdown()
         run.write_through(len(src))
         bar.update(len(src) - bar.n)
         bar.close()
