@@ -44,6 +44,9 @@ line, ``python -m tumblerlab.cli track|sim ...``.
 
 Execution
 ---------
+An interrupted sim job resumes from its checkpoint (``tumbler sim --resume``) when the
+checkpoint belongs to the same specification.
+
 Jobs run in parallel on local processes or, given a scheduler address, on a Dask
 distributed cluster; a job starts once the jobs it reads from have finished. Each job
 writes its outputs under a temporary name and renames them when it succeeds, then
@@ -76,7 +79,7 @@ from pathlib import Path
 from tumblerlab.errors import ConfigError
 
 __all__ = ["Job", "BatchSpec", "load_batch", "run_jobs", "execute_job", "toml_dumps",
-           "job_is_up_to_date", "job_argv", "write_summary"]
+           "job_is_up_to_date", "job_argv", "sim_can_resume", "write_summary"]
 
 _KINDS = ("track", "sim", "compare", "command")
 _SAFE = re.compile(r"[^A-Za-z0-9_.\-]+")
@@ -419,8 +422,11 @@ def _run_cli(argv, timeout_s, cwd=None):
         raise RuntimeError(f"exit status {proc.returncode}: {tail}")
 
 
-def job_argv(job: Job, output) -> list[str]:
-    """Command line of a track or sim job writing ``output`` (the other packages' CLI)."""
+def job_argv(job: Job, output, *, resume: bool = False) -> list[str]:
+    """Command line of a track or sim job writing ``output`` (the other packages' CLI).
+
+    ``resume`` adds ``--resume`` to a sim job (continue from ``output.checkpoint``).
+    """
     p = job.params
     cli = [sys.executable, "-m", "tumblerlab.cli"]
     if job.kind == "track":
@@ -431,9 +437,23 @@ def job_argv(job: Job, output) -> list[str]:
             argv += ["--duration", str(p["duration_s"])]
         if p.get("threads") is not None:
             argv += ["--threads", str(p["threads"])]
+        if resume:
+            argv += ["--resume"]
     else:
         raise ValueError(f"job {job.name}: no command line for kind {job.kind!r}")
     return argv + list(p.get("args", []))
+
+
+def sim_can_resume(job: Job, partial: Path) -> bool:
+    """Whether an interrupted sim job left a checkpoint of the same specification.
+
+    The job records its specification hash next to its partial output when it starts;
+    a checkpoint ``partial.checkpoint`` is resumed only if that record matches, so a
+    changed scene never continues a stale run.
+    """
+    spec = Path(f"{partial}.spec")
+    return (Path(f"{partial}.checkpoint").exists() and spec.exists()
+            and spec.read_text().strip() == job.spec_hash())
 
 
 def _execute(job: Job):
@@ -443,10 +463,16 @@ def _execute(job: Job):
         out = Path(job.outputs[0])
         out.parent.mkdir(parents=True, exist_ok=True)
         tmp = _partial(out)
-        _run_cli(job_argv(job, tmp), timeout)
+        resume = job.kind == "sim" and sim_can_resume(job, tmp)
+        if job.kind == "sim":
+            Path(f"{tmp}.spec").write_text(job.spec_hash())
+        _run_cli(job_argv(job, tmp, resume=resume), timeout)
         if not tmp.exists():
             raise RuntimeError(f"the {job.kind} command wrote no {tmp.name}")
         os.replace(tmp, out)
+        if Path(f"{tmp}.checkpoint").exists():      # kept: `tumbler sim --resume` extends
+            os.replace(f"{tmp}.checkpoint", f"{out}.checkpoint")
+        Path(f"{tmp}.spec").unlink(missing_ok=True)
     elif job.kind == "command":
         outputs = [Path(o) for o in job.outputs]
         for o in outputs:

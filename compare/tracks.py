@@ -18,7 +18,8 @@ import pandas as pd
 from tumblerlab.errors import TumblerError
 from tumblerlab.trackfile import TrackMetadata, iter_tracks
 
-from .circulations import STATUSES, CirculationOptions, track_circulations
+from .circulations import (CIRCULATION_COLUMNS, STATUSES, CirculationOptions,
+                           track_circulations)
 
 __all__ = ["CASE_FIELDS", "case_key", "case_label", "case_id", "CaseData",
            "load_circulations", "metadata_columns"]
@@ -26,6 +27,11 @@ __all__ = ["CASE_FIELDS", "case_key", "case_label", "case_id", "CaseData",
 #: Metadata fields whose values define a case.
 CASE_FIELDS = ("source", "wall_kind", "wall_particle_diameter_m", "tumbler_radius_m",
                "fill_fraction", "omega_rad_s", "bed_particle_diameter_m", "tracer_diameter_m")
+
+
+#: Case metadata columns of a circulation table (see :func:`metadata_columns`).
+METADATA_COLUMNS = CASE_FIELDS + ("omega_rpm", "bed_particle_density_kg_m3",
+                                  "tracer_density_kg_m3", "label")
 
 
 def case_key(meta: TrackMetadata) -> tuple:
@@ -57,10 +63,7 @@ def case_id(meta: TrackMetadata) -> str:
 
 def metadata_columns(meta: TrackMetadata) -> dict:
     """Case metadata as table columns (SI, plus ``omega_rpm`` for reading)."""
-    cols = {name: getattr(meta, name) for name in CASE_FIELDS}
-    cols["omega_rpm"] = meta.omega_rpm
-    cols["bed_particle_density_kg_m3"] = meta.bed_particle_density_kg_m3
-    cols["tracer_density_kg_m3"] = meta.tracer_density_kg_m3
+    cols = {name: getattr(meta, name) for name in METADATA_COLUMNS[:-1]}
     cols["label"] = case_label(meta)
     return cols
 
@@ -188,7 +191,8 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     if tables:
         circ = pd.concat(tables, ignore_index=True)
     else:
-        circ = pd.DataFrame(columns=["file", "track", "case"])
+        circ = pd.DataFrame(columns=["file", "track", "case", *METADATA_COLUMNS,
+                                     *CIRCULATION_COLUMNS])
     segments = {}
     lo, hi = segment_abs_x_range_m
     for label, items in candidates.items():

@@ -12,7 +12,7 @@ import tomllib
 import pandas as pd
 import pytest
 
-from compare.batch import job_argv, load_batch, run_jobs, toml_dumps
+from compare.batch import job_argv, load_batch, run_jobs, sim_can_resume, toml_dumps
 from tumblerlab.errors import ConfigError
 
 PY = sys.executable
@@ -203,3 +203,54 @@ def test_bad_batch_files(tmp_path, text, match):
     (tmp_path / "b.toml").write_text(text)
     with pytest.raises(ConfigError, match=match):
         load_batch(tmp_path / "b.toml", tmp_path / "out")
+
+
+def test_sim_resume_only_for_the_same_specification(tmp_path):
+    (tmp_path / "scene.toml").write_text(toml_dumps({"tumbler": {"rpm": 15.0}}))
+    (tmp_path / "b.toml").write_text("[[sim]]\nname = 's'\nscene = 'scene.toml'\n")
+    job = load_batch(tmp_path / "b.toml", tmp_path / "out").jobs[0]
+    partial = tmp_path / "run.partial.h5"
+    assert not sim_can_resume(job, partial)
+    (tmp_path / "run.partial.h5.checkpoint").write_bytes(b"")
+    (tmp_path / "run.partial.h5.spec").write_text("another spec")
+    assert not sim_can_resume(job, partial)
+    (tmp_path / "run.partial.h5.spec").write_text(job.spec_hash())
+    assert sim_can_resume(job, partial)
+    assert job_argv(job, partial, resume=True)[-1] == "--resume"
+
+
+@pytest.mark.slow
+def test_real_sim_job_then_report(tmp_path):
+    """A tiny scene through `tumbler sim` (the sim package's command line) and a report."""
+    example = subprocess.run([PY, "-m", "tumblerlab.cli", "sim", "--example"],
+                             capture_output=True, text=True)
+    if example.returncode != 0:
+        pytest.fail(f"tumbler sim --example failed: {example.stderr.strip()[-300:]}")
+    scene = tomllib.loads(example.stdout)
+    scene["tumbler"].update(radius_m=0.03, fill_fraction=0.1)
+    scene["bed"]["diameter_m"] = 0.006
+    scene["tracer"][0]["diameter_m"] = 0.006
+    scene["settle"]["max_duration_s"] = 0.05
+    (tmp_path / "scene.toml").write_text(toml_dumps(scene))
+    (tmp_path / "b.toml").write_text(textwrap.dedent("""
+        [[sim]]
+        name = "tiny"
+        scene = "scene.toml"
+        duration_s = 0.03
+        threads = 1
+        [sim.vary]
+        "tumbler.rpm" = [15.0]
+
+        [[compare]]
+        name = "tiny-report"
+        inputs = ["tiny"]
+        [compare.options]
+        n_resamples = 100
+        """))
+    out = tmp_path / "out"
+    summary = run_jobs(load_batch(tmp_path / "b.toml", out), workers=1, progress=False)
+    assert statuses(summary) == {"tiny/15.0": "done", "tiny-report": "done"}, \
+        summary["reason"].tolist()
+    assert (out / "sim" / "tiny" / "15.0.h5").exists()
+    circ = pd.read_csv(out / "compare" / "tiny-report" / "tracks.csv")
+    assert circ["samples"].iat[0] >= 3                  # 0.03 s at 100 Hz
