@@ -8,8 +8,9 @@ multi-page TIFF, then measures in the same run:
 1. ``tracking.track`` end to end (read, flat/dark correction, detection,
    model fit, linking, solid-body refinement, writing the track file), a few
    repeats, median frames/s, and the resident memory before/after;
-2. trackpy ``locate`` on whole frames plus ``link`` on a subset of the same
-   frames (trackpy's own best settings for one bright feature of this size);
+2. trackpy ``locate`` (``invert=True``, ``topn=1``, its band-pass preprocessing,
+   numba engine) on whole raw frames of the same stack plus ``link``, on the
+   first ``--trackpy-frames`` frames;
 3. the accuracy of both against the rendered truth.
 
 Usage::
@@ -101,16 +102,13 @@ def main(argv=None):
 
     tp.quiet()
     n_tp = min(args.trackpy_frames, args.frames)
-    flat = tifffile.imread(rs.flat_path).astype(np.float64)
-    dark = tifffile.imread(rs.dark_path).astype(np.float64)
     diameter = int(2 * round(0.5 * g.diameter_range_px()[1]) + 1) + 2
     with tifffile.TiffFile(tmp / "stack.tif") as tif:
         t0 = time.perf_counter()
         feats = []
         for i in range(n_tp):
-            raw = tif.pages[i].asarray().astype(np.float64)
-            att = -np.log(np.clip((raw - dark) / (flat - dark), 1e-4, None))
-            f = tp.locate(att, diameter, minmass=None, topn=1, preprocess=True,
+            raw = tif.pages[i].asarray()
+            f = tp.locate(raw, diameter, invert=True, topn=1, preprocess=True,
                           engine="numba")
             f["frame"] = i
             feats.append(f)

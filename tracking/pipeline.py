@@ -195,9 +195,16 @@ class _Run:
         raw = self.src.read_window(i, r0, r0 + side, c0, c0 + side)
         att = self.corr.attenuation(raw, r0, c0)
         cands = self.filter.search(att, max_candidates=1, origin=(r0, c0))
-        if cands and cands[0].snr >= self.opt.min_snr:
-            return cands[0]
-        return None
+        if not cands or cands[0].snr < self.opt.min_snr:
+            return None
+        c = cands[0]
+        # a tracer cut by the window's edge is not a detection: search the frame whole
+        edge = self.filter.half + 0.5 * self.d_mid
+        at_edge = ((c.u - c0 < edge and c0 > 0)
+                   or (c0 + side - 1 - c.u < edge and c0 + side < self.cols)
+                   or (c.v - r0 < edge and r0 > 0)
+                   or (r0 + side - 1 - c.v < edge and r0 + side < self.rows))
+        return None if at_edge else c
 
     def _fit_window(self, i, uv):
         r0, c0, clipped = self._corner(uv, self.win)
@@ -208,7 +215,7 @@ class _Run:
     def _background0(self, t):
         return float(np.median(np.concatenate([t[0], t[-1], t[:, 0], t[:, -1]])))
 
-    def _full_search(self, i):
+    def _full_search(self, i, predict=True):
         """Search frame ``i`` whole; verify candidates by fitting; True if found."""
         self.full_searches += 1
         frame = self.src.read(i)
@@ -221,7 +228,7 @@ class _Run:
             res = self.fitter.fit(t[None], wbase[None], np.array([[r0, c0]]), uv[None],
                                   np.array([0.5 * self.d_mid]), np.array([self._background0(t)]))
             if self._accept(res, 0):
-                self._store(i, res, 0, cand.snr, clipped)
+                self._store(i, res, 0, cand.snr, clipped, predict=predict)
                 return True
         return False
 
@@ -292,6 +299,12 @@ class _Run:
         for k, i in enumerate(frames):
             if self._accept(res, k):
                 self._store(i, res, k, snrs[k], clipped[k], predict=False)
+            else:
+                # the window's detection did not hold: a second chance on the whole frame
+                try:
+                    self._full_search(i, predict=False)
+                except FrameReadError:
+                    self.unreadable[i] = True
 
     def settled(self, upto):
         """Frames below this index have their final measurement."""
