@@ -30,6 +30,7 @@ Batch file
     [compare.options]               # see `tumbler compare --help`
     abs_x_range_m = [0.025, 0.035]
     smoothing_s = 0.0
+    experiment_smoothing_s = 0.15
 
     [[command]]                     # any other program, e.g. `tumbler import`
     name = "convert"
@@ -84,7 +85,8 @@ __all__ = ["Job", "BatchSpec", "load_batch", "run_jobs", "execute_job", "toml_du
 _KINDS = ("track", "sim", "compare", "command")
 _SAFE = re.compile(r"[^A-Za-z0-9_.\-]+")
 _COMPARE_OPTIONS = {
-    "smoothing_s": float, "bed_tolerance_m_s": float, "max_gap_s": float,
+    "smoothing_s": float, "experiment_smoothing_s": float, "bed_tolerance_m_s": float,
+    "max_gap_s": float,
     "abs_x_range_m": list, "depth_range_m": list, "wall_distance_range_m": list,
     "x_bin_m": float, "depth_bin_m": float, "n_resamples": int, "confidence": float,
     "segments_per_case": int, "seed": int, "title": str,
@@ -494,9 +496,13 @@ def _execute_compare(job: Job):
     from .tracks import load_circulations
 
     o = dict(job.params.get("options", {}))
+    common = dict(bed_tolerance_m_s=o.pop("bed_tolerance_m_s", None),
+                  max_gap_s=o.pop("max_gap_s", None))
     copts = CirculationOptions(smoothing_s=float(o.pop("smoothing_s", 0.0)),
-                               bed_tolerance_m_s=o.pop("bed_tolerance_m_s", None),
-                               max_gap_s=o.pop("max_gap_s", None)).validate(f"job {job.name}")
+                               **common).validate(f"job {job.name}")
+    exp = o.pop("experiment_smoothing_s", None)
+    eopts = CirculationOptions(smoothing_s=float(exp), **common).validate(f"job {job.name}") \
+        if exp is not None else None
     for k in ("abs_x_range_m", "depth_range_m", "wall_distance_range_m"):
         if k in o:
             o[k] = tuple(o[k])
@@ -505,8 +511,8 @@ def _execute_compare(job: Job):
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
         shutil.rmtree(tmp)
-    data = load_circulations(job.inputs, copts, segments_per_case=ropts.segments_per_case,
-                             rng=ropts.seed)
+    data = load_circulations(job.inputs, copts, experiment_options=eopts,
+                             segments_per_case=ropts.segments_per_case, rng=ropts.seed)
     build_report(data, tmp, ropts)
     if out.exists():
         shutil.rmtree(out)

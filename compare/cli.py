@@ -24,17 +24,25 @@ def _add_circulation_options(p):
     g.add_argument("--bed-tolerance-m-s", type=float, default=None, metavar="V",
                    help="largest speed [m/s] relative to the solid body of a fixed-bed "
                         "sample (default 0.2 omega R)")
+    g.add_argument("--experiment-smoothing-s", type=float, default=None, metavar="S",
+                   help="smoothing window [s] for tracks whose source is 'experiment' "
+                        "(default: --smoothing-s)")
     g.add_argument("--max-gap-s", type=float, default=None, metavar="S",
                    help="a time step longer than this [s] is a gap (default 5 sample "
                         "intervals)")
 
 
 def _options(args):
+    """Circulation options for all tracks and for experiment tracks (or None)."""
     from .circulations import CirculationOptions
 
-    return CirculationOptions(bed_tolerance_m_s=args.bed_tolerance_m_s,
-                              smoothing_s=args.smoothing_s,
-                              max_gap_s=args.max_gap_s).validate("options")
+    def make(smoothing_s):
+        return CirculationOptions(bed_tolerance_m_s=args.bed_tolerance_m_s,
+                                  smoothing_s=smoothing_s,
+                                  max_gap_s=args.max_gap_s).validate("options")
+
+    exp = args.experiment_smoothing_s
+    return make(args.smoothing_s), (make(exp) if exp is not None else None)
 
 
 # ------------------------------------------------------------------ circulations
@@ -51,7 +59,9 @@ def _register_circulations(sub):
 def run_circulations(args):
     from .tracks import load_circulations
 
-    data = load_circulations(args.tracks, _options(args), progress=len(args.tracks) > 1)
+    options, experiment_options = _options(args)
+    data = load_circulations(args.tracks, options, experiment_options=experiment_options,
+                             progress=len(args.tracks) > 1)
     _print_warnings(data)
     out = Path(args.output)
     if out.parent and not out.parent.exists():
@@ -130,7 +140,8 @@ def run_compare(args):
     from .tracks import load_circulations
 
     ropts = report_options(args)
-    data = load_circulations(args.tracks, _options(args),
+    options, experiment_options = _options(args)
+    data = load_circulations(args.tracks, options, experiment_options=experiment_options,
                              segments_per_case=ropts.segments_per_case, rng=ropts.seed,
                              progress=True)
     _print_warnings(data)

@@ -7,6 +7,7 @@ and writes, into one directory::
     report.md                  the same tables, figures linked
     circulations.csv           every circulation of every track (status column)
     statistics.csv             per case, overall and binned by |x| and depth
+    reference.csv              per case, starts near x = +-3 cm by the wall (paper's Fig. 11)
     comparisons.csv            smooth - rough and experiment - simulation differences
     agreement.csv              experiment - simulation only, with the verdicts
     fold_check.csv             x < 0 against x > 0 per case
@@ -59,6 +60,10 @@ class ReportOptions:
         Trajectory segments drawn per case.
     seed : int
         Seed of every random choice (resamples, drawn segments).
+    reference_abs_x_range_m, reference_wall_distance_range_m : (float, float)
+        The *reference starts* [m]: the paper's single-trajectory values (Figs. 11, 20,
+        22) start at ``x = -0.03 m`` a few millimetres above the wall; the report
+        tabulates the circulations starting in these ranges separately.
     """
 
     title: str = "Per-circulation drift and displacement"
@@ -71,6 +76,8 @@ class ReportOptions:
     confidence: float = 0.95
     segments_per_case: int = 7
     seed: int = 0
+    reference_abs_x_range_m: tuple = (0.025, 0.035)
+    reference_wall_distance_range_m: tuple = (0.0, 0.004)
 
 
 @dataclass
@@ -161,6 +168,28 @@ def _comparison_display(comp: pd.DataFrame) -> pd.DataFrame:
                      "n a / n b": f"{r['n_a']} / {r['n_b']}",
                      "Welch p": _fmt(r["welch_p"], 2), "Mann-Whitney p": _fmt(r["mannwhitney_p"], 2),
                      "verdict": r["verdict"] + (f" ({r['note']})" if r.get("note") else "")})
+    return pd.DataFrame(rows)
+
+
+def _reference_text(o):
+    (x0, x1), (w0, w1) = o.reference_abs_x_range_m, o.reference_wall_distance_range_m
+    return (f"Circulations starting at {x0 * 1e2:g} cm <= |x| <= {x1 * 1e2:g} cm and "
+            f"{w0 * 1e3:g}-{w1 * 1e3:g} mm from the wall, where the paper reports single "
+            "trajectories (Figs. 11, 20, 22: x = -0.03 m, 2-4 mm above the wall).")
+
+
+def _reference_display(reference: pd.DataFrame, confidence) -> pd.DataFrame:
+    rows = []
+    if reference.empty:
+        return pd.DataFrame(rows)
+    for case, group in reference.groupby("case", sort=False):
+        row = {"case": case}
+        for r in group.to_dict("records"):
+            name, unit, scale = stats.QUANTITIES[r["quantity"]]
+            row["n"] = r["count"]
+            row[f"{name} mean [{confidence:.0%} CI]"] = _with_ci(
+                r["mean"], r["mean_ci_low"], r["mean_ci_high"], scale) + f" {unit}"
+        rows.append(row)
     return pd.DataFrame(rows)
 
 
@@ -324,6 +353,12 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
                             rng=rng) if len(selected) else pd.DataFrame()
     res.statistics, res.comparisons, res.fold = table, comp, fold
 
+    ref_sel = stats.select_starts(data.circulations, abs_x_range_m=o.reference_abs_x_range_m,
+                                  wall_distance_range_m=o.reference_wall_distance_range_m) \
+        if len(data.circulations) else data.circulations
+    reference = stats.case_statistics(ref_sel, binned=False, n_resamples=o.n_resamples,
+                                      confidence=o.confidence, rng=rng)
+    save_csv(reference, "reference.csv")
     save_csv(data.circulations, "circulations.csv")
     save_csv(table, "statistics.csv")
     save_csv(comp, "comparisons.csv")
@@ -357,7 +392,8 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
     agree_disp = _comparison_display(agreement)
     comp_disp = _comparison_display(comp[comp["kind"] == "smooth - rough"] if len(comp) else comp)
     fold_disp = _fold_display(fold) if len(fold) else pd.DataFrame()
-    sections = _sections(data, o, overview, agree_disp, comp_disp, fold_disp)
+    ref_disp = _reference_display(reference, o.confidence)
+    sections = _sections(data, o, overview, agree_disp, comp_disp, fold_disp, ref_disp)
     md = _markdown(o, sections, figures)
     (out / "report.md").write_text(md)
     res.files.append(out / "report.md")
@@ -366,7 +402,7 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
     return res
 
 
-def _sections(data, o, overview, agree, comp, fold):
+def _sections(data, o, overview, agree, comp, fold, reference):
     sel = _selection_text(o)
     fold_note = ("Statistics are folded about the equator: drift and displacement are "
                  "positive poleward (away from x = 0) and starts are binned by |x|, which "
@@ -388,6 +424,8 @@ def _sections(data, o, overview, agree, comp, fold):
         ("Method", method + " " + fold_note + f" Statistics use {sel}.", None),
         ("Per-case statistics", f"Means with {o.confidence:.0%} bootstrap CI; binned "
          "values in statistics.csv.", overview),
+        ("Reference starts", _reference_text(o) if len(reference) else
+         _reference_text(o) + " No circulation starts there.", reference),
         ("Experiment against simulation", "Difference experiment minus simulation per "
          "quantity, with a plain verdict." if len(agree) else
          "No experiment case has a matching simulation case.", agree),

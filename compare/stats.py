@@ -253,7 +253,8 @@ def select_starts(circ: pd.DataFrame, *, abs_x_range_m=None, depth_range_m=None,
 
 
 def case_statistics(circ: pd.DataFrame, *, x_bin_m=0.01, depth_bin_m=0.005, min_count=2,
-                    n_resamples=2000, confidence=0.95, rng=None) -> pd.DataFrame:
+                    binned=True, n_resamples=2000, confidence=0.95,
+                    rng=None) -> pd.DataFrame:
     """Per-case statistics of drift, displacement and period, overall and binned.
 
     Parameters
@@ -265,6 +266,8 @@ def case_statistics(circ: pd.DataFrame, *, x_bin_m=0.01, depth_bin_m=0.005, min_
         Bin widths [m] of the start ``|x|`` and of the start depth.
     min_count : int
         Bins with fewer circulations are left out.
+    binned : bool
+        False: only the overall statistics.
 
     Returns
     -------
@@ -282,7 +285,7 @@ def case_statistics(circ: pd.DataFrame, *, x_bin_m=0.01, depth_bin_m=0.005, min_
     column = {"abs_x": "start_abs_x_m", "depth": "start_depth_m"}
     for case, group in circ.groupby("case", sort=False):
         subsets = [("all", np.nan, np.nan, group)]
-        for binning, e in edges.items():
+        for binning, e in (edges.items() if binned else ()):
             which = np.digitize(group[column[binning]].to_numpy(), e) - 1
             for i in range(len(e) - 1):
                 part = group[which == i]

@@ -120,6 +120,7 @@ def _expand(paths):
 
 
 def load_circulations(paths, options: CirculationOptions | None = None, *,
+                      experiment_options: CirculationOptions | None = None,
                       segments_per_case: int = 0, segment_abs_x_range_m=(0.025, 0.035),
                       rng=None, progress: bool = False) -> CaseData:
     """Read track files, split every track into circulations and group them by case.
@@ -129,6 +130,10 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     paths : sequence of str or Path
         Track files (or directories of ``*.h5``).
     options : CirculationOptions, optional
+        How to split every track.
+    experiment_options : CirculationOptions, optional
+        How to split tracks whose source is "experiment" (X-ray: noisy, usually with
+        smoothing); default ``options``.
     segments_per_case : int
         How many complete circulations per case to keep as trajectory segments, chosen at
         random (with ``rng``) among those starting at ``|x|`` within
@@ -155,7 +160,9 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     for path in files:
         for track in iter_tracks(path):
             where = f"{path}: track '{track.name}'"
-            res = track_circulations(track, options, where)
+            use = experiment_options if (experiment_options is not None and
+                                         track.meta.source == "experiment") else options
+            res = track_circulations(track, use, where)
             label = case_label(track.meta)
             key = case_key(track.meta)
             known = metas.get(label)

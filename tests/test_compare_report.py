@@ -5,6 +5,7 @@ import re
 
 import numpy as np
 import pandas as pd
+import pytest
 
 from compare.kinematic import kinematic_metadata, kinematic_track
 from compare.report import ReportOptions, build_report, markdown_table
@@ -81,3 +82,15 @@ def test_cli_circulations_and_compare(tmp_path, capsys):
     assert main(["compare", str(paths[0]), "-o", str(out), "--x-bin-m", "0"]) == 2
     err = capsys.readouterr().err
     assert "nope.h5" in err and "Traceback" not in err
+
+
+def test_reference_starts_table(tmp_path):
+    # default kinematic starts: x = -3.0, -3.2, -3.4, -3.6 ... cm, 2 mm from the wall
+    kinematic_track(6).write(tmp_path / "k.h5", "tracer0")
+    data = load_circulations([tmp_path / "k.h5"])
+    build_report(data, tmp_path / "rep", ReportOptions(n_resamples=200, segments_per_case=0))
+    ref = pd.read_csv(tmp_path / "rep" / "reference.csv")
+    assert set(ref["count"]) == {3}
+    drift = ref[ref["quantity"] == "drift_m"]
+    assert drift["mean"].iat[0] == pytest.approx(2e-3, abs=1e-9)
+    assert "Reference starts" in (tmp_path / "rep" / "report.md").read_text()
