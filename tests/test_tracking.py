@@ -245,18 +245,27 @@ def test_calibration_estimates(main_run):
     assert om == pytest.approx(g.omega_rad_s, rel=0.02)
 
 
-def test_unknown_rate_and_rotated_axis_are_estimated(tmp_path):
-    g = geometry(axis_angle_rad=0.2)
+def test_centre_axis_and_rate_left_out_of_the_file_are_estimated(tmp_path):
+    g = geometry(axis_angle_rad=0.2, centre_px=(258.5, 253.0))
     path = circulation_path(g, 150, RATE, radii_m=(0.05,))
     rs = render_stack(path, g, tmp_path / "s.tif", rng=4)
-    g_unknown = g.replace(omega_rad_s=None, axis_angle_rad=0.0)
-    res = track(tmp_path / "s.tif", g_unknown, tmp_path / "t.h5", flat=rs.flat_path,
-                dark=rs.dark_path, options=TrackOptions(estimate_axis=True), progress=False)
+    text = g.to_toml()
+    for line in ("centre_px = [258.5, 253.0]\n", "axis_angle_rad = 0.2\n",
+                 f"omega_rad_s = {g.omega_rad_s!r}\n"):
+        assert line in text
+        text = text.replace(line, "")
+    (tmp_path / "g.toml").write_text(text)
+    g_file = Geometry.from_toml(tmp_path / "g.toml")
+    assert g_file.omega_rad_s is None and set(g_file.unspecified) == {"centre_px", "axis_angle_rad"}
+    res = track(tmp_path / "s.tif", g_file, tmp_path / "t.h5", flat=rs.flat_path,
+                dark=rs.dark_path, progress=False)
     c = res.calibration
     assert c["omega_estimate_rad_s"] == pytest.approx(g.omega_rad_s, rel=0.01)
     assert abs(c["axis_angle_estimate_rad"] - 0.2) < 3 * c["axis_angle_err_rad"] + 2e-3
+    np.testing.assert_allclose(res.geometry.centre_px, g.centre_px, atol=0.1)
     err = np.column_stack([res.columns[k] for k in "xyz"]) - rs.positions_m
     assert np.sqrt(np.mean(err[:, 0] ** 2)) < 0.5e-3
+    assert read_track(tmp_path / "t.h5").meta.omega_rad_s == pytest.approx(g.omega_rad_s, rel=0.01)
 
 
 def test_hidden_and_leaving_tracer_are_flagged_not_invented(tmp_path):

@@ -110,6 +110,9 @@ class Geometry:
         The TOML text the geometry was read from (kept in the track file).
     path : str
         Where it was read from (for messages).
+    unspecified : tuple of str
+        Fields the file left out that the recording can tell
+        (``"centre_px"``, ``"axis_angle_rad"``): the pipeline estimates them.
     """
 
     source_to_detector_m: float = 1.0
@@ -133,6 +136,7 @@ class Geometry:
     case: dict = field(default_factory=lambda: dict(_CASE_DEFAULTS))
     source_text: str = ""
     path: str = "<geometry>"
+    unspecified: tuple = ()
 
     # ------------------------------------------------------------ building
     def __post_init__(self):
@@ -225,7 +229,11 @@ class Geometry:
                                   f"got {value!r}")
             case[key] = value
         kw["case"] = case
-        return cls(**kw, source_text=text, path=where)
+        unspecified = tuple(k for k in ("centre_px", "axis_angle_rad") if k not in kw)
+        if "centre_px" not in kw and "image_shape_px" in kw:
+            rows, cols = kw["image_shape_px"]
+            kw["centre_px"] = ((cols - 1) / 2.0, (rows - 1) / 2.0)
+        return cls(**kw, source_text=text, path=where, unspecified=unspecified)
 
     def replace(self, **changes) -> "Geometry":
         """A copy with some fields changed (validated again)."""
@@ -237,7 +245,7 @@ class Geometry:
         w = self.path
         for f in fields(self):
             if f.name in ("case", "source_text", "path", "image_mirrored", "image_shape_px",
-                          "centre_px", "principal_point_px", "beam_direction"):
+                          "centre_px", "principal_point_px", "beam_direction", "unspecified"):
                 continue
             value = getattr(self, f.name)
             if value is None and f.name in ("omega_rad_s", "frame_rate_hz"):

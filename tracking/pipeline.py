@@ -24,6 +24,7 @@ it are written.
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import time
 from dataclasses import dataclass, field
@@ -422,6 +423,9 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                                                                    full_scale)
         corr = Corrector(src.shape, flat_a, dark_a, i0, polarity, full_scale)
         outline = estimate_outline(corr.attenuation(frame0))
+        estimate_centre = options.estimate_centre or "centre_px" in g.unspecified
+        if "axis_angle_rad" in g.unspecified and not options.estimate_axis:
+            options = dataclasses.replace(options, estimate_axis=True)
         if outline is not None:
             calib.update(outline_centre_u_px=outline.centre_px[0],
                          outline_centre_v_px=outline.centre_px[1],
@@ -431,9 +435,9 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                          outline_radius_expected_px=g.outline_radius_px())
             sod, sod_err = outline.source_to_axis_m(g)
             calib.update(source_to_axis_from_outline_m=sod, source_to_axis_from_outline_err_m=sod_err)
-            if options.estimate_centre:
+            if estimate_centre:
                 g = g.replace(centre_px=tuple(outline.centre_px))
-        elif options.estimate_centre:
+        elif estimate_centre:
             raise TumblerError(f"{src.path}: frame 0 shows no closed container outline, so the "
                                f"centre cannot be estimated; give centre_px in {g.path}")
         out_path = Path(out_path)
