@@ -412,7 +412,8 @@ def verdict(row: dict, confidence: float = 0.95) -> str:
     pct = f"{confidence:.0%}"
     ci = f"{pct} CI {lo:+.3g} to {hi:+.3g} {unit}"
     if lo <= 0 <= hi:
-        return f"agrees within the {pct} CI: {name} difference {d:+.3g} {unit} ({ci})"
+        weak = "; few circulations, weak evidence" if min(row["n_a"], row["n_b"]) < 10 else ""
+        return f"agrees within the {pct} CI: {name} difference {d:+.3g} {unit} ({ci}{weak})"
     more = "larger" if d > 0 else "smaller"
     return (f"differs: {name} in '{a}' is {more} than in '{b}' by {abs(d):.3g} {unit} "
             f"({ci}; Welch p = {row['welch_p']:.2g})")

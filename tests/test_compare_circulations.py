@@ -203,3 +203,12 @@ def test_noisy_track_without_smoothing_is_warned(tmp_path):
     clean = kinematic_track(6, sample_rate_hz=100.0)
     clean.write(tmp_path / "clean.h5", "tracer0")
     assert load_circulations([tmp_path / "clean.h5"]).warnings == []
+
+
+def test_track_lost_throughout_and_too_short():
+    k = kinematic_track(3, lost_intervals_s=[(-1.0, 100.0)])
+    res = track_circulations(k.to_track())
+    assert len(res.table) == 0 and res.t_s.size == 0
+    short = kinematic_track(0, trailing_fraction=0.2)          # no start is ever seen...
+    table = track_circulations(short.to_track()).table
+    assert (table["status"] == "complete").sum() == 0          # ...or only a partial one
