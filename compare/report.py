@@ -291,7 +291,8 @@ def _fig_periods(circ: pd.DataFrame, path: Path, colours):
     values = values[np.isfinite(values)]
     if values.size:
         lo, hi = float(np.min(values)), float(np.max(values))
-        bins = np.linspace(lo, hi + 1e-9, 40)
+        n_bins = int(np.clip(np.sqrt(values.size / max(circ["case"].nunique(), 1)), 8, 40))
+        bins = np.linspace(lo, hi + 1e-9, n_bins + 1)
         for case, group in circ.groupby("case", sort=False):
             ax.hist(group["period_s"], bins=bins, histtype="step", density=True, lw=1.4,
                     color=colours.get(case),
