@@ -9,9 +9,11 @@ fixed bed
     stationary: ``|q(t_(i+k)) - q(t_(i-k))| / (t_(i+k) - t_(i-k))`` with ``k`` samples on
     each side covering half the smoothing window (``k >= 1``). This is exactly the
     finite-difference velocity minus ``omega x r`` without the chord error of a
-    difference along the arc. Default tolerance ``0.2 * omega * R`` (a fifth of the wall
-    speed). Runs of either class shorter than ``min_run_s`` between two runs of the
-    other class are relabelled (noise flicker).
+    difference along the arc. When the track records velocities (``vx, vy, vz``, as a DEM
+    does) and no smoothing is asked for, ``|v - omega x r|`` is used directly. Default
+    tolerance ``0.2 * omega * R`` (a fifth of the wall speed). Runs of either class
+    shorter than ``min_run_s`` between two runs of the other class are relabelled
+    (noise flicker).
 flowing layer
     Every sample that is not fixed bed.
 circulation
@@ -36,8 +38,10 @@ displacement
     circulation (signed, positive poleward). An interior extremum is refined by the
     vertex of the parabola through it and its two neighbours.
 time and path length in the flowing layer
-    Sums over the sample intervals of the circulation; an interval between a bed and a
-    flowing sample counts half its time and its full length.
+    Sums over the sample intervals of the circulation that lie in the flowing layer,
+    with the intervals at the entry and the exit counted half (see
+    :func:`_flow_segment_weights`); the error is at most about one sample interval at
+    each end.
 
 Status of a circulation: ``complete`` (counted), ``partial`` (the track ends before the
 next start), ``gap`` (a gap longer than ``max_gap_s`` or lost samples inside: a start may
@@ -57,7 +61,8 @@ import numpy as np
 import pandas as pd
 
 from tumblerlab.errors import TumblerError
-from tumblerlab.frame import angle_from_below_axis, poleward_component, to_rotating_frame
+from tumblerlab.frame import (angle_from_below_axis, poleward_component, solid_body_velocity,
+                              to_rotating_frame)
 from tumblerlab.geometry import fill_level_z
 from tumblerlab.trackfile import FLAG_LOST, Track
 
@@ -95,6 +100,9 @@ class CirculationOptions:
         relabelled. Default: 0 without smoothing, ``smoothing_s`` with it.
     max_gap_s : float, optional
         A time step longer than this [s] is a gap. Default: 5 median sample intervals.
+    use_recorded_velocity : bool
+        Classify with the track's ``vx, vy, vz`` columns, when present, finite and
+        ``smoothing_s = 0`` (a DEM's exact velocities), instead of differences.
     """
 
     bed_tolerance_m_s: float | None = None
@@ -102,6 +110,7 @@ class CirculationOptions:
     smoothing_s: float = 0.0
     min_run_s: float | None = None
     max_gap_s: float | None = None
+    use_recorded_velocity: bool = True
 
     def validate(self, where="circulation options"):
         for name in ("bed_tolerance_m_s", "min_run_s", "max_gap_s"):
@@ -175,7 +184,7 @@ def _half_width(smoothing_s, dt):
 
 
 def classify_fixed_bed(t_s, positions_m, omega_rad_s, tolerance_m_s, *, smoothing_s=0.0,
-                       gap_after=None):
+                       gap_after=None, velocities_m_s=None):
     """Fixed-bed class of each sample: speed relative to the solid body below a tolerance.
 
     Parameters
@@ -192,6 +201,9 @@ def classify_fixed_bed(t_s, positions_m, omega_rad_s, tolerance_m_s, *, smoothin
         Width [s] of the difference span (see the module notes).
     gap_after : ndarray of shape (N,), bool, optional
         True where a gap follows the sample; differences never span a gap.
+    velocities_m_s : ndarray of shape (N, 3), optional
+        Recorded velocities [m/s] (a DEM's ``vx, vy, vz``): then the relative speed is
+        ``|v - omega x r|`` at each sample and no difference is taken.
 
     Returns
     -------
@@ -202,6 +214,10 @@ def classify_fixed_bed(t_s, positions_m, omega_rad_s, tolerance_m_s, *, smoothin
     n = t.size
     if n < 2:
         return np.zeros(n, bool), np.full(n, np.nan)
+    if velocities_m_s is not None:
+        rel = np.asarray(velocities_m_s, float) - solid_body_velocity(positions_m, omega_rad_s)
+        speed = np.linalg.norm(rel, axis=1)
+        return speed < tolerance_m_s, speed
     if gap_after is None:
         gap_after = np.zeros(n, bool)
     q = to_rotating_frame(positions_m, t, omega_rad_s)
@@ -321,7 +337,11 @@ def _valid_samples(track: Track):
     valid = np.all(np.isfinite(p), axis=1)
     if "flags" in d:
         valid &= (d["flags"].to_numpy().astype(np.int64) & FLAG_LOST) == 0
-    return t, p, valid
+    v = None
+    if all(c in d for c in ("vx", "vy", "vz")):
+        v = np.column_stack([d["vx"].to_numpy(float), d["vy"].to_numpy(float),
+                             d["vz"].to_numpy(float)])
+    return t, p, valid, v
 
 
 def track_circulations(track: Track, options: CirculationOptions | None = None,
@@ -347,8 +367,11 @@ def track_circulations(track: Track, options: CirculationOptions | None = None,
     if omega <= 0:
         raise TumblerError(f"{where}: 'omega_rad_s' must be > 0 to find circulations; "
                            f"got {omega}")
-    t_all, p_all, valid = _valid_samples(track)
+    t_all, p_all, valid, v_all = _valid_samples(track)
     t, p = t_all[valid], p_all[valid]
+    v = v_all[valid] if v_all is not None else None
+    instantaneous = (opts.use_recorded_velocity and opts.smoothing_s == 0 and v is not None
+                     and bool(np.all(np.isfinite(v))))
     tol = opts.bed_tolerance_m_s or opts.bed_tolerance_fraction * omega * radius
     if t.size < 3:
         return CirculationResult(_empty_table(), t, p, np.zeros(t.size, bool),
@@ -359,14 +382,15 @@ def track_circulations(track: Track, options: CirculationOptions | None = None,
     lost_after = np.diff(np.cumsum(~valid)[valid]) > 0
     gap_after = np.concatenate([(np.diff(t) > max_gap) | lost_after, [True]])
     is_bed, _ = classify_fixed_bed(t, p, omega, tol, smoothing_s=opts.smoothing_s,
-                                   gap_after=gap_after)
+                                   gap_after=gap_after,
+                                   velocities_m_s=v if instantaneous else None)
     min_run = opts.min_run_s if opts.min_run_s is not None else opts.smoothing_s
     is_bed = _relabel_short_runs(is_bed, t, gap_after, min_run)
     brk, tc, xc, rc = _find_starts(t, p, is_bed, gap_after, omega, opts.smoothing_s)
     ps = _smooth_positions(t, p, gap_after, opts.smoothing_s)
     if brk.size == 0:
         return CirculationResult(_empty_table(), t, ps, is_bed, np.zeros((0, 2), int), tol)
-    half_width = _half_width(opts.smoothing_s, dt)
+    half_width = 0 if instantaneous else _half_width(opts.smoothing_s, dt)
     table, ranges = _measure(t, ps, is_bed, gap_after, brk, tc, xc, rc, meta, half_width)
     return CirculationResult(table, t, ps, is_bed, ranges, tol)
 
@@ -447,11 +471,18 @@ def _measure(t, p, is_bed, gap_after, brk, tc, xc, rc, meta, half_width):
 def _flow_segment_weights(flow, gap_after, half_width):
     """Weight of each sample interval in the flowing-layer time and path length.
 
-    An interval counts when both its samples are flowing; the first and last interval
-    of a flowing run count half (the entry and exit lie, on average, half-way through
-    the intervals that straddle them). A difference span of ``k > 1`` samples widens a
-    flowing run by ``k - 1`` samples at each end; ``trim`` removes that time.
+    With classes from differences (``half_width = k >= 1``) an interval counts when both
+    its samples are flowing; the first and last interval of a flowing run count half
+    (the straddling difference already classes the sample before the entry and after the
+    exit as flowing). A span of ``k > 1`` samples widens a flowing run by ``k - 1``
+    samples at each end; ``trim`` removes that time. With instantaneous classes from
+    recorded velocities (``half_width = 0``) an interval counts half for each flowing
+    end sample (the entry and exit lie, on average, half-way through the intervals
+    that straddle them).
     """
+    if half_width == 0:
+        w = 0.5 * (flow[:-1].astype(float) + flow[1:]) * ~gap_after[:-1]
+        return w, np.zeros_like(w)
     w = (flow[:-1] & flow[1:] & ~gap_after[:-1]).astype(float)
     if w.size == 0:
         return w, w

@@ -63,6 +63,8 @@ class KinematicTrack:
         ``start_rho_m``, ``start_depth_m``, ``start_wall_distance_m``, ``period_s``,
         ``flowing_time_s``, ``drift_m``, ``displacement_m``, ``path_length_m``.
     meta : TrackMetadata
+    velocities_m_s : ndarray of shape (N, 3) or None
+        Exact velocities [m/s] when asked for.
     """
 
     t_s: np.ndarray
@@ -70,6 +72,7 @@ class KinematicTrack:
     flags: np.ndarray
     truth: pd.DataFrame
     meta: TrackMetadata
+    velocities_m_s: np.ndarray | None = None
 
     def columns(self) -> dict:
         """Columns for :func:`tumblerlab.trackfile.write_track`."""
@@ -77,11 +80,15 @@ class KinematicTrack:
         cols = {"t": self.t_s, "x": p[:, 0], "y": p[:, 1], "z": p[:, 2]}
         if np.any(self.flags):
             cols["flags"] = self.flags
+        if self.velocities_m_s is not None:
+            v = self.velocities_m_s
+            cols.update(vx=v[:, 0], vy=v[:, 1], vz=v[:, 2])
         return cols
 
     def to_track(self, name: str = "kinematic") -> Track:
         """The track as a :class:`tumblerlab.trackfile.Track` (no file needed)."""
-        units = {"t": "s", "x": "m", "y": "m", "z": "m", "flags": "1"}
+        units = {"t": "s", "x": "m", "y": "m", "z": "m", "flags": "1", "vx": "m/s",
+                 "vy": "m/s", "vz": "m/s"}
         return Track(name=name, data=pd.DataFrame(self.columns()), meta=self.meta, units=units)
 
     def write(self, path, name: str = "kinematic", mode: str = "w"):
@@ -156,7 +163,8 @@ def kinematic_track(n_circulations: int, *, radius_m=0.07, fill_fraction=0.3,
                     drift_m=2e-3, curvature_m=6e-3, flow_speed_m_s=0.25, layer_depth_m=4e-3,
                     sample_rate_hz=100.0, t_offset_s=0.0, lead_in_rad=0.4,
                     trailing_fraction=0.5, noise_m=0.0, lost_intervals_s=(),
-                    meta: TrackMetadata | None = None, rng=None) -> KinematicTrack:
+                    velocities=False, meta: TrackMetadata | None = None,
+                    rng=None) -> KinematicTrack:
     """Generate a tracer track of ``n_circulations`` complete circulations with known truth.
 
     Parameters
@@ -190,6 +198,9 @@ def kinematic_track(n_circulations: int, *, radius_m=0.07, fill_fraction=0.3,
         Standard deviation [m] of Gaussian noise added to every coordinate.
     lost_intervals_s : sequence of (float, float)
         Time intervals [s] whose samples are lost (NaN, flagged).
+    velocities : bool
+        Also record the exact velocities ``vx, vy, vz`` [m/s] (as a DEM does; a central
+        difference over 1 microsecond of the analytic path, without noise).
     meta : TrackMetadata, optional
         Metadata; default :func:`kinematic_metadata` with the geometry above.
     rng : numpy.random.Generator or int, optional
@@ -237,6 +248,10 @@ def kinematic_track(n_circulations: int, *, radius_m=0.07, fill_fraction=0.3,
                drift=drift, curv=curv, sign=sign, beta=beta, depth=layer_depth_m,
                omega=omega_rad_s)
     pos = _positions(t, geo)
+    vel = None
+    if velocities:
+        h = 1e-6
+        vel = (_positions(t + h, geo) - _positions(t - h, geo)) / (2 * h)
     path = np.array([_flow_path_length(geo, k) for k in range(n)])
 
     if noise_m > 0:
@@ -246,6 +261,8 @@ def kinematic_track(n_circulations: int, *, radius_m=0.07, fill_fraction=0.3,
         lost = (t >= lo) & (t <= hi)
         flags[lost] |= FLAG_LOST
         pos[lost] = np.nan
+        if vel is not None:
+            vel[lost] = np.nan
 
     r_start = np.sqrt(x_start[:n] ** 2 + rho[:n] ** 2)
     truth = pd.DataFrame({
@@ -257,7 +274,8 @@ def kinematic_track(n_circulations: int, *, radius_m=0.07, fill_fraction=0.3,
     if meta is None:
         meta = kinematic_metadata(radius_m=radius_m, fill_fraction=fill_fraction,
                                   omega_rad_s=omega_rad_s)
-    return KinematicTrack(t_s=t, positions_m=pos, flags=flags, truth=truth, meta=meta)
+    return KinematicTrack(t_s=t, positions_m=pos, flags=flags, truth=truth, meta=meta,
+                          velocities_m_s=vel)
 
 
 def _flow_xyz(geo, k, s):

@@ -212,3 +212,23 @@ def test_track_lost_throughout_and_too_short():
     short = kinematic_track(0, trailing_fraction=0.2)          # no start is ever seen...
     table = track_circulations(short.to_track()).table
     assert (table["status"] == "complete").sum() == 0          # ...or only a partial one
+
+
+@pytest.mark.parametrize("rate_hz", [100.0, 29.97])
+def test_recorded_velocities_classify_instantaneously(rate_hz):
+    k = varied_track(sample_rate_hz=rate_hz, t_offset_s=0.004, velocities=True)
+    with_v = track_circulations(k.to_track()).table
+    without = track_circulations(k.to_track(), CirculationOptions(
+        use_recorded_velocity=False)).table
+    truth = k.truth
+    dt = 1.0 / rate_hz
+    for table in (with_v, without):
+        comp = table[table["status"] == "complete"].reset_index(drop=True)
+        assert len(comp) == len(truth)
+        assert np.max(np.abs(comp["drift_m"] - truth["drift_m"])) < 1e-6
+        assert np.max(np.abs(comp["displacement_m"] - truth["displacement_m"])) < 1e-6
+    comp = with_v[with_v["status"] == "complete"].reset_index(drop=True)
+    # exact classes: the entry and the exit each within half an interval on average
+    err = comp["flowing_time_s"] - truth["flowing_time_s"]
+    assert np.max(np.abs(err)) <= 1.0 * dt
+    assert abs(np.mean(err)) <= 0.25 * dt
