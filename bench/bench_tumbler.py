@@ -195,7 +195,11 @@ def lammps_run(scene, bed, centres, work, np_, warmup, steps):
 
 
 def liggghts_run(scene, bed, centres, work, np_, warmup, steps):
-    from sim.peers.liggghts import LiggghtsScene, write_liggghts_deck
+    from sim.peers.liggghts import LiggghtsScene, _sag_fraction, write_liggghts_deck
+
+    # a 5,120-facet icosphere (level 4, facets about one 4 mm bead), as in the peers' notes:
+    # the default finer mesh makes the mesh wall several times slower
+    sag = 1.01 * _sag_fraction(4) * scene.tumbler.radius_m / (2 * float(bed["radii_m"].min()))
 
     def deck(n_steps, where):
         c = scene.contact
@@ -211,7 +215,7 @@ def liggghts_run(scene, bed, centres, work, np_, warmup, steps):
             wall_centres_m=centres,
             wall_radii_m=None if centres is None else np.full(len(centres),
                                                              scene.wall.particle_diameter_m / 2),
-            tracer_dump_interval_s=1.0, label="bench")
+            tracer_dump_interval_s=1.0, label="bench", max_sag_fraction=sag)
         write_liggghts_deck(where, ls)
 
     times = []

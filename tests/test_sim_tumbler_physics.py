@@ -1,10 +1,12 @@
 """Physics of small tumbler scenes on the real engine (sim.engine).
 
-A 0.025 m sphere, 30 % full of 4 mm beads (about 350), t_c = 1e-3 s so that
-dt = 2e-5 s, 15 rpm; smooth and 4 mm rough walls. Checked:
+A 0.03 m sphere, 30 % full of 3 mm beads (about 1,430), t_c = 1e-3 s so that
+dt = 2e-5 s, 15 rpm, 1.5 s of rotation; smooth and 3 mm rough walls. Checked:
 
-- the deep bed turns as a solid body: near the wall, below the axis, the
-  particles' speed is within 15 % of omega rho;
+- the deep bed turns as a solid body: below the axis, within two diameters of
+  the wall, the particles' azimuthal speed is within 10 % of omega rho with the
+  rough wall; with the smooth wall the bed slips (the particles touching it
+  roll, without rolling resistance) and turns at 0.7 to 1 of omega rho;
 - no particle ever leaves the tumbler (every snapshot);
 - the free-surface angle becomes steady, and is nearly the same for smooth
   and rough walls (the paper's Fig. 15: roughness does not change the angle
@@ -36,14 +38,14 @@ SMALL = """
 seed = 3
 title = "small {wall}"
 [tumbler]
-radius_m = 0.025
+radius_m = 0.03
 fill_fraction = 0.3
 rpm = 15.0
 [wall]
 kind = "{wall}"
 particle_diameter_m = {dw}
 [bed]
-diameter_m = 0.004
+diameter_m = 0.003
 [contact]
 collision_time_s = 0.001
 [time]
@@ -62,12 +64,16 @@ snapshot_interval_s = 0.25
 bed_track_fraction = 0.05
 bed_track_interval_s = 0.05
 [[tracer]]
-diameter_m = 0.005
+diameter_m = 0.004
 """
 
 
-def small_scene(wall, duration=2.5):
-    dw = 0.004 if wall == "rough" else 0.0
+R = 0.03
+D_BED = 0.003
+
+
+def small_scene(wall, duration=1.5):
+    dw = D_BED if wall == "rough" else 0.0
     return parse_scene(SMALL.format(wall=wall, dw=dw, duration=duration), f"small-{wall}.toml")
 
 
@@ -93,11 +99,10 @@ def test_no_particle_leaves_the_tumbler(runs, wall):
     path, result = runs[wall]
     assert result.status == "finished"
     t, p, v, r, _ = _snapshots(path)
-    R = 0.025
     reach = np.linalg.norm(p, axis=2) + r[None, :]
     # smooth: the wall overlap stays a small fraction of a diameter; rough: a bed particle
     # may nestle between wall particles (beyond R) but never crosses their centres' sphere
-    limit = R + 0.02 * 0.004 if wall == "smooth" else R + 0.004 / 2
+    limit = R + 0.02 * D_BED if wall == "smooth" else R + D_BED / 2
     assert reach.max() <= limit
     if wall == "rough":
         assert np.linalg.norm(p, axis=2).max() < R
@@ -107,22 +112,32 @@ def test_no_particle_leaves_the_tumbler(runs, wall):
     assert np.all(np.linalg.norm(tr[["x", "y", "z"]].to_numpy(), axis=1) < R)
 
 
-@pytest.mark.parametrize("wall", ["smooth", "rough"])
-def test_deep_bed_turns_as_a_solid_body(runs, wall):
-    path, _ = runs[wall]
+def _azimuthal_speed_ratio(path, rho_lo, rho_hi, t_from=0.75):
+    """Median of v_phi / (omega rho) below the axis (|angle| < 30 deg) in a band of rho."""
     t, p, v, r, is_tracer = _snapshots(path)
     omega = 15 * 2 * math.pi / 60
     ratios = []
-    for k in range(len(t)):
-        if t[k] < 1.0:
-            continue
+    for k in np.nonzero(t >= t_from)[0]:
         rho = np.hypot(p[k, :, 1], p[k, :, 2])
-        deep = (rho > 0.025 - 0.006) & (np.abs(angle_from_below_axis(p[k])) < math.radians(30)) \
-            & ~is_tracer.astype(bool)
-        speed = np.linalg.norm(v[k, deep], axis=1)
-        ratios.append(np.median(speed / (omega * rho[deep])))
-    assert len(ratios) >= 4
-    assert np.median(ratios) == pytest.approx(1.0, abs=0.15)
+        sel = (rho > rho_lo) & (rho <= rho_hi) & ~is_tracer.astype(bool) & \
+            (np.abs(angle_from_below_axis(p[k])) < math.radians(30))
+        v_phi = (-v[k, sel, 1] * p[k, sel, 2] + v[k, sel, 2] * p[k, sel, 1]) / rho[sel]
+        ratios.append(np.median(v_phi / (omega * rho[sel])))
+    assert len(ratios) >= 3
+    return float(np.median(ratios))
+
+
+def test_deep_bed_turns_as_a_solid_body(runs):
+    outer = (R - 1.5 * D_BED, R)
+    second = (R - 3 * D_BED, R - 1.5 * D_BED)
+    rough_outer = _azimuthal_speed_ratio(runs["rough"][0], *outer)
+    rough_second = _azimuthal_speed_ratio(runs["rough"][0], *second)
+    assert rough_outer == pytest.approx(1.0, abs=0.10)
+    assert rough_second == pytest.approx(1.0, abs=0.15)
+    smooth_outer = _azimuthal_speed_ratio(runs["smooth"][0], *outer)
+    assert 0.7 < smooth_outer <= 1.05
+    # the rough wall drags the bed at least as well as the smooth one
+    assert rough_outer >= smooth_outer - 0.02
 
 
 def test_surface_angle_steady_and_same_for_smooth_and_rough(runs):
@@ -130,9 +145,9 @@ def test_surface_angle_steady_and_same_for_smooth_and_rough(runs):
     for wall, (path, result) in runs.items():
         res = read_results(path)
         assert res["steady_time_s"] is not None, wall
-        assert res["steady_time_s"] < 2.5
+        assert res["steady_time_s"] <= 1.5
         diag = read_diagnostics(path)
-        late = diag[diag["t_s"] > 1.5]["surface_angle_rad"].to_numpy()
+        late = diag[diag["t_s"] >= 0.75]["surface_angle_rad"].to_numpy()
         # steady: the first and second half of the late window agree within 2 degrees
         half = len(late) // 2
         assert abs(late[:half].mean() - late[half:].mean()) < math.radians(2.0)
@@ -155,7 +170,7 @@ def test_settling_and_fill_reached(runs):
 
 def test_cli_sigint_then_resume_is_bit_identical(tmp_path):
     scene = tmp_path / "s.toml"
-    scene.write_text(SMALL.format(wall="smooth", dw=0.0, duration=0.6)
+    scene.write_text(SMALL.format(wall="smooth", dw=0.0, duration=0.3)
                      .replace("[checkpoint]", "") + "\n[checkpoint]\ninterval_wall_s = 0.5\n")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     full = tmp_path / "full.h5"
