@@ -23,6 +23,8 @@ from __future__ import annotations
 import math
 
 import numpy as np
+
+from . import _kernels_threading  # noqa: F401  (must precede the first parallel launch)
 from numba import njit, objmode, prange
 
 CHUNK = 256  # particles per chunk of the displacement check

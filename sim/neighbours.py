@@ -26,6 +26,8 @@ and new lists (binary search in the sorted rows).
 from __future__ import annotations
 
 import numpy as np
+
+from . import _kernels_threading  # noqa: F401  (must precede the first parallel launch)
 from numba import njit, prange
 
 __all__ = ["CellGrid", "cell_grid", "sort_by_cell", "build_pairs", "transpose_pairs",
