@@ -24,7 +24,7 @@ from .geometry import Geometry
 __all__ = ["SphereFitter", "FitResult", "refine_trackpy", "FIT_OK"]
 
 FIT_OK = rk.FIT_OK
-_H_PX = 0.15  # table step of the radial profile [px]
+_H_PX = 0.2  # table step of the radial profile [px]; a finer one moves depth < 0.005 mm
 
 
 @dataclass
@@ -74,7 +74,7 @@ class SphereFitter:
         self.r_min = 0.5 * d_min * 0.8
         self.r_max = 0.5 * d_max * 1.25
         sigma_min = self.blur_px(geometry.source_to_axis_m + geometry.tumbler_radius_m)
-        n_nodes = int(min(256, max(40, math.ceil(4 * self.r_max / sigma_min))))
+        n_nodes = int(min(256, max(32, math.ceil(3 * self.r_max / sigma_min))))
         x, w = np.polynomial.legendre.leggauss(n_nodes)
         self.nodes = np.ascontiguousarray((x + 1) * (math.pi / 4))
         self.weights = np.ascontiguousarray(w * (math.pi / 4))
