@@ -16,6 +16,8 @@ and writes, into one directory::
     fig_drift_vs_x.png         drift and displacement against start |x| (Figs. 11, 20)
     fig_drift_vs_depth.png     drift and displacement against start depth
     fig_periods.png            period distributions
+    fig_drift_vs_conditions.png  mean drift, displacement against the conditions that vary
+                               between cases (roughness, rpm, fill: Figs. 11, 20), if any
 
 Figures are drawn on matplotlib's Agg canvas without pyplot (no display, no global
 state, so reports can be built in threads, e.g. on a Dask worker).
@@ -304,6 +306,71 @@ def _fig_periods(circ: pd.DataFrame, path: Path, colours):
     fig.savefig(path, dpi=110)
 
 
+#: Case conditions a figure can be drawn against: metadata field -> (name, unit, scale).
+_CONDITIONS = {
+    "wall_particle_diameter_m": ("wall roughness (wall-particle diameter)", "mm", 1e3),
+    "omega_rad_s": ("rotation rate", "rpm", 60 / (2 * np.pi)),
+    "fill_fraction": ("fill", "%", 100.0),
+    "tracer_diameter_m": ("tracer diameter", "mm", 1e3),
+}
+
+
+def _varying_conditions(metadata: dict) -> list:
+    """The conditions of :data:`_CONDITIONS` that take several values among the cases."""
+    out = []
+    for field_name in _CONDITIONS:
+        values = {round(float(getattr(m, field_name)), 9) for m in metadata.values()}
+        if len(values) > 1:
+            out.append(field_name)
+    return out
+
+
+def _fig_conditions(summary: pd.DataFrame, metadata: dict, varying: list, path: Path):
+    """Drift and displacement means against each varying condition (one row each)."""
+    fig = _figure((10, 3.6 * len(varying)))
+    axes = fig.subplots(len(varying), 2, squeeze=False)
+    for row, cond in zip(axes, varying):
+        cname, cunit, cscale = _CONDITIONS[cond]
+        others = [c for c in ("source", "wall_kind", *_CONDITIONS) if c != cond
+                  and not (cond == "wall_particle_diameter_m" and c == "wall_kind")]
+        groups: dict = {}
+        for label, meta in metadata.items():
+            key = tuple(round(float(getattr(meta, c)), 9) if c in _CONDITIONS
+                        else getattr(meta, c) for c in others)
+            groups.setdefault(key, []).append(label)
+        for ax, q in zip(row, ("drift_m", "displacement_m")):
+            name, unit, scale = stats.QUANTITIES[q]
+            for key, labels in groups.items():
+                pts = []
+                for label in labels:
+                    r = summary[(summary["case"] == label) & (summary["quantity"] == q)]
+                    if len(r):
+                        r = r.iloc[0]
+                        pts.append((getattr(metadata[label], cond) * cscale, r["mean"],
+                                    r["mean_ci_low"], r["mean_ci_high"]))
+                if not pts:
+                    continue
+                pts.sort()
+                xs, m, lo, hi = (np.array(v, float) for v in zip(*pts))
+                err = np.vstack([m - lo, hi - m]) * scale
+                err = np.where(np.isfinite(err), err, 0.0)
+                meta0 = metadata[labels[0]]
+                tag = ", ".join(str(meta0.source if c == "source" else
+                                    meta0.wall_kind if c == "wall_kind" else
+                                    f"{getattr(meta0, c) * _CONDITIONS[c][2]:.3g}"
+                                    f" {_CONDITIONS[c][1]}")
+                                for c in others[:3])
+                ax.errorbar(xs, m * scale, yerr=err, fmt="o-", capsize=3, ms=4, label=tag)
+            ax.axhline(0, color="0.6", lw=0.6)
+            ax.set_xlabel(f"{cname} ({cunit})")
+            ax.set_ylabel(f"mean {name} ({unit}, poleward +)")
+        handles, _ = row[0].get_legend_handles_labels()
+        if handles:
+            row[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 # ------------------------------------------------------------------ the report
 
 def _selection_text(o: ReportOptions) -> str:
@@ -375,7 +442,7 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
          "horizontal across it), shifted to a common start; like the paper's Fig. 8.",
          lambda p: _fig_trajectories(data, p)),
         ("fig_drift_vs_x.png", "Drift and displacement per circulation against start |x| "
-         "(points: circulations; markers: bin means with bootstrap CI); like Figs. 11 and 20.",
+         "(points: circulations; markers: bin means with bootstrap CI).",
          lambda p: _fig_against(complete, table, "abs_x", "start_abs_x_m",
                                 "start |x| (cm)", p, colours)),
         ("fig_drift_vs_depth.png", "Drift and displacement against start depth below the "
@@ -385,6 +452,17 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
         ("fig_periods.png", "Distributions of the circulation period.",
          lambda p: _fig_periods(complete, p, colours)),
     ]
+    varying = _varying_conditions(data.metadata)
+    if varying:
+        use_ref = len(reference) > 0
+        summary = reference if use_ref else table[table["binning"] == "all"]
+        which = "the reference starts" if use_ref else "all selected starts"
+        names = ", ".join(_CONDITIONS[c][0] for c in varying)
+        figures.append((
+            "fig_drift_vs_conditions.png",
+            f"Mean drift and displacement (with bootstrap CI) of {which} against the "
+            f"conditions that vary between cases ({names}); like Figs. 11 and 20.",
+            lambda p: _fig_conditions(summary, data.metadata, varying, p)))
     for name, _, draw in figures:
         draw(out / name)
         res.files.append(out / name)

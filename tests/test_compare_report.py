@@ -39,11 +39,11 @@ def test_report_files_tables_and_verdicts(tmp_path):
     assert {"report.html", "report.md", "circulations.csv", "statistics.csv",
             "comparisons.csv", "agreement.csv", "fold_check.csv", "tracks.csv",
             "fig_trajectories.png", "fig_drift_vs_x.png", "fig_drift_vs_depth.png",
-            "fig_periods.png"} <= names
+            "fig_periods.png", "fig_drift_vs_conditions.png"} <= names   # roughness varies
     html = (tmp_path / "rep" / "report.html").read_text()
     # self-contained: every figure embedded, nothing linked
     imgs = re.findall(r"src='data:image/png;base64,([^']+)'", html)
-    assert len(imgs) == 4 and all(base64.b64decode(i)[:4] == b"\x89PNG" for i in imgs)
+    assert len(imgs) == 5 and all(base64.b64decode(i)[:4] == b"\x89PNG" for i in imgs)
     assert "src='fig_" not in html
     for label in data.metadata:
         assert label in html
@@ -94,3 +94,5 @@ def test_reference_starts_table(tmp_path):
     drift = ref[ref["quantity"] == "drift_m"]
     assert drift["mean"].iat[0] == pytest.approx(2e-3, abs=1e-9)
     assert "Reference starts" in (tmp_path / "rep" / "report.md").read_text()
+    # one case: no condition varies, so no figure against conditions
+    assert not (tmp_path / "rep" / "fig_drift_vs_conditions.png").exists()
