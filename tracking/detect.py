@@ -48,11 +48,15 @@ class MatchedFilter:
         self.half = half
 
     def response(self, attenuation) -> np.ndarray:
-        """Correlation of an attenuation image with the template (same shape)."""
+        """Correlation with the template where it fits inside the image.
+
+        Returns an array of shape ``(rows - 2 half, cols - 2 half)``; element
+        ``[i, j]`` belongs to pixel ``[i + half, j + half]``.
+        """
         import cv2
 
         img = np.ascontiguousarray(attenuation, dtype=np.float32)
-        return cv2.filter2D(img, cv2.CV_32F, self.kernel, borderType=cv2.BORDER_REFLECT)
+        return cv2.matchTemplate(img, self.kernel, cv2.TM_CCORR)
 
     @staticmethod
     def noise(resp) -> float:
@@ -78,17 +82,16 @@ class MatchedFilter:
         Returns
         -------
         list of Candidate
+            Only positions at least ``half`` from the image's edge.
         """
+        h = self.half
+        if attenuation.shape[0] <= 2 * h + 2 or attenuation.shape[1] <= 2 * h + 2:
+            return []
         resp = self.response(attenuation)
         sigma = self.noise(resp) if noise is None else noise
-        h = self.half
         work = resp.copy()
-        border = np.ones_like(work, bool)
-        if work.shape[0] > 2 * h and work.shape[1] > 2 * h:
-            border[h:-h, h:-h] = False
-        work[border] = -np.inf
         if mask is not None:
-            work[~mask] = -np.inf
+            work[~mask[h:h + resp.shape[0], h:h + resp.shape[1]]] = -np.inf
         out = []
         for _ in range(max_candidates):
             k = int(np.argmax(work))
@@ -96,7 +99,7 @@ class MatchedFilter:
             if not np.isfinite(work[i, j]):
                 break
             di, dj = _subpixel(resp, i, j)
-            out.append(Candidate(u=origin[1] + j + dj, v=origin[0] + i + di,
+            out.append(Candidate(u=origin[1] + h + j + dj, v=origin[0] + h + i + di,
                                  snr=float(resp[i, j] / sigma)))
             work[max(i - 2 * h, 0):i + 2 * h + 1, max(j - 2 * h, 0):j + 2 * h + 1] = -np.inf
         return out
