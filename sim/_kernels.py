@@ -145,8 +145,8 @@ def _drift(pos, vel, vpred, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_
 
 
 @njit(cache=True, parallel=True)
-def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, frow, trow,
-                 kpm, cpm, ks_ratio, mu, dt, frictional):
+def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch, hist, frow,
+                 trow, kpm, cpm, ks_ratio, mu, dt, frictional):
     n = pos.shape[0]
     for i in prange(n):
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
@@ -166,18 +166,14 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist
             d2 = dx * dx + dy * dy + dz * dz
             rs = ri + rad[j]
             if d2 >= rs * rs:
-                pf[p, 0] = 0.0
-                pf[p, 1] = 0.0
-                pf[p, 2] = 0.0
-                if frictional:
-                    hist[p, 0] = 0.0
-                    hist[p, 1] = 0.0
-                    hist[p, 2] = 0.0
-                    pq[p, 0] = 0.0
-                    pq[p, 1] = 0.0
-                    pq[p, 2] = 0.0
-                    pq[p, 3] = 0.0
+                if touch[p]:  # the contact just ended: forget it
+                    touch[p] = 0
+                    if frictional:
+                        hist[p, 0] = 0.0
+                        hist[p, 1] = 0.0
+                        hist[p, 2] = 0.0
                 continue
+            touch[p] = 1
             d = math.sqrt(d2)
             nx = dx / d
             ny = dy / d
@@ -203,9 +199,9 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist
                 vz -= wx * ny - wy * nx
             fx, fy, fz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm,
                                               cpm, ks_ratio, mu, dt, hist, p, frictional)
-            pf[p, 0] = fx
-            pf[p, 1] = fy
-            pf[p, 2] = fz
+            pout[p, 0] = fx
+            pout[p, 1] = fy
+            pout[p, 2] = fz
             ax += fx
             ay += fy
             az += fz
@@ -213,10 +209,10 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist
                 qx = ny * tz - nz * ty
                 qy = nz * tx - nx * tz
                 qz = nx * ty - ny * tx
-                pq[p, 0] = qx
-                pq[p, 1] = qy
-                pq[p, 2] = qz
-                pq[p, 3] = hd
+                pout[p, 3] = qx
+                pout[p, 4] = qy
+                pout[p, 5] = qz
+                pout[p, 6] = hd
                 a = ri - hd
                 bx -= a * qx
                 by -= a * qy
@@ -230,8 +226,8 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist
 
 
 @njit(cache=True, parallel=True)
-def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf, pq,
-                     frow, trow, force, torque, gx, gy, gz,
+def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pout,
+                     touch, frow, trow, force, torque, gx, gy, gz,
                      sw_kind, sw_par, sw_hist,
                      wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                      kpm, cpm, ks_ratio, mu_wall, dt, frictional):
@@ -248,14 +244,16 @@ def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, co
         ri = rad[i]
         for k in range(col_ptr[i], col_ptr[i + 1]):
             p = col_pair[k]
-            fx -= pf[p, 0]
-            fy -= pf[p, 1]
-            fz -= pf[p, 2]
+            if not touch[p]:
+                continue
+            fx -= pout[p, 0]
+            fy -= pout[p, 1]
+            fz -= pout[p, 2]
             if frictional:
-                a = ri - pq[p, 3]
-                bx -= a * pq[p, 0]
-                by -= a * pq[p, 1]
-                bz -= a * pq[p, 2]
+                a = ri - pout[p, 6]
+                bx -= a * pout[p, 3]
+                by -= a * pout[p, 4]
+                bz -= a * pout[p, 5]
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         mi = mass[i]
         # smooth walls
@@ -285,7 +283,8 @@ def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, co
                     (zi - sw_par[w, 2]) * nz
                 delta = ri - dist
             if delta <= 0.0:
-                if frictional:
+                if frictional and (sw_hist[w, i, 0] != 0.0 or sw_hist[w, i, 1] != 0.0
+                                   or sw_hist[w, i, 2] != 0.0):
                     sw_hist[w, i, 0] = 0.0
                     sw_hist[w, i, 1] = 0.0
                     sw_hist[w, i, 2] = 0.0
@@ -327,7 +326,8 @@ def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, co
             d2 = dx * dx + dy * dy + dz * dz
             rs = ri + wrad[w]
             if d2 >= rs * rs:
-                if frictional:
+                if frictional and (whist[p, 0] != 0.0 or whist[p, 1] != 0.0
+                                   or whist[p, 2] != 0.0):
                     whist[p, 0] = 0.0
                     whist[p, 1] = 0.0
                     whist[p, 2] = 0.0
@@ -412,7 +412,7 @@ def _perf_counter():
 def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
             pos, vel, vpred, angv, force, torque, frow, trow, rad, mass, inv_m, inv_i,
             ref_pos, ref_rot, use_rot, chunk_max,
-            row_ptr, pair_j, col_ptr, col_pair, pf, pq, hist,
+            row_ptr, pair_j, col_ptr, col_pair, pout, touch, hist,
             gx, gy, gz, sw_kind, sw_par, sw_hist,
             wrow_ptr, wall_idx, wpos, wrad, w_omega, whist,
             kpm, cpm, ks_ratio, mu_p, mu_w, frictional, timed, timings):
@@ -443,10 +443,10 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
                 return s, True
         if timed:
             t_a = _now()
-        _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, frow, trow,
+        _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch, hist, frow, trow,
                      kpm, cpm, ks_ratio, mu_p, dt, frictional)
-        _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf,
-                         pq, frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
+        _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pout,
+                         touch, frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
                          wrow_ptr, wall_idx, wpos, wrad, w_omega, c1, s1, whist,
                          kpm, cpm, ks_ratio, mu_w, dt, frictional)
         if timed:
@@ -455,7 +455,7 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
 
 
 def compute_forces(pos, vel, angv, force, torque, frow, trow, rad, mass, inv_m, inv_i,
-                   row_ptr, pair_j, col_ptr, col_pair, pf, pq, hist,
+                   row_ptr, pair_j, col_ptr, col_pair, pout, touch, hist,
                    gx, gy, gz, sw_kind, sw_par, sw_hist,
                    wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                    kpm, cpm, ks_ratio, mu_p, mu_w, frictional):
@@ -464,9 +464,9 @@ def compute_forces(pos, vel, angv, force, torque, frow, trow, rad, mass, inv_m, 
     Used to initialise the engine: the damping uses the current velocities and
     the tangential springs are advanced by ``V_s * 0``, i.e. left unchanged.
     """
-    _pair_forces(pos, vel, vel, angv, rad, mass, row_ptr, pair_j, pf, pq, hist, frow, trow,
+    _pair_forces(pos, vel, vel, angv, rad, mass, row_ptr, pair_j, pout, touch, hist, frow, trow,
                  kpm, cpm, ks_ratio, mu_p, 0.0, frictional)
-    _gather_and_kick(pos, vel, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pf, pq,
+    _gather_and_kick(pos, vel, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pout, touch,
                      frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
                      wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                      kpm, cpm, ks_ratio, mu_w, 0.0, frictional)

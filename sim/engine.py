@@ -220,6 +220,16 @@ class Engine:
         self._inv_i = 1.0 / (0.4 * self._mass * self._rad ** 2)
         self._min_diameter = 2.0 * float(self._rad.min())
 
+    def _alloc_pair_scratch(self):
+        """Per-pair work arrays: force, torque term and half overlap; contact flags.
+
+        All flags start set, so the first step clears the history of listed
+        pairs that are not touching.
+        """
+        p = self._pair_j.shape[0]
+        self._pout = np.zeros((p, 8 if self._fric else 3))
+        self._touch = np.ones(p, dtype=np.uint8)
+
     def _alloc_scratch(self, n):
         """Per-step work arrays (fully rewritten every step, never part of the state)."""
         if getattr(self, "_vpred", None) is None or self._vpred.shape[0] != n:
@@ -272,8 +282,7 @@ class Engine:
             self._hist = hist
         self._row_ptr, self._pair_j = row_ptr, pair_j
         self._col_ptr, self._col_pair = transpose_pairs(n, row_ptr, pair_j)
-        self._pf = np.zeros((pair_j.shape[0], 3))
-        self._pq = np.zeros((pair_j.shape[0] if self._fric else 0, 4))
+        self._alloc_pair_scratch()
         angle = self._angle(step)
         if self._wgrid is not None:
             wrow_ptr, wall_idx = build_wall_pairs(self._pos, self._rad, self.skin_m, angle,
@@ -313,7 +322,7 @@ class Engine:
         compute_forces(self._pos, self._vel, self._angv, self._force, self._torque, self._frow,
                        self._trow, self._rad,
                        self._mass, self._inv_m, self._inv_i, self._row_ptr, self._pair_j,
-                       self._col_ptr, self._col_pair, self._pf, self._pq, self._hist,
+                       self._col_ptr, self._col_pair, self._pout, self._touch, self._hist,
                        gx, gy, gz, sw_kind, sw_par, sw_hist, wrow, widx, wpos, wrad, wom, c, s,
                        whist, law.stiffness_per_mass, law.damping_per_mass, law.ks_over_kn,
                        law.mu_particle, law.mu_wall, self._fric)
@@ -366,8 +375,8 @@ class Engine:
                     self._frow, self._trow, self._rad,
                     self._mass, self._inv_m, self._inv_i, self._ref_pos, self._ref_rot,
                     self._wgrid is not None, self._chunk_max,
-                    self._row_ptr, self._pair_j, self._col_ptr, self._col_pair, self._pf,
-                    self._pq, self._hist, gx, gy, gz, self._sw_kind, self._sw_par,
+                    self._row_ptr, self._pair_j, self._col_ptr, self._col_pair, self._pout,
+                    self._touch, self._hist, gx, gy, gz, self._sw_kind, self._sw_par,
                     self._sw_hist, self._wrow_ptr, self._wall_idx, self._wpos, self._wrad,
                     self._w_omega, self._whist, law.stiffness_per_mass, law.damping_per_mass,
                     law.ks_over_kn, law.mu_particle, law.mu_wall, self._fric, timed, timings)
@@ -577,8 +586,7 @@ class Engine:
         eng._derive_masses()
         eng._build_wall_grid()
         eng._col_ptr, eng._col_pair = transpose_pairs(n, eng._row_ptr, eng._pair_j)
-        eng._pf = np.zeros((eng._pair_j.shape[0], 3))
-        eng._pq = np.zeros((eng._pair_j.shape[0] if eng._fric else 0, 4))
+        eng._alloc_pair_scratch()
         eng._chunk_max = np.zeros((n + 255) // 256)
         eng._alloc_scratch(n)
         return eng

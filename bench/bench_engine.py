@@ -1,0 +1,112 @@
+"""Throughput of the DEM engine on a dense random packing of 4 mm spheres.
+
+A bed of ``--n`` spheres (4 mm, uniform 0.95-1.05 d, cellulose acetate) is
+settled in the 14 cm spherical tumbler with a soft contact law, then run with
+the paper's law (t_c = 1e-4 s, e = 0.87, mu = 0.7, dt = t_c/50) in the
+smooth rotating sphere (15 rpm). For each thread count the engine is compiled
+and warmed up first, then timed over ``--steps`` steps, ``--repeats`` times;
+medians are reported, with the split between neighbour search, forces
+(pair forces + gather + closing half-kick) and integration (first half-kick,
+drift, displacement check).
+
+Usage::
+
+    python bench/bench_engine.py --n 8000 --steps 2000 --repeats 3 --threads 1 2
+"""
+
+from __future__ import annotations
+
+import argparse
+import math
+import time
+
+import numpy as np
+
+from sim.contact import ContactLaw
+from sim.engine import Engine
+from sim.walls import SphereWall
+from tumblerlab.frame import rpm_to_rad_s
+
+RADIUS_M = 0.07
+D_M = 4e-3
+RHO = 1308.0
+
+
+def settled_bed(n, rng, threads):
+    """Positions of ``n`` beads settled at the bottom of the tumbler [m]."""
+    spacing = 1.08 * D_M
+    g = np.arange(-RADIUS_M, RADIUS_M, spacing)
+    grid = np.stack(np.meshgrid(g, g, g, indexing="ij"), -1).reshape(-1, 3)
+    grid = grid[np.linalg.norm(grid, axis=1) < RADIUS_M - 0.6 * D_M]
+    grid = grid[np.argsort(grid[:, 2], kind="stable")][:n]
+    if len(grid) < n:
+        raise SystemExit(f"only {len(grid)} beads fit in the tumbler")
+    pos = grid + rng.uniform(-0.02, 0.02, grid.shape) * D_M
+    radii = 0.5 * D_M * rng.uniform(0.95, 1.05, n)
+    # settle with a soft law, then stiffen it gradually (overlaps shrink without
+    # blowing the bed apart) up to the paper's collision time
+    vel = np.zeros_like(pos)
+    for t_c, steps in ((1e-3, 6000), (5e-4, 2000), (2.5e-4, 2000), (1.25e-4, 2000), (1e-4, 2000)):
+        law = ContactLaw(t_c_s=t_c, restitution=0.3, mu_particle=0.3, mu_wall=0.3)
+        eng = Engine(pos, vel, radii, RHO, law, t_c / 50, walls=[SphereWall(RADIUS_M)],
+                     threads=threads)
+        eng.run(steps)
+        pos, vel = eng.positions_m, eng.velocities_m_s
+    return pos, vel, radii
+
+
+def timed_runs(pos, vel, radii, law, threads, steps, repeats):
+    eng = Engine(pos, vel, radii, RHO, law, law.t_c_s / 50,
+                 walls=[SphereWall(RADIUS_M, rpm_to_rad_s(15.0))], threads=threads,
+                 profile=True)
+    eng.run(200)  # compile and warm up
+    results = []
+    for _ in range(repeats):
+        before = dict(eng.timings_s)
+        rebuilds = eng.n_rebuilds
+        t0 = time.perf_counter()
+        eng.run(steps)
+        wall_s = time.perf_counter() - t0
+        split = {k: eng.timings_s[k] - before[k] for k in ("neighbour_search", "forces",
+                                                           "integration")}
+        results.append((wall_s, split, eng.n_rebuilds - rebuilds))
+    return eng, results
+
+
+def main(argv=None):
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("--n", type=int, default=8000)
+    parser.add_argument("--steps", type=int, default=2000)
+    parser.add_argument("--repeats", type=int, default=3)
+    parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
+    parser.add_argument("--frictionless", action="store_true")
+    parser.add_argument("--seed", type=int, default=1)
+    args = parser.parse_args(argv)
+    rng = np.random.default_rng(args.seed)
+    t0 = time.perf_counter()
+    pos, vel, radii = settled_bed(args.n, rng, max(args.threads))
+    print(f"settled {args.n} beads in {time.perf_counter() - t0:.1f} s")
+    mu = 0.0 if args.frictionless else 0.7
+    law = ContactLaw(t_c_s=1e-4, restitution=0.87, mu_particle=mu, mu_wall=mu)
+    print("| threads | M particle-steps/s (median) | per thread | neighbour % | forces % | "
+          "integration % | rebuilds / 1000 steps |")
+    print("|---|---|---|---|---|---|---|")
+    for threads in args.threads:
+        eng, res = timed_runs(pos, vel, radii, law, threads, args.steps, args.repeats)
+        walls = np.array([r[0] for r in res])
+        k = int(np.argsort(walls)[len(walls) // 2])
+        wall_s, split, rebuilds = res[k]
+        rate = args.n * args.steps / wall_s / 1e6
+        pct = {key: 100 * v / wall_s for key, v in split.items()}
+        print(f"| {threads} | {rate:.2f} (runs: {', '.join(f'{args.n * args.steps / w / 1e6:.2f}' for w in walls)}) "
+              f"| {rate / threads:.2f} | {pct['neighbour_search']:.0f} | {pct['forces']:.0f} | "
+              f"{pct['integration']:.0f} | {1000 * rebuilds / args.steps:.1f} |")
+    n = eng.n_particles
+    pairs = eng._pair_j.shape[0]
+    print(f"\nlisted pairs per particle {pairs / n:.2f}, contacts per particle "
+          f"{eng.n_contacts() / n:.2f}, skin {eng.skin_m * 1e3:.2f} mm, max overlap "
+          f"{100 * eng.max_overlap_ratio():.2f} % of d")
+
+
+if __name__ == "__main__":
+    main()
