@@ -675,7 +675,7 @@ class _Runner:
         self.bar_obj = tqdm(total=round(total_s, 9), unit="s", unit_scale=False,
                             desc=f"{what} (simulated s)",
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} s "
-                                       "[{elapsed}<{remaining}, {postfix}]")
+                                       "[{elapsed}<{remaining}{postfix}]")
         return self.bar_obj
 
 

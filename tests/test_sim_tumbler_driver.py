@@ -245,14 +245,16 @@ def test_interrupted_run_resumes_bit_for_bit(tiny_run, tmp_path):
     assert first.status == "interrupted"
     engine_state, loop = load_checkpoint(checkpoint_path(path))
     assert loop["phase"] in ("settle", "rotate")
-    for _ in range(50):   # keep interrupting until it finishes
+    n_resumes = 0
+    for k in range(60):   # keep interrupting, a little later each time, until it finishes
         again = parse_scene(TINY, "tiny.toml")
         again.checkpoint.interval_wall_s = 1e-6
         res = run_scene(again, path, api=FAKE, progress=False, resume=True,
-                        stop_after_wall_s=0.3)
+                        stop_after_wall_s=0.2 * (1 + k))
+        n_resumes += 1
         if res.status == "finished":
             break
-    assert res.status == "finished"
+    assert res.status == "finished" and n_resumes >= 2
     for name in ("tracer0", "tracerB"):
         a = read_track(path_full, name).data
         b = read_track(path, name).data
