@@ -484,14 +484,15 @@ def _pick(f, path, name):
     return name
 
 
-def _read_group(f, path, name) -> Track:
+def _read_group(f, path, name, file_attrs=None) -> Track:
     group = f["tracks"][name]
     where = f"{path}: track '{name}'"
-    attrs = dict(f.attrs)
-    attrs.update(group.attrs)
-    if "n_samples" not in group.attrs:
+    attrs = dict(f.attrs) if file_attrs is None else dict(file_attrs)
+    group_attrs = dict(group.attrs)
+    attrs.update(group_attrs)
+    if "n_samples" not in group_attrs:
         raise TrackFileError(f"{where}: attribute 'n_samples' is missing")
-    n = int(group.attrs["n_samples"])
+    n = int(group_attrs["n_samples"])
     meta = TrackMetadata.from_attrs({k: v for k, v in attrs.items() if k != "n_samples"}, where)
     data, units = {}, {}
     for col in list(REQUIRED_COLUMNS) + sorted(set(group.keys()) - set(REQUIRED_COLUMNS)):
@@ -554,8 +555,9 @@ def iter_tracks(path) -> Iterator[Track]:
     """Yield every track of a file in name order, one at a time."""
     with _open(path, "r") as f:
         _check_format(f, path)
+        file_attrs = dict(f.attrs)          # read once, not once per track
         for name in sorted(f["tracks"].keys()):
-            yield _read_group(f, path, name)
+            yield _read_group(f, path, name, file_attrs)
 
 
 def read_tracks(path) -> dict[str, Track]:
