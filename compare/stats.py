@@ -46,33 +46,33 @@ def _rng(rng):
     return rng if isinstance(rng, np.random.Generator) else np.random.default_rng(rng)
 
 
-def _resample_counts(rng, n, b):
-    """Counts (b, n): how often each of n values appears in each of b resamples."""
-    idx = rng.integers(0, n, size=(b, n))
-    flat = idx + n * np.arange(b)[:, None]
-    return np.bincount(flat.ravel(), minlength=b * n).reshape(b, n).astype(float)
-
-
 def _bootstrap_stats(values, statistic, n_resamples, rng):
-    """Bootstrap replicates of ``statistic`` along the last axis: shape (..., B)."""
+    """Bootstrap replicates of ``statistic`` along the last axis: shape (..., B).
+
+    Every data set (leading axes) is resampled with the same indices, drawn in chunks
+    of at most ``_MAX_ELEMENTS`` per data set.
+    """
     v = np.asarray(values, float)
     n = v.shape[-1]
-    out = np.empty(v.shape[:-1] + (n_resamples,))
-    batch = int(np.prod(v.shape[:-1], dtype=np.int64)) or 1
-    per = max(1, _MAX_ELEMENTS // max(n * (batch if statistic == "median" else 1), 1))
+    rows = v.reshape(-1, n)
+    out = np.empty((rows.shape[0], n_resamples))
+    per = max(1, _MAX_ELEMENTS // max(n, 1))
+    if statistic == "median":
+        per = max(1, per // max(rows.shape[0], 1))
+    elif statistic != "mean":
+        raise ValueError(f"statistic must be 'mean' or 'median'; got {statistic!r}")
+    dtype = np.int32 if n < 2 ** 31 else np.int64
     done = 0
     while done < n_resamples:
         b = min(per, n_resamples - done)
+        idx = rng.integers(0, n, size=(b, n), dtype=dtype)
         if statistic == "mean":
-            w = _resample_counts(rng, n, b)
-            out[..., done:done + b] = v @ w.T / n
-        elif statistic == "median":
-            idx = rng.integers(0, n, size=(b, n))
-            out[..., done:done + b] = np.median(v[..., idx], axis=-1)
+            for i, row in enumerate(rows):
+                out[i, done:done + b] = np.take(row, idx).sum(axis=-1) / n
         else:
-            raise ValueError(f"statistic must be 'mean' or 'median'; got {statistic!r}")
+            out[:, done:done + b] = np.median(rows[:, idx], axis=-1)
         done += b
-    return out
+    return out.reshape(v.shape[:-1] + (n_resamples,))
 
 
 def bootstrap_ci(values, statistic: str = "mean", *, n_resamples: int = 2000,
