@@ -38,10 +38,11 @@ def geometry(**kw):
 
 @pytest.fixture(scope="module")
 def main_run(tmp_path_factory):
-    """A 240-frame recording (two circulations) tracked once for several tests."""
+    """A 240-frame recording (two circulations, 0.1 mm rattle) tracked once for several tests."""
     d = tmp_path_factory.mktemp("trk")
     g = geometry()
-    path = circulation_path(g, 240, RATE, radii_m=(0.045, 0.055), x_m=-0.03)
+    path = circulation_path(g, 240, RATE, radii_m=(0.045, 0.055), x_m=-0.03, jitter_m=1e-4,
+                            rng=12)
     rs = render_stack(path, g, d / "stack.tif", rng=2)
     res = track(d / "stack.tif", g, d / "track.h5", flat=rs.flat_path, dark=rs.dark_path,
                 progress=False)
@@ -194,9 +195,11 @@ def test_pipeline_targets(main_run):
     assert np.sqrt(np.mean((w_size - rs.depth_m) ** 2)) <= 2e-3
     assert np.sqrt(np.mean(depth_err[fixed] ** 2)) <= 0.5e-3
     assert np.sqrt(np.mean(err[:, 0] ** 2)) <= 0.3e-3
-    # the uncertainty columns are of the size of the errors (not arbitrary)
-    ratio = np.sqrt(np.mean(err[~fixed, 2] ** 2)) / np.sqrt(np.mean(c["sigma_z"][~fixed] ** 2))
-    assert 0.3 < ratio < 3.0
+    # the uncertainty columns are of the size of the errors (not arbitrary), in and out of
+    # the fixed bed
+    for sel in (fixed, ~fixed):
+        ratio = np.sqrt(np.mean(err[sel, 2] ** 2)) / np.sqrt(np.mean(c["sigma_z"][sel] ** 2))
+        assert 0.5 < ratio < 2.0, ratio
     # calibration check from the fixed bed: the size-depth agrees with the fit
     assert abs(res.calibration["depth_bias_m"]) < 1.5e-3
 
@@ -211,7 +214,7 @@ def test_fixed_bed_is_straight_after_correction(main_run):
     for s in range(len(res.solid.segments)):
         sel = seg == s
         curved.append(np.ptp(before[sel, 0]))          # curved: the magnification changes
-        assert np.std(c["x"][sel]) < 0.05e-3           # straight: x constant in the top view
+        assert np.std(c["x"][sel] - rs.positions_m[sel, 0]) < 0.05e-3   # straight up to the rattle
     assert max(curved) > 1.5e-3
 
 

@@ -13,7 +13,9 @@ Solid-body refinement
     whose measured image velocity matches ``omega x P`` are grouped into
     segments; each segment's ``(x0, rho, phi0)`` is fitted to the image
     positions and the depths from size together (weighted least squares),
-    and the depth of each frame is replaced by the fitted one. The mean
+    and the depth of each frame is replaced by the fitted one. Its error is
+    the fit's, plus the segment's scatter about the circle seen in the image
+    (a creeping bed or a rattling tracer deviates along the depth as much). The mean
     difference between depth from size and fitted depth checks the
     calibration (core diameter, distances).
 """
@@ -212,6 +214,11 @@ def _fit_segment(geometry, t, uv, w, s_uv, s_w, omega, fit_omega):
         _, w2 = geometry.project(_circle(sol.x - dp, t, t_ref, om0))
         jw[:, k] = (w1 - w2) / (2 * dp[k])
     s_wfit = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jw, cov, jw), 0))
+    # the bed creeps and the tracer rattles about the solid-body circle; those deviations
+    # are seen laterally (precisely) and are taken as large along the depth
+    lateral_px = np.sqrt(np.maximum(np.mean((uvp - uv) ** 2) - np.mean(s_uv ** 2), 0.0))
+    s_dev = lateral_px * geometry.pixel_size_m * wp / geometry.source_to_detector_m
+    s_wfit = np.sqrt(s_wfit ** 2 + s_dev ** 2)
     out = dict(x0_m=float(sol.x[0]), rho_m=float(abs(sol.x[1])), phi0_rad=float(sol.x[2]),
                t_ref_s=t_ref, rms_uv_px=float(np.sqrt(np.mean((uvp - uv) ** 2))),
                reduced_chi2=red, depth_fit=wp, sigma_depth_fit=s_wfit)

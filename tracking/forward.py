@@ -403,7 +403,7 @@ def cramer_rao_bound(renderer: Renderer, position_m, step_px=0.01):
 
 def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
                      radii_m=(0.045, 0.055), x_m=-0.03, flowing_speed_m_s=0.15,
-                     layer_depth_m=5e-3,
+                     layer_depth_m=5e-3, jitter_m=0.0,
                      axial_step_m=0.0, repose_angle_rad=math.radians(30.0),
                      fill_fraction=None, start_angle_rad=None, rng=None):
     """A kinematic tracer path through the fixed bed and the flowing layer.
@@ -414,7 +414,9 @@ def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
     tilted by ``repose_angle_rad``, rising towards ``+y``) it runs straight
     down the surface at ``flowing_speed_m_s`` to where its next circle meets
     the surface (``layer_depth_m`` below it), with an axial step of ``axial_step_m`` (times a standard
-    normal when ``rng`` is given).
+    normal when ``rng`` is given). ``jitter_m`` adds an independent Gaussian
+    deviation of that size to every coordinate of every sample (a rattling
+    tracer and a creeping bed; needs ``rng``).
 
     Returns
     -------
@@ -473,4 +475,8 @@ def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
             f = (tt / (s1 - s0))[:, None]
             # straight down the surface, dipping ``layer_depth_m`` below it mid-way
             out[sel, 1:] = a + f * (b - a) + np.sin(np.pi * f) * sink
+    if jitter_m > 0:
+        if gen is None:
+            raise TumblerError("circulation_path: jitter_m needs an rng")
+        out[:, 1:] += jitter_m * gen.standard_normal((n_frames, 3))
     return out
