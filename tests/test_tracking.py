@@ -423,3 +423,15 @@ def test_cli_track_and_bad_geometry(main_run, tmp_path):
                          capture_output=True, text=True)
     assert out.returncode == 2
     assert out.stderr.count("\n") == 1 and "source is inside the tumbler" in out.stderr
+
+
+def test_compressed_tiff_sample_is_read_page_by_page(tmp_path):
+    g = geometry()
+    path = circulation_path(g, 20, RATE, radii_m=(0.05,))
+    rs = render_stack(path, g, tmp_path / "s.tif", rng=13, compression="zlib")
+    with open_stack(tmp_path / "s.tif") as src:
+        assert src._memmap is None and len(src) == 20 and src.frame_rate_hz == RATE
+    res = track(tmp_path / "s.tif", g, tmp_path / "t.h5", flat=rs.flat_path, dark=rs.dark_path,
+                progress=False)
+    err = np.column_stack([res.columns[k] for k in "xy"]) - rs.positions_m[:, :2]
+    assert res.n_found == 20 and np.max(np.abs(err)) < 1e-4

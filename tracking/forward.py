@@ -329,7 +329,8 @@ def render_stack(path_t_xyz, geometry: Geometry, out_path=None, *, settings=None
     dt = np.diff(t)
     if len(t) > 1 and (np.any(dt <= 0) or np.ptp(dt) > 1e-6 * np.mean(dt)):
         raise TumblerError("render_stack: times must be uniformly spaced and increasing")
-    rate = 1.0 / float(np.mean(dt)) if len(t) > 1 else (geometry.frame_rate_hz or 1.0)
+    rate = float(f"{1.0 / float(np.mean(dt)):.9g}") if len(t) > 1 else (geometry.frame_rate_hz
+                                                                         or 1.0)
     renderer = Renderer(geometry, settings, rng)
     pos = path_t_xyz[:, 1:]
     uv, depth = geometry.project(pos)
@@ -346,11 +347,16 @@ def render_stack(path_t_xyz, geometry: Geometry, out_path=None, *, settings=None
         dark_path = out_path.with_name(out_path.stem + "_dark.tif")
         tifffile.imwrite(flat_path, flat)
         tifffile.imwrite(dark_path, dark)
-        with tifffile.TiffWriter(out_path, bigtiff=len(t) * flat.size * 2 > 3.5e9) as tw:
+        rows, cols = geometry.image_shape_px
+        dtype = np.uint8 if renderer.settings.bit_depth == 8 else np.uint16
+
+        def frames_iter():
             for i in it:
-                kw = dict(contiguous=True) if compression is None else dict(compression=compression)
-                tw.write(renderer.frame(pos[i]), photometric="minisblack",
-                         metadata={"frame_rate_hz": rate} if i == 0 else None, **kw)
+                yield renderer.frame(pos[i])
+        with tifffile.TiffWriter(out_path, bigtiff=len(t) * flat.size * 2 > 3.5e9) as tw:
+            tw.write(frames_iter(), shape=(len(t), rows, cols), dtype=dtype,
+                     photometric="minisblack", compression=compression,
+                     metadata={"frame_rate_hz": rate})
     return RenderedStack(path=out_path, frames=frames, flat_path=flat_path, dark_path=dark_path,
                          flat=flat, dark=dark, t_s=t, positions_m=pos, uv_px=uv, depth_m=depth,
                          frame_rate_hz=rate)
