@@ -435,3 +435,46 @@ def test_compressed_tiff_sample_is_read_page_by_page(tmp_path):
                 progress=False)
     err = np.column_stack([res.columns[k] for k in "xy"]) - rs.positions_m[:, :2]
     assert res.n_found == 20 and np.max(np.abs(err)) < 1e-4
+
+
+def test_profile_kernel_against_slow_reference():
+    """The radial (Hankel) profile against a brute-force 2-D Gaussian blur on a fine grid."""
+    from scipy.ndimage import gaussian_filter
+    from scipy.special import i0e, i1e
+
+    from tracking import _refine_kernels as rk
+
+    xs = np.linspace(0, 40, 81)
+    np.testing.assert_allclose([rk.i0e(x) for x in xs], i0e(xs), rtol=3e-7)
+    np.testing.assert_allclose([rk.i1e(x) for x in xs], i1e(xs), rtol=3e-7, atol=1e-12)
+    f = SphereFitter(geometry())
+    r, sigma, tau, h = 3.2, 0.7, 4.0, 0.2
+    n = 40
+    th, tdh, tds = np.empty(n), np.empty(n), np.empty(n)
+    rk.sphere_profile(r, sigma, tau, h, n, f.nodes, f.weights, th, tdh, tds)
+    sub = 40
+    grid = (np.arange(24 * sub) - 12 * sub + 0.5) / sub
+    xx, yy = np.meshgrid(grid, grid)
+    d2 = xx ** 2 + yy ** 2
+    absorbed = np.where(d2 < r * r, 1 - np.exp(-tau * np.sqrt(np.clip(1 - d2 / r ** 2, 0, None))), 0)
+    ref = gaussian_filter(absorbed, sigma * sub)[12 * sub, 12 * sub:]
+    np.testing.assert_allclose(th, np.interp(np.arange(n) * h, grid[12 * sub:], ref), atol=1e-3)
+    # derivatives against finite differences of the kernel itself
+    th2, tdh2, tds2 = np.empty(n), np.empty(n), np.empty(n)
+    rk.sphere_profile(r + 1e-4, sigma, tau, h, n, f.nodes, f.weights, th2, tdh2, tds2)
+    np.testing.assert_allclose((th2 - th) / 1e-4, tdh, atol=1e-3)
+    rk.sphere_profile(r, sigma + 1e-5, tau, h, n, f.nodes, f.weights, th2, tdh2, tds2)
+    np.testing.assert_allclose((th2 - th) / 1e-5, tds, atol=1e-3)
+
+
+def test_frame_of_another_dtype_is_refused(tmp_path):
+    import tifffile
+
+    folder = tmp_path / "frames"
+    folder.mkdir()
+    tifffile.imwrite(folder / "a0.tif", np.zeros((20, 20), np.uint16))
+    tifffile.imwrite(folder / "a1.tif", np.zeros((20, 20), np.uint8))
+    with open_stack(folder) as src:
+        src.read(0)
+        with pytest.raises(TumblerError, match="frame 1 has dtype uint8, expected uint16"):
+            src.read(1)
