@@ -152,6 +152,15 @@ class CirculationResult:
     sample_ranges: np.ndarray
     bed_tolerance_m_s: float
 
+    def samples(self) -> pd.DataFrame:
+        """Per-sample classes: ``t_s, x_m, y_m, z_m, fixed_bed, circulation`` (-1: none)."""
+        circ = np.full(self.t_s.size, -1, dtype=np.int64)
+        for i, (lo, hi) in enumerate(self.sample_ranges):
+            circ[lo:hi + 1] = i
+        p = self.positions_m
+        return pd.DataFrame({"t_s": self.t_s, "x_m": p[:, 0], "y_m": p[:, 1], "z_m": p[:, 2],
+                             "fixed_bed": self.is_bed, "circulation": circ})
+
     def segment(self, i: int):
         """Samples ``(t [s], positions [m])`` of circulation ``i`` with its two start points."""
         row = self.table.iloc[i]

@@ -52,6 +52,9 @@ def _register_circulations(sub):
                                             "CSV row per circulation")
     p.add_argument("tracks", nargs="+", help="track files (.h5)")
     p.add_argument("-o", "--output", required=True, help="CSV file to write")
+    p.add_argument("--samples", metavar="CSV", default=None,
+                   help="also write every sample's class (fixed bed or flowing layer) and "
+                        "circulation index")
     _add_circulation_options(p)
     p.set_defaults(func=run_circulations)
 
@@ -67,11 +70,36 @@ def run_circulations(args):
     if out.parent and not out.parent.exists():
         out.parent.mkdir(parents=True)
     data.circulations.to_csv(out, index=False)
+    if args.samples:
+        _write_samples(args.tracks, options, experiment_options, Path(args.samples))
     circ = data.circulations
     counts = circ["status"].value_counts().to_dict() if len(circ) else {}
     print(f"{out}: {len(circ)} circulation(s) from {len(data.tracks)} track(s): "
           + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
     return 0
+
+
+def _write_samples(paths, options, experiment_options, out: Path):
+    import pandas as pd
+
+    from tumblerlab.trackfile import iter_tracks
+
+    from .circulations import track_circulations
+    from .tracks import expand_paths
+
+    frames = []
+    for path in expand_paths(paths):
+        for track in iter_tracks(path):
+            use = experiment_options if (experiment_options is not None
+                                         and track.meta.source == "experiment") else options
+            s = track_circulations(track, use, f"{path}: track '{track.name}'").samples()
+            s.insert(0, "track", track.name)
+            s.insert(0, "file", str(path))
+            frames.append(s)
+    if out.parent and not out.parent.exists():
+        out.parent.mkdir(parents=True)
+    pd.concat(frames, ignore_index=True).to_csv(out, index=False)
+    print(f"{out}: {sum(len(f) for f in frames)} sample(s)")
 
 
 def _print_warnings(data):

@@ -16,6 +16,7 @@ and writes, into one directory::
     fig_drift_vs_x.png         drift and displacement against start |x| (Figs. 11, 20)
     fig_drift_vs_depth.png     drift and displacement against start depth
     fig_periods.png            period distributions
+    fig_classification.png     side view of one track per case: fixed bed, flowing layer, starts
     fig_drift_vs_conditions.png  mean drift, displacement against the conditions that vary
                                between cases (roughness, rpm, fill: Figs. 11, 20), if any
 
@@ -306,6 +307,44 @@ def _fig_periods(circ: pd.DataFrame, path: Path, colours):
     fig.savefig(path, dpi=110)
 
 
+def _fig_classification(data: CaseData, path: Path):
+    labels = list(data.examples)
+    n = len(labels)
+    cols = min(n, 4)
+    rows = int(math.ceil(n / cols))
+    fig = _figure((3.4 * cols, 3.5 * rows))
+    axes = fig.subplots(rows, cols, squeeze=False)
+    for ax in axes.ravel()[n:]:
+        ax.set_visible(False)
+    for ax, label in zip(axes.ravel(), labels):
+        name, res = data.examples[label]
+        p, bed = res.positions_m, res.is_bed
+        radius = data.metadata[label].tumbler_radius_m
+        ax.plot(p[bed, 1] * 1e2, p[bed, 2] * 1e2, ".", ms=1.5, color="tab:blue",
+                label="fixed bed")
+        ax.plot(p[~bed, 1] * 1e2, p[~bed, 2] * 1e2, ".", ms=1.5, color="tab:orange",
+                label="flowing layer")
+        starts = res.table
+        ax.plot(starts["start_y_m"] * 1e2, starts["start_z_m"] * 1e2, "k*", ms=6,
+                label="starts")
+        th = np.linspace(0, 2 * np.pi, 200)
+        ax.plot(radius * 1e2 * np.cos(th), radius * 1e2 * np.sin(th), color="0.7", lw=0.6)
+        ax.set_aspect("equal")
+        ax.set_title(f"{label}\n{name}, tolerance {res.bed_tolerance_m_s * 1e3:.3g} mm/s",
+                     fontsize=7)
+        ax.set_xlabel("y (cm)")
+        ax.set_ylabel("z (cm)")
+    from matplotlib.lines import Line2D
+
+    handles = [Line2D([], [], ls="", marker="o", ms=4, color="tab:blue", label="fixed bed"),
+               Line2D([], [], ls="", marker="o", ms=4, color="tab:orange",
+                      label="flowing layer"),
+               Line2D([], [], ls="", marker="*", ms=6, color="k", label="starts")]
+    axes.ravel()[0].legend(handles=handles, fontsize=6, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path, dpi=110)
+
+
 #: Case conditions a figure can be drawn against: metadata field -> (name, unit, scale).
 _CONDITIONS = {
     "wall_particle_diameter_m": ("wall roughness (wall-particle diameter)", "mm", 1e3),
@@ -452,6 +491,13 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
         ("fig_periods.png", "Distributions of the circulation period.",
          lambda p: _fig_periods(complete, p, colours)),
     ]
+    if data.examples:
+        figures.append((
+            "fig_classification.png",
+            "Side view (along the axis) of one track per case: samples classed fixed bed "
+            "(moving as the solid body within the tolerance) and flowing layer, and the "
+            "starts directly below the axis.",
+            lambda p: _fig_classification(data, p)))
     varying = _varying_conditions(data.metadata)
     if varying:
         use_ref = len(reference) > 0

@@ -21,8 +21,8 @@ from tumblerlab.trackfile import TrackMetadata, iter_tracks
 from .circulations import (CIRCULATION_COLUMNS, STATUSES, CirculationOptions,
                            track_circulations)
 
-__all__ = ["CASE_FIELDS", "case_key", "case_label", "case_id", "CaseData",
-           "load_circulations", "metadata_columns"]
+__all__ = ["CASE_FIELDS", "METADATA_COLUMNS", "case_key", "case_label", "CaseData",
+           "load_circulations", "metadata_columns", "expand_paths"]
 
 #: Metadata fields whose values define a case.
 CASE_FIELDS = ("source", "wall_kind", "wall_particle_diameter_m", "tumbler_radius_m",
@@ -53,14 +53,6 @@ def case_label(meta: TrackMetadata) -> str:
             f"{meta.omega_rpm:.3g} rpm")
 
 
-def case_id(meta: TrackMetadata) -> str:
-    """Short file-name-safe identifier of a case."""
-    wall = "smooth" if meta.wall_kind == "smooth" else \
-        f"rough{meta.wall_particle_diameter_m * 1e3:g}mm"
-    return (f"{meta.source[:3]}-{wall}-f{meta.fill_fraction * 100:.0f}"
-            f"-{meta.omega_rpm:.3g}rpm-d{meta.tracer_diameter_m * 1e3:g}mm").replace(".", "p")
-
-
 def metadata_columns(meta: TrackMetadata) -> dict:
     """Case metadata as table columns (SI, plus ``omega_rpm`` for reading)."""
     cols = {name: getattr(meta, name) for name in METADATA_COLUMNS[:-1]}
@@ -89,6 +81,9 @@ class CaseData:
     warnings : list of str
         Tracks that look wrong (no circulation in a long track, an implausible fixed-bed
         share), one line each.
+    examples : dict
+        Case label -> ``(track name, CirculationResult)`` of its first track with a
+        complete circulation (for the classification figure).
     """
 
     circulations: pd.DataFrame
@@ -96,6 +91,7 @@ class CaseData:
     segments: dict = field(default_factory=dict)
     tracks: pd.DataFrame = field(default_factory=pd.DataFrame)
     warnings: list = field(default_factory=list)
+    examples: dict = field(default_factory=dict)
 
     @property
     def complete(self) -> pd.DataFrame:
@@ -103,7 +99,8 @@ class CaseData:
         return self.circulations[self.circulations["status"] == "complete"]
 
 
-def _expand(paths):
+def expand_paths(paths):
+    """Track files from paths and directories (``*.h5``); raise if none."""
     out = []
     for p in paths:
         p = Path(p)
@@ -137,7 +134,9 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     segments_per_case : int
         How many complete circulations per case to keep as trajectory segments, chosen at
         random (with ``rng``) among those starting at ``|x|`` within
-        ``segment_abs_x_range_m`` (all if none does).
+        ``segment_abs_x_range_m``, then the nearest to it. With ``segments_per_case > 0``
+        the first track of each case with a complete circulation is kept whole too
+        (:attr:`CaseData.examples`).
     segment_abs_x_range_m : (float, float)
         Range [m] of ``|start x|`` for trajectory segments (the paper's Fig. 8 uses
         2.5-3.5 cm).
@@ -150,9 +149,10 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     CaseData
     """
     rng = np.random.default_rng(rng)
-    files = _expand(paths)
+    files = expand_paths(paths)
     tables, metas, track_rows, warnings = [], {}, [], []
     candidates: dict[str, list] = {}
+    examples: dict = {}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -191,6 +191,8 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
             if segments_per_case > 0:
                 _collect_segments(res, label, candidates, segment_abs_x_range_m,
                                   segments_per_case)
+                if label not in examples and np.any(table["status"].to_numpy() == "complete"):
+                    examples[label] = (track.name, res)
             if bar is not None:
                 bar.update(1)
     if bar is not None:
@@ -212,7 +214,7 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
                          key=lambda s: max(lo - abs(s[2]), abs(s[2]) - hi))
         chosen += outside[:segments_per_case - len(chosen)]
         segments[label] = [s[:3] for s in chosen]
-    return CaseData(circ, metas, segments, pd.DataFrame(track_rows), warnings)
+    return CaseData(circ, metas, segments, pd.DataFrame(track_rows), warnings, examples)
 
 
 def _track_warning(track, res, where):

@@ -39,11 +39,12 @@ def test_report_files_tables_and_verdicts(tmp_path):
     assert {"report.html", "report.md", "circulations.csv", "statistics.csv",
             "comparisons.csv", "agreement.csv", "fold_check.csv", "tracks.csv",
             "fig_trajectories.png", "fig_drift_vs_x.png", "fig_drift_vs_depth.png",
-            "fig_periods.png", "fig_drift_vs_conditions.png"} <= names   # roughness varies
+            "fig_periods.png", "fig_drift_vs_conditions.png",               # roughness varies
+            "fig_classification.png"} <= names
     html = (tmp_path / "rep" / "report.html").read_text()
     # self-contained: every figure embedded, nothing linked
     imgs = re.findall(r"src='data:image/png;base64,([^']+)'", html)
-    assert len(imgs) == 5 and all(base64.b64decode(i)[:4] == b"\x89PNG" for i in imgs)
+    assert len(imgs) == 6 and all(base64.b64decode(i)[:4] == b"\x89PNG" for i in imgs)
     assert "src='fig_" not in html
     for label in data.metadata:
         assert label in html
@@ -68,7 +69,12 @@ def test_markdown_table_formats():
 def test_cli_circulations_and_compare(tmp_path, capsys):
     paths = write_cases(tmp_path, n=5)
     csv = tmp_path / "circ.csv"
-    assert main(["circulations", str(paths[0]), "-o", str(csv)]) == 0
+    assert main(["circulations", str(paths[0]), "-o", str(csv), "--samples",
+                 str(tmp_path / "samples.csv")]) == 0
+    samples = pd.read_csv(tmp_path / "samples.csv")
+    assert set(samples["track"]) == {"tracer0", "tracer1"}
+    assert 0.6 < samples["fixed_bed"].mean() < 0.9                 # most time in the bed
+    assert set(samples["circulation"]) >= {-1, 0, 5}
     circ = pd.read_csv(csv)
     assert (circ["status"] == "complete").sum() == 10 and (circ["status"] == "partial").sum() == 2
     assert {"track", "case", "source", "wall_kind", "drift_m", "displacement_m",
