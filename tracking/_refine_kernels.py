@@ -64,6 +64,26 @@ def i1e(x):
     return p / math.sqrt(ax)
 
 
+@njit(cache=True, inline="always")
+def _i0e_i1e(x):
+    """``(i0e(x), i1e(x))`` for ``x >= 0`` with one exponential (or one square root)."""
+    if x < 3.75:
+        t = (x / 3.75) ** 2
+        e = math.exp(-x)
+        p0 = 1.0 + t * (3.5156229 + t * (3.0899424 + t * (1.2067492 + t * (
+            0.2659732 + t * (0.0360768 + t * 0.0045813)))))
+        p1 = x * (0.5 + t * (0.87890594 + t * (0.51498869 + t * (0.15084934 + t * (
+            0.02658733 + t * (0.00301532 + t * 0.00032411))))))
+        return p0 * e, p1 * e
+    t = 3.75 / x
+    q = 1.0 / math.sqrt(x)
+    p0 = 0.39894228 + t * (0.01328592 + t * (0.00225319 + t * (-0.00157565 + t * (
+        0.00916281 + t * (-0.02057706 + t * (0.02635537 + t * (-0.01647633 + t * 0.00392377)))))))
+    p1 = 0.39894228 + t * (-0.03988024 + t * (-0.00362018 + t * (0.00163801 + t * (
+        -0.01031555 + t * (0.02282967 + t * (-0.02895312 + t * (0.01787654 - t * 0.00420059)))))))
+    return p0 * q, p1 * q
+
+
 @njit(cache=True)
 def sphere_profile(r, sigma, tau, h, n_rho, nodes, weights, out_h, out_dh, out_ds):
     """Tables of ``H``, ``dH/dr`` and ``dH/dsigma`` at ``rho = k h`` for ``k < n_rho``.
@@ -95,13 +115,13 @@ def sphere_profile(r, sigma, tau, h, n_rho, nodes, weights, out_h, out_dh, out_d
             if abs(d) > cut:
                 continue
             x = rho * s * invs2
-            b0 = i0e(x)
+            b0, b1 = _i0e_i1e(x)
             kern = s * invs2 * math.exp(-d * d * inv2s2) * b0
             e = en[q]
             acc += weights[q] * (1.0 - e) * kern * r * ct
             dacc += weights[q] * tau * e * st * st * kern
             if b0 > 0.0:
-                dlog = (-2.0 + d * d * invs2 - 2.0 * x * (i1e(x) / b0 - 1.0)) / sigma
+                dlog = (-2.0 + d * d * invs2 - 2.0 * x * (b1 / b0 - 1.0)) / sigma
                 sacc += weights[q] * (1.0 - e) * kern * dlog * r * ct
         out_h[k] = acc
         out_dh[k] = dacc

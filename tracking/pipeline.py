@@ -190,14 +190,16 @@ class _Run:
         return -0.5 <= uv[0] <= self.cols - 0.5 and -0.5 <= uv[1] <= self.rows - 0.5
 
     def _window_search(self, i, pred, unc):
-        side = max(self.win, 2 * int(math.ceil(unc)) + 2 * self.filter.half + 16)
+        """Matched-filter search around a prediction; the candidate and its window."""
+        side = max(self.win + 8, 2 * int(math.ceil(unc)) + 2 * self.filter.half + 16)
         side = min(side + side % 2, self.rows, self.cols)
         r0, c0, _ = self._corner(pred, side)
         raw = self.src.read_window(i, r0, r0 + side, c0, c0 + side)
-        att = self.corr.attenuation(raw, r0, c0)
+        t, wbase = self.corr.transmission(raw, r0, c0)
+        att = -np.log(np.clip(t, 1e-4, None))
         cands = self.filter.search(att, max_candidates=1, origin=(r0, c0))
         if not cands or cands[0].snr < self.opt.min_snr:
-            return None
+            return None, None
         c = cands[0]
         # a tracer cut by the window's edge is not a detection: search the frame whole
         edge = self.filter.half + 0.5 * self.d_mid
@@ -205,10 +207,17 @@ class _Run:
                    or (c0 + side - 1 - c.u < edge and c0 + side < self.cols)
                    or (c.v - r0 < edge and r0 > 0)
                    or (r0 + side - 1 - c.v < edge and r0 + side < self.rows))
-        return None if at_edge else c
+        return (None, None) if at_edge else (c, (r0, c0, t, wbase))
 
-    def _fit_window(self, i, uv):
+    def _fit_window(self, i, uv, search=None):
+        """The fit window around ``uv``: cut from the search window when inside it."""
         r0, c0, clipped = self._corner(uv, self.win)
+        if search is not None:
+            sr0, sc0, st, sw = search
+            a, b = r0 - sr0, c0 - sc0
+            if 0 <= a and 0 <= b and a + self.win <= st.shape[0] and b + self.win <= st.shape[1]:
+                return (r0, c0, st[a:a + self.win, b:b + self.win],
+                        sw[a:a + self.win, b:b + self.win], clipped)
         raw = self.src.read_window(i, r0, r0 + self.win, c0, c0 + self.win)
         t, wbase = self.corr.transmission(raw, r0, c0)
         return r0, c0, t, wbase, clipped
@@ -258,14 +267,14 @@ class _Run:
         """Detect in frame ``i`` (fits are queued; see :meth:`flush`)."""
         try:
             pred = self.predictor.predict(i)
-            cand = None
+            cand, search = None, None
             if pred is not None and self._inside(pred[0]):
-                cand = self._window_search(i, *pred)
+                cand, search = self._window_search(i, *pred)
             if cand is None:
                 self._full_search(i)
                 return
             uv = np.array([cand.u, cand.v])
-            r0, c0, t, wbase, clipped = self._fit_window(i, uv)
+            r0, c0, t, wbase, clipped = self._fit_window(i, uv, search)
             self.pending.append((i, r0, c0, t, wbase, uv, cand.snr, clipped))
             self.predictor.update(i, uv)
         except FrameReadError:
