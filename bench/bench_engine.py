@@ -24,7 +24,7 @@ import numpy as np
 
 from sim.contact import ContactLaw
 from sim.engine import Engine
-from sim.walls import SphereWall
+from sim.walls import ParticleWall, SphereWall
 from tumblerlab.frame import rpm_to_rad_s
 
 RADIUS_M = 0.07
@@ -46,7 +46,7 @@ def settled_bed(n, rng, threads):
     # settle with a soft law, then stiffen it gradually (overlaps shrink without
     # blowing the bed apart) up to the paper's collision time
     vel = np.zeros_like(pos)
-    for t_c, steps in ((1e-3, 6000), (5e-4, 2000), (2.5e-4, 2000), (1.25e-4, 2000), (1e-4, 2000)):
+    for t_c, steps in ((1e-3, 6000), (5e-4, 2000), (2.5e-4, 2000), (1.25e-4, 2000), (1e-4, 6000)):
         law = ContactLaw(t_c_s=t_c, restitution=0.3, mu_particle=0.3, mu_wall=0.3)
         eng = Engine(pos, vel, radii, RHO, law, t_c / 50, walls=[SphereWall(RADIUS_M)],
                      threads=threads)
@@ -55,9 +55,23 @@ def settled_bed(n, rng, threads):
     return pos, vel, radii
 
 
-def timed_runs(pos, vel, radii, law, threads, steps, repeats):
-    eng = Engine(pos, vel, radii, RHO, law, law.t_c_s / 50,
-                 walls=[SphereWall(RADIUS_M, rpm_to_rad_s(15.0))], threads=threads,
+def rough_wall(omega_rad_s):
+    """A monolayer of 4 mm wall beads whose inner surfaces are at the tumbler radius."""
+    r_w = 0.5 * D_M
+    shell = RADIUS_M + r_w
+    n = int(4 * math.pi * shell ** 2 / (0.87 * D_M ** 2))
+    k = np.arange(n) + 0.5
+    x = 1 - 2 * k / n
+    phi = math.pi * (1 + 5 ** 0.5) * k
+    s = np.sqrt(1 - x * x)
+    centres = shell * np.stack([x, s * np.cos(phi), s * np.sin(phi)], axis=1)
+    return ParticleWall(centres, r_w, omega_rad_s)
+
+
+def timed_runs(pos, vel, radii, law, threads, steps, repeats, rough=False):
+    omega = rpm_to_rad_s(15.0)
+    walls = [rough_wall(omega)] if rough else [SphereWall(RADIUS_M, omega)]
+    eng = Engine(pos, vel, radii, RHO, law, law.t_c_s / 50, walls=walls, threads=threads,
                  profile=True)
     eng.run(200)  # compile and warm up
     results = []
@@ -65,11 +79,13 @@ def timed_runs(pos, vel, radii, law, threads, steps, repeats):
         before = dict(eng.timings_s)
         rebuilds = eng.n_rebuilds
         t0 = time.perf_counter()
+        c0 = time.process_time()
         eng.run(steps)
         wall_s = time.perf_counter() - t0
+        cpu_s = time.process_time() - c0
         split = {k: eng.timings_s[k] - before[k] for k in ("neighbour_search", "forces",
                                                            "integration")}
-        results.append((wall_s, split, eng.n_rebuilds - rebuilds))
+        results.append((wall_s, split, eng.n_rebuilds - rebuilds, cpu_s))
     return eng, results
 
 
@@ -80,26 +96,39 @@ def main(argv=None):
     parser.add_argument("--repeats", type=int, default=3)
     parser.add_argument("--threads", type=int, nargs="+", default=[1, 2])
     parser.add_argument("--frictionless", action="store_true")
+    parser.add_argument("--rough", action="store_true",
+                        help="rough wall of 4 mm fixed beads instead of the smooth sphere")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--save-bed", help="write the settled bed to this .npz file")
+    parser.add_argument("--bed", help="read a settled bed from this .npz file instead")
     args = parser.parse_args(argv)
     rng = np.random.default_rng(args.seed)
     t0 = time.perf_counter()
-    pos, vel, radii = settled_bed(args.n, rng, max(args.threads))
-    print(f"settled {args.n} beads in {time.perf_counter() - t0:.1f} s")
+    if args.bed:
+        with np.load(args.bed) as f:
+            pos, vel, radii = f["pos"], f["vel"], f["radii"]
+        args.n = len(pos)
+    else:
+        pos, vel, radii = settled_bed(args.n, rng, max(args.threads))
+        print(f"settled {args.n} beads in {time.perf_counter() - t0:.1f} s")
+    if args.save_bed:
+        np.savez(args.save_bed, pos=pos, vel=vel, radii=radii)
     mu = 0.0 if args.frictionless else 0.7
     law = ContactLaw(t_c_s=1e-4, restitution=0.87, mu_particle=mu, mu_wall=mu)
-    print("| threads | M particle-steps/s (median) | per thread | neighbour % | forces % | "
-          "integration % | rebuilds / 1000 steps |")
-    print("|---|---|---|---|---|---|---|")
+    print("| threads | M particle-steps/s (median of wall-clock runs) | per thread | "
+          "per CPU-second | neighbour % | forces % | integration % | rebuilds / 1000 steps |")
+    print("|---|---|---|---|---|---|---|---|")
     for threads in args.threads:
-        eng, res = timed_runs(pos, vel, radii, law, threads, args.steps, args.repeats)
+        eng, res = timed_runs(pos, vel, radii, law, threads, args.steps, args.repeats,
+                              rough=args.rough)
         walls = np.array([r[0] for r in res])
         k = int(np.argsort(walls)[len(walls) // 2])
-        wall_s, split, rebuilds = res[k]
+        wall_s, split, rebuilds, cpu_s = res[k]
         rate = args.n * args.steps / wall_s / 1e6
+        cpu_rate = args.n * args.steps / np.median([r[3] for r in res]) / 1e6
         pct = {key: 100 * v / wall_s for key, v in split.items()}
         print(f"| {threads} | {rate:.2f} (runs: {', '.join(f'{args.n * args.steps / w / 1e6:.2f}' for w in walls)}) "
-              f"| {rate / threads:.2f} | {pct['neighbour_search']:.0f} | {pct['forces']:.0f} | "
+              f"| {rate / threads:.2f} | {cpu_rate:.2f} | {pct['neighbour_search']:.0f} | {pct['forces']:.0f} | "
               f"{pct['integration']:.0f} | {1000 * rebuilds / args.steps:.1f} |")
     n = eng.n_particles
     pairs = eng._pair_j.shape[0]

@@ -2,8 +2,8 @@
 
 Renders a paper-like recording (source 0.5 m from the axis, detector 1.0 m
 from the source, 0.3 mm pixels, 14 cm tumbler, 3 mm tracer with a 2 mm
-core, 6.5 rpm, 30 frames/s) into a temporary folder as an uncompressed
-multi-page TIFF, then measures in the same run:
+core, 6.5 rpm, 30 frames/s, the tracer rattling by 0.1 mm about its
+kinematic path) into a temporary folder as an uncompressed multi-page TIFF, then measures in the same run:
 
 1. ``tracking.track`` end to end (read, flat/dark correction, detection,
    model fit, linking, solid-body refinement, writing the track file), a few
@@ -58,7 +58,8 @@ def main(argv=None):
     g = paper_like_geometry((1024, 1024), frame_rate_hz=rate)
     tmp = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_tracking_"))
     tmp.mkdir(parents=True, exist_ok=True)
-    path = circulation_path(g, args.frames, rate, radii_m=(0.045, 0.055), x_m=-0.03)
+    path = circulation_path(g, args.frames, rate, radii_m=(0.045, 0.055), x_m=-0.03,
+                            jitter_m=1e-4, rng=2)
     t0 = time.perf_counter()
     rs = render_stack(path, g, tmp / "stack.tif", rng=1, progress=False)
     t_render = time.perf_counter() - t0

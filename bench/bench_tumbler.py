@@ -313,7 +313,7 @@ def main(argv=None):
 
         for wall in ("smooth", "rough"):
             scene = scene_for(wall)
-            bed = settle(scene_for("smooth"), args.settle_s, threads=2) \
+            bed = settle(scene_for("smooth"), args.settle_s, threads=1) \
                 if wall == "smooth" or "bed" not in results else results["bed"]
             results["bed"] = bed
             centres = wall_centres(scene)
