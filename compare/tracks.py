@@ -9,6 +9,7 @@ Tracks are read only through :mod:`tumblerlab.trackfile`.
 
 from __future__ import annotations
 
+import dataclasses
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -151,8 +152,9 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     rng = np.random.default_rng(rng)
     files = expand_paths(paths)
     tables, metas, track_rows, warnings = [], {}, [], []
-    candidates: dict[str, list] = {}
+    candidates: dict[int, list] = {}
     examples: dict = {}
+    case_numbers: dict = {}
     bar = None
     if progress:
         from tqdm import tqdm
@@ -163,12 +165,8 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
             use = experiment_options if (experiment_options is not None and
                                          track.meta.source == "experiment") else options
             res = track_circulations(track, use, where)
-            label = case_label(track.meta)
-            key = case_key(track.meta)
-            known = metas.get(label)
-            if known is not None and case_key(known) != key:
-                raise TumblerError(f"{where}: label {label!r} is already used by a different "
-                                   f"case ({known.describe()}); give the cases distinct labels")
+            # cases are numbered in order of appearance; labels are chosen at the end
+            label = case_numbers.setdefault(case_key(track.meta), len(case_numbers))
             metas.setdefault(label, track.meta)
             table = res.table
             counts = table["status"].value_counts()
@@ -197,11 +195,17 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
                 bar.update(1)
     if bar is not None:
         bar.close()
+    names = _unique_labels(metas)
     if tables:
         circ = pd.concat(tables, ignore_index=True)
+        circ["case"] = circ["case"].map(names)
+        circ["label"] = circ["case"]
     else:
         circ = pd.DataFrame(columns=["file", "track", "case", *METADATA_COLUMNS,
                                      *CIRCULATION_COLUMNS])
+    track_table = pd.DataFrame(track_rows)
+    if len(track_table):
+        track_table["case"] = track_table["case"].map(names)
     segments = {}
     lo, hi = segment_abs_x_range_m
     for label, items in candidates.items():
@@ -213,8 +217,46 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
         outside = sorted((s for s in items if not s[3]),
                          key=lambda s: max(lo - abs(s[2]), abs(s[2]) - hi))
         chosen += outside[:segments_per_case - len(chosen)]
-        segments[label] = [s[:3] for s in chosen]
-    return CaseData(circ, metas, segments, pd.DataFrame(track_rows), warnings, examples)
+        segments[names[label]] = [s[:3] for s in chosen]
+    return CaseData(circ, {names[k]: m for k, m in metas.items()}, segments, track_table,
+                    warnings, {names[k]: v for k, v in examples.items()})
+
+
+def _unique_labels(metas: dict) -> dict:
+    """Case key -> label: the metadata's labels, made distinct where cases share one.
+
+    Scene variants often share a label (a DEM run labels its output after the scene's
+    title); such cases get the generated description appended, e.g.
+    ``"standard case [simulation, smooth, fill 30%, 10 rpm]"``, then the tracer
+    diameter and radius, then a number, until every label is distinct.
+    """
+    def generated(meta, detail):
+        text = case_label(dataclasses.replace(meta, label=""))
+        if detail >= 1:
+            text += f", tracer {meta.tracer_diameter_m * 1e3:g} mm"
+        if detail >= 2:
+            text += f", R = {meta.tumbler_radius_m:g} m"
+        return text
+
+    names = {k: case_label(m) for k, m in metas.items()}
+    for detail in range(3):
+        clash = _clashing(names)
+        if not clash:
+            return names
+        for k in clash:
+            base = metas[k].label
+            names[k] = f"{base} [{generated(metas[k], detail)}]" if base \
+                else generated(metas[k], detail)
+    for i, k in enumerate(sorted(_clashing(names), key=str)):
+        names[k] = f"{names[k]} #{i + 1}"
+    return names
+
+
+def _clashing(names: dict) -> list:
+    seen: dict = {}
+    for k, label in names.items():
+        seen.setdefault(label, []).append(k)
+    return [k for ks in seen.values() if len(ks) > 1 for k in ks]
 
 
 def _track_warning(track, res, where):

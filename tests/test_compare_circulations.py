@@ -232,3 +232,19 @@ def test_recorded_velocities_classify_instantaneously(rate_hz):
     err = comp["flowing_time_s"] - truth["flowing_time_s"]
     assert np.max(np.abs(err)) <= 1.0 * dt
     assert abs(np.mean(err)) <= 0.25 * dt
+
+
+def test_cases_sharing_a_label_are_told_apart(tmp_path):
+    for rpm in (10.0, 15.0):
+        meta = kinematic_metadata(omega_rad_s=rpm * np.pi / 30, label="standard case")
+        kinematic_track(3, omega_rad_s=rpm * np.pi / 30, meta=meta).write(
+            tmp_path / f"r{rpm:g}.h5", "tracer0")
+    same = kinematic_metadata(label="standard case")               # 15 rpm again
+    kinematic_track(3, meta=same).write(tmp_path / "again.h5", "tracer0")
+    data = load_circulations(sorted(tmp_path.glob("*.h5")), segments_per_case=1, rng=0)
+    assert sorted(data.metadata) == ["standard case [simulation, smooth, fill 30%, 10 rpm]",
+                                     "standard case [simulation, smooth, fill 30%, 15 rpm]"]
+    counts = data.complete.groupby("case").size().to_dict()
+    assert sorted(counts.values()) == [3, 6]
+    assert set(data.tracks["case"]) == set(data.metadata) == set(data.segments)
+    assert (data.circulations["label"] == data.circulations["case"]).all()
