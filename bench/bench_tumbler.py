@@ -38,6 +38,10 @@ from pathlib import Path
 
 import numpy as np
 
+# Numba's thread pool waits passively between parallel regions: on a shared, oversubscribed
+# machine the default active wait made 2 threads 5-30x slower than 1 (measured here).
+os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
+
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 

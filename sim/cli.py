@@ -28,7 +28,12 @@ def register(sub):
 
 
 def run(args):
+    import os
     from pathlib import Path
+
+    # idle threads wait passively between the engine's parallel regions: with the default
+    # active wait, 2 threads ran 5-30x slower than 1 on a shared, oversubscribed machine
+    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
     from tumblerlab.errors import TumblerError
 
