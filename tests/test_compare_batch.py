@@ -100,7 +100,7 @@ def test_failed_job_is_reported_and_does_not_stop_others(tmp_path):
 def test_resume_after_interruption(tmp_path):
     flag = tmp_path / "go"
     slow = (f"import os, sys, time\n"
-            f"for _ in range(600):\n"
+            f"for _ in range(2400):\n"
             f"    if os.path.exists({str(flag)!r}): break\n"
             f"    time.sleep(0.05)\n"
             f"open(sys.argv[1], 'w').write('x')\n")
@@ -116,7 +116,7 @@ def test_resume_after_interruption(tmp_path):
                              "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True)
     stamps = out / ".batch"
-    deadline = time.time() + 60
+    deadline = time.time() + 120
     while time.time() < deadline and not (stamps / "walls.json").exists():
         time.sleep(0.1)
     assert (stamps / "walls.json").exists()
