@@ -284,3 +284,22 @@ def test_resume_without_checkpoint_is_a_user_error(tmp_path):
     with pytest.raises(TumblerError, match="no checkpoint"):
         run_scene(parse_scene(TINY, "tiny.toml"), tmp_path / "none.h5", api=FAKE,
                   progress=False, resume=True)
+
+
+def test_rough_walls_are_the_monolayer_and_a_backing_shell():
+    from sim.tumbler import make_walls, wall_centres
+
+    scene = parse_scene(
+        TINY.replace("[bed]", '[wall]\nkind = "rough"\nparticle_diameter_m = 0.003\n[bed]'),
+        "rough.toml")
+    walls = make_walls(scene, 1.5, FAKE)
+    assert isinstance(walls[0], FakeParticleWall) and isinstance(walls[1], FakeSphereWall)
+    assert walls[1].radius_m == pytest.approx(0.02 + 0.003) and walls[1].omega_rad_s == 1.5
+    c = wall_centres(scene)
+    assert np.allclose(np.linalg.norm(walls[0].centres_m, axis=1), 0.02 + 0.0015)
+    assert np.array_equal(walls[0].centres_m, c) and np.all(walls[0].radii_m == 0.0015)
+    scene.wall.backing_shell = False
+    assert len(make_walls(scene, 1.5, FAKE)) == 1
+    smooth = parse_scene(TINY, "tiny.toml")
+    (sphere,) = make_walls(smooth, 0.0, FAKE)
+    assert sphere.radius_m == 0.02 and sphere.omega_rad_s == 0.0
