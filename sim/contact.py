@@ -67,6 +67,8 @@ from __future__ import annotations
 import math
 from dataclasses import dataclass
 
+import numpy as np
+
 from tumblerlab.errors import ConfigError
 
 __all__ = ["ContactLaw"]
@@ -161,10 +163,18 @@ class ContactLaw:
 
     @staticmethod
     def effective_mass(m_i_kg, m_j_kg=math.inf):
-        """Reduced mass ``m_i m_j / (m_i + m_j)`` [kg]; ``m_i`` when ``m_j`` is infinite (a wall)."""
-        if m_j_kg == math.inf:
-            return m_i_kg
-        return m_i_kg * m_j_kg / (m_i_kg + m_j_kg)
+        """Reduced mass ``m_i m_j / (m_i + m_j)`` [kg]; ``m_i`` where ``m_j`` is infinite (a wall).
+
+        Parameters
+        ----------
+        m_i_kg, m_j_kg : float or ndarray
+            Masses [kg]; arrays broadcast.
+        """
+        m_i = np.asarray(m_i_kg, dtype=float)
+        m_j = np.asarray(m_j_kg, dtype=float)
+        with np.errstate(invalid="ignore"):
+            out = np.where(np.isinf(m_j), m_i, m_i * m_j / (m_i + m_j))
+        return float(out) if out.ndim == 0 else out
 
 
 

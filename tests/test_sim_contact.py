@@ -41,3 +41,10 @@ def test_oblique_rebound_regimes():
     assert spin == pytest.approx(2.5 * 0.2 * 1.5 / 0.01)
     assert oblique_wall_rebound(law, 1.0, 0.1, 0.01)[2] == "sticking"
     assert oblique_wall_rebound(law, 1.0, 0.8, 0.01)[2] == "partial"
+
+
+def test_effective_mass_broadcasts_and_treats_infinite_as_a_wall():
+    import numpy as np
+
+    got = ContactLaw.effective_mass(np.array([1.0, 2.0]), np.array([1.0, np.inf]))
+    np.testing.assert_allclose(got, [0.5, 2.0])
