@@ -478,3 +478,18 @@ def test_frame_of_another_dtype_is_refused(tmp_path):
         src.read(0)
         with pytest.raises(TumblerError, match="frame 1 has dtype uint8, expected uint16"):
             src.read(1)
+
+
+def test_partial_view_without_outline_still_tracks(tmp_path):
+    g = paper_like_geometry((256, 256), pixel_size_m=6e-4, frame_rate_hz=RATE)
+    path = circulation_path(g, 30, RATE, radii_m=(0.03,), x_m=0.01)
+    rs = render_stack(path, g, tmp_path / "s.tif", rng=14)
+    res = track(tmp_path / "s.tif", g, tmp_path / "t.h5", flat=rs.flat_path, dark=rs.dark_path,
+                progress=False)
+    assert "outline_radius_px" not in res.calibration     # too little of it is in view
+    assert res.n_found == 30
+    err = np.column_stack([res.columns[k] for k in "xyz"]) - rs.positions_m
+    assert np.sqrt(np.mean(err[:, 0] ** 2)) < 0.3e-3
+    with pytest.raises(TumblerError, match="no closed container outline"):
+        track(tmp_path / "s.tif", g, tmp_path / "t2.h5", flat=rs.flat_path, dark=rs.dark_path,
+              options=TrackOptions(estimate_centre=True), progress=False)

@@ -106,7 +106,7 @@ def estimate_outline(attenuation, threshold=None) -> Outline | None:
     Returns
     -------
     Outline or None
-        ``None`` when no closed outline is visible.
+        ``None`` when less than 60 % of the outline is in view.
     """
     import cv2
     from skimage.filters import threshold_otsu
@@ -146,8 +146,8 @@ def estimate_outline(attenuation, threshold=None) -> Outline | None:
     ang = np.linspace(0, 2 * np.pi, 720, endpoint=False)
     pts_r = _edge_radii(a, level, uc, vc, radius, ang)
     ok = np.isfinite(pts_r)
-    if ok.sum() < 50:
-        return None
+    if ok.sum() < 50 or ok.mean() < 0.6:
+        return None   # less than 60 % of the outline in view: not a reliable circle
     resid = pts_r[ok] - radius
     scatter = float(np.std(resid))
     n = int(ok.sum())
