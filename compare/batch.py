@@ -12,7 +12,8 @@ Batch file
     name = "xray"
     stacks = ["data/smooth/*.tif"]  # relative to the batch file
     geometry = "geometry.toml"
-    args = []                       # extra arguments of `tumbler track`
+    args = ["--flat", "flat.tif"]   # extra arguments of `tumbler track` (run in this
+                                    # file's folder, so relative paths work)
 
     [[sim]]                         # one job per variant: the product of `vary`
     name = "std"
@@ -309,7 +310,7 @@ def load_batch(path, out_dir) -> BatchSpec:
             output = out / "track" / g / f"{stem}.h5"
             new.append(Job(f"{g}/{stem}", "track", [str(stack), str(geometry)], [str(output)],
                            {"stack": str(stack), "geometry": str(geometry), "args": args,
-                            "timeout_s": t.get("timeout_s")}))
+                            "timeout_s": t.get("timeout_s"), "cwd": str(base)}))
         add(g, new)
 
     for s in doc.get("sim", []):
@@ -335,7 +336,8 @@ def load_batch(path, out_dir) -> BatchSpec:
             output = out / "sim" / g / f"{tag}.h5"
             params = {"scene": str(variant_path), "duration_s": s.get("duration_s"),
                       "threads": s.get("threads"), "args": [str(a) for a in s.get("args", [])],
-                      "overrides": dict(zip(keys, values)), "timeout_s": s.get("timeout_s")}
+                      "overrides": dict(zip(keys, values)), "timeout_s": s.get("timeout_s"),
+                      "cwd": str(base)}
             new.append(Job(f"{g}/{tag}", "sim", [str(variant_path)], [str(output)], params))
         add(g, new)
 
@@ -468,7 +470,7 @@ def _execute(job: Job):
         resume = job.kind == "sim" and sim_can_resume(job, tmp)
         if job.kind == "sim":
             Path(f"{tmp}.spec").write_text(job.spec_hash())
-        _run_cli(job_argv(job, tmp, resume=resume), timeout)
+        _run_cli(job_argv(job, tmp, resume=resume), timeout, cwd=p.get("cwd"))
         if not tmp.exists():
             raise RuntimeError(f"the {job.kind} command wrote no {tmp.name}")
         os.replace(tmp, out)

@@ -44,8 +44,8 @@ time and path length in the flowing layer
     each end.
 
 Status of a circulation: ``complete`` (counted), ``partial`` (the track ends before the
-next start), ``gap`` (a gap longer than ``max_gap_s`` or lost samples inside: a start may
-have been missed), ``no_flowing_layer`` (the tracer never left the bed), ``missed_start``
+next start), ``gap`` (a step between valid samples longer than ``max_gap_s`` inside, lost
+samples included; a start may have been missed; shorter losses are bridged), ``no_flowing_layer`` (the tracer never left the bed), ``missed_start``
 (two passes through the flowing layer in more than 1.6 times the track's median period
 of single-pass circulations: a start was not seen). Only ``complete`` circulations enter
 the statistics; the number of passes is in ``flowing_passes``.
@@ -387,9 +387,9 @@ def track_circulations(track: Track, options: CirculationOptions | None = None,
                                  np.zeros((0, 2), int), tol)
     dt = float(np.median(np.diff(t)))
     max_gap = opts.max_gap_s or 5 * dt
-    # a gap follows sample i if the step is long or lost samples were dropped after it
-    lost_after = np.diff(np.cumsum(~valid)[valid]) > 0
-    gap_after = np.concatenate([(np.diff(t) > max_gap) | lost_after, [True]])
+    # a gap follows sample i if the step to the next valid sample is long (lost samples
+    # are dropped, so a long loss is a long step; a short one is bridged)
+    gap_after = np.concatenate([np.diff(t) > max_gap, [True]])
     is_bed, _ = classify_fixed_bed(t, p, omega, tol, smoothing_s=opts.smoothing_s,
                                    gap_after=gap_after,
                                    velocities_m_s=v if instantaneous else None)

@@ -27,6 +27,9 @@ def _add_circulation_options(p):
     g.add_argument("--experiment-smoothing-s", type=float, default=None, metavar="S",
                    help="smoothing window [s] for tracks whose source is 'experiment' "
                         "(default: --smoothing-s)")
+    g.add_argument("--all-tracks", action="store_true",
+                   help="also analyse alternative tracks such as 'tracer.size_depth' beside "
+                        "'tracer' (default: skipped, not pooled)")
     g.add_argument("--max-gap-s", type=float, default=None, metavar="S",
                    help="a time step longer than this [s] is a gap (default 5 sample "
                         "intervals)")
@@ -64,6 +67,7 @@ def run_circulations(args):
 
     options, experiment_options = _options(args)
     data = load_circulations(args.tracks, options, experiment_options=experiment_options,
+                             include_alternatives=args.all_tracks,
                              progress=len(args.tracks) > 1)
     _print_warnings(data)
     out = Path(args.output)
@@ -71,7 +75,8 @@ def run_circulations(args):
         out.parent.mkdir(parents=True)
     data.circulations.to_csv(out, index=False)
     if args.samples:
-        _write_samples(args.tracks, options, experiment_options, Path(args.samples))
+        _write_samples(args.tracks, options, experiment_options, Path(args.samples),
+                       args.all_tracks)
     circ = data.circulations
     counts = circ["status"].value_counts().to_dict() if len(circ) else {}
     print(f"{out}: {len(circ)} circulation(s) from {len(data.tracks)} track(s): "
@@ -79,17 +84,20 @@ def run_circulations(args):
     return 0
 
 
-def _write_samples(paths, options, experiment_options, out: Path):
+def _write_samples(paths, options, experiment_options, out: Path, all_tracks):
     import pandas as pd
 
-    from tumblerlab.trackfile import iter_tracks
+    from tumblerlab.trackfile import iter_tracks, list_tracks
 
     from .circulations import track_circulations
-    from .tracks import expand_paths
+    from .tracks import alternative_tracks, expand_paths
 
     frames = []
     for path in expand_paths(paths):
+        skip = {} if all_tracks else alternative_tracks(list_tracks(path))
         for track in iter_tracks(path):
+            if track.name in skip:
+                continue
             use = experiment_options if (experiment_options is not None
                                          and track.meta.source == "experiment") else options
             s = track_circulations(track, use, f"{path}: track '{track.name}'").samples()
@@ -171,7 +179,7 @@ def run_compare(args):
     options, experiment_options = _options(args)
     data = load_circulations(args.tracks, options, experiment_options=experiment_options,
                              segments_per_case=ropts.segments_per_case, rng=ropts.seed,
-                             progress=True)
+                             include_alternatives=args.all_tracks, progress=True)
     _print_warnings(data)
     res = build_report(data, args.output, ropts)
     n = int((data.circulations["status"] == "complete").sum()) if len(data.circulations) else 0

@@ -17,13 +17,13 @@ import numpy as np
 import pandas as pd
 
 from tumblerlab.errors import TumblerError
-from tumblerlab.trackfile import TrackMetadata, iter_tracks
+from tumblerlab.trackfile import TrackMetadata, iter_tracks, list_tracks
 
 from .circulations import (CIRCULATION_COLUMNS, STATUSES, CirculationOptions,
                            track_circulations)
 
 __all__ = ["CASE_FIELDS", "METADATA_COLUMNS", "case_key", "case_label", "CaseData",
-           "load_circulations", "metadata_columns", "expand_paths"]
+           "load_circulations", "metadata_columns", "expand_paths", "alternative_tracks"]
 
 #: Metadata fields whose values define a case.
 CASE_FIELDS = ("source", "wall_kind", "wall_particle_diameter_m", "tumbler_radius_m",
@@ -78,7 +78,7 @@ class CaseData:
         complete circulations (for trajectory figures).
     tracks : pandas.DataFrame
         One row per track: file, track, case, samples, duration, rate, fixed-bed share,
-        counts by status.
+        counts by status, and ``skipped`` (why a track was not analysed, else "").
     warnings : list of str
         Tracks that look wrong (no circulation in a long track, an implausible fixed-bed
         share), one line each.
@@ -120,7 +120,8 @@ def expand_paths(paths):
 def load_circulations(paths, options: CirculationOptions | None = None, *,
                       experiment_options: CirculationOptions | None = None,
                       segments_per_case: int = 0, segment_abs_x_range_m=(0.025, 0.035),
-                      rng=None, progress: bool = False) -> CaseData:
+                      include_alternatives: bool = False, rng=None,
+                      progress: bool = False) -> CaseData:
     """Read track files, split every track into circulations and group them by case.
 
     Parameters
@@ -141,6 +142,10 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     segment_abs_x_range_m : (float, float)
         Range [m] of ``|start x|`` for trajectory segments (the paper's Fig. 8 uses
         2.5-3.5 cm).
+    include_alternatives : bool
+        Also analyse *alternative* tracks (see :func:`alternative_tracks`), which are
+        otherwise listed in ``tracks`` as skipped, not pooled with the track they
+        duplicate.
     rng : numpy.random.Generator or int, optional
     progress : bool
         Show a tqdm progress bar over tracks.
@@ -160,7 +165,14 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
         from tqdm import tqdm
         bar = tqdm(desc="tracks", unit="track")
     for path in files:
+        alternatives = alternative_tracks(list_tracks(path)) if not include_alternatives \
+            else {}
         for track in iter_tracks(path):
+            if track.name in alternatives:
+                track_rows.append({"file": str(path), "track": track.name, "case": None,
+                                   "samples": len(track.data),
+                                   "skipped": f"alternative of '{alternatives[track.name]}'"})
+                continue
             where = f"{path}: track '{track.name}'"
             use = experiment_options if (experiment_options is not None and
                                          track.meta.source == "experiment") else options
@@ -206,6 +218,9 @@ def load_circulations(paths, options: CirculationOptions | None = None, *,
     track_table = pd.DataFrame(track_rows)
     if len(track_table):
         track_table["case"] = track_table["case"].map(names)
+        if "skipped" not in track_table:
+            track_table["skipped"] = ""
+        track_table["skipped"] = track_table["skipped"].fillna("")
     segments = {}
     lo, hi = segment_abs_x_range_m
     for label, items in candidates.items():
@@ -257,6 +272,22 @@ def _clashing(names: dict) -> list:
     for k, label in names.items():
         seen.setdefault(label, []).append(k)
     return [k for ks in seen.values() if len(ks) > 1 for k in ks]
+
+
+def alternative_tracks(names) -> dict:
+    """Tracks that are another estimate of a track in the same file: name -> base name.
+
+    A track named ``<base>.<suffix>`` is an alternative of ``<base>`` when ``<base>`` is
+    in the file too (``tumbler track`` writes ``tracer.size_depth``, the depth from size
+    alone, beside the final ``tracer``). Pooling both would count every circulation twice.
+    """
+    present = set(names)
+    out = {}
+    for name in names:
+        base = name.rsplit(".", 1)[0] if "." in name else None
+        if base and base in present:
+            out[name] = base
+    return out
 
 
 def _track_warning(track, res, where):

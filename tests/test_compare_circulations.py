@@ -248,3 +248,24 @@ def test_cases_sharing_a_label_are_told_apart(tmp_path):
     assert sorted(counts.values()) == [3, 6]
     assert set(data.tracks["case"]) == set(data.metadata) == set(data.segments)
     assert (data.circulations["label"] == data.circulations["case"]).all()
+
+
+def test_alternative_tracks_are_not_pooled(tmp_path):
+    k = kinematic_track(4)
+    k.write(tmp_path / "x.h5", "tracer")
+    k.write(tmp_path / "x.h5", "tracer.size_depth", mode="a")
+    k.write(tmp_path / "x.h5", "other", mode="a")
+    data = load_circulations([tmp_path / "x.h5"])
+    assert (data.complete["track"] == "tracer.size_depth").sum() == 0
+    assert len(data.complete) == 8                                   # tracer + other
+    skipped = data.tracks.set_index("track")["skipped"]
+    assert skipped["tracer.size_depth"] == "alternative of 'tracer'" and skipped["other"] == ""
+    assert len(load_circulations([tmp_path / "x.h5"], include_alternatives=True).complete) == 12
+
+
+def test_short_losses_are_bridged_long_ones_are_gaps():
+    k = kinematic_track(6, sample_rate_hz=100.0,
+                        lost_intervals_s=[(2.9, 2.915), (7.0, 7.5)])  # 2 samples; 0.5 s
+    table = track_circulations(k.to_track()).table
+    assert (table["status"] == "gap").sum() == 1
+    assert (table["status"] == "complete").sum() == 5
