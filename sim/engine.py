@@ -127,7 +127,19 @@ class Engine:
     profile : bool, optional
         Split the step time between forces and integration in
         :attr:`timings_s` (costs about a microsecond per step); default on
-        for N >= 1000.
+        for N >= 4000.
+
+    Attributes
+    ----------
+    timings_s : dict
+        Wall-clock seconds spent by :meth:`run`: ``"neighbour_search"``
+        (reordering, list rebuilds, history transfer), ``"forces"`` (pair
+        forces, gather, walls, gravity and the closing half-kick),
+        ``"integration"`` (opening half-kick, drift, displacement check) when
+        profiling, otherwise ``"unsplit_steps"`` (forces and integration
+        together).
+    n_rebuilds : int
+        Neighbour-list rebuilds so far.
 
     Notes
     -----
@@ -353,7 +365,7 @@ class Engine:
             raise ConfigError(f"Engine.run: n_steps: expected an integer >= 0; got {n_steps}")
         law = self.law
         gx, gy, gz = (float(v) for v in self.gravity_m_s2)
-        timed = self._profile if self._profile is not None else self._pos.shape[0] >= 1000
+        timed = self._profile if self._profile is not None else self._pos.shape[0] >= 4000
         timings = np.zeros(2)
         bar = None
         if progress:
