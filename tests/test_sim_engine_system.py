@@ -250,3 +250,37 @@ def test_bad_input_raises_config_error_naming_the_field(kwargs, field):
     args.update(kwargs)
     with pytest.raises(ConfigError, match=field):
         Engine(**args)
+
+
+def _history_by_ids(eng):
+    rows = np.repeat(np.arange(eng.n_particles), np.diff(eng._row_ptr))
+    ids = np.sort(np.stack([eng._perm[rows], eng._perm[eng._pair_j]], 1), axis=1)
+    nz = np.any(eng._hist != 0, axis=1)
+    return {tuple(k): tuple(h) for k, h in zip(ids[nz], eng._hist[nz])}
+
+
+def test_tangential_history_survives_rebuilds_and_reordering():
+    rng = np.random.default_rng(9)
+    side = 0.015
+    pos, vel, radii = random_gas(120, side, rng.uniform(0.8e-3, 1.2e-3, 120), rng, 0.05)
+    law = ContactLaw(t_c_s=1e-4, restitution=0.5, mu_particle=0.5, mu_wall=0.5)
+    eng = Engine(pos, vel, radii, 2500.0, law, 2e-6, walls=box_walls(side), threads=1)
+    eng.run(20000)  # a settled heap with persistent contacts
+    before = _history_by_ids(eng)
+    assert len(before) > 10
+    eng._pos += rng.normal(0, 1e-9, eng._pos.shape)  # a new cell order, same contacts
+    eng._rebuild()
+    assert _history_by_ids(eng) == before
+
+
+def test_frictionless_scenes_do_not_spin():
+    rng = np.random.default_rng(1)
+    pos, vel, radii = random_gas(60, 0.01, 1e-3, rng)
+    spin = rng.normal(0, 10.0, pos.shape)
+    law = ContactLaw(mu_particle=0.0, mu_wall=0.0)
+    eng = Engine(pos, vel, radii, 2500.0, law, 2e-6, walls=box_walls(0.01),
+                 angular_velocities_rad_s=spin, threads=1)
+    eng.run(2000)
+    assert eng.n_rebuilds > 1
+    np.testing.assert_array_equal(eng.angular_velocities_rad_s, spin)
+    assert eng.get_state()["hist"].shape == (0, 3)
