@@ -493,3 +493,17 @@ def test_partial_view_without_outline_still_tracks(tmp_path):
     with pytest.raises(TumblerError, match="no closed container outline"):
         track(tmp_path / "s.tif", g, tmp_path / "t2.h5", flat=rs.flat_path, dark=rs.dark_path,
               options=TrackOptions(estimate_centre=True), progress=False)
+
+
+def test_scatter_the_core_does_not_block(tmp_path):
+    g = geometry()
+    path = circulation_path(g, 60, RATE, radii_m=(0.05,))
+    rs = render_stack(path, g, tmp_path / "s.tif", rng=15,
+                      settings=RenderSettings(scatter_fraction=0.3))
+    res = track(tmp_path / "s.tif", g, tmp_path / "t.h5", flat=rs.flat_path, dark=rs.dark_path,
+                progress=False, options=TrackOptions(solid_body=False))
+    assert res.n_found == 60
+    c = res.columns
+    depth_err = c["depth_m"] - rs.depth_m
+    assert np.sqrt(np.mean(depth_err ** 2)) <= 2e-3
+    assert abs(np.mean(depth_err)) < 1e-3

@@ -2,8 +2,9 @@
 
 Model of one window (pixels ``(u, v)``)::
 
-    m(u, v) = B(u - u_ref, v - v_ref) * S(rho(u, v); r)
+    m(u, v) = B(u - u_ref, v - v_ref) * S(rho(u, v); r) + c_s
     B(x, y) = c0 + c1 x + c2 y + c3 x^2 + c4 y^2 + c5 x y   (the local background)
+    c_s: what the core does not block (scattered X-rays, an offset left by the dark)
     S(rho; r) = 1 - H(rho; r)
     H(rho; r) = int_0^r (1 - exp(-tau sqrt(1 - s^2 / r^2))) K_sigma(rho, s) ds
     K_sigma(rho, s) = s / sigma^2 exp(-(rho - s)^2 / (2 sigma^2)) i0e(rho s / sigma^2)
@@ -25,7 +26,7 @@ import math
 import numpy as np
 from numba import njit, prange
 
-N_PARAMS = 9  # uc, vc, r, c0, c1, c2, c3, c4, c5
+N_PARAMS = 10  # uc, vc, r, c0, c1, c2, c3, c4, c5, offset
 
 #: status codes of a fit
 FIT_OK = 0
@@ -178,7 +179,7 @@ def model_window(rows, cols, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h
             hv, _ = _interp(tab_h, n_rho, h, rho)
             x, y = u0 + j - uref, v0 + i - vref
             bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
-            out[i, j] = bg * (1.0 - hv)
+            out[i, j] = bg * (1.0 - hv) + p[9]
 
 
 @njit(cache=True)
@@ -237,16 +238,25 @@ def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weig
         g_vec[a] = 0.0
         for b in range(N_PARAMS):
             a_mat[a, b] = 0.0
-    # far pixels: the model is the background B(x, y) = b . p[3:]
-    pb = p[3:]
+    # far pixels: the model is B(x, y) + c_s = b . q with q = (c0 + c_s, c1 .. c5);
+    # parameters 3..8 and 9 (c_s, on the constant basis) take their rows from (af, bf)
+    q = np.empty(6)
+    q[0] = p[3] + p[9]
+    for a in range(1, 6):
+        q[a] = p[3 + a]
+    acc = np.zeros(6)
     chi2 = cf
     for a in range(6):
-        acc = 0.0
         for c in range(6):
-            a_mat[3 + a, 3 + c] = af[a, c]
-            acc += af[a, c] * pb[c]
-        g_vec[3 + a] = bf[a] - acc
-        chi2 += -2.0 * pb[a] * bf[a] + pb[a] * acc
+            acc[a] += af[a, c] * q[c]
+        chi2 += -2.0 * q[a] * bf[a] + q[a] * acc[a]
+    for a in range(7):
+        ba = a if a < 6 else 0
+        pa = 3 + a
+        g_vec[pa] = bf[ba] - acc[ba]
+        for c in range(7):
+            bc_ = c if c < 6 else 0
+            a_mat[pa, 3 + c] = af[ba, bc_]
     jac = np.empty(N_PARAMS)
     for k in range(near_i.shape[0]):
         i, j = near_i[k], near_j[k]
@@ -264,7 +274,7 @@ def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weig
             hv, dhdrho, dhdr = tab_h[n_rho - 1], 0.0, 0.0
         s = 1.0 - hv
         bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
-        m = bg * s
+        m = bg * s + p[9]
         if rho > 1e-9:
             drho_du = (q * (-erv) + cg * cg * ar * eru) / rho
             drho_dv = (q * eru + cg * cg * ar * erv) / rho
@@ -279,6 +289,7 @@ def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weig
         jac[6] = s * x * x
         jac[7] = s * y * y
         jac[8] = s * x * y
+        jac[9] = 1.0
         w = wbase[i, j] / max(data[i, j], floor)
         res = data[i, j] - m
         chi2 += w * res * res
@@ -448,8 +459,8 @@ def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
         the model factor).
     origins : int64 ndarray (n, 2)
         ``(row0, col0)`` of each window in the frame.
-    params : ndarray (n, 9)
-        Initial ``uc, vc, r, c0 .. c5``; overwritten by the fit.
+    params : ndarray (n, 10)
+        Initial ``uc, vc, r, c0 .. c5, c_s``; overwritten by the fit.
     bc : ndarray (n, 6)
         Blur coefficients per window (see :func:`blur_of_radius`).
     cg : ndarray (n,)

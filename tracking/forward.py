@@ -12,6 +12,7 @@ Physics rendered, per frame:
    of uniform effective attenuation (bead-scale texture is not rendered).
    The tracer's plastic shell is taken as attenuating like the bed it
    displaces (it is density-matched), so only the core casts a shadow.
+   Optionally, scattered X-rays: a broad background the tracer does not block.
 3. Pixel integration (``supersample**2`` rays per pixel for the tracer),
    Poisson photon noise, a detector gain map (smooth non-uniformity, pixel
    gain scatter, an optional gradient), gain in ADU per photon and a dark
@@ -74,6 +75,9 @@ class RenderSettings:
         Gradient ``(du, dv)`` [1/px] of the transmitted intensity that is *not*
         in the flat (e.g. a thickness gradient): multiplies the image by
         ``exp(g . (uv - centre))``.
+    scatter_fraction : float
+        Scattered X-rays reaching the detector, as a fraction of the (broadly
+        smoothed) primary transmission; the tracer does not block them.
     supersample : int
         Rays per pixel along each side for the tracer core.
     flat_frames : int
@@ -95,6 +99,7 @@ class RenderSettings:
     pixel_gain_scatter: float = 0.01
     gain_gradient_per_px: tuple = (0.0, 0.0)
     scene_gradient_per_px: tuple = (0.0, 0.0)
+    scatter_fraction: float = 0.0
     supersample: int = 12
     flat_frames: int = 64
     noise: bool = True
@@ -140,6 +145,7 @@ class Renderer:
         self._pix_over_sdd = g.pixel_size_m / g.source_to_detector_m
         self.gain_map = self._make_gain_map()
         self.background_transmission = self._make_background()
+        self.scatter_transmission = self._make_scatter()
 
     # ------------------------------------------------------------- static scene
     def _make_gain_map(self):
@@ -176,6 +182,15 @@ class Renderer:
         if gu or gv:
             t = t * np.exp(gu * (uu - (cols - 1) / 2) + gv * (vv - (rows - 1) / 2))
         return t
+
+    def _make_scatter(self):
+        f = self.settings.scatter_fraction
+        if f <= 0:
+            return None
+        from scipy.ndimage import gaussian_filter
+        rows, cols = self.geometry.image_shape_px
+        return f * gaussian_filter(self.background_transmission, 0.15 * min(rows, cols),
+                                   mode="nearest")
 
     # ------------------------------------------------------------------ tracer
     def tracer_patch(self, position_m):
@@ -220,6 +235,8 @@ class Renderer:
             r0, c0, patch = self.tracer_patch(position_m)
             if patch is not None:
                 _multiply_clipped(lam, r0, c0, patch)
+        if self.scatter_transmission is not None:
+            lam = lam + self.settings.photons_per_pixel * self.gain_map * self.scatter_transmission
         return lam
 
     def to_adu(self, photons):
@@ -368,7 +385,8 @@ def cramer_rao_bound(renderer: Renderer, position_m, step_px=0.01):
     Fisher information of the pixel counts ``lambda_i`` (Poisson) with respect
     to the image position ``(u, v)``, the depth (through the apparent size)
     and the nuisance parameters of an unknown local background (its level and
-    its slopes and curvatures in ``u`` and ``v``, as any estimator must find them), ``F_jk = sum_i d_j lambda_i d_k lambda_i / lambda_i``,
+    its slopes and curvatures in ``u`` and ``v``, and an unblocked offset such as
+    scatter, as any estimator must find them), ``F_jk = sum_i d_j lambda_i d_k lambda_i / lambda_i``,
     with derivatives by central differences of the noise-free renderer.
 
     Returns
@@ -402,6 +420,7 @@ def cramer_rao_bound(renderer: Renderer, position_m, step_px=0.01):
     derivs.append(lam * (cc - uv[0]) ** 2)   # ... / d (background curvatures)
     derivs.append(lam * (rr - uv[1]) ** 2)
     derivs.append(lam * (cc - uv[0]) * (rr - uv[1]))
+    derivs.append(renderer.settings.photons_per_pixel * renderer.gain_map[sl])  # ... / d offset
     fisher = np.array([[np.sum(a * c / lam) for c in derivs] for a in derivs])
     cov = np.linalg.inv(fisher)
     return np.sqrt(np.diag(cov)[:3])

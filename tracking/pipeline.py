@@ -148,7 +148,7 @@ class _Run:
         self.n = n
         self.uv = np.full((n, 2), np.nan)
         self.radius = np.full(n, np.nan)
-        self.err = np.full((n, 9), np.nan)
+        self.err = np.full((n, 10), np.nan)
         self.chi2 = np.full(n, np.nan)
         self.snr = np.full(n, np.nan)
         self.edge = np.zeros(n, bool)

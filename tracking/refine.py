@@ -4,7 +4,8 @@ The model is the projected Beer-Lambert sphere of the opaque core, blurred
 by the focal spot and the detector (plus the pixel's own box, as a Gaussian
 of variance 1/12 px^2), on a local background plane, fitted to the
 transmission ``I / I0`` of a small window (the background a quadratic
-surface: the bed's thickness curves near the wall) by Levenberg-Marquardt with
+surface: the bed's thickness curves near the wall; plus a constant the core
+does not block: scattered X-rays or a residual dark offset) by Levenberg-Marquardt with
 Poisson weights (see :mod:`tracking._refine_kernels`). Its competitor is
 trackpy's centroid refinement (:func:`refine_trackpy`); on rendered stacks
 the model fit is the better of the two (``BENCHMARKS.md``), and it alone
@@ -40,8 +41,10 @@ class FitResult:
     background : ndarray (n, 6)
         Local background ``c0 + c1 x + c2 y + c3 x^2 + c4 y^2 + c5 x y`` of the
         transmission (``x, y`` [px] from the window's centre).
-    err : ndarray (n, 9)
-        One-sigma errors of ``uc, vc, r, c0 .. c5``.
+    offset : ndarray (n,)
+        Transmission the core does not block (scatter, a residual dark offset).
+    err : ndarray (n, 10)
+        One-sigma errors of ``uc, vc, r, c0 .. c5, offset``.
     chi2 : ndarray (n,)
         Reduced chi-square (in units of the detector gain).
     status : ndarray (n,) of int
@@ -52,6 +55,7 @@ class FitResult:
     uv_px: np.ndarray
     radius_px: np.ndarray
     background: np.ndarray
+    offset: np.ndarray
     err: np.ndarray
     chi2: np.ndarray
     status: np.ndarray
@@ -145,10 +149,10 @@ class SphereFitter:
                      _H_PX, self.r_min, self.r_max, self.max_iter, self.n_tab, err, chi2, status,
                      iters)
         return FitResult(uv_px=params[:, :2].copy(), radius_px=params[:, 2].copy(),
-                         background=params[:, 3:].copy(), err=err, chi2=chi2, status=status,
+                         background=params[:, 3:9].copy(), offset=params[:, 9].copy(), err=err, chi2=chi2, status=status,
                          iterations=iters)
 
-    def model(self, shape, origin, uv_px, radius_px, background):
+    def model(self, shape, origin, uv_px, radius_px, background, offset=0.0):
         """The model window (rows, cols) for given parameters (for QA and tests)."""
         bc, er, cg = self.window_parameters(uv_px)
         out = np.empty(shape)
@@ -158,6 +162,7 @@ class SphereFitter:
         p = np.zeros(rk.N_PARAMS)
         p[:3] = uv_px[0], uv_px[1], radius_px
         p[3:3 + len(background)] = background
+        p[9] = offset
         rk.model_window(shape[0], shape[1], float(origin[0]), float(origin[1]), p, bc[0],
                         self.tau, er[0, 0], er[0, 1], cg[0], self.nodes, self.weights, _H_PX, out,
                         tab, tab2, tab3)
