@@ -544,7 +544,12 @@ def _sections(data, o, overview, agree, comp, fold, reference):
               "tests: Welch t and Mann-Whitney U (two-sided).")
     cases = [f"{label}: {meta.describe()}" for label, meta in data.metadata.items()]
     warn = [("Warnings", "\n".join(data.warnings), None)] if data.warnings else []
-    return warn + [
+    summary = []
+    if len(agree):
+        lines = [f"{r['a']} vs {r['b']}, {r['quantity']}: {r['verdict']}"
+                 for r in agree.to_dict("records")]
+        summary = [("Summary: experiment against simulation", "\n".join(lines), None)]
+    return summary + warn + [
         ("Cases", "\n".join(cases), None),
         ("Method", method + " " + fold_note + f" Statistics use {sel}.", None),
         ("Per-case statistics", f"Means with {o.confidence:.0%} bootstrap CI; binned "

@@ -56,7 +56,9 @@ def test_report_files_tables_and_verdicts(tmp_path):
     assert len(sr) == 2
     assert np.allclose(sr["difference"], -2e-3, atol=0.5e-3)
     assert all(v.startswith("differs") for v in sr["verdict"])
-    assert "Folding about the equator" in (tmp_path / "rep" / "report.md").read_text()
+    md = (tmp_path / "rep" / "report.md").read_text()
+    assert "Folding about the equator" in md
+    assert md.index("Summary: experiment against simulation") < md.index("## Cases")
     st = pd.read_csv(tmp_path / "rep" / "statistics.csv")
     assert set(st["binning"]) == {"all", "abs_x", "depth"}
 
