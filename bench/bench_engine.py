@@ -68,11 +68,11 @@ def rough_wall(omega_rad_s):
     return ParticleWall(centres, r_w, omega_rad_s)
 
 
-def timed_runs(pos, vel, radii, law, threads, steps, repeats, rough=False):
+def timed_runs(pos, vel, radii, law, threads, steps, repeats, rough=False, skin_m=None):
     omega = rpm_to_rad_s(15.0)
     walls = [rough_wall(omega)] if rough else [SphereWall(RADIUS_M, omega)]
     eng = Engine(pos, vel, radii, RHO, law, law.t_c_s / 50, walls=walls, threads=threads,
-                 profile=True)
+                 skin_m=skin_m, profile=True)
     eng.run(200)  # compile and warm up
     results = []
     for _ in range(repeats):
@@ -99,6 +99,7 @@ def main(argv=None):
     parser.add_argument("--rough", action="store_true",
                         help="rough wall of 4 mm fixed beads instead of the smooth sphere")
     parser.add_argument("--seed", type=int, default=1)
+    parser.add_argument("--skin-d", type=float, help="Verlet skin in diameters (engine default)")
     parser.add_argument("--save-bed", help="write the settled bed to this .npz file")
     parser.add_argument("--bed", help="read a settled bed from this .npz file instead")
     args = parser.parse_args(argv)
@@ -120,7 +121,8 @@ def main(argv=None):
     print("|---|---|---|---|---|---|---|---|")
     for threads in args.threads:
         eng, res = timed_runs(pos, vel, radii, law, threads, args.steps, args.repeats,
-                              rough=args.rough)
+                              rough=args.rough,
+                              skin_m=None if args.skin_d is None else args.skin_d * D_M)
         walls = np.array([r[0] for r in res])
         k = int(np.argsort(walls)[len(walls) // 2])
         wall_s, split, rebuilds, cpu_s = res[k]

@@ -145,8 +145,8 @@ def _drift(pos, vel, vpred, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_
 
 
 @njit(cache=True, parallel=True)
-def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch, hist, frow,
-                 trow, kpm, cpm, ks_ratio, mu, dt, frictional):
+def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot, pout, touch, hist,
+                 frow, trow, kpm, cpm, ks_ratio, mu, dt, frictional):
     n = pos.shape[0]
     for i in prange(n):
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
@@ -165,15 +165,15 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch,
             dz = zi - pos[j, 2]
             d2 = dx * dx + dy * dy + dz * dz
             rs = ri + rad[j]
+            slot = col_slot[p]
             if d2 >= rs * rs:
-                if touch[p]:  # the contact just ended: forget it
-                    touch[p] = 0
-                    if frictional:
-                        hist[p, 0] = 0.0
-                        hist[p, 1] = 0.0
-                        hist[p, 2] = 0.0
+                touch[slot] = 0
+                if frictional and (hist[p, 0] != 0.0 or hist[p, 1] != 0.0 or hist[p, 2] != 0.0):
+                    hist[p, 0] = 0.0  # the contact ended: forget it
+                    hist[p, 1] = 0.0
+                    hist[p, 2] = 0.0
                 continue
-            touch[p] = 1
+            touch[slot] = 1
             d = math.sqrt(d2)
             nx = dx / d
             ny = dy / d
@@ -199,9 +199,9 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch,
                 vz -= wx * ny - wy * nx
             fx, fy, fz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm,
                                               cpm, ks_ratio, mu, dt, hist, p, frictional)
-            pout[p, 0] = fx
-            pout[p, 1] = fy
-            pout[p, 2] = fz
+            pout[slot, 0] = fx
+            pout[slot, 1] = fy
+            pout[slot, 2] = fz
             ax += fx
             ay += fy
             az += fz
@@ -209,10 +209,10 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch,
                 qx = ny * tz - nz * ty
                 qy = nz * tx - nx * tz
                 qz = nx * ty - ny * tx
-                pout[p, 3] = qx
-                pout[p, 4] = qy
-                pout[p, 5] = qz
-                pout[p, 6] = hd
+                pout[slot, 3] = qx
+                pout[slot, 4] = qy
+                pout[slot, 5] = qz
+                pout[slot, 6] = hd
                 a = ri - hd
                 bx -= a * qx
                 by -= a * qy
@@ -226,7 +226,7 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch,
 
 
 @njit(cache=True, parallel=True)
-def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pout,
+def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, pout,
                      touch, frow, trow, force, torque, gx, gy, gz,
                      sw_kind, sw_par, sw_hist,
                      wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
@@ -243,17 +243,16 @@ def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, co
         bz = trow[i, 2]
         ri = rad[i]
         for k in range(col_ptr[i], col_ptr[i + 1]):
-            p = col_pair[k]
-            if not touch[p]:
+            if not touch[k]:
                 continue
-            fx -= pout[p, 0]
-            fy -= pout[p, 1]
-            fz -= pout[p, 2]
+            fx -= pout[k, 0]
+            fy -= pout[k, 1]
+            fz -= pout[k, 2]
             if frictional:
-                a = ri - pout[p, 6]
-                bx -= a * pout[p, 3]
-                by -= a * pout[p, 4]
-                bz -= a * pout[p, 5]
+                a = ri - pout[k, 6]
+                bx -= a * pout[k, 3]
+                by -= a * pout[k, 4]
+                bz -= a * pout[k, 5]
         xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
         mi = mass[i]
         # smooth walls
@@ -412,7 +411,7 @@ def _perf_counter():
 def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
             pos, vel, vpred, angv, force, torque, frow, trow, rad, mass, inv_m, inv_i,
             ref_pos, ref_rot, use_rot, chunk_max,
-            row_ptr, pair_j, col_ptr, col_pair, pout, touch, hist,
+            row_ptr, pair_j, col_ptr, col_slot, pout, touch, hist,
             gx, gy, gz, sw_kind, sw_par, sw_hist,
             wrow_ptr, wall_idx, wpos, wrad, w_omega, whist,
             kpm, cpm, ks_ratio, mu_p, mu_w, frictional, timed, timings):
@@ -443,9 +442,10 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
                 return s, True
         if timed:
             t_a = _now()
-        _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, pout, touch, hist, frow, trow,
+        _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot, pout, touch, hist,
+                     frow, trow,
                      kpm, cpm, ks_ratio, mu_p, dt, frictional)
-        _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pout,
+        _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, pout,
                          touch, frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
                          wrow_ptr, wall_idx, wpos, wrad, w_omega, c1, s1, whist,
                          kpm, cpm, ks_ratio, mu_w, dt, frictional)
@@ -455,7 +455,7 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
 
 
 def compute_forces(pos, vel, angv, force, torque, frow, trow, rad, mass, inv_m, inv_i,
-                   row_ptr, pair_j, col_ptr, col_pair, pout, touch, hist,
+                   row_ptr, pair_j, col_ptr, col_slot, pout, touch, hist,
                    gx, gy, gz, sw_kind, sw_par, sw_hist,
                    wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                    kpm, cpm, ks_ratio, mu_p, mu_w, frictional):
@@ -464,9 +464,10 @@ def compute_forces(pos, vel, angv, force, torque, frow, trow, rad, mass, inv_m, 
     Used to initialise the engine: the damping uses the current velocities and
     the tangential springs are advanced by ``V_s * 0``, i.e. left unchanged.
     """
-    _pair_forces(pos, vel, vel, angv, rad, mass, row_ptr, pair_j, pout, touch, hist, frow, trow,
+    _pair_forces(pos, vel, vel, angv, rad, mass, row_ptr, pair_j, col_slot, pout, touch, hist,
+                 frow, trow,
                  kpm, cpm, ks_ratio, mu_p, 0.0, frictional)
-    _gather_and_kick(pos, vel, vel, angv, rad, mass, inv_m, inv_i, col_ptr, col_pair, pout, touch,
+    _gather_and_kick(pos, vel, vel, angv, rad, mass, inv_m, inv_i, col_ptr, pout, touch,
                      frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
                      wrow_ptr, wall_idx, wpos, wrad, w_omega, cos_t, sin_t, whist,
                      kpm, cpm, ks_ratio, mu_w, 0.0, frictional)

@@ -232,15 +232,25 @@ class Engine:
         self._inv_i = 1.0 / (0.4 * self._mass * self._rad ** 2)
         self._min_diameter = 2.0 * float(self._rad.min())
 
-    def _alloc_pair_scratch(self):
-        """Per-pair work arrays: force, torque term and half overlap; contact flags.
+    @staticmethod
+    def _transpose(n, row_ptr, pair_j):
+        """Start of each particle's ``j``-side pairs, and each pair's slot in that order."""
+        from .neighbours import transpose_pairs
 
-        All flags start set, so the first step clears the history of listed
-        pairs that are not touching.
+        col_ptr, col_pair = transpose_pairs(n, row_ptr, pair_j)
+        col_slot = np.empty_like(col_pair)
+        col_slot[col_pair] = np.arange(col_pair.shape[0], dtype=col_pair.dtype)
+        return col_ptr, col_slot
+
+    def _alloc_pair_scratch(self):
+        """Per-pair work arrays, in the order of the ``j``-side gather (transposed list).
+
+        Each pair writes its force, torque term and half overlap, and its
+        contact flag, to its slot; the gather then reads them sequentially.
         """
         p = self._pair_j.shape[0]
         self._pout = np.zeros((p, 8 if self._fric else 3))
-        self._touch = np.ones(p, dtype=np.uint8)
+        self._touch = np.zeros(p, dtype=np.uint8)
 
     def _alloc_scratch(self, n):
         """Per-step work arrays (fully rewritten every step, never part of the state)."""
@@ -269,7 +279,7 @@ class Engine:
     def _rebuild(self, step=None):
         """Reorder by cell and rebuild the lists at the positions of ``step``."""
         from .neighbours import (build_pairs, build_wall_pairs, carry_pair_history,
-                                 carry_wall_history, cell_grid, sort_by_cell, transpose_pairs)
+                                 carry_wall_history, cell_grid, sort_by_cell)
 
         t_start = time.perf_counter()
         step = self._step if step is None else step
@@ -293,7 +303,7 @@ class Engine:
                                pair_j, hist)
             self._hist = hist
         self._row_ptr, self._pair_j = row_ptr, pair_j
-        self._col_ptr, self._col_pair = transpose_pairs(n, row_ptr, pair_j)
+        self._col_ptr, self._col_slot = self._transpose(n, row_ptr, pair_j)
         self._alloc_pair_scratch()
         angle = self._angle(step)
         if self._wgrid is not None:
@@ -334,7 +344,7 @@ class Engine:
         compute_forces(self._pos, self._vel, self._angv, self._force, self._torque, self._frow,
                        self._trow, self._rad,
                        self._mass, self._inv_m, self._inv_i, self._row_ptr, self._pair_j,
-                       self._col_ptr, self._col_pair, self._pout, self._touch, self._hist,
+                       self._col_ptr, self._col_slot, self._pout, self._touch, self._hist,
                        gx, gy, gz, sw_kind, sw_par, sw_hist, wrow, widx, wpos, wrad, wom, c, s,
                        whist, law.stiffness_per_mass, law.damping_per_mass, law.ks_over_kn,
                        law.mu_particle, law.mu_wall, self._fric)
@@ -387,7 +397,7 @@ class Engine:
                     self._frow, self._trow, self._rad,
                     self._mass, self._inv_m, self._inv_i, self._ref_pos, self._ref_rot,
                     self._wgrid is not None, self._chunk_max,
-                    self._row_ptr, self._pair_j, self._col_ptr, self._col_pair, self._pout,
+                    self._row_ptr, self._pair_j, self._col_ptr, self._col_slot, self._pout,
                     self._touch, self._hist, gx, gy, gz, self._sw_kind, self._sw_par,
                     self._sw_hist, self._wrow_ptr, self._wall_idx, self._wpos, self._wrad,
                     self._w_omega, self._whist, law.stiffness_per_mass, law.damping_per_mass,
@@ -591,13 +601,11 @@ class Engine:
             eng.n_rebuilds = int(state["n_rebuilds"])
         except KeyError as exc:
             raise ConfigError(f"Engine.from_state: state: missing entry {exc.args[0]!r}") from None
-        from .neighbours import transpose_pairs
-
         n = eng._pos.shape[0]
         eng._mass = 4.0 / 3.0 * math.pi * eng._rad ** 3 * eng._rho
         eng._derive_masses()
         eng._build_wall_grid()
-        eng._col_ptr, eng._col_pair = transpose_pairs(n, eng._row_ptr, eng._pair_j)
+        eng._col_ptr, eng._col_slot = eng._transpose(n, eng._row_ptr, eng._pair_j)
         eng._alloc_pair_scratch()
         eng._chunk_max = np.zeros((n + 255) // 256)
         eng._alloc_scratch(n)
