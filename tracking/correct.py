@@ -74,23 +74,31 @@ def positions_and_sigmas(geometry: Geometry, uv_px, depth_m, sigma_uv_px, sigma_
 
 
 def _local_velocity(t, pos, valid, half):
-    """Velocity (n, 3) by a local linear fit over +-``half`` valid neighbours (NaN if too few)."""
+    """Velocity (n, 3) by a local linear fit over the valid frames within +-``half``.
+
+    Frames are taken as evenly spaced (their median spacing); NaN where fewer
+    than ``max(3, half)`` valid frames are in the window.
+    """
     n = len(t)
     vel = np.full((n, 3), np.nan)
-    idx = np.flatnonzero(valid)
-    if len(idx) < 3:
+    if n < 3:
         return vel
-    for k, i in enumerate(idx):
-        lo, hi = max(0, k - half), min(len(idx), k + half + 1)
-        sel = idx[lo:hi]
-        if len(sel) < max(3, half):
-            continue
-        tt = t[sel] - t[i]
-        if np.ptp(tt) <= 0:
-            continue
-        a = np.vstack([np.ones_like(tt), tt]).T
-        coef, *_ = np.linalg.lstsq(a, pos[sel], rcond=None)
-        vel[i] = coef[1]
+    dt = float(np.median(np.diff(t)))
+    w = np.asarray(valid, float)
+    y = np.where(np.asarray(valid)[:, None], pos, 0.0)
+    k = np.arange(-half, half + 1, dtype=float)
+
+    def conv(a, kern):
+        return np.convolve(a, kern[::-1], mode="same")
+    s0 = conv(w, np.ones_like(k))
+    s1 = conv(w, k)
+    s2 = conv(w, k * k)
+    det = s0 * s2 - s1 * s1
+    ok = np.asarray(valid, bool) & (s0 >= max(3, half)) & (det > 1e-12)
+    for c in range(3):
+        y0 = conv(y[:, c], np.ones_like(k))
+        y1 = conv(y[:, c], k)
+        vel[ok, c] = ((s0 * y1 - s1 * y0)[ok] / det[ok]) / dt
     return vel
 
 

@@ -62,7 +62,9 @@ class TrackOptions:
     Parameters
     ----------
     batch_frames : int
-        Frames fitted together (in parallel) and appended per write.
+        Frames fitted together (in parallel).
+    write_every_frames : int
+        Frames between two appends to the track file (what a killed run keeps).
     window_factor : float
         Fit window side in apparent diameters (the nearest, largest one).
     min_snr : float
@@ -83,6 +85,7 @@ class TrackOptions:
     """
 
     batch_frames: int = 64
+    write_every_frames: int = 256
     window_factor: float = 4.0
     min_snr: float = 8.0
     chi2_factor: float = 25.0
@@ -165,6 +168,12 @@ class _Run:
         uc, vc = geometry.centre_px
         r_in = geometry.outline_radius_px() * geometry.tumbler_radius_m / geometry.outer_radius_m
         self.mask = np.hypot(uu - uc, vv - vc) < 0.99 * r_in
+        # the whole-frame search runs on 2 x 2 binned frames when the shadow is wide enough
+        self.bin = 2 if self.d_mid >= 8 else 1
+        b = self.bin
+        self.corr_binned = corrector.binned(b)
+        self.filter_binned = MatchedFilter(self.d_mid / b)
+        self.mask_binned = self.mask[:rows // b * b:b, :cols // b * b:b]
         self.predictor = Predictor()
         self.gate = ChiSquareGate(options.chi2_factor)
         self.last_radius = 0.5 * self.d_mid
@@ -226,19 +235,32 @@ class _Run:
         return float(np.median(np.concatenate([t[0], t[-1], t[:, 0], t[:, -1]])))
 
     def _full_search(self, i, predict=True):
-        """Search frame ``i`` whole; verify candidates by fitting; True if found."""
+        """Search frame ``i`` whole; verify candidates by fitting; True if found.
+
+        The whole frame is searched at ``bin x bin`` binning (a filter matched to
+        the binned shadow); each candidate is then located at full resolution in
+        a window around it and verified by the model fit, strongest first.
+        """
         self.full_searches += 1
         frame = self.src.read(i)
-        att = self.corr.attenuation(frame)
-        for cand in self.filter.search(att, mask=self.mask, max_candidates=4):
+        b = self.bin
+        if b > 1:
+            rb, cb = self.rows // b, self.cols // b
+            frame = frame[:rb * b, :cb * b].reshape(rb, b, cb, b).mean(axis=(1, 3))
+        att = self.corr_binned.attenuation(frame)
+        for cand in self.filter_binned.search(att, mask=self.mask_binned, max_candidates=4):
             if cand.snr < self.opt.min_snr:
                 break
-            uv = np.array([cand.u, cand.v])
-            r0, c0, t, wbase, clipped = self._fit_window(i, uv)
+            uv = np.array([cand.u * b + 0.5 * (b - 1), cand.v * b + 0.5 * (b - 1)])
+            fine, search = self._window_search(i, uv, float(b))
+            if fine is None:
+                continue
+            uv = np.array([fine.u, fine.v])
+            r0, c0, t, wbase, clipped = self._fit_window(i, uv, search)
             res = self.fitter.fit(t[None], wbase[None], np.array([[r0, c0]]), uv[None],
                                   np.array([0.5 * self.d_mid]), np.array([self._background0(t)]))
             if self._accept(res, 0):
-                self._store(i, res, 0, cand.snr, clipped, predict=predict)
+                self._store(i, res, 0, fine.snr, clipped, predict=predict)
                 return True
         return False
 
@@ -464,7 +486,8 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                 run.step(i)
                 if (i + 1) % options.batch_frames == 0:
                     run.flush()
-                    run.write_through(run.settled(i + 1))
+                    if run.settled(i + 1) - run.written >= options.write_every_frames:
+                        run.write_through(run.settled(i + 1))
                     bar.update(i + 1 - bar.n)
             i = len(src)
         except TumblerError as exc:

@@ -88,6 +88,21 @@ class Corrector:
             self.i0 = float(i0)
             self.has_flat = False
 
+    def binned(self, b: int) -> "Corrector":
+        """The corrector of frames binned ``b x b`` (by the mean; rows and columns
+        beyond a multiple of ``b`` dropped)."""
+        if b == 1:
+            return self
+        rows, cols = self.shape[0] // b, self.shape[1] // b
+
+        def down(a):
+            return a[:rows * b, :cols * b].reshape(rows, b, cols, b).mean(axis=(1, 3))
+        dark = down(self.dark)
+        if self.has_flat:
+            return Corrector((rows, cols), down(self.span) + dark, dark, None, self.polarity,
+                             self.full_scale)
+        return Corrector((rows, cols), None, dark, self.i0, self.polarity, self.full_scale)
+
     @staticmethod
     def estimate_i0(frame, dark=None, polarity=1, full_scale=65535.0) -> float:
         """Open-beam level of a frame without flat: its 99.5th percentile above dark."""
