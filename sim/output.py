@@ -175,15 +175,17 @@ class RunOutput:
         if self._new_tracks or any(self._tracks.values()):
             with TrackWriter(self.path, "a") as w:
                 for name, overrides in self._new_tracks.items():
-                    w.create_track(name, overrides, columns=TRACK_COLUMNS)
+                    w.create_track(name, overrides, columns=TRACK_COLUMNS, flush=False)
                 self._new_tracks = {}
+                batch = {}
                 for name, rows in self._tracks.items():
                     if not rows:
                         continue
                     a = np.array(rows, dtype=float)
-                    w.append(name, t=a[:, 0], frame=a[:, 1].astype(np.int64), x=a[:, 2],
-                             y=a[:, 3], z=a[:, 4], vx=a[:, 5], vy=a[:, 6], vz=a[:, 7])
+                    batch[name] = dict(t=a[:, 0], frame=a[:, 1].astype(np.int64), x=a[:, 2],
+                                       y=a[:, 3], z=a[:, 4], vx=a[:, 5], vy=a[:, 6], vz=a[:, 7])
                     self._tracks[name] = []
+                w.append_many(batch)  # two flushes for all tracks, crash-consistent
         with h5py.File(self.path, "a") as f:
             g = f["sim"]
             if self._diag:

@@ -305,8 +305,10 @@ class TrackWriter:
             file_metadata.validate(f"{self.path}: file metadata")
             for key, value in file_metadata.to_attrs().items():
                 root[key] = value
-        self._file.require_group("tracks")
+        self._tracks = self._file.require_group("tracks")
+        self._root_attrs = dict(root)
         self._columns: dict[str, tuple] = {}
+        self._groups: dict = {}
         self._last_t: dict[str, float] = {}
         self._file.flush()
 
@@ -324,7 +326,8 @@ class TrackWriter:
             self._file = None
 
     def create_track(self, name: str, metadata: TrackMetadata | Mapping | None = None,
-                     columns=(), column_units: Mapping[str, str] | None = None):
+                     columns=(), column_units: Mapping[str, str] | None = None, *,
+                     flush: bool = True):
         """Create an empty track.
 
         Parameters
@@ -340,9 +343,12 @@ class TrackWriter:
             any other name needs a unit in ``column_units`` and is float64.
         column_units : mapping, optional
             Unit of each extra column.
+        flush : bool
+            Flush the file now (pass False when creating many tracks at once,
+            then call :meth:`flush`).
         """
         _check_name(name)
-        tracks = self._file["tracks"]
+        tracks = self._tracks
         if name in tracks:
             raise TrackFileError(f"{self.path}: track '{name}' already exists")
         column_units = dict(column_units or {})
@@ -365,7 +371,7 @@ class TrackWriter:
             attrs = metadata.validate(f"{self.path}: track '{name}'").to_attrs()
         else:
             attrs = dict(metadata or {})
-        effective = dict(self._file.attrs)
+        effective = dict(self._root_attrs)
         effective.update(attrs)
         TrackMetadata.from_attrs(effective, f"{self.path}: track '{name}'")
         for key, value in attrs.items():
@@ -376,6 +382,12 @@ class TrackWriter:
                                       chunks=(_CHUNK,))
             ds.attrs["unit"] = unit
         self._columns[name] = tuple(spec)
+        self._groups[name] = group
+        if flush:
+            self._file.flush()
+
+    def flush(self):
+        """Flush the file (everything created or appended so far is committed)."""
         self._file.flush()
 
     def append(self, name: str, **columns):
@@ -384,6 +396,37 @@ class TrackWriter:
         Every column of the track must be given, each a 1-D array of the same
         length; ``t`` must continue strictly increasing.
         """
+        self.append_many({name: columns})
+
+    def append_many(self, batch: Mapping[str, Mapping]):
+        """Append samples to several tracks with two flushes in all.
+
+        Parameters
+        ----------
+        batch : mapping
+            Track name -> mapping of columns, as for :meth:`append`.
+
+        Notes
+        -----
+        All data are written and flushed before any track's ``n_samples`` is
+        raised (then flushed again), so a kill at any moment leaves every track
+        at a committed length.
+        """
+        pending = []
+        for name, columns in batch.items():
+            n_new = self._write(name, columns)
+            if n_new:
+                pending.append((name, n_new))
+        if not pending:
+            return
+        self._file.flush()
+        for name, n_new in pending:
+            group = self._group(name)
+            group.attrs["n_samples"] = int(group.attrs["n_samples"]) + n_new
+        self._file.flush()
+
+    def _write(self, name: str, columns: Mapping) -> int:
+        """Write samples past the committed length; return how many."""
         group = self._group(name)
         expected = self._columns.get(name) or tuple(k for k in group.keys())
         missing = [c for c in expected if c not in columns]
@@ -399,28 +442,29 @@ class TrackWriter:
         t = arrays["t"].astype(float)
         n_new = t.size
         if n_new == 0:
-            return
+            return 0
+        n_old = int(group.attrs["n_samples"])
         last = self._last_t.get(name)
-        if last is None and group.attrs["n_samples"] > 0:
-            last = float(group["t"][int(group.attrs["n_samples"]) - 1])
+        if last is None and n_old > 0:
+            last = float(group["t"][n_old - 1])
         if np.any(~np.isfinite(t)) or np.any(np.diff(t) <= 0) or (last is not None and t[0] <= last):
             raise TrackFileError(f"{self.path}: track '{name}': 't' must be finite and strictly "
                                  f"increasing across appends")
-        n_old = int(group.attrs["n_samples"])
         for col, arr in arrays.items():
             ds = group[col]
             ds.resize((n_old + n_new,))
             ds[n_old:] = arr.astype(ds.dtype, copy=False)
-        self._file.flush()
-        group.attrs["n_samples"] = n_old + n_new
-        self._file.flush()
         self._last_t[name] = float(t[-1])
+        return n_new
 
     def _group(self, name):
-        try:
-            return self._file["tracks"][name]
-        except KeyError:
-            raise TrackFileError(f"{self.path}: no track '{name}'; create it first") from None
+        group = self._groups.get(name)
+        if group is None:
+            try:
+                group = self._groups[name] = self._tracks[name]
+            except KeyError:
+                raise TrackFileError(f"{self.path}: no track '{name}'; create it first") from None
+        return group
 
 
 def write_track(path, name: str, data, metadata: TrackMetadata, mode: str = "w",
