@@ -30,7 +30,7 @@ from numba import njit, objmode, prange
 CHUNK = 256  # particles per chunk of the displacement check
 
 
-@njit(cache=True, inline="always")
+@njit(cache=True, inline="always", error_model="numpy")
 def _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm, cpm, ks_ratio, mu, dt, hist, h,
              frictional):
     """Force on ``i`` of one contact, and its tangential part.
@@ -96,7 +96,7 @@ def _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm, cpm, ks_ratio, m
     return fx, fy, fz, tx, ty, tz
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _drift(pos, vel, vpred, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, cos_t,
            sin_t, use_rot, frictional, chunk_max):
     n = pos.shape[0]
@@ -144,7 +144,7 @@ def _drift(pos, vel, vpred, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_
         chunk_max[c] = m
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot, pout, touch, hist,
                  frow, trow, kpm, cpm, ks_ratio, mu, dt, frictional):
     n = pos.shape[0]
@@ -225,7 +225,7 @@ def _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot, po
         trow[i, 2] = bz
 
 
-@njit(cache=True, parallel=True)
+@njit(cache=True, parallel=True, error_model="numpy")
 def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, pout,
                      touch, frow, trow, force, torque, gx, gy, gz,
                      sw_kind, sw_par, sw_hist,
