@@ -507,3 +507,29 @@ def test_scatter_the_core_does_not_block(tmp_path):
     depth_err = c["depth_m"] - rs.depth_m
     assert np.sqrt(np.mean(depth_err ** 2)) <= 2e-3
     assert abs(np.mean(depth_err)) < 1e-3
+
+
+def test_interrupted_run_keeps_finished_frames(main_run, tmp_path):
+    from tracking.io import FrameSource, TiffStack
+
+    g, rs, res, d = main_run
+
+    class Interrupted(TiffStack):
+        """The recording, with Ctrl-C pressed when frame 150 is reached."""
+
+        def read(self, i):
+            if i >= 150:
+                raise KeyboardInterrupt
+            return super().read(i)
+
+        def read_window(self, i, *box):
+            if i >= 150:
+                raise KeyboardInterrupt
+            return super().read_window(i, *box)
+
+    src = Interrupted(d / "stack.tif")
+    assert isinstance(src, FrameSource)
+    with pytest.raises(KeyboardInterrupt):
+        track(src, g, tmp_path / "t.h5", flat=rs.flat_path, dark=rs.dark_path, progress=False)
+    kept = read_track(tmp_path / "t.h5", "tracer.size_depth")
+    assert len(kept.data) == 150 and np.all(np.isfinite(kept.data["x"]))

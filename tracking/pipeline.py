@@ -491,13 +491,12 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                     bar.update(i + 1 - bar.n)
             i = len(src)
         except TumblerError as exc:
-            run.flush(wait=True)
-            run.write_through(i)
-            run.pool.shutdown()
-            writer.close()
-            bar.close()
+            _save_partial(run, i, writer, bar)
             raise TumblerError(f"{exc} (frames 0..{i - 1} were tracked and written to "
                                f"{out_path}, track '{run.name}')") from None
+        except KeyboardInterrupt:
+            _save_partial(run, i, writer, bar)   # Ctrl-C keeps every finished frame
+            raise
         run.flush(wait=True)
         run.pool.shutdown()
         run.write_through(len(src))
@@ -516,6 +515,15 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
         return result
     finally:
         src.close()
+
+
+def _save_partial(run, upto, writer, bar):
+    """Fit what is queued and write the size-depth track up to frame ``upto``."""
+    run.flush(wait=True)
+    run.write_through(upto)
+    run.pool.shutdown()
+    writer.close()
+    bar.close()
 
 
 def _reference(value, shape, what):
