@@ -31,8 +31,8 @@ from . import _kernels_threading  # noqa: F401  (must precede the first parallel
 from numba import njit, prange
 
 __all__ = ["CellGrid", "cell_grid", "sort_by_cell", "build_pairs", "transpose_pairs",
-           "carry_pair_history", "WallGrid", "build_wall_grid", "build_wall_pairs",
-           "brute_force_pairs"]
+           "carry_pair_history", "carry_wall_history", "WallGrid", "build_wall_grid",
+           "build_wall_pairs", "brute_force_pairs"]
 
 #: Upper bound on cells per particle of a bed grid (the grid grows coarser beyond it).
 MAX_CELLS_PER_PARTICLE = 4

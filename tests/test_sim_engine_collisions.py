@@ -111,8 +111,7 @@ def _oblique(law, r, v_n, v_t):
                  walls=[PlaneWall([0.0, 0.0, 0.0], [0.0, 0.0, 1.0])], threads=1)
     eng.run(120)
     assert eng.positions_m[0, 2] > r and eng.velocities_m_s[0, 2] > 0  # contact over
-    # rolling sense for motion along +x on a floor with normal +z is n x t = -y... spin about +y
-    # gives a contact point velocity -R w_y z_hat x ... ; report the spin about z x x = +y
+    # the rolling sense for motion along +x on a floor of normal +z is n x t = +y
     return eng.velocities_m_s[0, 0], eng.angular_velocities_rad_s[0, 1]
 
 
