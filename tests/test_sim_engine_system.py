@@ -284,3 +284,26 @@ def test_frictionless_scenes_do_not_spin():
     assert eng.n_rebuilds > 1
     np.testing.assert_array_equal(eng.angular_velocities_rad_s, spin)
     assert eng.get_state()["hist"].shape == (0, 3)
+
+
+def test_state_round_trip_with_a_rotating_rough_wall():
+    rw, r_wall, r = 0.012, 0.5e-3, 1e-3
+    wall = ParticleWall(fibonacci_shell(2500, rw + r_wall), r_wall, omega_rad_s=3.0)
+    pts = fibonacci_shell(300, rw - r - 2e-5)
+    pts = pts[pts[:, 2] < -0.7 * rw]
+    law = ContactLaw(t_c_s=1e-4, restitution=0.3, mu_particle=0.5, mu_wall=0.5)
+
+    def make():
+        return Engine(pts, np.zeros_like(pts), r, 2500.0, law, 2e-6, walls=[wall], threads=1,
+                      time_s=0.25)
+
+    ref = make()
+    ref.run(3000)
+    part = make()
+    part.run(1700)
+    resumed = Engine.from_state(part.get_state(), law, [wall], threads=1)
+    resumed.run(1300)
+    assert ref.n_rebuilds > 1 and ref.n_contacts() > 0
+    assert resumed.time_s == ref.time_s
+    assert np.array_equal(resumed.positions_m, ref.positions_m)
+    assert np.array_equal(resumed.angular_velocities_rad_s, ref.angular_velocities_rad_s)
