@@ -53,7 +53,8 @@ class Outline:
             tan_a = r_px * geometry.pixel_size_m / geometry.source_to_detector_m
             return geometry.outer_radius_m / math.sin(math.atan(tan_a))
         value = sod(self.radius_px)
-        err = abs(sod(self.radius_px + self.radius_err_px) - sod(self.radius_px - self.radius_err_px)) / 2
+        r, e = self.radius_px, self.radius_err_px
+        err = abs(sod(r + e) - sod(r - e)) / 2
         return value, err
 
 
@@ -153,7 +154,8 @@ def estimate_outline(attenuation, threshold=None) -> Outline | None:
     n = int(ok.sum())
     return Outline(centre_px=(float(uc), float(vc)),
                    centre_err_px=float(scatter * math.sqrt(2.0 / n)),
-                   radius_px=float(radius), radius_err_px=float(math.hypot(scatter / math.sqrt(n), 2.5)),
+                   radius_px=float(radius),
+                   radius_err_px=float(math.hypot(scatter / math.sqrt(n), 2.5)),
                    n_points=n)
 
 

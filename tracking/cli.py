@@ -60,7 +60,8 @@ def run(args):
     if "outline_radius_px" in c:
         print(f"  container outline: centre ({c['outline_centre_u_px']:.2f}, "
               f"{c['outline_centre_v_px']:.2f}) px, radius {c['outline_radius_px']:.2f} +- "
-              f"{c['outline_radius_err_px']:.2f} px (geometry: {c['outline_radius_expected_px']:.2f})"
+              f"{c['outline_radius_err_px']:.2f} px "
+              f"(geometry: {c['outline_radius_expected_px']:.2f})"
               f" -> source_to_axis {c['source_to_axis_from_outline_m']:.4f} +- "
               f"{c['source_to_axis_from_outline_err_m']:.4f} m")
     if "axis_angle_estimate_rad" in c:

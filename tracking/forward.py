@@ -386,7 +386,8 @@ def cramer_rao_bound(renderer: Renderer, position_m, step_px=0.01):
     to the image position ``(u, v)``, the depth (through the apparent size)
     and the nuisance parameters of an unknown local background (its level and
     its slopes and curvatures in ``u`` and ``v``, and an unblocked offset such as
-    scatter, as any estimator must find them), ``F_jk = sum_i d_j lambda_i d_k lambda_i / lambda_i``,
+    scatter, as any estimator must find them),
+    ``F_jk = sum_i d_j lambda_i d_k lambda_i / lambda_i``,
     with derivatives by central differences of the noise-free renderer.
 
     Returns
@@ -438,7 +439,8 @@ def circulation_path(geometry: Geometry, n_frames: int, frame_rate_hz: float, *,
     ``x``; when it reaches the free surface (the plane through the fill level
     tilted by ``repose_angle_rad``, rising towards ``+y``) it runs straight
     down the surface at ``flowing_speed_m_s`` to where its next circle meets
-    the surface (``layer_depth_m`` below it), with an axial step of ``axial_step_m`` (times a standard
+    the surface (``layer_depth_m`` below it), with an axial step of
+    ``axial_step_m`` (times a standard
     normal when ``rng`` is given). ``jitter_m`` adds an independent Gaussian
     deviation of that size to every coordinate of every sample (a rattling
     tracer and a creeping bed; needs ``rng``).

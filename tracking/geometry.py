@@ -262,8 +262,9 @@ class Geometry:
             if getattr(self, name) < 0:
                 raise ConfigError(f"{w}: '{name}' must be >= 0; got {getattr(self, name)}")
         if self.core_attenuation_1_m * self.opaque_diameter_m < 1.0:
+            tau = self.core_attenuation_1_m * self.opaque_diameter_m
             raise ConfigError(f"{w}: the tracer core barely attenuates (core_attenuation_1_m * "
-                              f"opaque_diameter_m = {self.core_attenuation_1_m * self.opaque_diameter_m:.3g}"
+                              f"opaque_diameter_m = {tau:.3g}"
                               f" < 1); give the core's attenuation in 1/m")
         if self.frame_rate_hz is not None and self.frame_rate_hz <= 0:
             raise ConfigError(f"{w}: 'frame_rate_hz' must be > 0; got {self.frame_rate_hz}")

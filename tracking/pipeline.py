@@ -465,7 +465,8 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                          outline_radius_err_px=outline.radius_err_px,
                          outline_radius_expected_px=g.outline_radius_px())
             sod, sod_err = outline.source_to_axis_m(g)
-            calib.update(source_to_axis_from_outline_m=sod, source_to_axis_from_outline_err_m=sod_err)
+            calib.update(source_to_axis_from_outline_m=sod,
+                         source_to_axis_from_outline_err_m=sod_err)
             if estimate_centre:
                 g = g.replace(centre_px=tuple(outline.centre_px))
         elif estimate_centre:

@@ -149,7 +149,8 @@ class SphereFitter:
                      _H_PX, self.r_min, self.r_max, self.max_iter, self.n_tab, err, chi2, status,
                      iters)
         return FitResult(uv_px=params[:, :2].copy(), radius_px=params[:, 2].copy(),
-                         background=params[:, 3:9].copy(), offset=params[:, 9].copy(), err=err, chi2=chi2, status=status,
+                         background=params[:, 3:9].copy(), offset=params[:, 9].copy(),
+                         err=err, chi2=chi2, status=status,
                          iterations=iters)
 
     def model(self, shape, origin, uv_px, radius_px, background, offset=0.0):
