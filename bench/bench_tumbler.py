@@ -120,12 +120,14 @@ def time_tumblerlab(scene, bed, threads, warmup, steps, repeats):
                      walls=make_walls(scene, scene.tumbler.omega_rad_s, api),
                      angular_velocities_rad_s=bed["angular_velocities_rad_s"], threads=threads)
     eng.run(warmup)
-    rates = []
+    rates, cpu_rates = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         eng.run(steps)
         rates.append(len(rho) * steps / (time.perf_counter() - t0))
+        cpu_rates.append(len(rho) * steps / (time.process_time() - c0))
     return {"median": statistics.median(rates), "all": rates,
+            "per_cpu_second_median": statistics.median(cpu_rates),
             "max_overlap_ratio": float(eng.max_overlap_ratio()),
             "n_contacts": int(eng.n_contacts()), "timings_s": dict(eng.timings_s)}
 
