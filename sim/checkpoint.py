@@ -4,7 +4,7 @@ A checkpoint is a small HDF5 file next to the run's output
 (``RUN.h5.checkpoint``) holding the engine's state (:meth:`Engine.get_state`:
 a flat dict of arrays and scalars) under ``/engine`` and the driver's own
 state (phase, schedule, steady-flow detector, committed output counts) as
-JSON in the ``loop`` attribute. It is written to a temporary file, flushed to
+JSON in the ``loop`` dataset. It is written to a temporary file, flushed to
 disk and renamed over the previous one, so a crash at any moment leaves
 either the old or the new checkpoint, never a damaged one.
 """
@@ -51,7 +51,9 @@ def save_checkpoint(path, engine_state: dict, loop_state: dict) -> None:
     with h5py.File(tmp, "w") as f:
         f.attrs["format"] = FORMAT_NAME
         f.attrs["format_version"] = FORMAT_VERSION
-        f.attrs["loop"] = json.dumps(loop_state)
+        # a dataset, not an attribute: attributes are limited to 64 kB and the loop state
+        # holds per-particle lists for large beds
+        f.create_dataset("loop", data=json.dumps(loop_state))
         g = f.create_group("engine")
         for key, value in engine_state.items():
             _write_value(g, key, value)
@@ -74,12 +76,12 @@ def _write_value(group, key, value):
     elif isinstance(value, str):
         ds = group.create_dataset(key, data=value)
         ds.attrs["kind"] = "str"
+    elif isinstance(value, np.generic):   # before float: np.float64 subclasses float
+        ds = group.create_dataset(key, data=np.asarray(value))
+        ds.attrs["kind"] = "np_scalar"
     elif isinstance(value, (bool, int, float)):
         ds = group.create_dataset(key, data=np.asarray(value))
         ds.attrs["kind"] = "py_" + type(value).__name__
-    elif isinstance(value, np.generic):
-        ds = group.create_dataset(key, data=np.asarray(value))
-        ds.attrs["kind"] = "np_scalar"
     else:
         arr = np.asarray(value)
         ds = group.create_dataset(key, data=arr)
@@ -132,7 +134,8 @@ def load_checkpoint(path):
             fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
             if fmt != FORMAT_NAME or int(f.attrs.get("format_version", -1)) != FORMAT_VERSION:
                 raise TumblerError(f"{path}: not a tumblerlab checkpoint (format {fmt!r})")
-            loop = json.loads(f.attrs["loop"])
+            raw = f["loop"][()]
+            loop = json.loads(raw.decode() if isinstance(raw, bytes) else raw)
             engine = {k: _read_value(f["engine"][k]) for k in f["engine"].keys()}
     except OSError as exc:
         raise TumblerError(f"{path}: unreadable checkpoint ({exc})") from None

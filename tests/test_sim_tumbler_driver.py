@@ -303,3 +303,21 @@ def test_rough_walls_are_the_monolayer_and_a_backing_shell():
     smooth = parse_scene(TINY, "tiny.toml")
     (sphere,) = make_walls(smooth, 0.0, FAKE)
     assert sphere.radius_m == 0.02 and sphere.omega_rad_s == 0.0
+
+
+def test_checkpoint_round_trips_large_states_exactly(tmp_path):
+    from sim.checkpoint import save_checkpoint
+
+    rng = np.random.default_rng(0)
+    engine = {"pos": rng.normal(size=(70_000, 3)), "perm": np.arange(70_000, dtype=np.int64),
+              "step_count": 12, "time0_s": 0.1, "frictional": True, "name": "x", "none": None,
+              "scalar": np.float64(2.5)}
+    loop = {"radii_m": rng.uniform(size=70_000).tolist(), "phase": "rotate"}
+    path = tmp_path / "c.h5"
+    save_checkpoint(path, engine, loop)
+    e2, l2 = load_checkpoint(path)
+    assert np.array_equal(e2["pos"], engine["pos"]) and e2["perm"].dtype == np.int64
+    assert e2["step_count"] == 12 and isinstance(e2["step_count"], int)
+    assert e2["time0_s"] == 0.1 and e2["frictional"] is True and e2["name"] == "x"
+    assert e2["none"] is None and e2["scalar"] == 2.5
+    assert l2 == loop

@@ -185,9 +185,12 @@ def test_cli_sigint_then_resume_is_bit_identical(tmp_path):
     deadline = time.time() + 120
     while time.time() < deadline and proc.poll() is None:
         if ckpt.exists():
-            with h5py.File(ckpt, "r") as f:
-                if '"phase": "rotate"' in f.attrs["loop"]:
-                    break
+            try:
+                with h5py.File(ckpt, "r") as f:
+                    if b'"phase": "rotate"' in f["loop"][()]:
+                        break
+            except (OSError, KeyError):   # being replaced right now
+                pass
         time.sleep(0.05)
     time.sleep(0.3)
     proc.send_signal(signal.SIGINT)
