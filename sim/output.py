@@ -128,9 +128,15 @@ class RunOutput:
         """Reopen an output file to continue it (after :meth:`truncate`)."""
         return cls(path)
 
-    def add_track(self, name: str, overrides: dict | None = None):
-        """Declare a track; it is created in the file at the next flush."""
-        self._new_tracks[name] = dict(overrides or {})
+    def add_track(self, name: str, overrides: dict | None = None, expected_samples=None):
+        """Declare a track; it is created in the file at the next flush.
+
+        ``expected_samples`` sizes the HDF5 chunks (64 to 4096 samples), so that
+        thousands of short bed-particle tracks do not each reserve 4096 rows.
+        """
+        chunk = None if expected_samples is None else \
+            int(min(4096, max(64, int(expected_samples))))
+        self._new_tracks[name] = (dict(overrides or {}), chunk)
         self._tracks.setdefault(name, [])
 
     def declare_existing_track(self, name: str):
@@ -174,8 +180,9 @@ class RunOutput:
 
         if self._new_tracks or any(self._tracks.values()):
             with TrackWriter(self.path, "a") as w:
-                for name, overrides in self._new_tracks.items():
-                    w.create_track(name, overrides, columns=TRACK_COLUMNS, flush=False)
+                for name, (overrides, chunk) in self._new_tracks.items():
+                    w.create_track(name, overrides, columns=TRACK_COLUMNS, flush=False,
+                                   chunk_samples=chunk)
                 self._new_tracks = {}
                 batch = {}
                 for name, rows in self._tracks.items():

@@ -588,15 +588,18 @@ class _Runner:
         else:
             st = sc.steady
             self.steady = SteadyDetector(st.window_s, st.ke_rel_tol, st.angle_tol_rad)
+            n_tr = sc.time.duration_s / sc.output.tracer_interval_s + 1
+            n_bt = sc.time.duration_s / sc.output.bed_track_interval_s + 1
             for k, name in enumerate(self.tracer_names):
                 tr = sc.tracers[k]
                 self.out.add_track(name, {"tracer_diameter_m": tr.diameter_m,
                                           "tracer_density_kg_m3": tr.density_kg_m3,
-                                          "extra.particle_id": int(self.tracer_rows[k])})
+                                          "extra.particle_id": int(self.tracer_rows[k])},
+                                   expected_samples=n_tr)
             for i, name in zip(self.bed_ids, self.bed_names):
                 self.out.add_track(name, {"tracer_diameter_m": float(2 * self.radii[i]),
                                           "tracer_density_kg_m3": float(self.densities[i]),
-                                          "extra.particle_id": int(i)})
+                                          "extra.particle_id": int(i)}, expected_samples=n_bt)
 
     def _rotate(self):
         sc, o = self.scene, self.scene.output

@@ -327,7 +327,7 @@ class TrackWriter:
 
     def create_track(self, name: str, metadata: TrackMetadata | Mapping | None = None,
                      columns=(), column_units: Mapping[str, str] | None = None, *,
-                     flush: bool = True):
+                     flush: bool = True, chunk_samples: int | None = None):
         """Create an empty track.
 
         Parameters
@@ -346,6 +346,9 @@ class TrackWriter:
         flush : bool
             Flush the file now (pass False when creating many tracks at once,
             then call :meth:`flush`).
+        chunk_samples : int, optional
+            HDF5 chunk length of the columns (default 4096); a file of many
+            short tracks is much smaller with short chunks.
         """
         _check_name(name)
         tracks = self._tracks
@@ -379,7 +382,7 @@ class TrackWriter:
         group.attrs["n_samples"] = 0
         for col, (dtype, unit) in spec.items():
             ds = group.create_dataset(col, shape=(0,), maxshape=(None,), dtype=dtype,
-                                      chunks=(_CHUNK,))
+                                      chunks=(int(chunk_samples or _CHUNK),))
             ds.attrs["unit"] = unit
         self._columns[name] = tuple(spec)
         self._groups[name] = group
