@@ -11,6 +11,9 @@ never import each other. They share only what lives here:
   turns into a one-line message.
 """
 
+from ._threading import configure as _configure_threads
 from ._version import __version__
+
+_configure_threads()
 
 __all__ = ["__version__"]
