@@ -1,0 +1,112 @@
+"""tumbler study: binary-collision probe convergence and a reduced study (seconds)."""
+
+import math
+
+import numpy as np
+import pytest
+
+from sim.scene import parse_scene
+from tumblerlab.cli import main
+from tumblerlab.errors import TumblerError
+from tumblerlab.workflows.study import StudySettings, plan_study, run_study, study_scene_text
+from tumblerlab.workflows.study_collision import (predicted_overlap_ratio,
+                                                 probe_binary_collision)
+
+TINY_SCENE = """
+seed = 3
+title = "tiny study"
+[tumbler]
+radius_m = 0.012
+fill_fraction = 0.3
+rpm = 30.0
+[wall]
+kind = "rough"
+particle_diameter_m = 0.003
+[bed]
+diameter_m = 0.003
+[contact]
+collision_time_s = 0.001
+[time]
+duration_s = 0.3
+[settle]
+max_duration_s = 0.1
+[output]
+diagnostics_interval_s = 0.01
+[steady]
+window_s = 0.1
+[[tracer]]
+diameter_m = 0.003
+"""
+
+
+def test_probe_at_default_step_matches_the_law():
+    """dt = t_c/50: restitution within 0.05 %, contact time within 0.05 % (measured 3e-4, 1.6e-4)."""
+    p = probe_binary_collision(1e-4, 0.87, 1e-4 / 50)
+    assert abs(p.restitution_rel_error) < 5e-4
+    assert abs(p.contact_time_rel_error) < 5e-4
+    assert abs(p.energy_rel_error) < 1e-5
+
+
+def test_probe_converges_at_second_order():
+    """Halving dt divides the restitution and contact-time errors by 4 (3.5 to 4.5)."""
+    coarse = probe_binary_collision(1e-4, 0.87, 1e-4 / 20)
+    fine = probe_binary_collision(1e-4, 0.87, 1e-4 / 40)
+    for name in ("restitution_rel_error", "contact_time_rel_error"):
+        ratio = getattr(coarse, name) / getattr(fine, name)
+        assert 3.5 < ratio < 4.5, (name, ratio)
+    assert abs(fine.energy_rel_error) < abs(coarse.energy_rel_error)
+
+
+def test_probe_peak_overlap_matches_closed_form():
+    """Peak overlap of the probe (0.5 m/s) within 1 % of the damped-oscillator value."""
+    p = probe_binary_collision(1e-4, 0.87, 1e-4 / 100, radius_m=1e-3)
+    assert p.max_overlap_ratio == pytest.approx(
+        predicted_overlap_ratio(1e-4, 0.87, 0.5, 2e-3), rel=0.01)
+
+
+def test_plan_has_dt_ladder_and_stiffness_runs():
+    scene = parse_scene(study_scene_text(), "<study>")
+    cases = plan_study(scene, StudySettings())
+    t_c = scene.contact.collision_time_s
+    assert [round(c.t_c_s / c.dt_s) for c in cases if c.kind == "dt"] == [10, 20, 50, 100, 200]
+    assert sorted(c.t_c_s / t_c for c in cases if c.kind == "t_c") == [0.5, 1.5]
+    assert len(scene.tracers) == 16
+
+
+def test_settings_refuse_a_step_beyond_the_limit():
+    with pytest.raises(TumblerError, match="t_c/10"):
+        StudySettings(dt_divisors=(5, 50)).validate()
+
+
+def test_reduced_study_writes_table_plot_and_reuses_runs(tmp_path):
+    scene = parse_scene(TINY_SCENE, "<tiny>")
+    settings = StudySettings(dt_divisors=(10, 20), tc_factors=(0.5,), discard_s=0.1,
+                             threads=1, progress=False)
+    lines = []
+    table = run_study(scene, tmp_path, settings, log=lines.append)
+    for name in ("study_table.csv", "study.md", "study_error.png"):
+        assert (tmp_path / name).stat().st_size > 0
+    assert list(table["case"]) == ["dt_tc10", "dt_tc20", "tc_x0.5"]
+    rows = table.set_index("case")
+    # the binary-collision errors shrink with dt
+    assert rows.loc["dt_tc20", "restitution_error"] < rows.loc["dt_tc10", "restitution_error"]
+    assert rows.loc["dt_tc20", "contact_time_s_error"] < rows.loc["dt_tc10",
+                                                                  "contact_time_s_error"]
+    # the finest run is the reference of the tumbler observables
+    assert rows.loc["dt_tc20", "surface_angle_rad_error"] == 0.0
+    unc = rows.loc["dt_tc20", "surface_angle_rad_reference_uncertainty"]
+    assert 0 < unc < 0.1 and math.isfinite(unc)
+    assert np.all(rows["wall_s"] > 0)
+    assert np.all(rows["max_overlap_ratio"] < 0.1)
+    # a second call reuses the finished runs
+    again = run_study(scene, tmp_path, settings, log=lines.append)
+    assert sum("reusing" in line for line in lines) == 3
+    assert list(again["wall_s"]) == list(table["wall_s"])
+
+
+def test_cli_example_and_missing_output(capsys):
+    assert main(["study", "--example"]) == 0
+    scene = parse_scene(capsys.readouterr().out, "<printed>")
+    assert scene.wall.kind == "rough"
+    assert main(["study"]) == 2
+    assert "-o DIR" in capsys.readouterr().err

@@ -1,0 +1,60 @@
+"""``tumbler study [SCENE.toml] -o DIR``: error against wall time of dt and t_c choices."""
+
+from __future__ import annotations
+
+
+def _numbers(text, what, cast=float):
+    from ..errors import TumblerError
+
+    try:
+        return tuple(cast(v) for v in text.split(",") if v.strip())
+    except ValueError:
+        raise TumblerError(f"{what} {text!r}: expected comma-separated numbers") from None
+
+
+def register(sub):
+    p = sub.add_parser("study", help="error of the observables against run time (dt, t_c)",
+                       description="Run a scene at dt = t_c/10, /20, /50, /100, /200 and at a "
+                                   "stiffer and a softer t_c; write a table (CSV, Markdown) "
+                                   "and a plot of each observable's error (binary-collision "
+                                   "restitution and contact time, energy balance, surface "
+                                   "angle, circulation period, drift, displacement) against "
+                                   "wall time. Without SCENE, a small study scene that "
+                                   "finishes in under 10 minutes on 2 cores.")
+    p.add_argument("scene", nargs="?", metavar="SCENE.toml", help="scene file (default: the "
+                   "study scene, see --example)")
+    p.add_argument("-o", "--output", metavar="DIR", help="output folder")
+    p.add_argument("--example", action="store_true", help="print the default study scene")
+    p.add_argument("--duration", type=float, metavar="S",
+                   help="simulated rotation per run [s] (default: the scene's)")
+    p.add_argument("--dt-divisors", default="10,20,50,100,200", metavar="K,K,...",
+                   help="time steps t_c/K (default 10,20,50,100,200)")
+    p.add_argument("--tc-factors", default="0.5,1.5", metavar="F,F,...",
+                   help="t_c factors of the stiffness runs, at dt = t_c/50 (default 0.5,1.5)")
+    p.add_argument("--threads", type=int, help="engine threads (default: all cores)")
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+    p.set_defaults(func=run)
+
+
+def run(args):
+    from ..errors import TumblerError
+    from ..workflows.study import StudySettings, run_study, study_scene_text
+
+    if args.example:
+        print(study_scene_text(), end="")
+        return 0
+    if not args.output:
+        raise TumblerError("-o DIR is required (the study's output folder)")
+    from sim.scene import load_scene, parse_scene
+
+    scene = (load_scene(args.scene) if args.scene
+             else parse_scene(study_scene_text(), "<study scene>"))
+    settings = StudySettings(dt_divisors=_numbers(args.dt_divisors, "--dt-divisors"),
+                             tc_factors=_numbers(args.tc_factors, "--tc-factors"),
+                             duration_s=args.duration, threads=args.threads,
+                             progress=not args.no_progress)
+    table = run_study(scene, args.output, settings)
+    cols = ["case", "tc_over_dt", "wall_s", "restitution_error", "surface_angle_rad_error",
+            "period_s_error"]
+    print(table[cols].to_string(index=False))
+    return 0

@@ -1,0 +1,167 @@
+"""Binary-collision probe: what a time step costs in restitution and contact time.
+
+Two equal spheres meet head-on, without gravity or friction, in
+:class:`sim.engine.Engine`, stepped one step at a time. The contact law of
+:mod:`sim.contact` gives, for every pair, a contact of duration exactly ``t_c``
+and a normal restitution exactly ``e`` (the linear spring-dashpot, unclamped),
+so any difference measured here is the integration error of the time step
+``dt``. An elastic twin collision (``e = 1``) measures the energy balance of the
+integrator across a contact: the relative change of kinetic energy between
+before and after, which is exactly zero for the continuous law.
+
+The contact start and end are the zero crossings of the overlap, interpolated
+linearly between the two steps that bracket each; the interpolation error is
+of order ``(dt / t_c)**2`` of ``t_c``, below the integration error measured.
+"""
+
+from __future__ import annotations
+
+import math
+from dataclasses import asdict, dataclass
+
+import numpy as np
+
+from tumblerlab.errors import ConfigError
+
+__all__ = ["CollisionProbe", "probe_binary_collision", "predicted_overlap_ratio"]
+
+#: Approach speed of the probe [m/s] (the error is scale-free in speed for a linear law).
+PROBE_SPEED_M_S = 0.5
+
+
+@dataclass(frozen=True)
+class CollisionProbe:
+    """Outcome of one binary-collision probe.
+
+    Attributes
+    ----------
+    t_c_s, dt_s : float
+        Nominal collision time and the time step [s].
+    restitution_nominal, restitution_measured : float
+        ``e`` of the law and the measured ratio of separation to approach speed.
+    restitution_rel_error : float
+        ``e_measured / e - 1``.
+    contact_time_s : float
+        Measured duration of the contact [s].
+    contact_time_rel_error : float
+        ``contact_time_s / t_c - 1``.
+    energy_rel_error : float
+        Elastic twin (``e = 1``): ``KE_after / KE_before - 1``.
+    max_overlap_ratio : float
+        Largest overlap over the diameter during the probe's contact.
+    """
+
+    t_c_s: float
+    dt_s: float
+    restitution_nominal: float
+    restitution_measured: float
+    restitution_rel_error: float
+    contact_time_s: float
+    contact_time_rel_error: float
+    energy_rel_error: float
+    max_overlap_ratio: float
+
+    def as_dict(self) -> dict:
+        """Plain dict (JSON-ready floats)."""
+        return {k: float(v) for k, v in asdict(self).items()}
+
+
+def _crossing(t0, d0, t1, d1):
+    return t0 + (t1 - t0) * (-d0) / (d1 - d0)
+
+
+def _collide(law, dt_s, radius_m, density_kg_m3, threads):
+    """Run one head-on collision; (restitution, contact time [s], KE ratio, max overlap)."""
+    from sim.engine import Engine
+
+    v = PROBE_SPEED_M_S / 2.0
+    gap_m = 2.5 * PROBE_SPEED_M_S * dt_s
+    half = radius_m + gap_m / 2.0
+    pos = np.array([[0.0, -half, 0.0], [0.0, half, 0.0]])
+    vel = np.array([[0.0, v, 0.0], [0.0, -v, 0.0]])
+    eng = Engine(pos, vel, radius_m, density_kg_m3, law, dt_s, gravity_m_s2=(0.0, 0.0, 0.0),
+                 threads=threads, check_interval=1)
+    ke0 = eng.kinetic_energy_j()
+    max_steps = int(20 * law.t_c_s / dt_s) + 100
+    t_prev, d_prev = eng.time_s, -gap_m
+    t_in = t_out = None
+    d_max = 0.0
+    for _ in range(max_steps):
+        eng.run(1)
+        p = eng.positions_m
+        d = 2.0 * radius_m - float(np.linalg.norm(p[1] - p[0]))
+        t = eng.time_s
+        if t_in is None and d > 0:
+            t_in = _crossing(t_prev, d_prev, t, d)
+        elif t_in is not None and d <= 0:
+            t_out = _crossing(t_prev, d_prev, t, d)
+            break
+        d_max = max(d_max, d)
+        t_prev, d_prev = t, d
+    if t_out is None:
+        raise ConfigError(f"collision probe: the contact did not end within {max_steps} steps "
+                          f"(t_c = {law.t_c_s:g} s, dt = {dt_s:g} s)")
+    u = eng.velocities_m_s
+    e_meas = float(u[1, 1] - u[0, 1]) / PROBE_SPEED_M_S
+    return e_meas, t_out - t_in, eng.kinetic_energy_j() / ke0, d_max / (2 * radius_m)
+
+
+def probe_binary_collision(t_c_s, restitution, dt_s, *, radius_m=1e-3,
+                           density_kg_m3=1308.0, threads=1) -> CollisionProbe:
+    """Measure restitution, contact time and energy balance of one binary collision.
+
+    Parameters
+    ----------
+    t_c_s : float
+        Collision time of the law [s].
+    restitution : float
+        Normal restitution ``e`` in (0, 1].
+    dt_s : float
+        Time step [s], at most ``t_c / 5`` (the engine's limit).
+    radius_m, density_kg_m3 : float
+        Size [m] and density [kg/m^3] of the two spheres (the relative errors do
+        not depend on them: the law scales ``k_n`` with the pair's mass).
+    threads : int
+        Engine threads (the probe has two particles: 1 is fastest).
+
+    Returns
+    -------
+    CollisionProbe
+    """
+    from sim.contact import ContactLaw
+
+    law = ContactLaw(t_c_s=t_c_s, restitution=restitution, mu_particle=0.0, mu_wall=0.0)
+    e_meas, t_contact, _, d_max = _collide(law, dt_s, radius_m, density_kg_m3, threads)
+    if restitution == 1.0:
+        energy = e_meas ** 2 - 1.0
+    else:
+        elastic = ContactLaw(t_c_s=t_c_s, restitution=1.0, mu_particle=0.0, mu_wall=0.0)
+        _, _, ratio, _ = _collide(elastic, dt_s, radius_m, density_kg_m3, threads)
+        energy = ratio - 1.0
+    return CollisionProbe(
+        t_c_s=float(t_c_s), dt_s=float(dt_s), restitution_nominal=float(restitution),
+        restitution_measured=e_meas, restitution_rel_error=e_meas / restitution - 1.0,
+        contact_time_s=float(t_contact), contact_time_rel_error=t_contact / t_c_s - 1.0,
+        energy_rel_error=float(energy), max_overlap_ratio=float(d_max))
+
+
+def predicted_overlap_ratio(t_c_s, restitution, speed_m_s, diameter_m) -> float:
+    """Peak overlap over the diameter of a head-on impact at ``speed_m_s`` (closed form).
+
+    The damped oscillator ``delta'' + 2|gamma| delta' + w0^2 delta = 0`` with
+    ``delta'(0) = speed`` peaks at ``speed / w_d exp(-|gamma| t*) sin(w_d t*)``,
+    ``w_d = pi / t_c``, ``tan(w_d t*) = w_d / |gamma|``.
+
+    Parameters
+    ----------
+    t_c_s, restitution : float
+        Law parameters.
+    speed_m_s : float
+        Normal approach speed [m/s].
+    diameter_m : float
+        The smaller diameter [m].
+    """
+    wd = math.pi / t_c_s
+    g = abs(math.log(restitution)) / t_c_s
+    t_star = math.atan2(wd, g) / wd
+    return speed_m_s / wd * math.exp(-g * t_star) * math.sin(wd * t_star) / diameter_m
