@@ -28,6 +28,8 @@ COMMAND_MODULES = [
     "sim.cli",
     "compare.cli",
     "tracking.cli",
+    "tumblerlab.commands.demo",
+    "tumblerlab.commands.study",
 ]
 
 
