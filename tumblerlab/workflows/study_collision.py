@@ -12,6 +12,14 @@ before and after, which is exactly zero for the continuous law.
 The contact start and end are the zero crossings of the overlap, interpolated
 linearly between the two steps that bracket each; the interpolation error is
 of order ``(dt / t_c)**2`` of ``t_c``, below the integration error measured.
+
+The error depends on where between two steps the contact begins: the
+damping force jumps to ``c_n v_n`` at first touch, and the step that first
+sees the overlap applies it for a whole step. Averaged over that phase the
+error is second order in ``dt``; its worst case is first order (about
+``0.25 dt / t_c`` in restitution at ``e = 0.87``). The probe therefore repeats
+the collision at :data:`N_PHASES` evenly spaced start phases and reports the
+mean and the worst relative error.
 """
 
 from __future__ import annotations
@@ -27,6 +35,8 @@ __all__ = ["CollisionProbe", "probe_binary_collision", "predicted_overlap_ratio"
 
 #: Approach speed of the probe [m/s] (the error is scale-free in speed for a linear law).
 PROBE_SPEED_M_S = 0.5
+#: Start phases (fractions of a step) over which the probe averages.
+N_PHASES = 8
 
 
 @dataclass(frozen=True)
@@ -40,13 +50,16 @@ class CollisionProbe:
     restitution_nominal, restitution_measured : float
         ``e`` of the law and the measured ratio of separation to approach speed.
     restitution_rel_error : float
-        ``e_measured / e - 1``.
+        ``e_measured / e - 1`` (``e_measured`` the mean over the start phases).
+    restitution_worst_rel_error : float
+        Largest ``|e / e_nominal - 1|`` over the start phases.
     contact_time_s : float
-        Measured duration of the contact [s].
-    contact_time_rel_error : float
-        ``contact_time_s / t_c - 1``.
-    energy_rel_error : float
-        Elastic twin (``e = 1``): ``KE_after / KE_before - 1``.
+        Measured duration of the contact [s] (mean over the phases).
+    contact_time_rel_error, contact_time_worst_rel_error : float
+        ``contact_time_s / t_c - 1`` and its largest magnitude over the phases.
+    energy_rel_error, energy_worst_rel_error : float
+        Elastic twin (``e = 1``): ``KE_after / KE_before - 1``, mean and largest
+        magnitude over the phases.
     max_overlap_ratio : float
         Largest overlap over the diameter during the probe's contact.
     """
@@ -56,9 +69,12 @@ class CollisionProbe:
     restitution_nominal: float
     restitution_measured: float
     restitution_rel_error: float
+    restitution_worst_rel_error: float
     contact_time_s: float
     contact_time_rel_error: float
+    contact_time_worst_rel_error: float
     energy_rel_error: float
+    energy_worst_rel_error: float
     max_overlap_ratio: float
 
     def as_dict(self) -> dict:
@@ -70,12 +86,15 @@ def _crossing(t0, d0, t1, d1):
     return t0 + (t1 - t0) * (-d0) / (d1 - d0)
 
 
-def _collide(law, dt_s, radius_m, density_kg_m3, threads):
-    """Run one head-on collision; (restitution, contact time [s], KE ratio, max overlap)."""
+def _collide(law, dt_s, radius_m, density_kg_m3, threads, phase):
+    """Run one head-on collision; (restitution, contact time [s], KE ratio, max overlap).
+
+    The contact begins ``phase`` (in [0, 1)) of a step after the third step.
+    """
     from sim.engine import Engine
 
     v = PROBE_SPEED_M_S / 2.0
-    gap_m = 2.5 * PROBE_SPEED_M_S * dt_s
+    gap_m = (2.0 + phase) * PROBE_SPEED_M_S * dt_s
     half = radius_m + gap_m / 2.0
     pos = np.array([[0.0, -half, 0.0], [0.0, half, 0.0]])
     vel = np.array([[0.0, v, 0.0], [0.0, -v, 0.0]])
@@ -131,18 +150,27 @@ def probe_binary_collision(t_c_s, restitution, dt_s, *, radius_m=1e-3,
     from sim.contact import ContactLaw
 
     law = ContactLaw(t_c_s=t_c_s, restitution=restitution, mu_particle=0.0, mu_wall=0.0)
-    e_meas, t_contact, _, d_max = _collide(law, dt_s, radius_m, density_kg_m3, threads)
+    elastic = ContactLaw(t_c_s=t_c_s, restitution=1.0, mu_particle=0.0, mu_wall=0.0)
+    phases = (np.arange(N_PHASES) + 0.5) / N_PHASES
+    runs = np.array([_collide(law, dt_s, radius_m, density_kg_m3, threads, ph)
+                     for ph in phases])
     if restitution == 1.0:
-        energy = e_meas ** 2 - 1.0
+        energy = runs[:, 0] ** 2 - 1.0
     else:
-        elastic = ContactLaw(t_c_s=t_c_s, restitution=1.0, mu_particle=0.0, mu_wall=0.0)
-        _, _, ratio, _ = _collide(elastic, dt_s, radius_m, density_kg_m3, threads)
-        energy = ratio - 1.0
+        energy = np.array([_collide(elastic, dt_s, radius_m, density_kg_m3, threads, ph)[2]
+                           for ph in phases]) - 1.0
+    e_err = runs[:, 0] / restitution - 1.0
+    t_err = runs[:, 1] / t_c_s - 1.0
     return CollisionProbe(
         t_c_s=float(t_c_s), dt_s=float(dt_s), restitution_nominal=float(restitution),
-        restitution_measured=e_meas, restitution_rel_error=e_meas / restitution - 1.0,
-        contact_time_s=float(t_contact), contact_time_rel_error=t_contact / t_c_s - 1.0,
-        energy_rel_error=float(energy), max_overlap_ratio=float(d_max))
+        restitution_measured=float(runs[:, 0].mean()),
+        restitution_rel_error=float(runs[:, 0].mean() / restitution - 1.0),
+        restitution_worst_rel_error=float(np.abs(e_err).max()),
+        contact_time_s=float(runs[:, 1].mean()),
+        contact_time_rel_error=float(runs[:, 1].mean() / t_c_s - 1.0),
+        contact_time_worst_rel_error=float(np.abs(t_err).max()),
+        energy_rel_error=float(energy.mean()), energy_worst_rel_error=float(np.abs(energy).max()),
+        max_overlap_ratio=float(runs[:, 3].max()))
 
 
 def predicted_overlap_ratio(t_c_s, restitution, speed_m_s, diameter_m) -> float:
