@@ -49,6 +49,8 @@ def run(args):
     if args.threads is not None and args.threads < 1:
         raise TumblerError(f"--threads {args.threads}: expected a positive integer")
     out = Path(args.output)
+    if not out.parent.is_dir():
+        raise TumblerError(f"-o {out}: the folder {out.parent} does not exist")
     if out.exists() and not args.resume:
         from .checkpoint import checkpoint_path
 

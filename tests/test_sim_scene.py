@@ -103,3 +103,7 @@ def test_cli_example_and_one_line_errors(tmp_path, capsys):
     assert main(["sim", str(bad), "-o", str(tmp_path / "r.h5")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "density_kg_m3" in err and str(bad) in err
+    scene = tmp_path / "ok.toml"
+    scene.write_text("")
+    assert main(["sim", str(scene), "-o", str(tmp_path / "no" / "r.h5")]) == 2
+    assert "does not exist" in capsys.readouterr().err
