@@ -69,7 +69,7 @@ def test_plan_has_dt_ladder_and_stiffness_runs():
     cases = plan_study(scene, StudySettings())
     t_c = scene.contact.collision_time_s
     assert [round(c.t_c_s / c.dt_s) for c in cases if c.kind == "dt"] == [10, 20, 50, 100, 200]
-    assert sorted(c.t_c_s / t_c for c in cases if c.kind == "t_c") == [0.5, 1.5]
+    assert sorted(c.t_c_s / t_c for c in cases if c.kind == "t_c") == [0.5, 1.25]
     assert len(scene.tracers) == 16
 
 

@@ -29,9 +29,21 @@ def register(sub):
                    help="simulated rotation per run [s] (default: the scene's)")
     p.add_argument("--dt-divisors", default="10,20,50,100,200", metavar="K,K,...",
                    help="time steps t_c/K (default 10,20,50,100,200)")
-    p.add_argument("--tc-factors", default="0.5,1.5", metavar="F,F,...",
-                   help="t_c factors of the stiffness runs, at dt = t_c/50 (default 0.5,1.5)")
+    p.add_argument("--tc-factors", default="0.5,1.25", metavar="F,F,...",
+                   help="t_c factors of the stiffness runs, at dt = t_c/50 (default 0.5,1.25)")
     p.add_argument("--threads", type=int, help="engine threads (default: all cores)")
+    t = p.add_argument_group("tracking study (instead of the simulation study)")
+    t.add_argument("--tracking", metavar="GEOM.toml",
+                   help="study the tracking of this X-ray geometry: rms position and depth "
+                        "error against frame rate for each localization method (centroid, "
+                        "trackpy, model fit) and noise level, on rendered frames")
+    t.add_argument("--frame-rates", default="25,50,100,200,400", metavar="HZ,HZ,...",
+                   help="frame rates [1/s] (default 25,50,100,200,400)")
+    t.add_argument("--photons", default="20000,5000", metavar="N,N,...",
+                   help="noise levels: open-beam photons per pixel per frame at 100 frames/s "
+                        "(default 20000,5000)")
+    t.add_argument("--speed", type=float, default=0.1, metavar="M_S",
+                   help="tracer speed during a frame [m/s] (motion blur; default 0.1)")
     p.add_argument("--no-progress", action="store_true", help="hide progress bars")
     p.set_defaults(func=run)
 
@@ -45,6 +57,8 @@ def run(args):
         return 0
     if not args.output:
         raise TumblerError("-o DIR is required (the study's output folder)")
+    if args.tracking:
+        return _tracking(args)
     from sim.scene import load_scene, parse_scene
 
     scene = (load_scene(args.scene) if args.scene
@@ -58,3 +72,43 @@ def run(args):
             "period_s_error"]
     print(table[cols].to_string(index=False))
     return 0
+
+
+def _tracking(args):
+    from pathlib import Path
+
+    from tracking import Geometry
+
+    from ..errors import TumblerError
+    from ..workflows.study_tracking import (TrackingStudySettings, plot_tracking_study,
+                                            run_tracking_study)
+
+    if not args.speed >= 0:
+        raise TumblerError(f"--speed {args.speed!r}: expected a speed >= 0 m/s")
+    rates = _numbers(args.frame_rates, "--frame-rates")
+    photons = _numbers(args.photons, "--photons")
+    if not rates or min(rates) <= 0 or not photons or min(photons) <= 0:
+        raise TumblerError("--frame-rates and --photons: expected positive numbers")
+    geometry = Geometry.from_toml(args.tracking)
+    settings = TrackingStudySettings(frame_rates_hz=rates, photons_per_pixel=photons,
+                                     speed_m_s=args.speed)
+    table = run_tracking_study(geometry, settings)
+    out = Path(args.output)
+    out.mkdir(parents=True, exist_ok=True)
+    table.to_csv(out / "tracking_table.csv", index=False)
+    plot_tracking_study(table, out / "tracking_error.png")
+    cols = ["method", "photons_per_pixel_at_reference", "frame_rate_hz", "rms_position_m",
+            "rms_depth_m", "rms_lateral_px", "n_failed"]
+    (out / "tracking.md").write_text(table[cols].to_markdown(index=False)
+                                     if _has_tabulate() else table[cols].to_string(index=False))
+    print(table[cols].to_string(index=False))
+    print(f"wrote {out / 'tracking_table.csv'} and tracking_error.png")
+    return 0
+
+
+def _has_tabulate():
+    try:
+        import tabulate  # noqa: F401
+    except ImportError:
+        return False
+    return True

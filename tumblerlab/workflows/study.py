@@ -42,9 +42,9 @@ __all__ = ["DT_DIVISORS", "TC_FACTORS", "StudySettings", "StudyCase", "study_sce
 
 #: Default time steps, as divisors of t_c.
 DT_DIVISORS = (10, 20, 50, 100, 200)
-#: Default contact-time factors of the stiffness runs (0.5: stiffer, 1.5: softer; the study
-#: scene at 2 t_c exceeds the 10 % overlap limit while the bed settles).
-TC_FACTORS = (0.5, 1.5)
+#: Default contact-time factors of the stiffness runs (0.5: stiffer, 1.25: softer; the
+#: study scene at 1.5 t_c exceeds the 10 % overlap limit while the bed settles).
+TC_FACTORS = (0.5, 1.25)
 #: Observables of the table: (column, unit, description).
 OBSERVABLES = (
     ("restitution", "", "binary-collision restitution"),
@@ -85,7 +85,7 @@ mu_particle = 0.7
 mu_wall = 0.7
 
 [time]
-duration_s = 6.0
+duration_s = 5.0
 
 [settle]
 max_duration_s = 0.6
@@ -229,7 +229,12 @@ def _circulation_stats(path, tracer_names, settings):
 
 
 def _run_case(scene, case, out_dir: Path, settings: StudySettings, log):
-    """Run one case (or reuse its finished run), then measure its observables."""
+    """Run one case (or reuse its finished run), then measure its observables.
+
+    A run stopped by the engine's guards (:class:`sim.engine.InstabilityError`)
+    is a result: its row says ``unstable`` and the message is kept.
+    """
+    from sim.engine import InstabilityError
     from sim.scene import scene_to_toml
     from sim.tumbler import run_scene
 
@@ -243,22 +248,38 @@ def _run_case(scene, case, out_dir: Path, settings: StudySettings, log):
         if old.get("scene_toml") == toml:
             log(f"[study] {case.label}: reusing the finished run {path.name}")
             run = old["result"]
+            if run.get("status") == "unstable":
+                return _unstable(run)
     if run is None:
         for stale in (path, Path(str(path) + ".checkpoint")):
             stale.unlink(missing_ok=True)
         log(f"[study] {case.label}: t_c = {case.t_c_s:g} s, dt = {case.dt_s:g} s "
             f"(t_c/{case.t_c_s / case.dt_s:.4g}), {sc.time.duration_s:g} s of rotation")
         t0 = time.perf_counter()
-        res = run_scene(sc, path, threads=settings.threads, progress=settings.progress)
+        try:
+            res = run_scene(sc, path, threads=settings.threads, progress=settings.progress)
+        except InstabilityError as exc:
+            log(f"[study] {case.label}: unstable ({exc})")
+            run = {"wall_s": time.perf_counter() - t0, "status": "unstable",
+                   "message": str(exc), "n_particles": 0, "steps": 0}
+            record.write_text(json.dumps({"scene_toml": toml, "result": run}, indent=1))
+            return _unstable(run)
         wall_s = time.perf_counter() - t0
         if res.status != "finished":
             raise TumblerError(f"study: run {case.label} did not finish ({res.status}); "
                                f"its checkpoint is {path}.checkpoint")
-        run = {"wall_s": wall_s,
+        run = {"wall_s": wall_s, "status": "finished",
                "n_particles": int(res.results.get("n_bed", 0)) + len(sc.tracers),
                "steps": int(round(sc.time.duration_s / case.dt_s))}
         record.write_text(json.dumps({"scene_toml": toml, "result": run}, indent=1))
     return {**run, **_measure_case(sc, case, path, settings)}
+
+
+def _unstable(run):
+    """Result of a run stopped by the engine's guards: every observable NaN."""
+    nan = {"value": math.nan, "uncertainty": math.nan}
+    return {**run, "max_overlap_ratio": math.nan, "probe": {},
+            "observables": {name: dict(nan) for name, _, _ in OBSERVABLES}}
 
 
 def _measure_case(sc, case, path, settings):
@@ -296,7 +317,8 @@ def study_table(scene, cases: list[StudyCase]):
     exact = {"restitution": scene.contact.restitution, "energy_rel_error": 0.0}
     rows = []
     for c in cases:
-        row = {"case": c.label, "kind": c.kind, "t_c_s": c.t_c_s, "dt_s": c.dt_s,
+        row = {"case": c.label, "kind": c.kind, "status": c.result.get("status", "finished"),
+               "t_c_s": c.t_c_s, "dt_s": c.dt_s,
                "tc_over_dt": c.t_c_s / c.dt_s, "wall_s": c.result["wall_s"],
                "n_particles": c.result["n_particles"],
                "max_overlap_ratio": c.result["max_overlap_ratio"]}
@@ -313,6 +335,9 @@ def study_table(scene, cases: list[StudyCase]):
             row[f"{name}_uncertainty"] = obs["uncertainty"]
             row[f"{name}_error"] = abs(obs["value"] - target)
             row[f"{name}_reference_uncertainty"] = target_unc
+        for key in ("restitution_worst_rel_error", "contact_time_worst_rel_error",
+                    "energy_worst_rel_error"):
+            row[key] = c.result["probe"].get(key, math.nan)
         rows.append(row)
     return pd.DataFrame(rows)
 
@@ -353,10 +378,10 @@ def _markdown(scene, table) -> str:
              "the tumbler observables: the finest dt at the scene's t_c (its uncertainty: "
              "95 % bootstrap half-width for circulations, block standard error for the angle). "
              "Binary-collision observables against their exact values.", ""]
-    head = ["case", "t_c/dt", "wall [s]"] + [n for n, _, _ in OBSERVABLES]
+    head = ["case", "status", "t_c/dt", "wall [s]"] + [n for n, _, _ in OBSERVABLES]
     lines += ["| " + " | ".join(head) + " |", "|" + " --- |" * len(head)]
     for _, r in table.iterrows():
-        cells = [r["case"], f"{r['tc_over_dt']:g}", f"{r['wall_s']:.1f}"]
+        cells = [r["case"], r["status"], f"{r['tc_over_dt']:g}", f"{r['wall_s']:.1f}"]
         for n, _, _ in OBSERVABLES:
             cells.append(f"{r[n]:.5g} (err {r[f'{n}_error']:.2g} +- "
                          f"{r[f'{n}_reference_uncertainty']:.2g})")
