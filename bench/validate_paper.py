@@ -1,0 +1,687 @@
+"""Reproduce the smooth-versus-rough findings of d'Ortona et al. (2015) with sim and compare.
+
+The study runs one DEM case per wall (smooth, and rough walls of two bead sizes) through
+:func:`sim.tumbler.run_scene`, one case at a time, and analyses the runs through the public
+API of :mod:`compare` (circulations, drift, displacement, periods, bootstrap intervals,
+two-sample tests). The free surface and the dynamic angle of repose, which ``compare`` does
+not measure, come from the run's snapshots and diagnostics (:mod:`sim.output`).
+
+::
+
+    python bench/validate_paper.py --scale pilot -o OUT       # about 40 min on one core
+    python bench/validate_paper.py --scale full -o OUT --threads 16   # days of CPU
+    python bench/validate_paper.py --scale smoke -o OUT       # seconds: the plumbing
+
+Resumable: a case whose output is finished is not run again; an interrupted case (Ctrl-C,
+SIGTERM, a crash) resumes from its checkpoint (``OUT/<case>.h5.checkpoint``). The wall
+time of every session of every case is appended to ``OUT/manifest.json``. ``--analyse``
+only re-analyses what is there. Scenes: ``bench/validation_scenes/<scale>_<case>.toml``.
+
+Outputs (``OUT/``): ``<case>.h5`` (runs), ``manifest.json`` (run times, scenes, status),
+``tables/*.csv`` and ``summary.md`` (the tables of docs/validation.md), ``figures/*.png``.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import time
+from dataclasses import dataclass
+from pathlib import Path
+
+import numpy as np
+
+HERE = Path(__file__).resolve().parent
+SCENES = HERE / "validation_scenes"
+
+#: Cases per scale: (case name, scene file). The first case is the smooth reference.
+SCALES = {
+    "smoke": (("smooth", "smoke_smooth.toml"), ("rough6", "smoke_rough6.toml")),
+    "pilot": (("smooth", "pilot_smooth.toml"), ("rough6", "pilot_rough6.toml"),
+              ("rough4", "pilot_rough4.toml")),
+    "full": (("smooth", "full_smooth.toml"), ("rough2", "full_rough2.toml"),
+             ("rough4", "full_rough4.toml")),
+}
+
+#: The paper's standard parameters (Sec. II) for the consistency check of k_n, gamma_n.
+PAPER = {"bed_diameter_m": 2e-3, "density_kg_m3": 1308.0, "collision_time_s": 1e-4,
+         "restitution": 0.87, "k_n_quoted_n_m": 7.32e4, "gamma_n_quoted_kg_s": 0.206,
+         "recirculation_smooth_s": 2.14, "recirculation_rough_s": 2.04}
+
+
+@dataclass(frozen=True)
+class Selection:
+    """Which circulations the near-wall statistics use (the paper's Figs. 10, 11, 20).
+
+    Attributes
+    ----------
+    abs_x_m : (float, float)
+        Range [m] of the start's ``|x|`` (folded about the equator): around 0.03 m.
+    wall_layers : float
+        Largest start distance from the wall ``R - |r|``, in bed diameters (1.5: the
+        layer touching the wall).
+    """
+
+    abs_x_m: tuple = (0.025, 0.035)
+    wall_layers: float = 1.5
+
+
+#: How circulations are found, the same for every case. A fixed-bed sample moves at less
+#: than half the wall speed relative to the solid body, measured from position differences
+#: over neighbouring samples (0.04 s): the instantaneous DEM velocities of coarse beads rattle
+#: by tenths of the wall speed, and the smooth-wall bed slips (docs/validation.md), so the
+#: default fifth of the wall speed classed most of the bed as flowing. Drift, displacement
+#: and period run from start to start and do not depend on this tolerance beyond which
+#: starts are detected.
+ANALYSIS_OPTIONS = {"bed_tolerance_fraction": 0.5, "use_recorded_velocity": False}
+
+
+# ---------------------------------------------------------------- running
+
+def _load_manifest(out_dir: Path) -> dict:
+    path = out_dir / "manifest.json"
+    if path.exists():
+        return json.loads(path.read_text())
+    return {"cases": {}}
+
+
+def _save_manifest(out_dir: Path, manifest: dict):
+    tmp = out_dir / "manifest.json.tmp"
+    tmp.write_text(json.dumps(manifest, indent=1, default=float))
+    tmp.replace(out_dir / "manifest.json")
+
+
+def _finished(entry: dict, h5_path: Path, duration_s: float) -> bool:
+    """True when the manifest records a finished session of at least ``duration_s``."""
+    done = [s for s in entry.get("sessions", []) if s["status"] == "finished"]
+    return h5_path.exists() and bool(done) and \
+        done[-1].get("duration_s", 0.0) >= duration_s * (1 - 1e-9)
+
+
+def run_cases(scale: str, out_dir: Path, *, threads=1, duration_s=None, progress=True,
+              only=None) -> dict:
+    """Run every case of ``scale`` not yet finished, one after the other.
+
+    Parameters
+    ----------
+    scale : {"smoke", "pilot", "full"}
+    out_dir : Path
+        Output folder (created).
+    threads : int
+        Engine threads per case.
+    duration_s : float, optional
+        Simulated rotation time [s]; default the scene's ``[time] duration_s``.
+    progress : bool
+        tqdm progress bars of the runs.
+    only : sequence of str, optional
+        Case names to run (default all).
+
+    Returns
+    -------
+    dict
+        The manifest (also written to ``out_dir/manifest.json``).
+    """
+    from sim.checkpoint import checkpoint_path
+    from sim.scene import load_scene
+    from sim.tumbler import run_scene
+
+    out_dir.mkdir(parents=True, exist_ok=True)
+    manifest = _load_manifest(out_dir)
+    manifest["scale"] = scale
+    for name, scene_file in SCALES[scale]:
+        if only and name not in only:
+            continue
+        scene_path = SCENES / scene_file
+        scene = load_scene(scene_path)
+        if duration_s is not None:
+            scene.time.duration_s = float(duration_s)
+        h5 = out_dir / f"{name}.h5"
+        entry = manifest["cases"].setdefault(name, {"scene": str(scene_path.relative_to(
+            HERE.parent)), "sessions": []})
+        entry["duration_s"] = scene.time.duration_s
+        if _finished(entry, h5, scene.time.duration_s):
+            print(f"{name}: finished earlier ({h5})", flush=True)
+            continue
+        resume = checkpoint_path(h5).exists()
+        print(f"{name}: {'resuming' if resume else 'starting'} {scene_file} -> {h5} "
+              f"({scene.time.duration_s:g} s, {threads} thread(s))", flush=True)
+        t0 = time.perf_counter()
+        started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
+        status = "crashed"
+        try:
+            result = run_scene(scene, h5, threads=threads, resume=resume, progress=progress)
+            status = result.status
+        finally:
+            entry["sessions"].append({"started_utc": started, "resumed": resume,
+                                      "wall_s": time.perf_counter() - t0,
+                                      "status": status, "threads": threads,
+                                      "duration_s": scene.time.duration_s})
+            entry["wall_s_total"] = sum(s["wall_s"] for s in entry["sessions"])
+            _save_manifest(out_dir, manifest)
+        if status != "finished":
+            print(f"{name}: {status}; run the same command again to resume", flush=True)
+            raise SystemExit(130)
+    return manifest
+
+
+# ---------------------------------------------------------------- analysis
+
+def paper_consistency() -> dict:
+    """The paper's k_n and gamma_n from its own formulas, against the values it quotes.
+
+    ``gamma_n = ln(e) / t_c`` and ``k_n = m_eff [(pi / t_c)^2 + gamma_n^2]`` (Sec. II), for a
+    pair of its 2 mm beads and for bead-wall contact (``m_eff = m``); and the bead diameter
+    for which the quoted numbers would hold.
+    """
+    rho, tc, e = PAPER["density_kg_m3"], PAPER["collision_time_s"], PAPER["restitution"]
+    gamma = math.log(e) / tc                       # [1/s]; negative as the paper writes it
+    factor = (math.pi / tc) ** 2 + gamma ** 2      # [1/s^2]
+
+    def mass(d):
+        return rho * math.pi / 6 * d ** 3
+
+    m2 = mass(PAPER["bed_diameter_m"])
+    m_eff_quoted = PAPER["k_n_quoted_n_m"] / factor
+    d_pair = (6 * 2 * m_eff_quoted / (math.pi * rho)) ** (1 / 3)
+    return {
+        "gamma_n_1_s": gamma,
+        "k_n_pair_2mm_n_m": m2 / 2 * factor,
+        "k_n_wall_2mm_n_m": m2 * factor,
+        "damping_2_gamma_meff_pair_2mm_kg_s": 2 * abs(gamma) * m2 / 2,
+        "k_n_quoted_n_m": PAPER["k_n_quoted_n_m"],
+        "gamma_n_quoted_kg_s": PAPER["gamma_n_quoted_kg_s"],
+        "pair_diameter_matching_quoted_k_n_m": d_pair,
+        "damping_2_gamma_meff_at_that_diameter_kg_s": 2 * abs(gamma) * m_eff_quoted,
+    }
+
+
+def _case_info(out_dir: Path, names) -> dict:
+    from sim.output import read_results
+    from sim.scene import parse_scene
+    import h5py
+
+    info = {}
+    for name in names:
+        h5 = out_dir / f"{name}.h5"
+        with h5py.File(h5, "r") as f:
+            scene_text = f["sim"].attrs["scene_toml"]
+        scene = parse_scene(scene_text, where=str(h5))
+        res = read_results(h5)
+        info[name] = {"h5": h5, "scene": scene, "results": res}
+    return info
+
+
+def _spin_up_s(res: dict, default_s: float) -> float:
+    """Time [s] before which circulations are discarded: the steady-flow time the run
+    detected, else ``default_s`` (half the run)."""
+    t = res.get("steady_time_s")
+    return float(t) if t is not None else default_s
+
+
+#: Near-wall selection per scale (the smoke scene's 3 cm sphere has no |x| = 3 cm).
+SELECTIONS = {"smoke": Selection(abs_x_m=(0.0, 0.02), wall_layers=3.0)}
+
+
+def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, seed=2015,
+            n_resamples=2000, figures=True, progress=True) -> dict:
+    """Analyse the finished cases of ``out_dir``: tables, figures and a summary.
+
+    Returns
+    -------
+    dict
+        Table name -> pandas.DataFrame (also written to ``out_dir/tables``).
+    """
+    import pandas as pd
+    from compare import (CirculationOptions, describe_sample, fold_check, load_circulations,
+                         two_sample, case_statistics)
+
+    rng = np.random.default_rng(seed)
+    selection = selection or SELECTIONS.get(scale, Selection())
+    names = [n for n, _ in SCALES[scale] if (out_dir / f"{n}.h5").exists()]
+    if len(names) < 2:
+        raise SystemExit(f"{out_dir}: needs at least two finished cases, found {names}")
+    info = _case_info(out_dir, names)
+    data = load_circulations([info[n]["h5"] for n in names],
+                             CirculationOptions(**ANALYSIS_OPTIONS), progress=progress, rng=rng)
+    circ = data.complete.copy()
+    label_of = {}
+    for n in names:
+        label_of[str(info[n]["h5"])] = n
+    circ["wall"] = [label_of.get(str(f), str(f)) for f in circ["file"]]
+    # discard the spin-up: circulations that start before the flow is steady
+    keep = np.zeros(len(circ), bool)
+    for n in names:
+        sc = info[n]["scene"]
+        t0 = _spin_up_s(info[n]["results"], 0.5 * sc.time.duration_s)
+        info[n]["spin_up_s"] = t0
+        keep |= (circ["wall"].to_numpy() == n) & (circ["start_time_s"].to_numpy() >= t0)
+    circ = circ[keep]
+    circ["case"] = circ["wall"]
+    tables = {}
+
+    # 1. near-wall starts around |x| = 0.03 m, per case and smooth minus rough
+    rows, diffs = [], []
+    near = {}
+    for n in names:
+        d = info[n]["scene"].bed.diameter_m
+        g = circ[circ["wall"] == n]
+        sel = g[(g["start_abs_x_m"] >= selection.abs_x_m[0]) &
+                (g["start_abs_x_m"] <= selection.abs_x_m[1]) &
+                (g["start_wall_distance_m"] <= selection.wall_layers * d)]
+        near[n] = sel
+        for q in ("drift_m", "displacement_m", "period_s"):
+            rows.append({"case": n, "starts": "near wall, abs(x) ~ 0.03 m", "quantity": q,
+                         **describe_sample(sel[q], n_resamples=n_resamples, rng=rng)})
+        for q in ("period_s",):
+            rows.append({"case": n, "starts": "all (steady flow)", "quantity": q,
+                         **describe_sample(g[q], n_resamples=n_resamples, rng=rng)})
+    tables["near_wall"] = pd.DataFrame(rows)
+    smooth = names[0]
+    for n in names[1:]:
+        for q in ("drift_m", "displacement_m", "period_s"):
+            diffs.append({"a": smooth, "b": n, "starts": "near wall, abs(x) ~ 0.03 m",
+                          "quantity": q, **two_sample(near[smooth][q], near[n][q],
+                                                      n_resamples=n_resamples, rng=rng)})
+        a, b = circ[circ["wall"] == smooth], circ[circ["wall"] == n]
+        diffs.append({"a": smooth, "b": n, "starts": "all (steady flow)",
+                      "quantity": "period_s",
+                      **two_sample(a["period_s"], b["period_s"], n_resamples=n_resamples,
+                                   rng=rng)})
+    tables["differences"] = pd.DataFrame(diffs)
+
+    # 2. dependence on the start position: near-wall starts binned by |x|
+    wall_near = pd.concat([circ[(circ["wall"] == n) & (
+        circ["start_wall_distance_m"] <= selection.wall_layers *
+        info[n]["scene"].bed.diameter_m)] for n in names])
+    st = case_statistics(wall_near, x_bin_m=0.01, min_count=5, n_resamples=n_resamples,
+                         rng=rng)
+    tables["by_start_x"] = st[st["binning"] == "abs_x"].reset_index(drop=True) if len(st) \
+        else pd.DataFrame(columns=["case", "binning", "bin_low_m", "bin_high_m", "quantity",
+                                   "count", "mean", "mean_ci_low", "mean_ci_high"])
+    near_all = pd.concat(near.values())
+    tables["fold_check"] = fold_check(near_all, n_resamples=n_resamples, rng=rng) \
+        if len(near_all) else pd.DataFrame()
+
+    # 3. free surface at the equator and the dynamic angle of repose
+    surf_rows, angle_rows = [], []
+    for n in names:
+        prof, ang = _surface(info[n], rng)
+        prof["case"] = n
+        surf_rows.append(prof)
+        angle_rows.append({"case": n, **ang})
+    tables["surface_profile"] = pd.concat(surf_rows, ignore_index=True)
+    tables["angle_of_repose"] = pd.DataFrame(angle_rows)
+
+    # the bed's rotation below the axis (slip at the wall)
+    slip = []
+    for n in names:
+        for row in bed_slip(info[n]["h5"], info[n]["scene"], info[n]["spin_up_s"]):
+            slip.append({"case": n, **row})
+    tables["bed_slip"] = pd.DataFrame(slip)
+
+    # 4. how many circulations a single tracer needs (resampling the pilot's drift)
+    tables["single_tracer"] = single_tracer_power(circ, names, selection, rng)
+
+    # run facts
+    man = _load_manifest(out_dir)
+    facts = []
+    for n in names:
+        r, sc = info[n]["results"], info[n]["scene"]
+        facts.append({"case": n, "wall": sc.wall.kind,
+                      "wall_particle_diameter_m": sc.wall.particle_diameter_m,
+                      "bed_diameter_m": sc.bed.diameter_m, "n_bed": r.get("n_bed"),
+                      "n_wall_particles": r.get("n_wall_particles"),
+                      "fill_reached": r.get("settle", {}).get("fill_fraction_reached"),
+                      "duration_s": sc.time.duration_s, "dt_s": sc.dt_s,
+                      "steady_time_s": r.get("steady_time_s"),
+                      "spin_up_discarded_s": info[n]["spin_up_s"],
+                      "max_overlap_ratio": _max_overlap(info[n]["h5"]),
+                      "fixed_bed_share_median": float(data.tracks.loc[
+                          data.tracks["file"] == str(info[n]["h5"]),
+                          "fixed_bed_fraction"].median()),
+                      "tracks": int((data.tracks["file"] == str(info[n]["h5"])).sum()),
+                      "complete_circulations_steady": int((circ["wall"] == n).sum()),
+                      "near_wall_circulations": len(near[n]),
+                      "wall_s": man.get("cases", {}).get(n, {}).get("wall_s_total")})
+    tables["runs"] = pd.DataFrame(facts)
+    tables["paper_consistency"] = pd.DataFrame([paper_consistency()])
+
+    tdir = out_dir / "tables"
+    tdir.mkdir(exist_ok=True)
+    for k, v in tables.items():
+        v.to_csv(tdir / f"{k}.csv", index=False, float_format="%.6g")
+    (out_dir / "summary.md").write_text(summary_markdown(tables, names))
+    if figures:
+        make_figures(tables, wall_near, names, out_dir / "figures")
+    return tables
+
+
+def bed_slip(h5, scene, spin_up_s) -> list[dict]:
+    """How well the bed below the axis turns with the tumbler: ``v_theta / (omega rho)``.
+
+    Samples of every track after ``spin_up_s`` with ``|y| < d`` and ``z < 0`` (the fixed
+    bed directly below the axis), in three layers of distance from the wall ``R - |r|``:
+    below 1.5 d (touching the wall), 1.5 d to 3 d, and deeper. ``v_theta`` is the recorded
+    azimuthal velocity ``(y v_z - z v_y) / rho``; 1 is solid-body rotation.
+
+    Returns
+    -------
+    list of dict
+        ``layer, samples, mean_ratio, median_ratio`` per layer.
+    """
+    from tumblerlab.trackfile import iter_tracks
+
+    d, R, om = scene.bed.diameter_m, scene.tumbler.radius_m, scene.tumbler.omega_rad_s
+    layers = (("wall layer (< 1.5 d)", 0.0, 1.5 * d), ("1.5 d - 3 d", 1.5 * d, 3 * d),
+              ("deeper (> 3 d)", 3 * d, np.inf))
+    ratios = {name: [] for name, _, _ in layers}
+    for tr in iter_tracks(h5):
+        c = tr.data
+        if "vy" not in c:
+            continue
+        t, x, y, z = (c[k].to_numpy() for k in ("t", "x", "y", "z"))
+        vy, vz = c["vy"].to_numpy(), c["vz"].to_numpy()
+        m = (t >= spin_up_s) & (np.abs(y) < d) & (z < 0)
+        if not m.any():
+            continue
+        rho = np.hypot(y[m], z[m])
+        ratio = (y[m] * vz[m] - z[m] * vy[m]) / (om * rho ** 2)
+        wall = R - np.sqrt(x[m] ** 2 + rho ** 2)
+        for name, lo, hi in layers:
+            k = (wall >= lo) & (wall < hi)
+            ratios[name].append(ratio[k])
+    out = []
+    for name, _, _ in layers:
+        v = np.concatenate(ratios[name]) if ratios[name] else np.zeros(0)
+        out.append({"layer": name, "samples": int(v.size),
+                    "mean_ratio": float(v.mean()) if v.size else np.nan,
+                    "median_ratio": float(np.median(v)) if v.size else np.nan})
+    return out
+
+
+def _max_overlap(h5):
+    from sim.output import read_diagnostics
+
+    d = read_diagnostics(h5)
+    rot = d[d["phase"] == 1]
+    return float(rot["max_overlap_ratio"].max()) if len(rot) else float("nan")
+
+
+def _surface(case: dict, rng, n_resamples=2000):
+    """Free-surface profile z(y) at the equator and the dynamic angle of repose.
+
+    The profile is the top ``z + r`` of the highest particle in bins of ``y`` one bed
+    diameter wide, among particles with ``|x| < d``, averaged over the snapshots taken in
+    steady flow (mean and the standard error across snapshots). The angle of repose is
+    the mean over steady flow of the diagnostics' centre-of-mass angle
+    (:func:`sim.observables.surface_angle_com`) and of a straight-line fit to the profile,
+    with a bootstrap interval over snapshots (profile) and over 0.5 s blocks (centre of mass).
+    """
+    import h5py
+    import pandas as pd
+    from compare import bootstrap_ci
+    from sim.output import read_diagnostics
+
+    h5, sc = case["h5"], case["scene"]
+    d, R, t0 = sc.bed.diameter_m, sc.tumbler.radius_m, case["spin_up_s"]
+    with h5py.File(h5, "r") as f:
+        radii = f["sim/particles/radii_m"][...]
+        has = "sim/snapshots" in f
+        ts = f["sim/snapshots/t_s"][...] if has else np.zeros(0)
+        idx = np.nonzero(ts >= t0)[0]
+        edges = np.arange(-R, R + d, d)
+        tops = np.full((len(idx), len(edges) - 1), np.nan)
+        for k, i in enumerate(idx):
+            p = f["sim/snapshots/positions_m"][i]
+            m = np.abs(p[:, 0]) < d
+            b = np.digitize(p[m, 1], edges) - 1
+            top = p[m, 2] + radii[m]
+            for j in range(len(edges) - 1):
+                sel = top[b == j]
+                if sel.size:
+                    tops[k, j] = sel.max()
+    centres = 0.5 * (edges[1:] + edges[:-1])
+    count = np.sum(np.isfinite(tops), axis=0)
+    ok = count >= max(1, len(idx) // 2)
+    with np.errstate(invalid="ignore"):
+        mean = np.nanmean(np.where(ok, tops, np.nan), axis=0) if len(idx) else \
+            np.full(len(centres), np.nan)
+        se = np.nanstd(tops, axis=0, ddof=1) / np.sqrt(np.maximum(count, 1))
+    prof = pd.DataFrame({"y_m": centres, "z_top_mean_m": mean, "z_top_se_m": se,
+                         "snapshots": count})
+    # line fit over the central part of the surface (away from the wall by 2 d)
+    fit_angles = []
+    inner = np.abs(centres) < (np.sqrt(max(R ** 2 - np.nanmean(mean[ok]) ** 2, 0)) - 2 * d) \
+        if ok.any() else np.zeros(len(centres), bool)
+    for k in range(len(idx)):
+        yy, zz = centres[inner], tops[k, inner]
+        g = np.isfinite(zz)
+        if g.sum() >= 3:
+            fit_angles.append(math.atan(np.polyfit(yy[g], zz[g], 1)[0]))
+    diag = read_diagnostics(h5)
+    rot = diag[(diag["phase"] == 1) & (diag["t_s"] >= t0)]
+    block = np.floor(rot["t_s"].to_numpy() / 0.5)
+    com_blocks = rot.groupby(block)["surface_angle_rad"].mean().to_numpy()
+    ang = {"angle_com_deg": float(np.degrees(com_blocks.mean())) if len(com_blocks) else np.nan,
+           "angle_fit_deg": float(np.degrees(np.mean(fit_angles))) if fit_angles else np.nan,
+           "snapshots": len(idx), "blocks": len(com_blocks)}
+    for key, vals in (("com", com_blocks), ("fit", np.array(fit_angles))):
+        if len(vals) >= 2:
+            lo, hi = bootstrap_ci(np.degrees(vals), rng=rng, n_resamples=n_resamples)
+        else:
+            lo = hi = np.nan
+        ang[f"angle_{key}_ci_low_deg"], ang[f"angle_{key}_ci_high_deg"] = lo, hi
+    return prof, ang
+
+
+def single_tracer_power(circ, names, selection: Selection, rng, *,
+                        counts=(5, 10, 20, 50, 100, 200, 500, 1000), draws=2000,
+                        confidence=0.95):
+    """How often n circulations per wall separate smooth from rough drift.
+
+    A single-tracer experiment (the paper's Fig. 8) keeps the circulations whose start
+    lies at ``|x|`` in ``selection.abs_x_m``, at any depth. For each rough case and each
+    ``n``, ``draws`` pairs of samples of n circulations are drawn with replacement from the
+    pilot's smooth and rough drift distributions of such starts; the fraction whose 95 %
+    Welch interval of the difference of means excludes 0 is the power.
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``a, b, n_circulations, power, pool_a, pool_b, share_of_starts_in_range``.
+    """
+    import pandas as pd
+    from scipy import stats
+
+    def pool(n):
+        g = circ[circ["wall"] == n]
+        s = g[(g["start_abs_x_m"] >= selection.abs_x_m[0]) &
+              (g["start_abs_x_m"] <= selection.abs_x_m[1])]
+        return s["drift_m"].to_numpy(float), len(s) / max(len(g), 1)
+
+    a, share_a = pool(names[0])
+    rows = []
+    for other in names[1:]:
+        b, share_b = pool(other)
+        for n in counts:
+            if len(a) < 2 or len(b) < 2:
+                break
+            xa = rng.choice(a, size=(draws, n))
+            xb = rng.choice(b, size=(draws, n))
+            va, vb = xa.var(axis=1, ddof=1) / n, xb.var(axis=1, ddof=1) / n
+            se = np.sqrt(va + vb)
+            dof = (va + vb) ** 2 / np.maximum(va ** 2 / (n - 1) + vb ** 2 / (n - 1), 1e-300)
+            tq = stats.t.ppf(0.5 + confidence / 2, dof)
+            diff = xa.mean(axis=1) - xb.mean(axis=1)
+            power = float(np.mean(np.abs(diff) > tq * se))
+            rows.append({"a": names[0], "b": other, "n_circulations": n, "power": power,
+                         "pool_a": len(a), "pool_b": len(b),
+                         "share_of_starts_in_range": 0.5 * (share_a + share_b)})
+    return pd.DataFrame(rows)
+
+
+# ---------------------------------------------------------------- reporting
+
+def _fmt(v, scale=1.0, digits=3):
+    return "nan" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
+
+
+def _md(df, digits=4, index=False) -> str:
+    """A DataFrame as a Markdown table (numbers to ``digits`` significant digits)."""
+    if index:
+        df = df.reset_index()
+    if df.empty:
+        return "(none)"
+
+    def cell(v):
+        if isinstance(v, (float, np.floating)):
+            return _fmt(float(v), 1.0, digits)
+        return str(v)
+
+    head = "| " + " | ".join(str(c) for c in df.columns) + " |"
+    rule = "|" + "---|" * len(df.columns)
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join([head, rule, *body])
+
+
+def summary_markdown(tables, names) -> str:
+    """The tables of docs/validation.md as Markdown."""
+    units = {"drift_m": ("mm", 1e3), "displacement_m": ("mm", 1e3), "period_s": ("s", 1.0)}
+    out = ["# Validation study: tables", "", "## Runs", "",
+           _md(tables["runs"]), "",
+           "## Per case (mean [95 % CI], n)", "",
+           "| case | starts | quantity | n | mean | 95 % CI | median | std |",
+           "|---|---|---|---|---|---|---|---|"]
+    for _, r in tables["near_wall"].iterrows():
+        u, s = units[r["quantity"]]
+        out.append(f"| {r['case']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
+                   f"{int(r['count'])} | {_fmt(r['mean'], s)} | "
+                   f"[{_fmt(r['mean_ci_low'], s)}, {_fmt(r['mean_ci_high'], s)}] | "
+                   f"{_fmt(r['median'], s)} | {_fmt(r['std'], s)} |")
+    out += ["", "## Smooth minus rough (bootstrap 95 % CI, Welch p)", "",
+            "| a - b | starts | quantity | difference | 95 % CI | Welch p | ratio a / b |",
+            "|---|---|---|---|---|---|---|"]
+    for _, r in tables["differences"].iterrows():
+        u, s = units[r["quantity"]]
+        ratio = r["mean_a"] / r["mean_b"] if r["mean_b"] else np.nan
+        out.append(f"| {r['a']} - {r['b']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
+                   f"{_fmt(r['difference'], s)} | [{_fmt(r['ci_low'], s)}, "
+                   f"{_fmt(r['ci_high'], s)}] | {_fmt(r['welch_p'], 1, 2)} | "
+                   f"{_fmt(ratio, 1, 3)} |")
+    out += ["", "## Bed rotation below the axis, v_theta / (omega rho) (1 = solid body)", "",
+            _md(tables["bed_slip"]), "", "## Dynamic angle of repose", "",
+            _md(tables["angle_of_repose"]), "",
+            "## Near-wall drift and displacement by start |x|", ""]
+    bx = tables["by_start_x"]
+    if len(bx):
+        bx = bx[bx["quantity"] != "period_s"]
+        cols = ["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean",
+                "mean_ci_low", "mean_ci_high"]
+        out.append(_md(bx[cols]))
+    out += ["", "## Single-tracer power (resampled drift, starts at |x| ~ 0.03 m)", "",
+            _md(tables["single_tracer"], 3), "",
+            "## Folding check (x < 0 minus x > 0, near-wall starts)", ""]
+    if len(tables["fold_check"]):
+        fc = tables["fold_check"][["case", "quantity", "n_a", "n_b", "difference", "ci_low",
+                                   "ci_high", "welch_p"]]
+        out.append(_md(fc, 3))
+    out += ["", "## The paper's k_n and gamma_n from its own formulas", "",
+            _md(tables["paper_consistency"].T.rename(columns={0: "value"}), index=True), ""]
+    return "\n".join(out)
+
+
+def make_figures(tables, wall_near, names, fig_dir: Path):
+    """Three small PNGs: near-wall drift/displacement vs |x|, free surface, power."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig_dir.mkdir(parents=True, exist_ok=True)
+    colours = dict(zip(names, ("tab:blue", "tab:red", "tab:orange", "tab:green")))
+    bx = tables["by_start_x"]
+    fig, axes = plt.subplots(1, 2, figsize=(7.5, 3.0), dpi=90)
+    for ax, q, title in zip(axes, ("drift_m", "displacement_m"), ("drift", "displacement")):
+        for k, n in enumerate(names):
+            r = bx[(bx["case"] == n) & (bx["quantity"] == q)]
+            xc = 0.5 * (r["bin_low_m"] + r["bin_high_m"]) * 100 + (k - 1) * 0.12
+            ax.errorbar(xc, r["mean"] * 1e3, yerr=[(r["mean"] - r["mean_ci_low"]) * 1e3,
+                                                   (r["mean_ci_high"] - r["mean"]) * 1e3],
+                        fmt="o-", ms=3, capsize=2, color=colours[n], label=n)
+        ax.axhline(0, color="0.6", lw=0.6)
+        ax.set_xlabel("start |x| [cm]")
+        ax.set_ylabel(f"{title} [mm] (poleward +)")
+        ax.set_title(f"near-wall {title}, mean and 95 % CI", fontsize=9)
+    axes[0].legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(fig_dir / "drift_displacement_vs_x.png")
+    plt.close(fig)
+
+    sp = tables["surface_profile"]
+    fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=90)
+    for n in names:
+        r = sp[sp["case"] == n]
+        ax.errorbar(r["y_m"] * 100, r["z_top_mean_m"] * 100, yerr=2 * r["z_top_se_m"] * 100,
+                    fmt=".-", ms=3, capsize=1.5, color=colours[n], label=n)
+    ax.set_xlabel("y [cm] (bed rises on +y)")
+    ax.set_ylabel("free surface z [cm]")
+    ax.set_title("free surface at the equator (|x| < d), mean +- 2 s.e.", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(fig_dir / "surface_profile.png")
+    plt.close(fig)
+
+    pw = tables["single_tracer"]
+    if len(pw):
+        fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=90)
+        for n in names[1:]:
+            r = pw[pw["b"] == n]
+            ax.semilogx(r["n_circulations"], r["power"], "o-", ms=3, color=colours[n],
+                        label=f"{names[0]} vs {n}")
+        ax.axhline(0.8, color="0.6", lw=0.6, ls="--")
+        ax.set_xlabel("circulations per wall starting at |x| ~ 3 cm")
+        ax.set_ylabel("P(95 % CI of drift difference excludes 0)")
+        ax.set_title("single-tracer experiment: resampled pilot drift", fontsize=9)
+        ax.legend(fontsize=8)
+        fig.tight_layout()
+        fig.savefig(fig_dir / "single_tracer_power.png")
+        plt.close(fig)
+
+
+# ---------------------------------------------------------------- command line
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--scale", choices=sorted(SCALES), default="pilot")
+    ap.add_argument("--smoke", action="store_const", const="smoke", dest="scale",
+                    help="same as --scale smoke: a tiny scene, seconds")
+    ap.add_argument("-o", "--out", type=Path, required=True, help="output folder")
+    ap.add_argument("--threads", type=int, default=1, help="engine threads per case (1)")
+    ap.add_argument("--duration", type=float, default=None,
+                    help="simulated rotation time per case [s] (default: the scene's)")
+    ap.add_argument("--cases", nargs="*", default=None, help="case names to run")
+    ap.add_argument("--analyse", action="store_true", help="only analyse what is there")
+    ap.add_argument("--no-figures", action="store_true")
+    ap.add_argument("--no-progress", action="store_true")
+    args = ap.parse_args(argv)
+    from tumblerlab.errors import TumblerError
+
+    try:
+        if not args.analyse:
+            run_cases(args.scale, args.out, threads=args.threads, duration_s=args.duration,
+                      progress=not args.no_progress, only=args.cases)
+        t0 = time.perf_counter()
+        analyse(args.out, args.scale, figures=not args.no_figures,
+                progress=not args.no_progress)
+        print(f"analysis: {time.perf_counter() - t0:.1f} s; tables in {args.out / 'tables'}, "
+              f"summary {args.out / 'summary.md'}", flush=True)
+    except TumblerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
