@@ -31,7 +31,8 @@ import numpy as np
 
 from tumblerlab.errors import ConfigError
 
-__all__ = ["CollisionProbe", "probe_binary_collision", "predicted_overlap_ratio"]
+__all__ = ["CollisionProbe", "probe_binary_collision", "predicted_overlap_ratio",
+           "run_error_estimate"]
 
 #: Approach speed of the probe [m/s] (the error is scale-free in speed for a linear law).
 PROBE_SPEED_M_S = 0.5
@@ -126,7 +127,8 @@ def _collide(law, dt_s, radius_m, density_kg_m3, threads, phase):
 
 
 def probe_binary_collision(t_c_s, restitution, dt_s, *, radius_m=1e-3,
-                           density_kg_m3=1308.0, threads=1) -> CollisionProbe:
+                           density_kg_m3=1308.0, threads=1,
+                           n_phases=N_PHASES) -> CollisionProbe:
     """Measure restitution, contact time and energy balance of one binary collision.
 
     Parameters
@@ -142,6 +144,8 @@ def probe_binary_collision(t_c_s, restitution, dt_s, *, radius_m=1e-3,
         not depend on them: the law scales ``k_n`` with the pair's mass).
     threads : int
         Engine threads (the probe has two particles: 1 is fastest).
+    n_phases : int
+        Start phases of the contact within a step averaged over (>= 1).
 
     Returns
     -------
@@ -151,7 +155,9 @@ def probe_binary_collision(t_c_s, restitution, dt_s, *, radius_m=1e-3,
 
     law = ContactLaw(t_c_s=t_c_s, restitution=restitution, mu_particle=0.0, mu_wall=0.0)
     elastic = ContactLaw(t_c_s=t_c_s, restitution=1.0, mu_particle=0.0, mu_wall=0.0)
-    phases = (np.arange(N_PHASES) + 0.5) / N_PHASES
+    if not (isinstance(n_phases, int) and n_phases >= 1):
+        raise ConfigError(f"collision probe: n_phases = {n_phases!r}: expected an integer >= 1")
+    phases = (np.arange(n_phases) + 0.5) / n_phases
     runs = np.array([_collide(law, dt_s, radius_m, density_kg_m3, threads, ph)
                      for ph in phases])
     if restitution == 1.0:
@@ -193,3 +199,45 @@ def predicted_overlap_ratio(t_c_s, restitution, speed_m_s, diameter_m) -> float:
     g = abs(math.log(restitution)) / t_c_s
     t_star = math.atan2(wd, g) / wd
     return speed_m_s / wd * math.exp(-g * t_star) * math.sin(wd * t_star) / diameter_m
+
+
+def run_error_estimate(t_c_s, restitution, dt_s, *, radius_m, density_kg_m3,
+                       max_overlap_ratio, wall_s, steps) -> dict:
+    """The error estimate a ``tumbler sim`` output carries next to its run time.
+
+    Parameters
+    ----------
+    t_c_s, restitution, dt_s : float
+        The run's collision time [s], restitution and time step [s].
+    radius_m, density_kg_m3 : float
+        Bed-particle radius [m] and density [kg/m^3] of the probe.
+    max_overlap_ratio : float
+        Largest overlap over the smaller diameter recorded during the run.
+    wall_s : float
+        Wall-clock time of the run [s].
+    steps : int
+        Time steps taken.
+
+    Returns
+    -------
+    dict
+        ``dt_over_t_c``; ``probe`` (:class:`CollisionProbe` at ``dt`` over 4
+        start phases, as a dict); ``probe_2dt`` (at ``2 dt``, when ``2 dt <= t_c/5``) and
+        ``observed_order`` (``log2`` of the restitution-error ratio, about 2);
+        ``energy_balance_residual`` (the elastic probe's mean
+        ``KE_after/KE_before - 1``); ``max_overlap_ratio``; ``wall_s``;
+        ``steps``; ``steps_per_s``.
+    """
+    probe = probe_binary_collision(t_c_s, restitution, dt_s, radius_m=radius_m,
+                                   density_kg_m3=density_kg_m3, n_phases=4)
+    out = {"dt_over_t_c": dt_s / t_c_s, "probe": probe.as_dict()}
+    if 2 * dt_s <= t_c_s / 5:
+        coarse = probe_binary_collision(t_c_s, restitution, 2 * dt_s, radius_m=radius_m,
+                                        density_kg_m3=density_kg_m3, n_phases=4)
+        out["probe_2dt"] = coarse.as_dict()
+        ratio = abs(coarse.restitution_rel_error) / max(abs(probe.restitution_rel_error), 1e-300)
+        out["observed_order"] = math.log2(ratio) if ratio > 0 else math.nan
+    out.update(energy_balance_residual=probe.energy_rel_error,
+               max_overlap_ratio=float(max_overlap_ratio), wall_s=float(wall_s),
+               steps=int(steps), steps_per_s=steps / wall_s if wall_s > 0 else math.nan)
+    return out
