@@ -121,7 +121,7 @@ def test_run_error_estimate_reports_second_order_and_rate():
     assert 1.8 < est["observed_order"] < 2.2
     assert abs(est["probe"]["restitution_rel_error"]) < 5e-4
     assert est["steps_per_s"] == 250.0 and est["max_overlap_ratio"] == 0.02
-    # at t_c/10 there is no 2 dt probe (2 dt > t_c/5 is beyond the engine's limit)
-    assert "probe_2dt" not in run_error_estimate(1e-4, 0.87, 1e-5, radius_m=1e-3,
+    # at t_c/8 there is no 2 dt probe (2 dt > t_c/5 is beyond the engine's limit)
+    assert "probe_2dt" not in run_error_estimate(1e-4, 0.87, 1.25e-5, radius_m=1e-3,
                                                  density_kg_m3=1308.0, max_overlap_ratio=0.0,
                                                  wall_s=1.0, steps=1)
