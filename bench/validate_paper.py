@@ -213,12 +213,18 @@ def _case_info(out_dir: Path, names) -> dict:
     return info
 
 
-def _spin_up_s(res: dict, default_s: float) -> float:
+def _spin_up_s(res: dict, minimum_s: float) -> float:
     """Time [s] before which circulations are discarded: the steady-flow time the run
-    detected, else ``default_s`` (half the run)."""
+    detected or ``minimum_s``, whichever is later."""
     t = res.get("steady_time_s")
-    return float(t) if t is not None else default_s
+    return max(float(t), minimum_s) if t is not None else minimum_s
 
+
+#: Rotation time [s] discarded before circulations count, per scale, unless the run's own
+#: steady-flow detector fired later. The pilot's surface angle reaches its plateau within
+#: 0.5-1 s (0.5 s window means of the diagnostics), but its kinetic energy fluctuates by
+#: +-15 % between windows (965 beads), so the detector (5 %) never fires.
+SPIN_UP_S = {"smoke": 0.5, "pilot": 1.0, "full": 3.0}
 
 #: Near-wall selection per scale (the smoke scene's 3 cm sphere has no |x| = 3 cm).
 SELECTIONS = {"smoke": Selection(abs_x_m=(0.0, 0.02), wall_layers=3.0)}
@@ -254,7 +260,7 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     keep = np.zeros(len(circ), bool)
     for n in names:
         sc = info[n]["scene"]
-        t0 = _spin_up_s(info[n]["results"], 0.5 * sc.time.duration_s)
+        t0 = _spin_up_s(info[n]["results"], SPIN_UP_S[scale])
         info[n]["spin_up_s"] = t0
         keep |= (circ["wall"].to_numpy() == n) & (circ["start_time_s"].to_numpy() >= t0)
     circ = circ[keep]
