@@ -245,9 +245,12 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
 
     rng = np.random.default_rng(seed)
     selection = selection or SELECTIONS.get(scale, Selection())
-    names = [n for n, _ in SCALES[scale] if (out_dir / f"{n}.h5").exists()]
-    if len(names) < 2:
-        raise SystemExit(f"{out_dir}: needs at least two finished cases, found {names}")
+    man = _load_manifest(out_dir)
+    names = [n for n, _ in SCALES[scale]
+             if _finished(man["cases"].get(n, {}), out_dir / f"{n}.h5", 0.0)]
+    if len(names) < 2 or names[0] != "smooth":
+        raise SystemExit(f"{out_dir}: needs the smooth case and a rough one finished; "
+                         f"found {names}")
     info = _case_info(out_dir, names)
     data = load_circulations([info[n]["h5"] for n in names],
                              CirculationOptions(**ANALYSIS_OPTIONS), progress=progress, rng=rng)
@@ -331,7 +334,6 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     tables["single_tracer"] = single_tracer_power(circ, names, selection, rng)
 
     # run facts
-    man = _load_manifest(out_dir)
     facts = []
     for n in names:
         r, sc = info[n]["results"], info[n]["scene"]
@@ -381,7 +383,7 @@ def bed_slip(h5, scene, spin_up_s) -> list[dict]:
 
     d, R, om = scene.bed.diameter_m, scene.tumbler.radius_m, scene.tumbler.omega_rad_s
     layers = (("wall layer (< 1.5 d)", 0.0, 1.5 * d), ("1.5 d - 3 d", 1.5 * d, 3 * d),
-              ("deeper (> 3 d)", 3 * d, np.inf))
+              ("> 3 d (reaches the flowing layer)", 3 * d, np.inf))
     ratios = {name: [] for name, _, _ in layers}
     for tr in iter_tracks(h5):
         c = tr.data
@@ -448,6 +450,10 @@ def _surface(case: dict, rng, n_resamples=2000):
                 sel = top[b == j]
                 if sel.size:
                     tops[k, j] = sel.max()
+    import warnings
+
+    warnings.filterwarnings("ignore", "Mean of empty slice", RuntimeWarning)
+    warnings.filterwarnings("ignore", "Degrees of freedom", RuntimeWarning)
     centres = 0.5 * (edges[1:] + edges[:-1])
     count = np.sum(np.isfinite(tops), axis=0)
     ok = count >= max(1, len(idx) // 2)
@@ -491,7 +497,9 @@ def single_tracer_power(circ, names, selection: Selection, rng, *,
     lies at ``|x|`` in ``selection.abs_x_m``, at any depth. For each rough case and each
     ``n``, ``draws`` pairs of samples of n circulations are drawn with replacement from the
     pilot's smooth and rough drift distributions of such starts; the fraction whose 95 %
-    Welch interval of the difference of means excludes 0 is the power.
+    Welch interval of the difference of means excludes 0 is the power. The column
+    ``n_for_80pct_normal`` is the normal-theory count for 80 % power at the 5 % level,
+    ``(1.96 + 0.84)^2 (s_a^2 + s_b^2) / (mean_a - mean_b)^2``.
 
     Returns
     -------
@@ -524,7 +532,13 @@ def single_tracer_power(circ, names, selection: Selection, rng, *,
             power = float(np.mean(np.abs(diff) > tq * se))
             rows.append({"a": names[0], "b": other, "n_circulations": n, "power": power,
                          "pool_a": len(a), "pool_b": len(b),
-                         "share_of_starts_in_range": 0.5 * (share_a + share_b)})
+                         "share_of_starts_in_range": 0.5 * (share_a + share_b),
+                         "drift_difference_m": float(a.mean() - b.mean()),
+                         "drift_std_a_m": float(a.std(ddof=1)),
+                         "drift_std_b_m": float(b.std(ddof=1)),
+                         "n_for_80pct_normal": float(7.85 * (a.var(ddof=1) + b.var(ddof=1))
+                                                     / max((a.mean() - b.mean()) ** 2,
+                                                           1e-300))})
     return pd.DataFrame(rows)
 
 
