@@ -35,11 +35,24 @@ METADATA_COLUMNS = CASE_FIELDS + ("omega_rpm", "bed_particle_density_kg_m3",
                                   "tracer_density_kg_m3", "label")
 
 
+#: A tracked particle within this relative size of the mean bed diameter is a bed
+#: particle: a simulation that tags its polydisperse bed (0.95 d to 1.05 d) forms one case.
+BED_SIZE_TOLERANCE = 0.1
+
+
 def case_key(meta: TrackMetadata) -> tuple:
-    """Hashable key of a case; floats rounded to 6 significant digits."""
+    """Hashable key of a case; floats rounded to 6 significant digits.
+
+    A tracked particle whose diameter lies within :data:`BED_SIZE_TOLERANCE` of the
+    bed's mean diameter counts as a bed particle (key: the bed diameter), so the tagged
+    particles of a polydisperse bed form one case, not one case each.
+    """
     out = []
     for name in CASE_FIELDS:
         v = getattr(meta, name)
+        if name == "tracer_diameter_m" and \
+                abs(v / meta.bed_particle_diameter_m - 1) <= BED_SIZE_TOLERANCE:
+            v = meta.bed_particle_diameter_m
         out.append(float(f"{v:.6g}") if isinstance(v, float) else v)
     return tuple(out)
 

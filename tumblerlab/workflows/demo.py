@@ -206,7 +206,10 @@ def _scale_down_text(samples: Path, sims) -> str:
         "period by amounts that `tumbler study` measures; (3) a few seconds of rotation "
         "start from a freshly settled bed, before the flow is fully steady, and give about "
         "one circulation per tagged particle; (4) the rough wall's particles are at the "
-        "scene's bound of 6 mm. Agreement between these simulations and the recordings "
+        "scene's bound of 6 mm; (5) at D/d = 17 the bed slips against the smooth wall (it "
+        "turns slower than the tumbler), so fewer of its samples count as fixed bed and "
+        "fewer circulations are complete than with the rough wall (see the report's "
+        "classification check). Agreement between these simulations and the recordings "
         "is therefore not expected: the demo shows the pipeline, not a validation. The "
         "validation at the paper's scale is bench/validate_paper.py.",
     ])
@@ -220,7 +223,9 @@ def _headline(data, confidence=0.95, seed=0) -> pd.DataFrame:
     for case, grp in complete.groupby("case", sort=True):
         d = describe_sample(grp["drift_m"].to_numpy(), rng=seed, confidence=confidence)
         s = describe_sample(grp["displacement_m"].to_numpy(), rng=seed, confidence=confidence)
-        rows.append({"case": case, "n": int(len(grp)),
+        meta = data.metadata[case]
+        rows.append({"case": case, "source": meta.source, "wall_kind": meta.wall_kind,
+                     "n": int(len(grp)),
                      "drift_mm": 1e3 * d["mean"], "drift_lo_mm": 1e3 * d["mean_ci_low"],
                      "drift_hi_mm": 1e3 * d["mean_ci_high"],
                      "displacement_mm": 1e3 * s["mean"],
@@ -271,7 +276,11 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
     log("[compare] circulations and report")
     paths = [tracks_dir / f"experiment_{w}.h5" for w in WALLS] + \
             [tracks_dir / f"simulation_{w}.h5" for w in WALLS]
-    data = load_circulations(paths, experiment_options=CirculationOptions(smoothing_s=0.25),
+    # Simulated beds of 8 mm beads rattle (soft contacts): their instantaneous velocities
+    # are noisier than the bed's solid-body motion, so the fixed bed is told from the
+    # positions (differenced over the 0.05 s samples), as for the X-ray tracks.
+    data = load_circulations(paths, CirculationOptions(use_recorded_velocity=False),
+                             experiment_options=CirculationOptions(smoothing_s=0.25),
                              segments_per_case=7, rng=0)
     report = build_report(data, out / "report",
                           ReportOptions(title="tumblerlab demo: smooth and rough walls, "
