@@ -24,6 +24,12 @@ def register(sub):
     p.add_argument("--example", action="store_true",
                    help="print the commented default scene and exit")
     p.add_argument("--no-progress", action="store_true", help="no progress bar")
+    p.add_argument("--to-liggghts", metavar="DIR",
+                   help="write the same scene as a LIGGGHTS-PUBLIC input deck into DIR "
+                        "(run it with: mpirun -np N liggghts -in in.tumbler) instead of running")
+    p.add_argument("--from-run", metavar="RUN.h5",
+                   help="with --to-liggghts: start from the last snapshot of this tumblerlab "
+                        "run (already settled) instead of the scene's own random bed")
     p.set_defaults(func=run)
 
 
@@ -44,6 +50,10 @@ def run(args):
         return 0
     if not args.scene:
         raise TumblerError("give a scene file (tumbler sim SCENE.toml -o RUN.h5), or --example")
+    if args.to_liggghts:
+        return _export_liggghts(args, load_scene(args.scene))
+    if args.from_run:
+        raise TumblerError("--from-run goes with --to-liggghts")
     if not args.output:
         raise TumblerError("give the output file with -o RUN.h5")
     if args.threads is not None and args.threads < 1:
@@ -75,4 +85,23 @@ def run(args):
           f"{settle.get('fill_fraction_reached', float('nan')):.3f} (packing "
           f"{settle.get('packing_fraction_reached', float('nan')):.3f}); steady flow "
           + (f"from t = {steady:.3g} s" if steady is not None else "not detected"))
+    return 0
+
+
+def _export_liggghts(args, scene):
+    """``--to-liggghts DIR``: write the deck, print what was written and how to run it."""
+    from .peers.export import export_to_liggghts
+
+    record = export_to_liggghts(scene, args.to_liggghts, from_run=args.from_run,
+                                duration_s=args.duration)
+    wall = (f"{record['n_wall_particles']} wall particles" if scene.wall.kind == "rough"
+            else f"STL sphere of {record['stl_facets']} facets")
+    print(f"{args.to_liggghts}/in.tumbler: {record['n_mobile']} particles, {wall}, "
+          f"{record['n_settle_steps']} settling + {record['n_steps']} rotating steps of "
+          f"{record['dt_s']:g} s; per-type-pair k_n (largest contact-time error "
+          f"{100 * record['max_contact_time_error']:.1f} %)\n"
+          f"run: cd {args.to_liggghts} && mpirun -np 2 liggghts -in in.tumbler\n"
+          f"then: tumbler import {args.to_liggghts}/tracer.dump -o TRACK.h5 --metadata "
+          f"{args.to_liggghts}/case.toml "
+          f"--timestep-s {record['dt_s']:g}")
     return 0

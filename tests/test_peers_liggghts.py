@@ -4,6 +4,7 @@ import json
 import math
 import os
 import shutil
+import sys
 import subprocess
 
 import numpy as np
@@ -124,3 +125,33 @@ def test_export_from_scene_places_the_same_bed(tmp_path):
     assert rec["n_settle_steps"] == 500 and rec["n_steps"] == 500  # dt = t_c / 50
     assert "reset_timestep 0" in (tmp_path / "in.tumbler").read_text()
     assert parse_scene((tmp_path / "scene.toml").read_text()) == scene
+
+
+@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+                    reason="LIGGGHTS (Debian package 'liggghts') is not installed")
+def test_cli_export_run_import(tmp_path):
+    """tumbler sim --to-liggghts, a LIGGGHTS run of it, tumbler import of its dump."""
+    scene = tmp_path / "small.toml"
+    scene.write_text(SMALL_SCENE.replace("duration_s = 0.01", "duration_s = 0.004")
+                     .replace("max_duration_s = 0.01", "max_duration_s = 0.002"))
+    deck = tmp_path / "deck"
+    tumbler = [sys.executable, "-m", "tumblerlab.cli"]
+    out = subprocess.run(tumbler + ["sim", str(scene), "--to-liggghts", str(deck)],
+                         capture_output=True, text=True)
+    assert out.returncode == 0, out.stderr
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    run = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
+                          "in.tumbler"], cwd=deck, env=env, capture_output=True, text=True,
+                         timeout=300)
+    assert run.returncode == 0, run.stdout[-2000:]
+    rec = json.loads((deck / "deck.json").read_text())
+    imp = subprocess.run(tumbler + ["import", str(deck / "tracer.dump"), "-o",
+                                    str(tmp_path / "t.h5"), "--metadata", str(deck / "case.toml"),
+                                    "--timestep-s", str(rec["dt_s"])],
+                         capture_output=True, text=True)
+    assert imp.returncode == 0, imp.stderr
+    tr = read_track(tmp_path / "t.h5")
+    assert tr.meta.wall_kind == "rough" and tr.meta.source == "simulation"
+    # one tracer, dumped every 0.01 s of rotation... at least the step-0 snapshot
+    assert len(tr.data) >= 1
+    assert np.all(np.linalg.norm(tr.data[["x", "y", "z"]].to_numpy(), axis=1) < 0.025)
