@@ -333,6 +333,7 @@ def study_table(scene, cases: list[StudyCase]):
                 target_unc = ref.result["observables"][name]["uncertainty"]
             row[name] = obs["value"]
             row[f"{name}_uncertainty"] = obs["uncertainty"]
+            row[f"{name}_count"] = obs.get("count", math.nan)
             row[f"{name}_error"] = abs(obs["value"] - target)
             row[f"{name}_reference_uncertainty"] = target_unc
         for key in ("restitution_worst_rel_error", "contact_time_worst_rel_error",
