@@ -13,10 +13,12 @@ in five variants that differ in one thing each:
 * ``output_full``: every bed particle's path at 100 Hz and a snapshot of all
   particles every 0.05 s.
 
-Each variant runs ``--repeats`` times (median reported) for ``--duration`` s of
-rotation after a settling phase capped at 0.3 s; the time reported is the wall
-time of the whole run and the engine's steps/s during rotation (median of the
-diagnostics rows). The machine may be shared: repeat and quote medians.
+Each variant runs ``--repeats`` times (median reported; the repeats are
+interleaved, variant after variant, so a change of machine load hits all
+variants alike) for ``--duration`` s of rotation after a settling phase capped
+at 0.3 s, on one engine thread by default. Reported: the CPU time of the
+process (``time.process_time``: what the run costs, little affected by other
+jobs on a shared machine), its wall time, and the file size.
 
 Usage::
 
@@ -69,40 +71,44 @@ def run_once(scene, threads):
 
     with tempfile.TemporaryDirectory() as tmp:
         path = Path(tmp) / "run.h5"
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         res = run_scene(scene, path, threads=threads, progress=False)
-        wall = time.perf_counter() - t0
+        wall, cpu = time.perf_counter() - t0, time.process_time() - c0
         diag = read_diagnostics(path)
         rot = diag[(diag["phase"] == 1) & (diag["steps_per_s"] > 0)]
         size = path.stat().st_size
-    return {"wall_s": wall, "steps_per_s": float(rot["steps_per_s"].median()),
+    return {"cpu_s": cpu, "wall_s": wall, "steps_per_s": float(rot["steps_per_s"].median()),
             "n_bed": res.results["n_bed"], "file_bytes": size}
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("--duration", type=float, default=1.0, help="rotation per run [s]")
-    ap.add_argument("--repeats", type=int, default=2)
-    ap.add_argument("--threads", type=int, default=None)
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--threads", type=int, default=1)
     ap.add_argument("--json", type=Path, default=HERE / "out" / "leave_out.json")
     args = ap.parse_args(argv)
     base = parse_scene(study_scene_text(n_tracers=1), "<study scene>")
     base.time.duration_s = args.duration
     base.settle.max_duration_s = 0.3
+    scenes = variants(base)
+    runs = {name: [] for name in scenes}
+    for k in range(args.repeats):
+        for name, scene in scenes.items():
+            r = run_once(scene, args.threads)
+            runs[name].append(r)
+            print(f"repeat {k} {name:13s} cpu {r['cpu_s']:7.2f} s  wall {r['wall_s']:7.2f} s  "
+                  f"file {r['file_bytes'] / 1e6:7.2f} MB", flush=True)
     rows = {}
-    for name, scene in variants(base).items():
-        runs = [run_once(scene, args.threads) for _ in range(args.repeats)]
-        rows[name] = {k: statistics.median(r[k] for r in runs) for k in runs[0]}
-        rows[name]["wall_s_all"] = [round(r["wall_s"], 2) for r in runs]
-        print(f"{name:13s} wall {rows[name]['wall_s']:7.2f} s  "
-              f"({rows[name]['wall_s_all']})  {rows[name]['steps_per_s']:9.0f} steps/s  "
-              f"file {rows[name]['file_bytes'] / 1e6:7.2f} MB", flush=True)
+    for name, rs in runs.items():
+        rows[name] = {key: statistics.median(r[key] for r in rs) for key in rs[0]}
+        rows[name]["cpu_s_all"] = [round(r["cpu_s"], 2) for r in rs]
     ref = rows["base"]
-    print("\n| variant | wall [s] (median) | vs base | rotation steps/s | vs base | file [MB] |")
-    print("| --- | --- | --- | --- | --- | --- |")
+    print("\n| variant | CPU [s] (median; repeats) | vs base | wall [s] | file [MB] |")
+    print("| --- | --- | --- | --- | --- |")
     for name, r in rows.items():
-        print(f"| {name} | {r['wall_s']:.2f} | {r['wall_s'] / ref['wall_s']:.2f}x | "
-              f"{r['steps_per_s']:.0f} | {r['steps_per_s'] / ref['steps_per_s']:.2f}x | "
+        print(f"| {name} | {r['cpu_s']:.2f} ({', '.join(map(str, r['cpu_s_all']))}) | "
+              f"{r['cpu_s'] / ref['cpu_s']:.2f}x | {r['wall_s']:.2f} | "
               f"{r['file_bytes'] / 1e6:.2f} |")
     args.json.parent.mkdir(parents=True, exist_ok=True)
     args.json.write_text(json.dumps(rows, indent=1))
