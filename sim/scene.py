@@ -43,6 +43,7 @@ __all__ = [
     "OutputSpec",
     "CheckpointSpec",
     "WALL_PARTICLE_DIAMETER_RANGE_M",
+    "time_step_limit_s",
     "load_scene",
     "parse_scene",
     "resolve_scene",
@@ -122,6 +123,9 @@ class TimeSpec:
         0.0, 1.0, doc="integration step dt (0: collision_time_s / 50)", unit="s"))
     duration_s: float = field(default=10.0, metadata=_num(
         0.0, 1e7, lo_open=True, doc="simulated time of rotation after settling", unit="s"))
+    allow_large_time_step: bool = field(default=False, metadata={
+        "doc": "accept dt above the stability limit, up to the engine's collision_time_s / 5 "
+               "(the run's error estimate shows what it costs)"})
 
 
 @dataclass
@@ -397,6 +401,23 @@ def _check_value(f, value, where):
     return float(value)
 
 
+def time_step_limit_s(collision_time_s: float, restitution: float):
+    """Largest time step [s] a scene accepts, and the limit's name.
+
+    ``collision_time_s / 10``, and for strong damping (``e < exp(-1.25) = 0.29``)
+    ``collision_time_s / (8 |ln e|)``: a quarter of the damping time
+    ``1 / (2 |gamma_n|)``. At ``e = 0.01`` and ``dt = t_c/10`` the restitution
+    comes out 0.40 (measured by ``tumbler study``'s collision probe); at the
+    damping limit (``t_c/37``) within 0.002.
+    """
+    by_contact = collision_time_s / 10.0
+    ln_e = abs(math.log(restitution))
+    if ln_e > 0 and collision_time_s / (8.0 * ln_e) < by_contact:
+        return (collision_time_s / (8.0 * ln_e),
+                f"collision_time_s / (8 |ln e|) (strong damping, e = {restitution:g})")
+    return by_contact, "collision_time_s / 10"
+
+
 def _check_scene(scene: Scene, where: str):
     """Checks that involve several fields; fills derived defaults."""
     R = scene.tumbler.radius_m
@@ -424,10 +445,13 @@ def _check_scene(scene: Scene, where: str):
     c = scene.contact
     if scene.time.time_step_s == 0.0:
         scene.time.time_step_s = c.collision_time_s / 50.0
-    if scene.time.time_step_s > c.collision_time_s / 10.0:
+    dt_max, why = time_step_limit_s(c.collision_time_s, c.restitution)
+    if scene.time.allow_large_time_step:
+        dt_max, why = c.collision_time_s / 5.0, "collision_time_s / 5 (the engine's limit)"
+    if scene.time.time_step_s > dt_max * (1 + 1e-12):
         raise ConfigError(f"{where}: [time] time_step_s = {scene.time.time_step_s:g}: expected "
-                          f"at most collision_time_s / 10 = {c.collision_time_s / 10:g} s "
-                          f"(0 selects collision_time_s / 50)")
+                          f"at most {why} = {dt_max:g} s (0 selects collision_time_s / 50; "
+                          f"allow_large_time_step = true accepts up to collision_time_s / 5)")
     dt = scene.time.time_step_s
     out = scene.output
     for key in ("tracer_interval_s", "bed_track_interval_s", "diagnostics_interval_s"):

@@ -322,6 +322,7 @@ class _Runner:
         self.bar_obj = None
         self.steady = None
         self.wall_t0 = time.perf_counter()
+        self.wall_before_s = 0.0
 
     # -------------------------------------------------------------- setup
     def _scene_key(self):
@@ -377,6 +378,7 @@ class _Runner:
             walls=self._walls(0.0), threads=self.threads, time_s=0.0)
         self.phase = "settle"
         self.loop = {"settle_step": 0, "settled": False, "rng_bed_tracks": None}
+        self._checkpoint()
         return self._main()
 
     def resume(self) -> RunResult:
@@ -392,6 +394,7 @@ class _Runner:
         self.out = RunOutput.open_existing(self.out_path)
         self.out.truncate(loop["counts"])
         self.results = loop["results"]
+        self.wall_before_s = float(self.results.get("wall_s", 0.0))
         self.radii = np.asarray(loop["radii_m"], float)
         self.densities = np.asarray(loop["densities_kg_m3"], float)
         self.tracer_rows = np.asarray(loop["tracer_rows"], np.int64)
@@ -425,6 +428,7 @@ class _Runner:
 
     def _results_now(self):
         res = dict(self.results)
+        res["wall_s"] = self.wall_before_s + time.perf_counter() - self.wall_t0
         if self.steady is not None:
             res["steady_time_s"] = self.steady.steady_time_s
             if self.steady.windows:
@@ -442,6 +446,18 @@ class _Runner:
 
     # -------------------------------------------------------------- main
     def _main(self) -> RunResult:
+        from .engine import InstabilityError
+
+        try:
+            return self._phases()
+        except InstabilityError as exc:
+            self.results["stopped_by"] = str(exc)
+            self.out.flush(self._results_now())
+            raise InstabilityError(
+                f"{exc}. The run stopped; finished output is in {self.out_path} and the last "
+                f"good state in the checkpoint {self.ckpt_path}") from None
+
+    def _phases(self) -> RunResult:
         self.last_ckpt_wall = time.perf_counter()
         with _Signals() as self.signals:
             if self.phase == "settle":
@@ -452,8 +468,22 @@ class _Runner:
             stop = self._rotate()
             if stop:
                 return self._interrupted(stop)
+        self.results["error_estimate"] = self._error_estimate()
         self._checkpoint()
         return RunResult("finished", float(self.engine.time_s), self._results_now())
+
+    def _error_estimate(self):
+        """Collision probe at this dt, largest overlap recorded, wall time, steps/s."""
+        from tumblerlab.workflows.study_collision import run_error_estimate
+
+        sc = self.scene
+        steps = int(self.loop["step"]) + int(round(self.results["settle"]["duration_s"]
+                                                    / self.dt))
+        return run_error_estimate(
+            sc.contact.collision_time_s, sc.contact.restitution, self.dt,
+            radius_m=sc.bed.diameter_m / 2, density_kg_m3=sc.bed.density_kg_m3,
+            max_overlap_ratio=self.results.get("max_overlap_ratio_seen", float("nan")),
+            wall_s=self._results_now()["wall_s"], steps=steps)
 
     def _interrupted(self, why):
         self._checkpoint()
@@ -478,6 +508,8 @@ class _Runner:
                    steps_per_s=steps_done / wall_dt if wall_dt > 0 else float("nan"),
                    rms_speed_m_s=rms, surface_angle_rad=angle)
         self.out.add_diagnostics(**row)
+        self.results["max_overlap_ratio_seen"] = max(
+            self.results.get("max_overlap_ratio_seen", 0.0), row["max_overlap_ratio"])
         return row
 
     def _settle(self):

@@ -325,3 +325,37 @@ def test_overlap_above_ten_percent_stops_the_run():
     eng = _pair(v_m_s=0.0, gap_m=-0.3e-3)  # start 15 % overlapped
     with pytest.raises(InstabilityError, match=r"overlap of 1[0-9]\.[0-9] %"):
         eng.run(20)
+
+
+def test_blow_up_in_a_run_stops_with_message_and_checkpoint(tmp_path):
+    """t_c = 5 ms: the settling beads overlap beyond 10 %; the run stops naming the limit,
+    the output keeps why, and the checkpoint holds the last good state."""
+    from sim.checkpoint import load_checkpoint
+    from sim.output import read_results
+    from sim.tumbler import run_scene
+
+    scene = parse_scene(TINY.format(radius=0.012, fill=0.3, rpm=30.0, tracer=0.003,
+                                    t_c=5e-3), "<soft>")
+    path = tmp_path / "run.h5"
+    with pytest.raises(InstabilityError) as exc:
+        run_scene(scene, path, threads=1, progress=False)
+    msg = str(exc.value)
+    assert "limit 10 %" in msg and "checkpoint" in msg and str(path) in msg
+    assert "limit 10 %" in read_results(path)["stopped_by"]
+    state, loop = load_checkpoint(str(path) + ".checkpoint")
+    assert loop["phase"] == "settle"
+    assert np.all(np.isfinite(state["pos"])) and np.all(np.isfinite(state["vel"]))
+
+
+def test_every_run_carries_its_error_estimate(tmp_path):
+    """The results of a finished run: probe at its dt, observed order, overlap, wall, rate."""
+    from sim.output import read_results
+
+    res, diag = _tiny_run(tmp_path)
+    est = read_results(tmp_path / "run.h5")["error_estimate"]
+    assert est["dt_over_t_c"] == pytest.approx(1 / 50)
+    assert abs(est["probe"]["restitution_rel_error"]) < 5e-4
+    assert 1.8 < est["observed_order"] < 2.2
+    assert est["max_overlap_ratio"] == pytest.approx(diag["max_overlap_ratio"].max())
+    assert est["wall_s"] > 0 and est["steps_per_s"] > 0
+    assert est["steps"] == round((0.3 + res.results["settle"]["duration_s"]) * 50 / 1e-3)

@@ -58,10 +58,12 @@ def test_probe_converges_at_second_order():
 
 
 def test_probe_peak_overlap_matches_closed_form():
-    """Peak overlap of the probe (0.5 m/s) within 1 % of the damped-oscillator value."""
-    p = probe_binary_collision(1e-4, 0.87, 1e-4 / 100, radius_m=1e-3)
-    assert p.max_overlap_ratio == pytest.approx(
-        predicted_overlap_ratio(1e-4, 0.87, 0.5, 2e-3), rel=0.01)
+    """The probe's peak overlap is the 2 % it aims at (closed form), within 1 %, for a
+    stiff and a very soft contact alike (so the probe never trips the 10 % guard)."""
+    for t_c in (1e-4, 0.1):
+        p = probe_binary_collision(t_c, 0.87, t_c / 100, radius_m=1e-3)
+        assert p.max_overlap_ratio == pytest.approx(0.02, rel=0.01)
+    assert predicted_overlap_ratio(1e-4, 1.0, 1.0, 1.0) == pytest.approx(1e-4 / math.pi)
 
 
 def test_plan_has_dt_ladder_and_stiffness_runs():

@@ -34,8 +34,10 @@ from tumblerlab.errors import ConfigError
 __all__ = ["CollisionProbe", "probe_binary_collision", "predicted_overlap_ratio",
            "run_error_estimate"]
 
-#: Approach speed of the probe [m/s] (the error is scale-free in speed for a linear law).
-PROBE_SPEED_M_S = 0.5
+#: Peak overlap over the diameter that sets the probe's approach speed (the relative
+#: errors of a linear law do not depend on the speed; this keeps any t_c, size and
+#: restitution far from the engine's 10 % overlap guard).
+PROBE_OVERLAP_RATIO = 0.02
 #: Start phases (fractions of a step) over which the probe averages.
 N_PHASES = 8
 
@@ -94,8 +96,10 @@ def _collide(law, dt_s, radius_m, density_kg_m3, threads, phase):
     """
     from sim.engine import Engine
 
-    v = PROBE_SPEED_M_S / 2.0
-    gap_m = (2.0 + phase) * PROBE_SPEED_M_S * dt_s
+    speed = PROBE_OVERLAP_RATIO / predicted_overlap_ratio(law.t_c_s, law.restitution, 1.0,
+                                                          2.0 * radius_m)
+    v = speed / 2.0
+    gap_m = (2.0 + phase) * speed * dt_s
     half = radius_m + gap_m / 2.0
     pos = np.array([[0.0, -half, 0.0], [0.0, half, 0.0]])
     vel = np.array([[0.0, v, 0.0], [0.0, -v, 0.0]])
@@ -122,7 +126,7 @@ def _collide(law, dt_s, radius_m, density_kg_m3, threads, phase):
         raise ConfigError(f"collision probe: the contact did not end within {max_steps} steps "
                           f"(t_c = {law.t_c_s:g} s, dt = {dt_s:g} s)")
     u = eng.velocities_m_s
-    e_meas = float(u[1, 1] - u[0, 1]) / PROBE_SPEED_M_S
+    e_meas = float(u[1, 1] - u[0, 1]) / speed
     return e_meas, t_out - t_in, eng.kinetic_energy_j() / ke0, d_max / (2 * radius_m)
 
 
