@@ -359,3 +359,22 @@ def test_every_run_carries_its_error_estimate(tmp_path):
     assert est["max_overlap_ratio"] == pytest.approx(diag["max_overlap_ratio"].max())
     assert est["wall_s"] > 0 and est["steps_per_s"] > 0
     assert est["steps"] == round((0.3 + res.results["settle"]["duration_s"]) * 50 / 1e-3)
+
+
+def test_strong_damping_tightens_the_time_step_limit():
+    """e = 0.01: dt = t_c/10 would give e = 0.40; the scene refuses dt above
+    t_c / (8 |ln e|) = t_c/36.8 and accepts the default t_c/50."""
+    with pytest.raises(ConfigError, match=r"8 \|ln e\|"):
+        _scene("[contact]\nrestitution = 0.01\n[time]\ntime_step_s = 5e-6\n")
+    assert _scene("[contact]\nrestitution = 0.01\n").dt_s == pytest.approx(2e-6)
+    assert _scene("[contact]\nrestitution = 0.3\n[time]\ntime_step_s = 1e-5\n").dt_s == 1e-5
+    p = probe_binary_collision(1e-4, 0.01, 1e-4 / 10)
+    assert p.restitution_measured > 0.3  # what the refusal prevents
+
+
+def test_large_time_step_only_when_explicitly_allowed():
+    """[time] allow_large_time_step = true: up to t_c/5 (the engine's limit), not beyond."""
+    scene = _scene("[time]\ntime_step_s = 1.25e-5\nallow_large_time_step = true\n")
+    assert scene.dt_s == 1.25e-5
+    with pytest.raises(ConfigError, match=r"collision_time_s / 5"):
+        _scene("[time]\ntime_step_s = 2.5e-5\nallow_large_time_step = true\n")
