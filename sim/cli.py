@@ -85,6 +85,15 @@ def run(args):
           f"{settle.get('fill_fraction_reached', float('nan')):.3f} (packing "
           f"{settle.get('packing_fraction_reached', float('nan')):.3f}); steady flow "
           + (f"from t = {steady:.3g} s" if steady is not None else "not detected"))
+    est = res.get("error_estimate")
+    if est:
+        probe = est["probe"]
+        print(f"error estimate: dt = t_c/{1 / est['dt_over_t_c']:.3g}; binary collision: "
+              f"restitution {100 * probe['restitution_rel_error']:+.3g} %, contact time "
+              f"{100 * probe['contact_time_rel_error']:+.3g} %, elastic energy "
+              f"{est['energy_balance_residual']:+.2g}; largest overlap "
+              f"{100 * est['max_overlap_ratio']:.3g} % of d; {est['wall_s']:.4g} s wall, "
+              f"{est['steps_per_s']:.4g} steps/s")
     return 0
 
 
