@@ -213,17 +213,16 @@ def _case_info(out_dir: Path, names) -> dict:
     return info
 
 
-def _spin_up_s(res: dict, minimum_s: float) -> float:
-    """Time [s] before which circulations are discarded: the steady-flow time the run
-    detected or ``minimum_s``, whichever is later."""
-    t = res.get("steady_time_s")
-    return max(float(t), minimum_s) if t is not None else minimum_s
+def _spin_up_s(res: dict, spin_up_s: float) -> float:
+    """Time [s] before which circulations are discarded: the scale's fixed spin-up, the
+    same for every case (the run's own ``steady_time_s`` is reported, not used: with
+    965 beads it fires at random, at 4.5 s in one pilot case and never in the others)."""
+    return float(spin_up_s)
 
 
-#: Rotation time [s] discarded before circulations count, per scale, unless the run's own
-#: steady-flow detector fired later. The pilot's surface angle reaches its plateau within
-#: 0.5-1 s (0.5 s window means of the diagnostics), but its kinetic energy fluctuates by
-#: +-15 % between windows (965 beads), so the detector (5 %) never fires.
+#: Rotation time [s] discarded before circulations count, per scale, for every case. The
+#: pilot's surface angle reaches its plateau within 0.5-1 s (0.5 s window means of the
+#: diagnostics), but its kinetic energy fluctuates by +-15 % between windows (965 beads).
 SPIN_UP_S = {"smoke": 0.5, "pilot": 1.0, "full": 3.0}
 
 #: Near-wall selection per scale (the smoke scene's 3 cm sphere has no |x| = 3 cm).
