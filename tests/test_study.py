@@ -127,3 +127,12 @@ def test_run_error_estimate_reports_second_order_and_rate():
     assert "probe_2dt" not in run_error_estimate(1e-4, 0.87, 1.25e-5, radius_m=1e-3,
                                                  density_kg_m3=1308.0, max_overlap_ratio=0.0,
                                                  wall_s=1.0, steps=1)
+
+
+def test_tumbler_sim_prints_its_error_estimate(tmp_path, capsys):
+    scene = tmp_path / "tiny.toml"
+    scene.write_text(TINY_SCENE.replace("fill_fraction = 0.3", "fill_fraction = 0.1"))
+    assert main(["sim", str(scene), "-o", str(tmp_path / "run.h5"), "--no-progress",
+                 "--threads", "1"]) == 0
+    line = [x for x in capsys.readouterr().out.splitlines() if x.startswith("error estimate")]
+    assert line and "dt = t_c/50" in line[0] and "largest overlap" in line[0]
