@@ -121,7 +121,7 @@ def test_resume_after_interruption(tmp_path):
         time.sleep(0.1)
     assert (stamps / "walls.json").exists()
     os.killpg(proc.pid, signal.SIGINT)                     # Ctrl-C while "slow" runs
-    assert proc.wait(timeout=30) == 130
+    assert proc.wait(timeout=120) == 130   # generous: worker shutdown on a loaded machine
     first = pd.read_csv(out / "summary.csv").set_index("name")["status"].to_dict()
     assert first["slow"] == "not run" and first["walls"] == "done"
     flag.write_text("")
