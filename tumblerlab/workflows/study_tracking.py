@@ -98,15 +98,15 @@ def _moment_depth(geometry, att, uv, origin):
     rows, cols = np.indices(att.shape)
     du = cols + origin[1] - uv[0]
     dv = rows + origin[0] - uv[1]
-    w0 = float(geometry.apparent_diameter_px(0.5 * (geometry.source_to_axis_m * 2), uv))
-    mask = du ** 2 + dv ** 2 <= (0.75 * w0 + 2) ** 2
+    depth_axis_m = geometry.source_to_axis_m  # the mask and blur of a tracer on the axis
+    d_axis_px = float(geometry.apparent_diameter_px(depth_axis_m, uv))
+    mask = du ** 2 + dv ** 2 <= (0.75 * d_axis_px + 2) ** 2
     a = np.clip(att - np.median(att), 0, None) * mask
     total = a.sum()
     if total <= 0:
         return math.nan
     r2 = float((a * (du ** 2 + dv ** 2)).sum() / total)
-    depth_guess = geometry.source_to_axis_m
-    sigma = float(geometry.blur_sigma_px(depth_guess))
+    sigma = float(geometry.blur_sigma_px(depth_axis_m))
     radius_px = math.sqrt(max(2.5 * (r2 - 2 * sigma ** 2), 1e-6))
     return float(geometry.depth_from_apparent_diameter(2 * radius_px, uv))
 
