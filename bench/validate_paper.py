@@ -282,8 +282,11 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
         for q in ("drift_m", "displacement_m", "period_s"):
             rows.append({"case": n, "starts": "near wall, abs(x) ~ 0.03 m", "quantity": q,
                          **describe_sample(sel[q], n_resamples=n_resamples, rng=rng)})
+        near_tracks = int(sel["track"].nunique())
+        rows[-3:] = [{**r, "distinct_tracks": near_tracks} for r in rows[-3:]]
         for q in ("period_s",):
             rows.append({"case": n, "starts": "all (steady flow)", "quantity": q,
+                         "distinct_tracks": int(g["track"].nunique()),
                          **describe_sample(g[q], n_resamples=n_resamples, rng=rng)})
     tables["near_wall"] = pd.DataFrame(rows)
     smooth = names[0]
@@ -331,6 +334,18 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
 
     # 4. how many circulations a single tracer needs (resampling the pilot's drift)
     tables["single_tracer"] = single_tracer_power(circ, names, selection, rng)
+
+    # dependence on the start depth, starts at |x| ~ 0.03 m (last: it draws from rng
+    # after every table above, which keeps their intervals as they were without it)
+    in_x = circ[(circ["start_abs_x_m"] >= selection.abs_x_m[0]) &
+                (circ["start_abs_x_m"] <= selection.abs_x_m[1])]
+    if len(in_x):
+        d_bed = min(info[n]["scene"].bed.diameter_m for n in names)
+        sd = case_statistics(in_x, depth_bin_m=d_bed, min_count=5, n_resamples=n_resamples,
+                             rng=rng)
+        tables["by_start_depth"] = sd[sd["binning"] == "depth"].reset_index(drop=True)
+    else:
+        tables["by_start_depth"] = tables["by_start_x"].iloc[:0]
 
     # run facts
     facts = []
@@ -594,12 +609,18 @@ def summary_markdown(tables, names) -> str:
             _md(tables["bed_slip"]), "", "## Dynamic angle of repose", "",
             _md(tables["angle_of_repose"]), "",
             "## Near-wall drift and displacement by start |x|", ""]
+    depth = tables.get("by_start_depth")
     bx = tables["by_start_x"]
     if len(bx):
         bx = bx[bx["quantity"] != "period_s"]
         cols = ["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean",
                 "mean_ci_low", "mean_ci_high"]
         out.append(_md(bx[cols]))
+    if depth is not None and len(depth):
+        dd = depth[depth["quantity"] != "period_s"]
+        out += ["", "## Drift and displacement by start depth (starts at |x| ~ 0.03 m)", "",
+                _md(dd[["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean",
+                        "mean_ci_low", "mean_ci_high"]])]
     out += ["", "## Single-tracer power (resampled drift, starts at |x| ~ 0.03 m)", "",
             _md(tables["single_tracer"], 3), "",
             "## Folding check (x < 0 minus x > 0, near-wall starts)", ""]

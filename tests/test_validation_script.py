@@ -60,7 +60,8 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
     for entry in manifest["cases"].values():
         assert [s["status"] for s in entry["sessions"]] == ["finished"]
         assert entry["wall_s_total"] > 0
-    for table in ("runs", "near_wall", "differences", "by_start_x", "surface_profile",
+    for table in ("runs", "near_wall", "differences", "by_start_x", "by_start_depth",
+                  "surface_profile",
                   "angle_of_repose", "bed_slip", "single_tracer", "paper_consistency"):
         assert (out / "tables" / f"{table}.csv").exists(), table
     runs = pd.read_csv(out / "tables" / "runs.csv")
