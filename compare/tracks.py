@@ -261,7 +261,11 @@ def _unique_labels(metas: dict) -> dict:
     def generated(meta, detail):
         text = case_label(dataclasses.replace(meta, label=""))
         if detail >= 1:
-            text += f", tracer {meta.tracer_diameter_m * 1e3:g} mm"
+            if abs(meta.tracer_diameter_m / meta.bed_particle_diameter_m - 1) \
+                    <= BED_SIZE_TOLERANCE:
+                text += ", bed particles"
+            else:
+                text += f", tracer {meta.tracer_diameter_m * 1e3:.3g} mm"
         if detail >= 2:
             text += f", R = {meta.tumbler_radius_m:g} m"
         return text
