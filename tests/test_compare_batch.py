@@ -112,9 +112,12 @@ def test_resume_after_interruption(tmp_path):
         """
     batch = write_batch(tmp_path, extra)
     out = tmp_path / "out"
+    # a runner started in the background (``cmd &``) ignores SIGINT and its children
+    # inherit that; give the batch the default disposition, as an interactive shell does
     proc = subprocess.Popen([PY, "-m", "tumblerlab.cli", "batch", str(batch), "-o", str(out),
                              "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
-                            start_new_session=True)
+                            start_new_session=True,
+                            preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
     stamps = out / ".batch"
     deadline = time.time() + 120
     while time.time() < deadline and not (stamps / "walls.json").exists():
