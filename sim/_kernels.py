@@ -96,6 +96,30 @@ def _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm, cpm, ks_ratio, m
     return fx, fy, fz, tx, ty, tz
 
 
+@njit(cache=True, inline="always", error_model="numpy")
+def _wall_slip_velocity(vel, angv, i, yi, zi, nx, ny, nz, a, om, frictional):
+    """Velocity of particle i relative to a wall turning at om about +x, at the contact point.
+
+    Frictionless scenes need only the normal part, which ``vn_pred`` carries, so they
+    return the particle's velocity unchanged. Otherwise the contact point is
+    c = x - a n: the wall's surface velocity om x_hat x c is subtracted and the spin's
+    -a (w x n) added.
+    """
+    vx = vel[i, 0]
+    vy = vel[i, 1]
+    vz = vel[i, 2]
+    if frictional:
+        cy = yi - a * ny
+        cz = zi - a * nz
+        vy += om * cz
+        vz -= om * cy
+        wx, wy, wz = angv[i, 0], angv[i, 1], angv[i, 2]
+        vx -= a * (wy * nz - wz * ny)
+        vy -= a * (wz * nx - wx * nz)
+        vz -= a * (wx * ny - wy * nx)
+    return vx, vy, vz
+
+
 @njit(cache=True, parallel=True, error_model="numpy")
 def _drift(pos, vel, vpred, angv, force, torque, inv_m, inv_i, dt, ref_pos, ref_rot, cos_t,
            sin_t, use_rot, frictional, chunk_max):
@@ -290,19 +314,8 @@ def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, po
                 continue
             a = ri - 0.5 * delta
             vn_pred = vpred[i, 0] * nx + vpred[i, 1] * ny + vpred[i, 2] * nz
-            vx = vel[i, 0]
-            vy = vel[i, 1]
-            vz = vel[i, 2]
-            if frictional:
-                # contact point c = x - a n; wall surface velocity om x_hat x c
-                cy = yi - a * ny
-                cz = zi - a * nz
-                vy += om * cz
-                vz -= om * cy
-                wx, wy, wz = angv[i, 0], angv[i, 1], angv[i, 2]
-                vx -= a * (wy * nz - wz * ny)
-                vy -= a * (wz * nx - wx * nz)
-                vz -= a * (wx * ny - wy * nx)
+            vx, vy, vz = _wall_slip_velocity(vel, angv, i, yi, zi, nx, ny, nz, a, om,
+                                             frictional)
             cfx, cfy, cfz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, mi, kpm,
                                                  cpm, ks_ratio, mu_wall, dt, sw_hist[w], i,
                                                  frictional)
@@ -339,18 +352,8 @@ def _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, po
             a = ri - 0.5 * delta
             vn_pred = vpred[i, 0] * nx + (vpred[i, 1] + w_omega * cz) * ny \
                 + (vpred[i, 2] - w_omega * cy) * nz
-            vx = vel[i, 0]
-            vy = vel[i, 1]
-            vz = vel[i, 2]
-            if frictional:
-                py = yi - a * ny
-                pz = zi - a * nz
-                vy += w_omega * pz
-                vz -= w_omega * py
-                wx, wy, wz = angv[i, 0], angv[i, 1], angv[i, 2]
-                vx -= a * (wy * nz - wz * ny)
-                vy -= a * (wz * nx - wx * nz)
-                vz -= a * (wx * ny - wy * nx)
+            vx, vy, vz = _wall_slip_velocity(vel, angv, i, yi, zi, nx, ny, nz, a, w_omega,
+                                             frictional)
             cfx, cfy, cfz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, mi, kpm,
                                                  cpm, ks_ratio, mu_wall, dt, whist, p, frictional)
             fx += cfx

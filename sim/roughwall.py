@@ -86,9 +86,14 @@ def _next_theta(rc, t1, dphi, d):
     lo, hi = t1, t1 + 2.0 * math.asin(min(1.0, d / (2 * rc))) * 1.5 + 1e-12
     while _chord2(rc, t1, hi, dphi) < target:
         hi += (hi - t1)
+    return _bisect_first_not_below(lambda t: _chord2(rc, t1, t, dphi), target, lo, hi)
+
+
+def _bisect_first_not_below(f, target, lo, hi):
+    """Smallest x in [lo, hi] (to 1e-15) with f(x) >= target, f increasing, f(hi) >= target."""
     for _ in range(200):
         mid = 0.5 * (lo + hi)
-        if _chord2(rc, t1, mid, dphi) < target:
+        if f(mid) < target:
             lo = mid
         else:
             hi = mid
@@ -146,16 +151,8 @@ def _equator_half_gap(rc, n, d):
     """Half polar-angle gap h at which two rings of n at pi/2 -+ h, staggered, touch."""
     dphi = math.pi / n if n > 1 else math.pi
     target = (d * _SAFETY) ** 2
-    lo, hi = 0.0, math.pi / 4
-    for _ in range(200):
-        mid = 0.5 * (lo + hi)
-        if _chord2(rc, math.pi / 2 - mid, math.pi / 2 + mid, dphi) < target:
-            lo = mid
-        else:
-            hi = mid
-        if hi - lo < 1e-15:
-            break
-    return hi
+    return _bisect_first_not_below(
+        lambda h: _chord2(rc, math.pi / 2 - h, math.pi / 2 + h, dphi), target, 0.0, math.pi / 4)
 
 
 def rough_wall_centres(radius_m: float, wall_diameter_m: float, *, bed_radius_m=0.0,
