@@ -89,6 +89,40 @@ def test_exported_scene_runs_in_liggghts_and_imports(tmp_path, kind):
     assert tr.meta.tracer_diameter_m == pytest.approx(2 * scene.radii_m[0], rel=1e-6)
 
 
+@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+                    reason="LIGGGHTS (Debian package 'liggghts') is not installed")
+def test_smooth_wall_surface_velocity_drags_a_bead_into_rolling(tmp_path):
+    """The still mesh's surface velocity is omega x r: a bead resting at the bottom slides.
+
+    The wall under the bead moves at ``omega R`` along +y. The bead slides with
+    acceleration ``mu_wall g`` until it rolls, at ``2/7 omega R`` (a sphere on a belt);
+    over 0.3 mm of travel the bowl's curvature changes neither by more than 0.5 %.
+    """
+    omega = math.pi / 2
+    scene = LiggghtsScene(R, omega, 9.81, 1e-4, 0.87, 0.7, 0.5, 2 / 7, 2e-6, 0.004,
+                          np.array([[0.0, 0.0, -(R - D / 2)]]), np.array([D / 2]),
+                          np.array([1308.0]), np.array([True]), "smooth",
+                          tracer_dump_interval_s=1e-4, label="rolling", settle_s=0.06)
+    write_liggghts_deck(tmp_path, scene)
+    deck = (tmp_path / "in.tumbler").read_text()
+    assert "move/mesh" not in deck and f"omega {omega:.12g}" in deck
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    proc = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
+                           "in.tumbler"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    rows = [line.split() for line in (tmp_path / "tracer.dump").read_text().splitlines()
+            if len(line.split()) == 9 and line[:1].isdigit()]
+    vy = np.array(rows, float)[:, 6]
+    t = 1e-4 * np.arange(len(vy))
+    sliding = (t > 0.2e-3) & (t < 1.4e-3)
+    accel = np.polyfit(t[sliding], vy[sliding], 1)[0]
+    assert accel == pytest.approx(0.5 * 9.81, rel=0.02)
+    assert vy[t < 3e-3].max() == pytest.approx(2 / 7 * omega * R, rel=0.01)
+    assert vy.min() >= -1e-9  # dragged along +y, the tumbler frame's sense of rotation
+
+
 SMALL_SCENE = """\
 seed = 3
 title = "small rough"

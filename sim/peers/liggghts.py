@@ -17,7 +17,13 @@ The deck reproduces tumblerlab's contact law exactly where LIGGGHTS allows it:
   moved rigidly by ``fix move rotate`` (which also sets their spin) and
   excluded from wall-wall neighbour pairs. A smooth wall is an STL icosphere
   fine enough that its facets sag less than ``max_sag_fraction`` of the
-  smallest bed diameter, turned by ``fix move/mesh rotate``.
+  smallest bed diameter. A sphere turning about its centre keeps its shape, so
+  the mesh stays still and carries the wall velocity ``omega x r`` as a
+  surface velocity (``fix mesh/surface ... surface_ang_vel``): moving the
+  81,920 facets of a 14 cm sphere sag-safe for 4 mm beads with ``fix
+  move/mesh rotate`` made a run 9 times slower. The mesh fixes are defined
+  again at the settle-to-rotate switch, so wall contacts restart their
+  tangential history there, as tumblerlab's do.
 - The normal force is not limited (``limitForce off``), as in tumblerlab.
 
 Files written to the output folder: ``in.tumbler`` (the deck), ``bed.data``
@@ -229,6 +235,15 @@ def _matrix(name, table):
     return f"fix m_{name} all property/global {name} peratomtypepair {n} {values}"
 
 
+def _mesh_wall_lines(wall_type, omega_rad_s):
+    """The smooth wall: a still STL sphere whose surface turns at ``omega_rad_s`` about +x."""
+    turning = (f" surface_ang_vel origin 0.0 0.0 0.0 axis 1.0 0.0 0.0 omega {omega_rad_s:.12g}"
+               if omega_rad_s else "")
+    return [f"fix cad all mesh/surface file sphere.stl type {wall_type}{turning}",
+            "fix walls all wall/gran model hooke/stiffness tangential history mesh n_meshes 1 "
+            "meshes cad tangential_damping off absolute_damping off limitForce off"]
+
+
 def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
     """Write the deck and its data files; return the numbers recorded in ``deck.json``."""
     _check(scene)
@@ -301,13 +316,9 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
                   f"neigh_modify exclude type {wall_type} {wall_type}"]
         spin = f"fix spin wall move rotate 0.0 0.0 0.0 1.0 0.0 0.0 {period_s:.12g}"
     else:
-        lines += [
-            f"fix cad all mesh/surface file sphere.stl type {wall_type}",
-            "fix walls all wall/gran model hooke/stiffness tangential history mesh n_meshes 1 "
-            "meshes cad tangential_damping off absolute_damping off limitForce off",
-        ]
-        spin = (f"fix spin all move/mesh mesh cad rotate origin 0.0 0.0 0.0 axis 1.0 0.0 0.0 "
-                f"period {period_s:.12g}")
+        lines += _mesh_wall_lines(wall_type, 0.0)
+        spin = "\n".join(["unfix walls", "unfix cad"]
+                         + _mesh_wall_lines(wall_type, scene.omega_rad_s))
     lines += [
         "fix integr mobile nve/sphere",
         "compute ke mobile ke",
