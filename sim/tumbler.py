@@ -333,6 +333,23 @@ class _Runner:
         self.scene.time.duration_s, self.scene.checkpoint.interval_wall_s = d, c
         return key
 
+    def _same_scene(self, stored_key):
+        """Whether a checkpoint's scene key is this scene's.
+
+        The key is compared as text first, then after parsing it, so that a key
+        written before a scene option existed matches the option's default
+        (e.g. ``[time] allow_large_time_step``, added after early checkpoints).
+        """
+        key = self._scene_key()
+        if stored_key == key:
+            return True
+        if not isinstance(stored_key, str):
+            return False
+        try:
+            return scene_to_toml(parse_scene(stored_key, str(self.ckpt_path))) == key
+        except TumblerError:   # a key this version no longer knows: not the same scene
+            return False
+
     def _walls(self, omega):
         if self.scene.wall.kind == "rough" and self.centres is None:
             self.centres = wall_centres(self.scene)
@@ -383,7 +400,7 @@ class _Runner:
 
     def resume(self) -> RunResult:
         state, loop = load_checkpoint(self.ckpt_path)
-        if loop.get("scene_key") != self._scene_key():
+        if not self._same_scene(loop.get("scene_key")):
             raise TumblerError(f"{self.ckpt_path}: the checkpoint belongs to a different scene; "
                                f"resume with the scene the run started with (only "
                                f"--duration may change)")

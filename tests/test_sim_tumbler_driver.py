@@ -283,6 +283,41 @@ def test_resume_refuses_another_scene_and_extends_duration(tiny_run, tmp_path):
     assert len(tr.data) == 126 and tr.data["t"].iloc[-1] == pytest.approx(0.25)
 
 
+def test_resume_accepts_a_checkpoint_from_before_a_new_scene_option(tiny_run, tmp_path):
+    """A key written before an option existed means its default, not another scene."""
+    import json
+    import shutil
+
+    import h5py
+
+    path, _, _ = tiny_run
+    copy = tmp_path / "old.h5"
+    shutil.copy(path, copy)
+    shutil.copy(checkpoint_path(path), checkpoint_path(copy))
+    with h5py.File(checkpoint_path(copy), "r+") as f:
+        loop = json.loads(f["loop"][()])
+        old_key = "\n".join(line for line in loop["scene_key"].splitlines()
+                            if not line.startswith("allow_large_time_step"))
+        assert old_key != loop["scene_key"]
+        loop["scene_key"] = old_key
+        del f["loop"]
+        f.create_dataset("loop", data=json.dumps(loop))
+    longer = run_scene(parse_scene(TINY, "tiny.toml"), copy, api=FAKE, progress=False,
+                       resume=True, duration_s=0.25)
+    assert longer.status == "finished"
+    # ... but an explicit non-default value of that option is another scene
+    shutil.copy(path, copy)
+    shutil.copy(checkpoint_path(path), checkpoint_path(copy))
+    with h5py.File(checkpoint_path(copy), "r+") as f:
+        loop = json.loads(f["loop"][()])
+        loop["scene_key"] = loop["scene_key"].replace("allow_large_time_step = false",
+                                                      "allow_large_time_step = true")
+        del f["loop"]
+        f.create_dataset("loop", data=json.dumps(loop))
+    with pytest.raises(TumblerError, match="different scene"):
+        run_scene(parse_scene(TINY, "tiny.toml"), copy, api=FAKE, progress=False, resume=True)
+
+
 def test_resume_without_checkpoint_is_a_user_error(tmp_path):
     with pytest.raises(TumblerError, match="no checkpoint"):
         run_scene(parse_scene(TINY, "tiny.toml"), tmp_path / "none.h5", api=FAKE,
