@@ -1,7 +1,7 @@
 """Cross-validate tumblerlab against LIGGGHTS on the same tumbler scene.
 
     python bench/crossval_liggghts.py -o bench/out/crossval [--wall smooth rough]
-        [--bed-diameter-m 0.004] [--radius-m 0.07] [--settle-s 0.5] [--duration-s 3.0]
+        [--bed-diameter-m 0.004] [--radius-m 0.07] [--settle-s 0.5] [--duration-s 4.0]
         [--np 2] [--threads 2]
 
 For each wall, one scene (the paper's law, 14 cm sphere, 30 % fill, 15 rpm; a rough wall of
@@ -13,17 +13,28 @@ LIGGGHTS' dump is imported with ``sim.peers.dump`` into a track file. Both are t
 by the same code:
 
 - free-surface angle (plane fit of the top particles, ``sim.observables.surface_angle_fit``)
-  over the second half of the rotation, mean and standard error over snapshots;
+  over the second half of the rotation, mean and standard error;
 - flowing-layer thickness at the equator: in the slab |x| < d, |y| < 2 d, the depth below
   the highest particle of the deepest particle moving faster than 0.3 omega R relative to
   the solid body;
 - mean circulation period, drift and displacement of the complete circulations
   (``compare.load_circulations``), with the difference tumblerlab - LIGGGHTS, its 95 %
-  bootstrap interval and a Welch test (``compare.two_sample``).
+  bootstrap interval and a Welch test (``compare.two_sample``);
+- each engine's wall time, from its own record (tumblerlab's output, LIGGGHTS' log).
 
-It prints a Markdown table and writes it with the raw numbers to OUT/crossval.md and
-OUT/crossval.json. Both engines are resumable only as whole runs (a finished run's outputs
-are reused when present: delete OUT/<wall>/ to rerun).
+Each difference is judged against the issue's tolerance (1 degree for the angle, 3 % for
+the rest; for drift and displacement, whose means are near zero, 3 % of the
+per-circulation standard deviation): "agrees" when within it, "within statistics" when
+larger but inside the 95 % interval of the difference, "differs" otherwise. Standard
+errors of the angle and layer come from 0.25 s block means (consecutive snapshots are
+correlated); the bootstrap treats circulations as independent (neighbouring beads'
+circulations are not), so its intervals are somewhat optimistic.
+
+It prints a Markdown table and writes it with the raw numbers to OUT/crossval.md,
+OUT/crossval.json and the angle against time to OUT/crossval_angle.png (``crossval_<wall>``
+when one wall is given, so that two walls can run side by side and be tabled together by a
+last call naming both). A finished run's outputs are reused (delete OUT/<wall>/ to rerun);
+an interrupted tumblerlab run resumes from its checkpoint, a LIGGGHTS run starts again.
 """
 
 from __future__ import annotations
@@ -70,11 +81,26 @@ diameter_m = {d_bed}
 """
 
 
+def _finished_run(path: Path, duration_s: float, interval_s: float) -> bool:
+    """Whether tumblerlab's output holds the whole rotation (a resume would only add wall
+    time: the engine's start-up)."""
+    from tumblerlab.errors import TumblerError
+    from tumblerlab.trackfile import read_track
+
+    if not path.exists():
+        return False
+    try:
+        t = read_track(path, "tracer0").data["t"].to_numpy()
+    except TumblerError:
+        return False
+    return t.size > 0 and t[-1] >= duration_s - 0.5 * interval_s
+
+
 def run_tumblerlab(scene, out: Path, threads):
     from sim.tumbler import run_scene
 
     path = out / "tumblerlab.h5"
-    if path.exists() and not Path(str(path) + ".checkpoint").exists():
+    if _finished_run(path, scene.time.duration_s, scene.output.tracer_interval_s):
         return path, None
     t0 = time.perf_counter()
     run_scene(scene, path, threads=threads, resume=path.exists(), progress=True)
@@ -127,32 +153,61 @@ def snapshots(track_path, stride=1):
     return t[:n][::stride], P, V
 
 
+#: Agreement asked for (issue 10): free-surface angle within 1 degree, the other
+#: quantities within 3 % -- where the statistics can resolve that much.
+ANGLE_TOLERANCE_DEG = 1.0
+RELATIVE_TOLERANCE = 0.03
+#: Snapshots are averaged in blocks of this length before standard errors are taken
+#: (consecutive 20 Hz snapshots of the same flow are not independent).
+BLOCK_S = 0.25
+
+
+def _block_mean_sem(t, values, block_s=BLOCK_S):
+    """Mean and standard error of ``values`` from means over blocks of ``block_s``."""
+    ok = np.isfinite(values)
+    t, values = np.asarray(t)[ok], np.asarray(values)[ok]
+    if values.size == 0:
+        return math.nan, math.nan
+    block = np.floor((t - t.min()) / block_s).astype(int)
+    means = np.array([values[block == b].mean() for b in np.unique(block)])
+    sem = float(np.std(means, ddof=1) / math.sqrt(means.size)) if means.size > 1 else math.nan
+    return float(np.mean(values)), sem
+
+
 def surface_and_layer(track_path, radius_m, omega, d_bed):
+    """Free-surface angle [deg] and flowing-layer thickness [m] at the equator.
+
+    Both over the second half of the rotation: the angle per snapshot from a plane fit
+    of the top particles, the layer as the depth below the slab's highest particle of
+    its deepest particle moving faster than 0.3 omega R relative to the solid body.
+    Also returns the angle's whole time series (for the figure).
+    """
     from sim.observables import surface_angle_fit
     from tumblerlab.frame import solid_body_velocity
 
     t, P, V = snapshots(track_path)
-    late = t >= t[-1] / 2
     radii = np.full(P.shape[1], d_bed / 2)
-    angles, thick = [], []
-    for p, v in zip(P[late], V[late]):
-        angles.append(surface_angle_fit(p, radii, radius_m))
+    angle = np.degrees([surface_angle_fit(p, radii, radius_m) for p in P])
+    late = t >= t[-1] / 2
+    thick = np.full(t.size, math.nan)
+    for k in np.flatnonzero(late):
+        p, v = P[k], V[k]
         slab = (np.abs(p[:, 0]) < d_bed) & (np.abs(p[:, 1]) < 2 * d_bed)
         if slab.sum() < 5:
             continue
         dv = np.linalg.norm(v[slab] - solid_body_velocity(p[slab], omega), axis=1)
-        z = p[slab, 2]
         moving = dv > 0.3 * omega * radius_m
         if moving.any():
-            thick.append(z.max() - z[moving].min())
-    a, h = np.degrees(np.array(angles, float)), np.array(thick, float)
-    return {"angle_deg": float(np.nanmean(a)),
-            "angle_sem_deg": float(np.nanstd(a) / math.sqrt(max(1, np.isfinite(a).sum()))),
-            "layer_m": float(np.mean(h)) if h.size else math.nan,
-            "layer_sem_m": float(np.std(h) / math.sqrt(max(1, h.size))) if h.size else math.nan}
+            thick[k] = p[slab, 2].max() - p[slab, 2][moving].min()
+    a, a_sem = _block_mean_sem(t[late], angle[late])
+    h, h_sem = _block_mean_sem(t[late], thick[late])
+    return {"angle_deg": a, "angle_sem_deg": a_sem, "layer_m": h, "layer_sem_m": h_sem,
+            "window_s": [float(t[late][0]), float(t[-1])], "n_snapshots": int(late.sum()),
+            "angle_series": {"t_s": t.tolist(), "angle_deg": angle.tolist()}}
 
 
 def circulation_stats(paths):
+    """Period, drift and displacement of the complete circulations of both runs."""
     from compare import CirculationOptions, load_circulations, two_sample
 
     data = load_circulations(paths, CirculationOptions(use_recorded_velocity=False))
@@ -162,12 +217,107 @@ def circulation_stats(paths):
     for q in ("period_s", "drift_m", "displacement_m"):
         va = a[q].to_numpy() if a is not None else np.array([])
         vb = b[q].to_numpy() if b is not None else np.array([])
-        res = two_sample(va, vb, rng=0) if va.size > 1 and vb.size > 1 else {}
-        out[q] = {"tumblerlab": float(np.mean(va)) if va.size else math.nan,
-                  "liggghts": float(np.mean(vb)) if vb.size else math.nan,
-                  "n": [int(va.size), int(vb.size)], **{k: res[k] for k in res
-                                                        if isinstance(res[k], (int, float))}}
+        res = two_sample(va, vb, rng=0)
+        out[q] = {"tumblerlab": res["mean_a"], "liggghts": res["mean_b"],
+                  "sd": [float(np.std(va, ddof=1)) if va.size > 1 else math.nan,
+                         float(np.std(vb, ddof=1)) if vb.size > 1 else math.nan],
+                  "n": [int(va.size), int(vb.size)],
+                  **{k: res[k] for k in ("difference", "ci_low", "ci_high", "welch_p")}}
     return out
+
+
+def engine_wall_times(out: Path, ours: Path, scene) -> dict:
+    """Wall time [s] of each engine's run, from its own record, and its speed.
+
+    tumblerlab: ``results/wall_s`` of the output (all sessions of a resumed run);
+    LIGGGHTS: the sum of the ``Loop time`` lines of its log (settling and rotation).
+    """
+    import re
+
+    from sim.output import read_results
+
+    res = read_results(ours)
+    n_bed = res["n_bed"] + res["n_tracers"]
+    steps = (res["settle"]["duration_s"] + scene.time.duration_s) / res["dt_s"]
+    log = (out / "liggghts" / "log.txt").read_text()
+    loops = [(float(w), int(n)) for w, n in
+             re.findall(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", log)]
+    procs = re.findall(r"Loop time of [0-9.eE+-]+ on (\d+) procs", log)
+    peer_s = sum(w for w, _ in loops)
+    peer_steps = sum(n for _, n in loops)
+    ours_s = float(res["wall_s"])
+    return {"tumblerlab_s": ours_s, "tumblerlab_threads": res.get("threads"),
+            "liggghts_s": peer_s, "liggghts_procs": int(procs[-1]) if procs else None,
+            "tumblerlab_M_steps_s": n_bed * steps / ours_s / 1e6 if steps else math.nan,
+            "liggghts_M_steps_s": n_bed * peer_steps / peer_s / 1e6 if peer_s else math.nan}
+
+
+def _verdict(diff, low, high, tolerance):
+    if not math.isfinite(diff):
+        return "no data"
+    if abs(diff) <= tolerance:
+        return "agrees"
+    if math.isfinite(low) and low <= 0.0 <= high:
+        return "within statistics"
+    return "differs"
+
+
+def table_rows(wall: str, r: dict) -> list[str]:
+    """Markdown rows: value per engine, difference with its 95 % interval, verdict."""
+    a, b = r["tumblerlab"], r["liggghts"]
+    rows = []
+    d = a["angle_deg"] - b["angle_deg"]
+    half = 1.96 * math.hypot(a["angle_sem_deg"], b["angle_sem_deg"])
+    rows.append(f"| {wall} | free-surface angle [deg] | {a['angle_deg']:.2f} +- "
+                f"{a['angle_sem_deg']:.2f} | {b['angle_deg']:.2f} +- {b['angle_sem_deg']:.2f} | "
+                f"{d:+.2f} ({d - half:+.2f}, {d + half:+.2f}) | 1 deg | "
+                f"{_verdict(d, d - half, d + half, ANGLE_TOLERANCE_DEG)} |")
+    d = a["layer_m"] - b["layer_m"]
+    half = 1.96 * math.hypot(a["layer_sem_m"], b["layer_sem_m"])
+    rows.append(f"| {wall} | flowing layer at the equator [mm] | {1e3 * a['layer_m']:.1f} +- "
+                f"{1e3 * a['layer_sem_m']:.1f} | {1e3 * b['layer_m']:.1f} +- "
+                f"{1e3 * b['layer_sem_m']:.1f} | {1e3 * d:+.1f} ({1e3 * (d - half):+.1f}, "
+                f"{1e3 * (d + half):+.1f}) | 3 % | "
+                f"{_verdict(d, d - half, d + half, RELATIVE_TOLERANCE * b['layer_m'])} |")
+    for q, c in r["circulations"].items():
+        unit, scale = ("s", 1.0) if q == "period_s" else ("mm", 1e3)
+        # drift and displacement average near zero: 3 % of the per-circulation scatter
+        sd = [v for v in c["sd"] if math.isfinite(v)]
+        ref = abs(c["liggghts"]) if q == "period_s" else (np.mean(sd) if sd else math.nan)
+        tol = RELATIVE_TOLERANCE * ref
+        rows.append(f"| {wall} | {q.rsplit('_', 1)[0]} [{unit}] (n = {c['n'][0]}, {c['n'][1]}) "
+                    f"| {scale * c['tumblerlab']:.3f} | {scale * c['liggghts']:.3f} | "
+                    f"{scale * c['difference']:+.3f} ({scale * c['ci_low']:+.3f}, "
+                    f"{scale * c['ci_high']:+.3f}) | "
+                    f"{'3 %' if q == 'period_s' else f'3 % of s.d. ({scale * tol:.2f})'} | "
+                    f"{_verdict(c['difference'], c['ci_low'], c['ci_high'], tol)} |")
+    w = r["wall_s"]
+    rows.append(f"| {wall} | wall time [s] (M bed particle-steps/s) | "
+                f"{w['tumblerlab_s']:.0f} ({w['tumblerlab_M_steps_s']:.2f}; "
+                f"{w['tumblerlab_threads']} thread) | {w['liggghts_s']:.0f} "
+                f"({w['liggghts_M_steps_s']:.2f}; {w['liggghts_procs']} proc) | ratio "
+                f"{w['tumblerlab_s'] / w['liggghts_s']:.2f} | | |")
+    return rows
+
+
+def angle_figure(results: dict, path: Path):
+    """Free-surface angle against time, both engines, one panel per wall."""
+    import matplotlib
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, len(results), figsize=(5 * len(results), 3.4), squeeze=False)
+    for ax, (wall, r) in zip(axes[0], results.items()):
+        for engine, style in (("tumblerlab", "-"), ("liggghts", "--")):
+            s = r[engine]["angle_series"]
+            ax.plot(s["t_s"], s["angle_deg"], style, label=engine)
+        ax.axvspan(*r["tumblerlab"]["window_s"], color="0.9", zorder=0)
+        ax.set(title=f"{wall} wall", xlabel="time since the rotation started [s]",
+               ylabel="free-surface angle [deg]")
+        ax.legend()
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 def main():
@@ -178,7 +328,7 @@ def main():
     ap.add_argument("--radius-m", type=float, default=0.07,
                     help="tumbler radius [m] (0.07: the standard scene; smaller for a pilot)")
     ap.add_argument("--settle-s", type=float, default=0.5)
-    ap.add_argument("--duration-s", type=float, default=3.0)
+    ap.add_argument("--duration-s", type=float, default=4.0)
     ap.add_argument("--np", type=int, default=2, dest="n_proc")
     ap.add_argument("--threads", type=int, default=2)
     args = ap.parse_args()
@@ -195,35 +345,23 @@ def main():
                           args.radius_m)
         (out / "scene.toml").write_text(text)
         scene = parse_scene(text, str(out / "scene.toml"))
-        ours, ours_s = run_tumblerlab(scene, out, args.threads)
-        peer, peer_s = run_liggghts(scene, out, args.n_proc)
+        ours, _ = run_tumblerlab(scene, out, args.threads)
+        peer, _ = run_liggghts(scene, out, args.n_proc)
         R, om, d = scene.tumbler.radius_m, scene.tumbler.omega_rad_s, scene.bed.diameter_m
-        results[wall] = {"wall_s": {"tumblerlab": ours_s, "liggghts": peer_s},
+        results[wall] = {"wall_s": engine_wall_times(out, ours, scene),
                          "tumblerlab": surface_and_layer(ours, R, om, d),
                          "liggghts": surface_and_layer(peer, R, om, d),
                          "circulations": circulation_stats([ours, peer])}
-    lines = ["| wall | quantity | tumblerlab | LIGGGHTS | difference (95 % CI) |",
-             "| --- | --- | --- | --- | --- |"]
+    lines = ["| wall | quantity | tumblerlab | LIGGGHTS | difference (95 % CI) | tolerance "
+             "| verdict |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for wall, r in results.items():
-        a, b = r["tumblerlab"], r["liggghts"]
-        lines.append(f"| {wall} | free-surface angle [deg] | {a['angle_deg']:.2f} +- "
-                     f"{a['angle_sem_deg']:.2f} | {b['angle_deg']:.2f} +- {b['angle_sem_deg']:.2f}"
-                     f" | {a['angle_deg'] - b['angle_deg']:+.2f} |")
-        lines.append(f"| {wall} | flowing layer at the equator [mm] | {1e3 * a['layer_m']:.1f} "
-                     f"+- {1e3 * a['layer_sem_m']:.1f} | {1e3 * b['layer_m']:.1f} +- "
-                     f"{1e3 * b['layer_sem_m']:.1f} | {1e3 * (a['layer_m'] - b['layer_m']):+.1f} |")
-        for q, c in r["circulations"].items():
-            scale = 1e3 if q.endswith("_m") else 1.0
-            ci = (f" ({scale * c['ci_low']:+.3g}, {scale * c['ci_high']:+.3g})"
-                  if "ci_low" in c else "")
-            lines.append(f"| {wall} | {q} {'[mm]' if scale != 1 else '[s]'} (n = "
-                         f"{c['n'][0]}, {c['n'][1]}) | {scale * c['tumblerlab']:.3g} | "
-                         f"{scale * c['liggghts']:.3g} | "
-                         f"{scale * (c['tumblerlab'] - c['liggghts']):+.3g}{ci} |")
+        lines += table_rows(wall, r)
     table = "\n".join(lines)
     print(table)
-    (out_root / "crossval.md").write_text(table + "\n")
-    (out_root / "crossval.json").write_text(json.dumps(results, indent=2, default=float) + "\n")
+    name = "crossval" if len(args.wall) > 1 else f"crossval_{args.wall[0]}"
+    (out_root / f"{name}.md").write_text(table + "\n")
+    (out_root / f"{name}.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
+    angle_figure(results, out_root / f"{name}_angle.png")
 
 
 if __name__ == "__main__":
