@@ -197,14 +197,13 @@ def paper_consistency() -> dict:
     }
 
 
-def _case_info(out_dir: Path, names) -> dict:
+def _case_info(paths: dict) -> dict:
     from sim.output import read_results
     from sim.scene import parse_scene
     import h5py
 
     info = {}
-    for name in names:
-        h5 = out_dir / f"{name}.h5"
+    for name, h5 in paths.items():
         with h5py.File(h5, "r") as f:
             scene_text = f["sim"].attrs["scene_toml"]
         scene = parse_scene(scene_text, where=str(h5))
@@ -230,8 +229,18 @@ SELECTIONS = {"smoke": Selection(abs_x_m=(0.0, 0.02), wall_layers=3.0)}
 
 
 def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, seed=2015,
-            n_resamples=2000, figures=True, progress=True) -> dict:
+            n_resamples=2000, figures=True, progress=True, runs: dict | None = None,
+            spin_up_s: float | None = None) -> dict:
     """Analyse the finished cases of ``out_dir``: tables, figures and a summary.
+
+    Parameters
+    ----------
+    runs : dict, optional
+        Case name -> output file of runs made elsewhere (another scale's scenes, a
+        cluster, ``bench/crossval_liggghts.py``), analysed instead of ``out_dir``'s
+        cases; the first must be ``smooth``. Results go to ``out_dir``.
+    spin_up_s : float, optional
+        Rotation time discarded before circulations count (default: the scale's).
 
     Returns
     -------
@@ -244,13 +253,22 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
 
     rng = np.random.default_rng(seed)
     selection = selection or SELECTIONS.get(scale, Selection())
-    man = _load_manifest(out_dir)
-    names = [n for n, _ in SCALES[scale]
-             if _finished(man["cases"].get(n, {}), out_dir / f"{n}.h5", 0.0)]
+    if runs:
+        names = list(runs)
+        info = _case_info({n: Path(p) for n, p in runs.items()})
+        man = {"cases": {n: {"duration_s": info[n]["scene"].time.duration_s,
+                             "wall_s_total": info[n]["results"].get("wall_s")}
+                         for n in names}}
+    else:
+        man = _load_manifest(out_dir)
+        names = [n for n, _ in SCALES[scale]
+                 if _finished(man["cases"].get(n, {}), out_dir / f"{n}.h5", 0.0)]
+        info = _case_info({n: out_dir / f"{n}.h5" for n in names})
     if len(names) < 2 or names[0] != "smooth":
         raise SystemExit(f"{out_dir}: needs the smooth case and a rough one finished; "
                          f"found {names}")
-    info = _case_info(out_dir, names)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    spin_up = SPIN_UP_S.get(scale, 1.0) if spin_up_s is None else float(spin_up_s)
     data = load_circulations([info[n]["h5"] for n in names],
                              CirculationOptions(**ANALYSIS_OPTIONS), progress=progress, rng=rng)
     circ = data.complete.copy()
@@ -262,7 +280,7 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     keep = np.zeros(len(circ), bool)
     for n in names:
         sc = info[n]["scene"]
-        t0 = _spin_up_s(info[n]["results"], SPIN_UP_S[scale])
+        t0 = _spin_up_s(info[n]["results"], spin_up)
         info[n]["spin_up_s"] = t0
         keep |= (circ["wall"].to_numpy() == n) & (circ["start_time_s"].to_numpy() >= t0)
     circ = circ[keep]
@@ -704,18 +722,33 @@ def main(argv=None):
                     help="simulated rotation time per case [s] (default: the scene's)")
     ap.add_argument("--cases", nargs="*", default=None, help="case names to run")
     ap.add_argument("--analyse", action="store_true", help="only analyse what is there")
+    ap.add_argument("--runs", nargs="+", metavar="NAME=RUN.h5", default=None,
+                    help="analyse these finished runs (smooth first) instead of running "
+                         "the scale's cases")
+    ap.add_argument("--spin-up-s", type=float, default=None,
+                    help="rotation time discarded before circulations count [s] "
+                         "(default: the scale's)")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
     from tumblerlab.errors import TumblerError
 
+    runs = None
+    if args.runs:
+        bad = [r for r in args.runs if "=" not in r]
+        if bad:
+            ap.error(f"--runs expects NAME=RUN.h5, got {bad[0]!r}")
+        runs = dict(r.split("=", 1) for r in args.runs)
+        missing = [p for p in runs.values() if not Path(p).exists()]
+        if missing:
+            ap.error(f"--runs: {missing[0]}: no such file")
     try:
-        if not args.analyse:
+        if not args.analyse and runs is None:
             run_cases(args.scale, args.out, threads=args.threads, duration_s=args.duration,
                       progress=not args.no_progress, only=args.cases)
         t0 = time.perf_counter()
         analyse(args.out, args.scale, figures=not args.no_figures,
-                progress=not args.no_progress)
+                progress=not args.no_progress, runs=runs, spin_up_s=args.spin_up_s)
         print(f"analysis: {time.perf_counter() - t0:.1f} s; tables in {args.out / 'tables'}, "
               f"summary {args.out / 'summary.md'}", flush=True)
     except TumblerError as exc:
