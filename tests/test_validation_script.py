@@ -77,3 +77,13 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
                     "--no-figures"]) == 0
     again = json.loads((out / "manifest.json").read_text())
     assert all(len(e["sessions"]) == 1 for e in again["cases"].values())
+    # runs made elsewhere are analysed by name, with the same numbers
+    other = tmp_path / "elsewhere"
+    assert vp.main(["--smoke", "-o", str(other), "--no-progress", "--no-figures", "--runs",
+                    f"smooth={out / 'smooth.h5'}", f"rough={out / 'rough6.h5'}"]) == 0
+    theirs = pd.read_csv(other / "tables" / "runs.csv")
+    assert list(theirs["case"]) == ["smooth", "rough"]
+    assert list(theirs["complete_circulations_steady"]) == \
+        list(runs["complete_circulations_steady"])
+    with pytest.raises(SystemExit):
+        vp.main(["-o", str(other), "--runs", str(out / "smooth.h5")])   # no NAME=
