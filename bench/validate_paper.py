@@ -460,29 +460,24 @@ def _surface(case: dict, rng, n_resamples=2000):
     (:func:`sim.observables.surface_angle_com`) and of a straight-line fit to the profile,
     with a bootstrap interval over snapshots (profile) and over 0.5 s blocks (centre of mass).
     """
-    import h5py
     import pandas as pd
     from compare import bootstrap_ci
     from sim.output import read_diagnostics
 
     h5, sc = case["h5"], case["scene"]
     d, R, t0 = sc.bed.diameter_m, sc.tumbler.radius_m, case["spin_up_s"]
-    with h5py.File(h5, "r") as f:
-        radii = f["sim/particles/radii_m"][...]
-        has = "sim/snapshots" in f
-        ts = f["sim/snapshots/t_s"][...] if has else np.zeros(0)
-        idx = np.nonzero(ts >= t0)[0]
-        edges = np.arange(-R, R + d, d)
-        tops = np.full((len(idx), len(edges) - 1), np.nan)
-        for k, i in enumerate(idx):
-            p = f["sim/snapshots/positions_m"][i]
-            m = np.abs(p[:, 0]) < d
-            b = np.digitize(p[m, 1], edges) - 1
-            top = p[m, 2] + radii[m]
-            for j in range(len(edges) - 1):
-                sel = top[b == j]
-                if sel.size:
-                    tops[k, j] = sel.max()
+    edges = np.arange(-R, R + d, d)
+    frames = list(_bed_frames(h5, sc, t0))
+    tops = np.full((len(frames), len(edges) - 1), np.nan)
+    for k, (p, radii) in enumerate(frames):
+        m = np.abs(p[:, 0]) < d
+        b = np.digitize(p[m, 1], edges) - 1
+        top = p[m, 2] + radii[m]
+        for j in range(len(edges) - 1):
+            sel = top[b == j]
+            if sel.size:
+                tops[k, j] = sel.max()
+    idx = range(len(frames))
     import warnings
 
     warnings.filterwarnings("ignore", "Mean of empty slice", RuntimeWarning)
@@ -519,6 +514,43 @@ def _surface(case: dict, rng, n_resamples=2000):
             lo = hi = np.nan
         ang[f"angle_{key}_ci_low_deg"], ang[f"angle_{key}_ci_high_deg"] = lo, hi
     return prof, ang
+
+
+def _bed_frames(h5, scene, t0, every_s=0.5):
+    """Positions (N, 3) and radii of the whole bed at times >= ``t0``.
+
+    From the run's snapshots; a run without snapshots whose tracks cover every bead
+    (``bed_track_fraction = 1``, e.g. the LIGGGHTS cross-validation's) gives its track
+    samples every ``every_s`` instead, with the nominal bead radius. Otherwise nothing:
+    the top of a subset of the bed is not the free surface.
+    """
+    import h5py
+    from sim.output import read_results
+    from tumblerlab.trackfile import iter_tracks
+
+    with h5py.File(h5, "r") as f:
+        if "sim/snapshots" in f:
+            radii = f["sim/particles/radii_m"][...]
+            ts = f["sim/snapshots/t_s"][...]
+            for i in np.nonzero(ts >= t0)[0]:
+                yield f["sim/snapshots/positions_m"][i], radii
+            return
+    res = read_results(h5)
+    if scene.output.bed_track_fraction < 1.0:
+        return
+    pos, t = [], None
+    for tr in iter_tracks(h5):
+        if t is None:
+            t = tr.data["t"].to_numpy()
+        if len(tr.data) == len(t):
+            pos.append(tr.data[["x", "y", "z"]].to_numpy())
+    if t is None or len(pos) < res.get("n_bed", 0):
+        return
+    P = np.stack(pos, axis=1)
+    radii = np.full(P.shape[1], scene.bed.diameter_m / 2)
+    step = max(1, int(round(every_s / scene.output.bed_track_interval_s)))
+    for i in np.nonzero(t >= t0)[0][::step]:
+        yield P[i], radii
 
 
 def single_tracer_power(circ, names, selection: Selection, rng, *,
