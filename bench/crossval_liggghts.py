@@ -8,9 +8,9 @@ For each wall, one scene (the paper's law, 14 cm sphere, 30 % fill, 15 rpm; a ro
 particles of the bed's size) is written once; tumblerlab runs it (``sim.tumbler.run_scene``)
 and LIGGGHTS runs the deck that ``sim.peers.export`` writes for it, from the *same* random
 initial bed, settling for the same time (tumblerlab's early settling stop is switched off)
-and rotating for the same simulated time. Every bed particle is dumped at 20 Hz by both and
-LIGGGHTS' dump is imported with ``sim.peers.dump`` into a track file. Both are then analysed
-by the same code:
+and rotating for the same simulated time. Every bed particle is tracked at 20 Hz by both
+(LIGGGHTS: the deck's ``tracks.dump``); LIGGGHTS' dump is imported with ``sim.peers.dump``
+into a track file. Both are then analysed by the same code:
 
 - free-surface angle (plane fit of the top particles, ``sim.observables.surface_angle_fit``)
   over the second half of the rotation, mean and standard error;
@@ -116,14 +116,7 @@ def run_liggghts(scene, out: Path, n_proc: int):
     track = out / "liggghts.h5"
     if track.exists():
         return track, None
-    record = export_to_liggghts(scene, deck)
-    # every mobile particle at the bed-track rate
-    text = (deck / "in.tumbler").read_text()
-    every = max(1, int(round(scene.output.bed_track_interval_s / scene.dt_s)))
-    dump = (f"dump dall mobile custom {every} all.dump id type x y z vx vy vz radius\n"
-            f'dump_modify dall format "%d %d' + " %.12g" * 7 + '"\n')
-    text = text.replace(f"run {record['n_steps']}\n", dump + f"run {record['n_steps']}\n")
-    (deck / "in.tumbler").write_text(text)
+    export_to_liggghts(scene, deck)   # every bed particle tracked: tracks.dump
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     t0 = time.perf_counter()
     with open(deck / "log.txt", "w") as log:
@@ -132,7 +125,7 @@ def run_liggghts(scene, out: Path, n_proc: int):
                        check=True)
     wall_s = time.perf_counter() - t0
     meta = load_metadata(deck / "case.toml", producer="LIGGGHTS-PUBLIC 3.8 (Debian)")
-    import_dumps([deck / "all.dump"], track, meta, timestep_s=scene.dt_s, progress=False)
+    import_dumps([deck / "tracks.dump"], track, meta, timestep_s=scene.dt_s, progress=False)
     return track, wall_s
 
 

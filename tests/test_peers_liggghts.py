@@ -12,12 +12,13 @@ import pytest
 
 from sim.peers.dump import import_dumps
 from sim.peers.liggghts import LiggghtsScene, icosphere, write_liggghts_deck
-from tumblerlab.trackfile import TrackMetadata, read_track
+from tumblerlab.errors import TumblerError
+from tumblerlab.trackfile import TrackMetadata, list_tracks, read_track
 
 R, D = 0.02, 0.004
 
 
-def small_scene(kind, duration_s=0.001):
+def small_scene(kind, duration_s=0.001, **extra):
     rng = np.random.default_rng(0)
     g = np.arange(-R, R, 1.1 * D)
     pts = np.array([(x, y, z) for x in g for y in g for z in g
@@ -31,7 +32,7 @@ def small_scene(kind, duration_s=0.001):
         wc, wr = v * (R + 0.001), np.full(len(v), 0.001)
     return LiggghtsScene(R, math.pi / 2, 9.81, 1e-4, 0.87, 0.7, 0.5, 2 / 7, 2e-6, duration_s,
                          pts, radii, np.full(len(pts), 1308.0), tracer, kind, wc, wr,
-                         tracer_dump_interval_s=1e-4, label=kind)
+                         tracer_dump_interval_s=1e-4, label=kind, **extra)
 
 
 @pytest.mark.parametrize("kind", ["smooth", "rough"])
@@ -56,15 +57,43 @@ def test_deck_encodes_the_paper_contact_law(tmp_path, kind):
     if kind == "rough":
         assert f"neigh_modify exclude type {n} {n}" in deck and "move rotate" in deck
         assert rec["n_wall_particles"] == 642
+        assert "mesh/surface" not in deck and not (tmp_path / "sphere.stl").exists()
     else:
         assert (tmp_path / "sphere.stl").exists() and rec["stl_sag_m"] < 0.005 * 0.95 * D
+        assert "move/mesh" not in deck and "surface_ang_vel" in deck
+    assert "tracks.dump" not in deck and rec["bed_dump_particles"] == 0
+
+
+def test_deck_backing_shell_and_tracked_bed(tmp_path):
+    """A rough wall's backing shell is a turning mesh; tracked beads form a group."""
+    n = len(small_scene("rough").radii_m)
+    rows = np.arange(1, n, 2)
+    scene = small_scene("rough", backing_shell_radius_m=R + 0.002, bed_dump_rows=rows,
+                        bed_dump_interval_s=2e-4)
+    rec = write_liggghts_deck(tmp_path, scene)
+    deck = (tmp_path / "in.tumbler").read_text()
+    v = np.array([line.split()[1:4] for line in (tmp_path / "sphere.stl").read_text()
+                  .splitlines() if line.strip().startswith("vertex")], dtype=float)
+    np.testing.assert_allclose(np.linalg.norm(v, axis=1), R + 0.002, rtol=1e-9)
+    assert rec["stl_radius_m"] == R + 0.002 and "move rotate" in deck
+    assert deck.count("surface_ang_vel") == 1 and "fix walls mobile wall/gran" in deck
+    grouped = [int(i) for line in deck.splitlines() if line.startswith("group tracked id")
+               for i in line.split()[3:]]
+    assert grouped == list(rows + 1) and rec["bed_dump_every_steps"] == 100
+    assert "dump dbed tracked custom 100 tracks.dump" in deck
+    with pytest.raises(TumblerError, match="bed_dump_rows"):
+        write_liggghts_deck(tmp_path, small_scene("rough", bed_dump_rows=np.array([n]),
+                                                  bed_dump_interval_s=1e-4))
 
 
 @pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
                     reason="LIGGGHTS (Debian package 'liggghts') is not installed")
 @pytest.mark.parametrize("kind", ["smooth", "rough"])
 def test_exported_scene_runs_in_liggghts_and_imports(tmp_path, kind):
-    scene = small_scene(kind)
+    n = len(small_scene(kind).radii_m)
+    extra = dict(backing_shell_radius_m=R + 0.002, bed_dump_rows=np.arange(1, n),
+                 bed_dump_interval_s=5e-4) if kind == "rough" else {}
+    scene = small_scene(kind, **extra)
     rec = write_liggghts_deck(tmp_path, scene)
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
                OMPI_MCA_rmaps_base_oversubscribe="1")
@@ -87,6 +116,12 @@ def test_exported_scene_runs_in_liggghts_and_imports(tmp_path, kind):
     # the tracer starts at rest with a 0.4 mm gap below it: free fall for 1 ms (5 um)
     np.testing.assert_allclose(tr.data["z"], z0 - 0.5 * 9.81 * t ** 2, atol=1e-9)
     assert tr.meta.tracer_diameter_m == pytest.approx(2 * scene.radii_m[0], rel=1e-6)
+    if kind == "rough":   # every bed particle but the tracer, 3 snapshots
+        beds = tmp_path / "beds.h5"
+        summary = import_dumps([tmp_path / "tracks.dump"], beds, meta,
+                               timestep_s=rec["timestep_s_for_import"], progress=False)
+        assert summary["tracks"] == n - 1 and summary["snapshots"] == 3
+        assert "p1" not in list_tracks(beds)
 
 
 @pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
@@ -157,6 +192,7 @@ def test_export_from_scene_places_the_same_bed(tmp_path):
     np.testing.assert_allclose(mobile[:, 2], 2 * bed.radii_m, rtol=1e-8)
     assert rec["n_wall_particles"] == len(wall_centres(scene))
     assert rec["n_settle_steps"] == 500 and rec["n_steps"] == 500  # dt = t_c / 50
+    assert rec["backing_shell_radius_m"] == pytest.approx(0.025 + 0.004)  # on by default
     assert "reset_timestep 0" in (tmp_path / "in.tumbler").read_text()
     assert parse_scene((tmp_path / "scene.toml").read_text()) == scene
 

@@ -39,6 +39,8 @@ def liggghts_scene_from(scene, *, from_run=None, duration_s=None) -> LiggghtsSce
                                                       scene.wall.particle_diameter_m / 2)
     duration = duration_s if duration_s is not None else _duration(scene)
     tracer_dt = scene.output.tracer_interval_s
+    shell = (t.radius_m + scene.wall.particle_diameter_m
+             if scene.wall.kind == "rough" and scene.wall.backing_shell else None)
     return LiggghtsScene(
         tumbler_radius_m=t.radius_m, omega_rad_s=t.omega_rad_s, gravity_m_s2=t.gravity_m_s2,
         t_c_s=c.collision_time_s, restitution=c.restitution, mu_particle=c.mu_particle,
@@ -46,7 +48,24 @@ def liggghts_scene_from(scene, *, from_run=None, duration_s=None) -> LiggghtsSce
         positions_m=positions, radii_m=radii, densities_kg_m3=rho, is_tracer=is_tracer,
         wall_kind=scene.wall.kind, wall_centres_m=centres, wall_radii_m=wall_radii,
         tracer_dump_interval_s=tracer_dt, settle_s=settle_s,
+        bed_dump_rows=_bed_track_rows(scene, is_tracer),
+        bed_dump_interval_s=scene.output.bed_track_interval_s,
+        backing_shell_radius_m=shell,
         label=scene.title or f"{scene.wall.kind} wall")
+
+
+def _bed_track_rows(scene, is_tracer):
+    """Bed rows dumped as tracks: ``[output] bed_track_fraction`` of the bed, drawn the
+    way ``tumbler sim`` draws them (the same fraction; the same particles only where the
+    bed is the same at the rotation start, i.e. with every bead tracked)."""
+    bed_rows = np.flatnonzero(~np.asarray(is_tracer, bool))
+    k = int(round(scene.output.bed_track_fraction * bed_rows.size))
+    if k == 0:
+        return None
+    if k == bed_rows.size:
+        return bed_rows
+    rng = np.random.default_rng([scene.seed, 1])
+    return np.sort(rng.choice(bed_rows, size=k, replace=False))
 
 
 def export_to_liggghts(scene, out_dir, *, from_run=None, duration_s=None) -> dict:

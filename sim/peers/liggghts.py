@@ -23,12 +23,16 @@ The deck reproduces tumblerlab's contact law exactly where LIGGGHTS allows it:
   81,920 facets of a 14 cm sphere sag-safe for 4 mm beads with ``fix
   move/mesh rotate`` made a run 9 times slower. The mesh fixes are defined
   again at the settle-to-rotate switch, so wall contacts restart their
-  tangential history there, as tumblerlab's do.
+  tangential history there, as tumblerlab's do. A rough wall's smooth backing
+  shell (tumblerlab's ``[wall] backing_shell``) is such a mesh too, at its radius.
+- Dumps: the tracers to ``tracer.dump`` at their rate, the tracked bed particles
+  (``group tracked``) to ``tracks.dump`` at the bed-track rate, optionally every
+  mobile particle to ``all.dump``.
 - The normal force is not limited (``limitForce off``), as in tumblerlab.
 
 Files written to the output folder: ``in.tumbler`` (the deck), ``bed.data``
 (atoms: id, type, diameter, density, x, y, z), ``sphere.stl`` for a smooth
-wall, and ``deck.json`` (every number used, for the cross-validation script).
+wall or a backing shell, and ``deck.json`` (every number used, for the cross-validation script).
 Run with ``mpirun -np N liggghts -in in.tumbler``.
 """
 
@@ -74,6 +78,13 @@ class LiggghtsScene:
     tracer_dump_interval_s : float
     all_dump_interval_s : float, optional
         Dump of every mobile particle (0 for none).
+    bed_dump_rows : ndarray of int, optional
+        Rows of the tracked bed particles, dumped to ``tracks.dump`` every
+        ``bed_dump_interval_s`` (tumblerlab's ``[output] bed_track_fraction``).
+    bed_dump_interval_s : float
+    backing_shell_radius_m : float, optional
+        A smooth sphere of this radius behind a rough wall, turning with it
+        (tumblerlab's ``[wall] backing_shell``); None for none.
     n_size_types : int
         Atom types the bed is split into by mass.
     settle_s : float
@@ -101,6 +112,9 @@ class LiggghtsScene:
     wall_radii_m: np.ndarray | None = None
     tracer_dump_interval_s: float = 0.01
     all_dump_interval_s: float = 0.0
+    bed_dump_rows: np.ndarray | None = None
+    bed_dump_interval_s: float = 0.0
+    backing_shell_radius_m: float | None = None
     n_size_types: int = 5
     settle_s: float = 0.0
     max_sag_fraction: float = 0.005
@@ -172,6 +186,11 @@ def _check(scene: LiggghtsScene):
                            f"{scene.wall_kind!r}")
     if scene.wall_kind == "rough" and (scene.wall_centres_m is None or scene.wall_radii_m is None):
         raise TumblerError("LIGGGHTS export: a rough wall needs its wall-particle centres and radii")
+    if scene.bed_dump_rows is not None and len(scene.bed_dump_rows) and (
+            scene.bed_dump_interval_s <= 0 or np.max(scene.bed_dump_rows) >= n
+            or np.min(scene.bed_dump_rows) < 0):
+        raise TumblerError("LIGGGHTS export: bed_dump_rows must be rows of the mobile particles "
+                           "and bed_dump_interval_s positive")
 
 
 def _types(scene: LiggghtsScene):
@@ -235,13 +254,28 @@ def _matrix(name, table):
     return f"fix m_{name} all property/global {name} peratomtypepair {n} {values}"
 
 
-def _mesh_wall_lines(wall_type, omega_rad_s):
-    """The smooth wall: a still STL sphere whose surface turns at ``omega_rad_s`` about +x."""
+def _mesh_wall_lines(wall_type, omega_rad_s, stl="sphere.stl"):
+    """A still STL sphere whose surface turns at ``omega_rad_s`` about +x, as a wall."""
     turning = (f" surface_ang_vel origin 0.0 0.0 0.0 axis 1.0 0.0 0.0 omega {omega_rad_s:.12g}"
                if omega_rad_s else "")
-    return [f"fix cad all mesh/surface file sphere.stl type {wall_type}{turning}",
-            "fix walls all wall/gran model hooke/stiffness tangential history mesh n_meshes 1 "
+    return [f"fix cad all mesh/surface file {stl} type {wall_type}{turning}",
+            "fix walls mobile wall/gran model hooke/stiffness tangential history mesh n_meshes 1 "
             "meshes cad tangential_damping off absolute_damping off limitForce off"]
+
+
+def _sphere_level(radius_m, max_sag_m):
+    """Smallest icosphere level (3 to 8) whose facets sag less than ``max_sag_m``."""
+    level = 3
+    while _sag_fraction(level) * radius_m > max_sag_m and level < 8:
+        level += 1
+    return level
+
+
+def _group_lines(name, ids, per_line=400):
+    """``group NAME id ...`` commands (repeated: a group command adds to the group)."""
+    ids = [str(int(i)) for i in ids]
+    return [f"group {name} id {' '.join(ids[k:k + per_line])}"
+            for k in range(0, len(ids), per_line)]
 
 
 def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
@@ -274,14 +308,14 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         for a in atoms:
             fh.write(f"{a[0]} {a[1]} {a[2]:.9g} {a[3]:.9g} {a[4]:.12g} {a[5]:.12g} {a[6]:.12g}\n")
 
-    level = 3
     d_min = 2 * float(scene.radii_m.min())
-    while _sag_fraction(level) * scene.tumbler_radius_m > scene.max_sag_fraction * d_min \
-            and level < 8:
-        level += 1
-    if scene.wall_kind == "smooth":
+    mesh_radius = scene.tumbler_radius_m if scene.wall_kind == "smooth" \
+        else scene.backing_shell_radius_m
+    level = _sphere_level(mesh_radius or scene.tumbler_radius_m,
+                          scene.max_sag_fraction * d_min)
+    if mesh_radius:
         v, f = icosphere(level)
-        write_stl(out / "sphere.stl", v * scene.tumbler_radius_m, f)
+        write_stl(out / "sphere.stl", v * mesh_radius, f)
 
     period_s = 2 * math.pi / scene.omega_rad_s if scene.omega_rad_s else 0.0
     n_steps = int(round(scene.duration_s / scene.dt_s))
@@ -311,14 +345,14 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         f"timestep {scene.dt_s:.9g}",
         f"fix gravi all gravity {scene.gravity_m_s2:.9g} vector 0.0 0.0 -1.0",
     ]
+    spin = []
     if scene.wall_kind == "rough":
         lines += [f"group wall type {wall_type}",
                   f"neigh_modify exclude type {wall_type} {wall_type}"]
-        spin = f"fix spin wall move rotate 0.0 0.0 0.0 1.0 0.0 0.0 {period_s:.12g}"
-    else:
+        spin.append(f"fix spin wall move rotate 0.0 0.0 0.0 1.0 0.0 0.0 {period_s:.12g}")
+    if mesh_radius:   # the smooth wall, or the smooth backing shell behind a rough one
         lines += _mesh_wall_lines(wall_type, 0.0)
-        spin = "\n".join(["unfix walls", "unfix cad"]
-                         + _mesh_wall_lines(wall_type, scene.omega_rad_s))
+        spin += ["unfix walls", "unfix cad"] + _mesh_wall_lines(wall_type, scene.omega_rad_s)
     lines += [
         "fix integr mobile nve/sphere",
         "compute ke mobile ke",
@@ -330,11 +364,18 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
     if n_settle > 0:
         lines += [f"run {n_settle}", "reset_timestep 0"]
     if scene.omega_rad_s:
-        lines.append(spin)
+        lines += spin
     if tracer_types:
         lines.append(f"dump dtracer tracer custom {tracer_every} tracer.dump id type x y z vx vy "
                      f"vz radius")
         lines.append(f'dump_modify dtracer format "{_DUMP_FORMAT}"')
+    bed_rows = np.asarray(scene.bed_dump_rows if scene.bed_dump_rows is not None else [], int)
+    if bed_rows.size:
+        every = max(1, int(round(scene.bed_dump_interval_s / scene.dt_s)))
+        lines += _group_lines("tracked", np.sort(bed_rows) + 1)
+        lines.append(f"dump dbed tracked custom {every} tracks.dump id type x y z vx vy vz "
+                     f"radius")
+        lines.append(f'dump_modify dbed format "{_DUMP_FORMAT}"')
     if scene.all_dump_interval_s > 0:
         every = max(1, int(round(scene.all_dump_interval_s / scene.dt_s)))
         lines.append(f"dump dall mobile custom {every} all.dump id type x y z vx vy vz radius")
@@ -349,10 +390,14 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         "kn_N_m": kn.tolist(), "kt_N_m": kt.tolist(), "gamman_1_s": gamman.tolist(),
         "mu": mu.tolist(), "dt_s": scene.dt_s, "n_steps": n_steps,
         "tracer_dump_every_steps": tracer_every, "timestep_s_for_import": scene.dt_s,
-        "stl_level": level if scene.wall_kind == "smooth" else None,
-        "stl_facets": 20 * 4 ** level if scene.wall_kind == "smooth" else None,
-        "stl_sag_m": _sag_fraction(level) * scene.tumbler_radius_m
-        if scene.wall_kind == "smooth" else None,
+        "stl_radius_m": mesh_radius,
+        "stl_level": level if mesh_radius else None,
+        "stl_facets": 20 * 4 ** level if mesh_radius else None,
+        "stl_sag_m": _sag_fraction(level) * mesh_radius if mesh_radius else None,
+        "backing_shell_radius_m": scene.backing_shell_radius_m,
+        "bed_dump_particles": int(bed_rows.size),
+        "bed_dump_every_steps": max(1, int(round(scene.bed_dump_interval_s / scene.dt_s)))
+        if bed_rows.size else None,
         "n_settle_steps": n_settle,
         "max_contact_time_error": _max_contact_time_error(scene, types, mass, type_mass),
         "wall_density_factor": WALL_DENSITY_FACTOR if scene.wall_kind == "rough" else None,
