@@ -107,7 +107,7 @@ def run_tumblerlab(scene, out: Path, threads):
     return path, time.perf_counter() - t0
 
 
-def run_liggghts(scene, out: Path, n_proc: int):
+def run_liggghts(scene, out: Path, n_proc: int, import_partial=False):
     from sim.peers.dump import import_dumps
     from sim.peers.export import export_to_liggghts
     from sim.peers.metadata import load_metadata
@@ -115,6 +115,12 @@ def run_liggghts(scene, out: Path, n_proc: int):
     deck = out / "liggghts"
     track = out / "liggghts.h5"
     if track.exists():
+        return track, None
+    if import_partial:   # a run stopped early: import what its dump holds
+        meta = load_metadata(deck / "case.toml", producer="LIGGGHTS-PUBLIC 3.8 (Debian)")
+        # decks written before the export dumped tracked beads itself called it all.dump
+        dump = next(p for p in (deck / "tracks.dump", deck / "all.dump") if p.exists())
+        import_dumps([dump], track, meta, timestep_s=scene.dt_s, progress=False)
         return track, None
     export_to_liggghts(scene, deck)   # every bed particle tracked: tracks.dump
     env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
@@ -129,8 +135,8 @@ def run_liggghts(scene, out: Path, n_proc: int):
     return track, wall_s
 
 
-def snapshots(track_path, stride=1):
-    """Positions (T, N, 3) and velocities of all tracks sampled at common times."""
+def snapshots(track_path, stride=1, t_max=math.inf):
+    """Positions (T, N, 3) and velocities of all tracks sampled at common times <= t_max."""
     from tumblerlab.trackfile import iter_tracks
 
     pos, vel, t = [], [], None
@@ -140,7 +146,7 @@ def snapshots(track_path, stride=1):
         n = min(len(t), len(tr.data))
         pos.append(tr.data[["x", "y", "z"]].to_numpy()[:n])
         vel.append(tr.data[["vx", "vy", "vz"]].to_numpy()[:n])
-    n = min(len(p) for p in pos)
+    n = min(min(len(p) for p in pos), int(np.searchsorted(t, t_max + 1e-9)))
     P = np.stack([p[:n] for p in pos], axis=1)[::stride]
     V = np.stack([v[:n] for v in vel], axis=1)[::stride]
     return t[:n][::stride], P, V
@@ -167,10 +173,11 @@ def _block_mean_sem(t, values, block_s=BLOCK_S):
     return float(np.mean(values)), sem
 
 
-def surface_and_layer(track_path, radius_m, omega, d_bed):
+def surface_and_layer(track_path, radius_m, omega, d_bed, t_max=math.inf):
     """Free-surface angle [deg] and flowing-layer thickness [m] at the equator.
 
-    Both over the second half of the rotation: the angle per snapshot from a plane fit
+    Both over the second half of the rotation (up to ``t_max``): the angle per snapshot
+    from a plane fit
     of the top particles, the layer as the depth below the slab's highest particle of
     its deepest particle moving faster than 0.3 omega R relative to the solid body.
     Also returns the angle's whole time series (for the figure).
@@ -178,7 +185,7 @@ def surface_and_layer(track_path, radius_m, omega, d_bed):
     from sim.observables import surface_angle_fit
     from tumblerlab.frame import solid_body_velocity
 
-    t, P, V = snapshots(track_path)
+    t, P, V = snapshots(track_path, t_max=t_max)
     radii = np.full(P.shape[1], d_bed / 2)
     angle = np.degrees([surface_angle_fit(p, radii, radius_m) for p in P])
     late = t >= t[-1] / 2
@@ -199,12 +206,15 @@ def surface_and_layer(track_path, radius_m, omega, d_bed):
             "angle_series": {"t_s": t.tolist(), "angle_deg": angle.tolist()}}
 
 
-def circulation_stats(paths):
-    """Period, drift and displacement of the complete circulations of both runs."""
+def circulation_stats(paths, t_max=math.inf):
+    """Period, drift and displacement of the complete circulations of both runs that
+    end by ``t_max``."""
     from compare import CirculationOptions, load_circulations, two_sample
 
     data = load_circulations(paths, CirculationOptions(use_recorded_velocity=False))
-    by_file = {str(p): g for p, g in data.complete.groupby("file")}
+    done = data.complete
+    done = done[done["start_time_s"] + done["period_s"] <= t_max + 1e-9]
+    by_file = {str(p): g for p, g in done.groupby("file")}
     a, b = (by_file.get(str(p)) for p in paths)
     out = {}
     for q in ("period_s", "drift_m", "displacement_m"):
@@ -238,11 +248,27 @@ def engine_wall_times(out: Path, ours: Path, scene) -> dict:
     procs = re.findall(r"Loop time of [0-9.eE+-]+ on (\d+) procs", log)
     peer_s = sum(w for w, _ in loops)
     peer_steps = sum(n for _, n in loops)
+    runs = [int(n) for n in re.findall(r"^run (\d+)", (out / "liggghts" / "in.tumbler")
+                                           .read_text(), flags=re.M)]
+    partial = len(loops) < len(runs)
+    if partial:   # stopped during a run: its last thermo line (step, atoms, ke, cpu)
+        thermo = re.findall(r"^\s+(\d+)\s+\d+\s+\S+\s+([0-9.eE+-]+)\s*$",
+                            log.split("Loop time")[-1], flags=re.M)
+        if thermo:
+            peer_steps += int(thermo[-1][0])
+            peer_s += float(thermo[-1][1])
     ours_s = float(res["wall_s"])
     return {"tumblerlab_s": ours_s, "tumblerlab_threads": res.get("threads"),
             "liggghts_s": peer_s, "liggghts_procs": int(procs[-1]) if procs else None,
+            "liggghts_stopped_early": partial, "liggghts_steps": peer_steps,
             "tumblerlab_M_steps_s": n_bed * steps / ours_s / 1e6 if steps else math.nan,
             "liggghts_M_steps_s": n_bed * peer_steps / peer_s / 1e6 if peer_s else math.nan}
+
+
+def _last_time(track_path) -> float:
+    from tumblerlab.trackfile import iter_tracks
+
+    return float(next(iter(iter_tracks(track_path))).data["t"].iloc[-1])
 
 
 def _verdict(diff, low, high, tolerance):
@@ -288,8 +314,10 @@ def table_rows(wall: str, r: dict) -> list[str]:
     rows.append(f"| {wall} | wall time [s] (M bed particle-steps/s) | "
                 f"{w['tumblerlab_s']:.0f} ({w['tumblerlab_M_steps_s']:.2f}; "
                 f"{w['tumblerlab_threads']} thread) | {w['liggghts_s']:.0f} "
-                f"({w['liggghts_M_steps_s']:.2f}; {w['liggghts_procs']} proc) | ratio "
-                f"{w['tumblerlab_s'] / w['liggghts_s']:.2f} | | |")
+                f"({w['liggghts_M_steps_s']:.2f}; {w['liggghts_procs']} proc"
+                f"{'; stopped early' if w['liggghts_stopped_early'] else ''}) | | | |")
+    rows.insert(0, f"| {wall} | rotation compared [s] | {r['rotation_compared_s']:.2f} | "
+                   f"{r['rotation_compared_s']:.2f} | | | |")
     return rows
 
 
@@ -324,6 +352,9 @@ def main():
     ap.add_argument("--duration-s", type=float, default=4.0)
     ap.add_argument("--np", type=int, default=2, dest="n_proc")
     ap.add_argument("--threads", type=int, default=2)
+    ap.add_argument("--import-partial", action="store_true",
+                    help="a LIGGGHTS run was stopped early: import its dump so far and "
+                         "compare both engines over the time both reached")
     args = ap.parse_args()
     if shutil.which("liggghts") is None:
         raise SystemExit("crossval: LIGGGHTS is not installed (apt-get install liggghts)")
@@ -339,12 +370,14 @@ def main():
         (out / "scene.toml").write_text(text)
         scene = parse_scene(text, str(out / "scene.toml"))
         ours, _ = run_tumblerlab(scene, out, args.threads)
-        peer, _ = run_liggghts(scene, out, args.n_proc)
+        peer, _ = run_liggghts(scene, out, args.n_proc, args.import_partial)
         R, om, d = scene.tumbler.radius_m, scene.tumbler.omega_rad_s, scene.bed.diameter_m
+        t_max = min(_last_time(ours), _last_time(peer))   # the window both engines ran
         results[wall] = {"wall_s": engine_wall_times(out, ours, scene),
-                         "tumblerlab": surface_and_layer(ours, R, om, d),
-                         "liggghts": surface_and_layer(peer, R, om, d),
-                         "circulations": circulation_stats([ours, peer])}
+                         "rotation_compared_s": t_max,
+                         "tumblerlab": surface_and_layer(ours, R, om, d, t_max),
+                         "liggghts": surface_and_layer(peer, R, om, d, t_max),
+                         "circulations": circulation_stats([ours, peer], t_max)}
     lines = ["| wall | quantity | tumblerlab | LIGGGHTS | difference (95 % CI) | tolerance "
              "| verdict |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for wall, r in results.items():
