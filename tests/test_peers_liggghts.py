@@ -18,6 +18,16 @@ from tumblerlab.trackfile import TrackMetadata, list_tracks, read_track
 R, D = 0.02, 0.004
 
 
+def run_liggghts(deck_dir):
+    """Run ``in.tumbler`` of ``deck_dir`` on one MPI rank (as root, as on CI)."""
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
+               OMPI_MCA_rmaps_base_oversubscribe="1")
+    proc = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
+                           "in.tumbler"], cwd=deck_dir, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+
+
 def small_scene(kind, duration_s=0.001, **extra):
     rng = np.random.default_rng(0)
     g = np.arange(-R, R, 1.1 * D)
@@ -95,12 +105,7 @@ def test_exported_scene_runs_in_liggghts_and_imports(tmp_path, kind):
                  bed_dump_interval_s=5e-4) if kind == "rough" else {}
     scene = small_scene(kind, **extra)
     rec = write_liggghts_deck(tmp_path, scene)
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1")
-    proc = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
-                           "in.tumbler"], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    run_liggghts(tmp_path)
     meta = TrackMetadata(source="simulation", wall_kind=kind,
                          wall_particle_diameter_m=0.002 if kind == "rough" else 0.0,
                          tumbler_radius_m=R, fill_fraction=0.3, omega_rad_s=math.pi / 2,
@@ -141,12 +146,7 @@ def test_smooth_wall_surface_velocity_drags_a_bead_into_rolling(tmp_path):
     write_liggghts_deck(tmp_path, scene)
     deck = (tmp_path / "in.tumbler").read_text()
     assert "move/mesh" not in deck and f"omega {omega:.12g}" in deck
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1",
-               OMPI_MCA_rmaps_base_oversubscribe="1")
-    proc = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
-                           "in.tumbler"], cwd=tmp_path, env=env, capture_output=True, text=True,
-                          timeout=300)
-    assert proc.returncode == 0, proc.stdout[-2000:] + proc.stderr[-2000:]
+    run_liggghts(tmp_path)
     rows = [line.split() for line in (tmp_path / "tracer.dump").read_text().splitlines()
             if len(line.split()) == 9 and line[:1].isdigit()]
     vy = np.array(rows, float)[:, 6]
@@ -209,11 +209,7 @@ def test_cli_export_run_import(tmp_path):
     out = subprocess.run(tumbler + ["sim", str(scene), "--to-liggghts", str(deck)],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
-    run = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
-                          "in.tumbler"], cwd=deck, env=env, capture_output=True, text=True,
-                         timeout=300)
-    assert run.returncode == 0, run.stdout[-2000:]
+    run_liggghts(deck)
     rec = json.loads((deck / "deck.json").read_text())
     imp = subprocess.run(tumbler + ["import", str(deck / "tracer.dump"), "-o",
                                     str(tmp_path / "t.h5"), "--metadata", str(deck / "case.toml"),
