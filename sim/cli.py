@@ -27,6 +27,11 @@ def register(sub):
     p.add_argument("--to-liggghts", metavar="DIR",
                    help="write the same scene as a LIGGGHTS-PUBLIC input deck into DIR "
                         "(run it with: mpirun -np N liggghts -in in.tumbler) instead of running")
+    p.add_argument("--stl-max-sag", type=float, default=0.005, metavar="F",
+                   help="with --to-liggghts: largest sag of the STL sphere's facets below the "
+                        "true sphere, as a fraction of the smallest bead diameter (default "
+                        "0.005; each halving of the facet edges quarters the sag and costs "
+                        "LIGGGHTS about 2.5x the mesh time)")
     p.add_argument("--from-run", metavar="RUN.h5",
                    help="with --to-liggghts: start from the last snapshot of this tumblerlab "
                         "run (already settled) instead of the scene's own random bed")
@@ -99,12 +104,21 @@ def run(args):
 
 def _export_liggghts(args, scene):
     """``--to-liggghts DIR``: write the deck, print what was written and how to run it."""
+    from tumblerlab.errors import TumblerError
+
     from .peers.export import export_to_liggghts
 
+    if not 0.0 < args.stl_max_sag <= 0.1:
+        raise TumblerError(f"--stl-max-sag {args.stl_max_sag:g}: expected a fraction of the "
+                           f"bead diameter in (0, 0.1]")
     record = export_to_liggghts(scene, args.to_liggghts, from_run=args.from_run,
-                                duration_s=args.duration)
-    wall = (f"{record['n_wall_particles']} wall particles" if scene.wall.kind == "rough"
-            else f"STL sphere of {record['stl_facets']} facets")
+                                duration_s=args.duration, max_sag_fraction=args.stl_max_sag)
+    mesh = (f"STL sphere of {record['stl_facets']} facets (sag "
+            f"{1e6 * record['stl_sag_m']:.1f} um)" if record["stl_facets"] else "")
+    wall = (f"{record['n_wall_particles']} wall particles"
+            + (f" backed by an {mesh}" if mesh else "") if scene.wall.kind == "rough" else mesh)
+    tracked = (f"; tracked beds: tumbler import {args.to_liggghts}/tracks.dump ..."
+               if record["bed_dump_particles"] else "")
     print(f"{args.to_liggghts}/in.tumbler: {record['n_mobile']} particles, {wall}, "
           f"{record['n_settle_steps']} settling + {record['n_steps']} rotating steps of "
           f"{record['dt_s']:g} s; per-type-pair k_n (largest contact-time error "
@@ -112,5 +126,5 @@ def _export_liggghts(args, scene):
           f"run: cd {args.to_liggghts} && mpirun -np 2 liggghts -in in.tumbler\n"
           f"then: tumbler import {args.to_liggghts}/tracer.dump -o TRACK.h5 --metadata "
           f"{args.to_liggghts}/case.toml "
-          f"--timestep-s {record['dt_s']:g}")
+          f"--timestep-s {record['dt_s']:g}{tracked}")
     return 0

@@ -221,3 +221,22 @@ def test_cli_export_run_import(tmp_path):
     # one tracer, dumped every 0.01 s of rotation... at least the step-0 snapshot
     assert len(tr.data) >= 1
     assert np.all(np.linalg.norm(tr.data[["x", "y", "z"]].to_numpy(), axis=1) < 0.025)
+
+
+def test_cli_stl_resolution_option(tmp_path):
+    """--stl-max-sag trades the backing shell's (or smooth wall's) facets for speed."""
+    scene = tmp_path / "small.toml"
+    scene.write_text(SMALL_SCENE)
+    tumbler = [sys.executable, "-m", "tumblerlab.cli", "sim", str(scene), "--to-liggghts"]
+    facets = {}
+    for sag in ("0.005", "0.05"):
+        out = subprocess.run(tumbler + [str(tmp_path / sag), "--stl-max-sag", sag],
+                             capture_output=True, text=True)
+        assert out.returncode == 0, out.stderr
+        rec = json.loads((tmp_path / sag / "deck.json").read_text())
+        assert rec["stl_sag_m"] <= float(sag) * 0.004 * 0.95
+        facets[sag] = rec["stl_facets"]
+    assert facets["0.05"] < facets["0.005"]
+    bad = subprocess.run(tumbler + [str(tmp_path / "bad"), "--stl-max-sag", "0"],
+                         capture_output=True, text=True)
+    assert bad.returncode == 2 and "--stl-max-sag" in bad.stderr and "Traceback" not in bad.stderr

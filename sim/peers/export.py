@@ -20,7 +20,8 @@ from .liggghts import LiggghtsScene, write_liggghts_deck
 __all__ = ["liggghts_scene_from", "export_to_liggghts"]
 
 
-def liggghts_scene_from(scene, *, from_run=None, duration_s=None) -> LiggghtsScene:
+def liggghts_scene_from(scene, *, from_run=None, duration_s=None,
+                        max_sag_fraction=0.005) -> LiggghtsScene:
     """Build the :class:`LiggghtsScene` of a resolved tumblerlab scene."""
     from ..tumbler import initial_bed, wall_centres
 
@@ -50,7 +51,7 @@ def liggghts_scene_from(scene, *, from_run=None, duration_s=None) -> LiggghtsSce
         tracer_dump_interval_s=tracer_dt, settle_s=settle_s,
         bed_dump_rows=_bed_track_rows(scene, is_tracer),
         bed_dump_interval_s=scene.output.bed_track_interval_s,
-        backing_shell_radius_m=shell,
+        backing_shell_radius_m=shell, max_sag_fraction=max_sag_fraction,
         label=scene.title or f"{scene.wall.kind} wall")
 
 
@@ -68,9 +69,15 @@ def _bed_track_rows(scene, is_tracer):
     return np.sort(rng.choice(bed_rows, size=k, replace=False))
 
 
-def export_to_liggghts(scene, out_dir, *, from_run=None, duration_s=None) -> dict:
-    """Write the LIGGGHTS deck of ``scene`` to ``out_dir``; return its record."""
-    lig = liggghts_scene_from(scene, from_run=from_run, duration_s=duration_s)
+def export_to_liggghts(scene, out_dir, *, from_run=None, duration_s=None,
+                       max_sag_fraction=0.005) -> dict:
+    """Write the LIGGGHTS deck of ``scene`` to ``out_dir``; return its record.
+
+    ``max_sag_fraction``: largest sag of a mesh sphere's facets, as a fraction of the
+    smallest bead diameter.
+    """
+    lig = liggghts_scene_from(scene, from_run=from_run, duration_s=duration_s,
+                              max_sag_fraction=max_sag_fraction)
     record = write_liggghts_deck(Path(out_dir), lig)
     from ..scene import scene_to_toml
 
