@@ -56,7 +56,8 @@ def test_import_selected_types_with_velocity_and_radius(tmp_path):
     dump.write_text("".join(snapshot(s, rows_at(s)) for s in range(0, 5000, 1000)))
     out = tmp_path / "t.h5"
     summary = import_dumps([dump], out, meta(), timestep_s=2e-6, types=[1], progress=False)
-    assert summary == {"snapshots": 5, "tracks": 2, "samples": 10, "truncated": False}
+    assert summary == {"snapshots": 5, "tracks": 2, "samples": 10, "truncated": False,
+                       "overlapping_snapshots": 0}
     tracks = read_tracks(out)
     assert sorted(tracks) == ["p1", "p3"]
     tracer = tracks["p1"]
@@ -131,8 +132,27 @@ def test_gzip_and_restart_boundary_across_files(tmp_path):
     summary = import_dumps([a, b], tmp_path / "g.h5", meta(), timestep_s=1e-6, ids=[1],
                            progress=False)
     assert summary["snapshots"] == 4
-    with pytest.raises(TumblerError, match="goes back"):
+    with pytest.raises(TumblerError, match="in time order"):
         import_dumps([b, a], tmp_path / "bad.h5", meta(), timestep_s=1e-6, progress=False)
+
+
+def test_continued_run_overlapping_the_first_dump(tmp_path):
+    """A run stopped at step 3500 and continued from its restart file at step 2000."""
+    a, b = tmp_path / "first.dump", tmp_path / "continued.dump"
+    a.write_text("".join(snapshot(s, rows_at(s)) for s in (0, 1000, 2000, 3000)))
+    b.write_text("".join(snapshot(s, rows_at(s + 1)) for s in (2000, 3000, 4000, 5000)))
+    with pytest.warns(DumpWarning, match="first 2 snapshots .*2000-3000.* earlier ones"):
+        summary = import_dumps([a, b], tmp_path / "c.h5", meta(), timestep_s=1e-6, ids=[1],
+                               progress=False)
+    assert summary["snapshots"] == 6 and summary["overlapping_snapshots"] == 2
+    x = read_track(tmp_path / "c.h5").data["x"].to_numpy()
+    np.testing.assert_allclose(x, [row[2] for s in (0, 1000, 2000, 3000) for row in rows_at(s)
+                                   if row[0] == 1] + [row[2] for s in (4001, 5001)
+                                                      for row in rows_at(s) if row[0] == 1])
+    bad = tmp_path / "bad.dump"
+    bad.write_text(snapshot(4000, rows_at(4000)) + snapshot(3500, rows_at(3500)))
+    with pytest.raises(TumblerError, match="goes back"):
+        import_dumps([a, bad], tmp_path / "d.h5", meta(), timestep_s=1e-6, progress=False)
 
 
 @pytest.mark.parametrize("text, message", [

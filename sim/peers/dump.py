@@ -238,8 +238,10 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
     ----------
     dump_paths : sequence of path
         Dump files (plain or ``.gz``), read in the order given; timesteps must
-        increase across them (a repeated snapshot at a restart boundary is
-        skipped).
+        increase within each. A file that starts at or before the last timestep
+        already read (a run continued from a restart file, whose dump repeats the
+        steps after the restart point) has those snapshots skipped: the earlier
+        file's are kept, with a warning when more than the restart snapshot repeats.
     out_path : path
         Track file to write.
     metadata : TrackMetadata
@@ -265,7 +267,8 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
     Returns
     -------
     dict
-        ``{"snapshots": n, "tracks": n, "samples": n, "truncated": bool}``.
+        ``{"snapshots": n, "tracks": n, "samples": n, "truncated": bool,
+        "overlapping_snapshots": n}`` (snapshots skipped as repeats of earlier steps).
     """
     from tqdm import tqdm
 
@@ -275,7 +278,8 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
     id_filter = None if ids is None else set(int(i) for i in ids)
     type_filter = None if types is None else set(int(t) for t in types)
     buffers: dict[int, list] = {}
-    summary = {"snapshots": 0, "tracks": 0, "samples": 0, "truncated": False}
+    summary = {"snapshots": 0, "tracks": 0, "samples": 0, "truncated": False,
+               "overlapping_snapshots": 0}
     last_step = None
     writer = TrackWriter(out_path, file_metadata=metadata)
     created: set[int] = set()
@@ -284,14 +288,17 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
         for path in dump_paths:
             with warnings.catch_warnings(record=True) as caught:
                 warnings.simplefilter("always", DumpWarning)
+                kept_here, overlap = 0, []
                 for snap in read_dump(path):
                     if last_step is not None and snap.timestep <= last_step:
-                        if snap.timestep == last_step:
-                            continue  # restart boundary: same snapshot written twice
+                        if kept_here == 0:   # a continued run re-dumping steps already read
+                            overlap.append(snap.timestep)
+                            continue
                         raise TumblerError(f"{path}, line {snap.line}: timestep {snap.timestep} "
                                            f"goes back (previous {last_step}); give the dumps "
                                            f"in time order")
                     last_step = snap.timestep
+                    kept_here += 1
                     _buffer_snapshot(snap, path, buffers, metadata, timestep_s, time_scale_s,
                                      axis_map, rotating_frame, id_filter, type_filter)
                     summary["snapshots"] += 1
@@ -301,6 +308,16 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
             for w in caught:
                 summary["truncated"] = True
                 warnings.warn(w.message, DumpWarning, stacklevel=2)
+            if overlap and kept_here == 0 and overlap != [last_step]:
+                raise TumblerError(f"{path}: every snapshot (timesteps {overlap[0]}-"
+                                   f"{overlap[-1]}) lies at or before timestep {last_step} of "
+                                   f"the dumps before it; give the dumps in time order")
+            if len(overlap) > 1:
+                warnings.warn(f"{path}: its first {len(overlap)} snapshots (timesteps "
+                              f"{overlap[0]}-{overlap[-1]}) repeat timesteps the dumps before it "
+                              f"hold (a run continued from a restart file); the earlier ones "
+                              f"were kept", DumpWarning, stacklevel=2)
+            summary["overlapping_snapshots"] += len(overlap)
         summary["samples"] += _flush(writer, buffers, created)
     finally:
         bar.close()
