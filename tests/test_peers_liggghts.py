@@ -10,13 +10,18 @@ import subprocess
 import numpy as np
 import pytest
 
-from sim.peers.dump import import_dumps
+from sim.peers.dump import DumpWarning, import_dumps
 from sim.peers.liggghts import LiggghtsScene, icosphere, write_liggghts_deck
 from tumblerlab.errors import TumblerError
 from tumblerlab.trackfile import TrackMetadata, list_tracks, read_track
 
 R, D = 0.02, 0.004
 
+
+TRACER_META = TrackMetadata(source="simulation", wall_kind="rough", wall_particle_diameter_m=0.002,
+                            tumbler_radius_m=R, fill_fraction=0.3, omega_rad_s=math.pi / 2,
+                            bed_particle_diameter_m=D, bed_particle_density_kg_m3=1308.0,
+                            tracer_diameter_m=D, tracer_density_kg_m3=1308.0, label="LIGGGHTS")
 
 def run_liggghts(deck_dir):
     """Run ``in.tumbler`` of ``deck_dir`` on one MPI rank (as root, as on CI)."""
@@ -102,7 +107,7 @@ def test_deck_backing_shell_and_tracked_bed(tmp_path):
 def test_exported_scene_runs_in_liggghts_and_imports(tmp_path, kind):
     n = len(small_scene(kind).radii_m)
     extra = dict(backing_shell_radius_m=R + 0.002, bed_dump_rows=np.arange(1, n),
-                 bed_dump_interval_s=5e-4) if kind == "rough" else {}
+                 bed_dump_interval_s=5e-4, max_sag_fraction=0.05) if kind == "rough" else {}
     scene = small_scene(kind, **extra)
     rec = write_liggghts_deck(tmp_path, scene)
     run_liggghts(tmp_path)
@@ -229,14 +234,53 @@ def test_cli_stl_resolution_option(tmp_path):
     scene.write_text(SMALL_SCENE)
     tumbler = [sys.executable, "-m", "tumblerlab.cli", "sim", str(scene), "--to-liggghts"]
     facets = {}
-    for sag in ("0.005", "0.05"):
+    for sag in ("0.02", "0.08"):
         out = subprocess.run(tumbler + [str(tmp_path / sag), "--stl-max-sag", sag],
                              capture_output=True, text=True)
         assert out.returncode == 0, out.stderr
         rec = json.loads((tmp_path / sag / "deck.json").read_text())
         assert rec["stl_sag_m"] <= float(sag) * 0.004 * 0.95
         facets[sag] = rec["stl_facets"]
-    assert facets["0.05"] < facets["0.005"]
+    assert facets["0.08"] < facets["0.02"]
     bad = subprocess.run(tumbler + [str(tmp_path / "bad"), "--stl-max-sag", "0"],
                          capture_output=True, text=True)
     assert bad.returncode == 2 and "--stl-max-sag" in bad.stderr and "Traceback" not in bad.stderr
+
+
+@pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
+                    reason="LIGGGHTS (Debian package 'liggghts') is not installed")
+def test_continue_from_a_restart_file(tmp_path):
+    """in.continue goes on from a restart file; both dumps import as one path.
+
+    The continued run starts from the restart at 3 ms of a 4 ms rotation (rough wall with a
+    backing shell, so that the wall particles' motion and the mesh are both restored). A
+    granular restart is not bit-exact (LIGGGHTS restarts with full-step velocities), so the
+    tracer's positions at the end agree to 1e-7 m, not exactly.
+    """
+    scene = small_scene("rough", duration_s=0.004, backing_shell_radius_m=R + 0.002,
+                        restart_interval_s=0.001, settle_s=0.002, max_sag_fraction=0.05)
+    rec = write_liggghts_deck(tmp_path, scene)
+    assert rec["restart_every_steps"] == 500
+    run_liggghts(tmp_path)
+    # restart files alternate a, b at 500, 1000, 1500, 2000 steps: a holds step 1500
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    proc = subprocess.run(["mpirun", "--bind-to", "none", "-np", "1", "liggghts", "-in",
+                           "in.continue", "-var", "restart", "restart.tumbler.a", "-var", "part",
+                           "2"], cwd=tmp_path, env=env, capture_output=True, text=True,
+                          timeout=300)
+    assert proc.returncode == 0, proc.stdout[-2000:]
+    whole = import_dumps([tmp_path / "tracer.dump"], tmp_path / "whole.h5", TRACER_META,
+                         timestep_s=2e-6, progress=False)
+    # the first job "died" just after step 1800: its dump ends there
+    text = (tmp_path / "tracer.dump").read_text()
+    (tmp_path / "died.dump").write_text(text[:text.index("ITEM: TIMESTEP\n1850\n")])
+    with pytest.warns(DumpWarning, match="first 7 snapshots .*1500-1800.*repeat timesteps"):
+        joined = import_dumps([tmp_path / "died.dump", tmp_path / "tracer.2.dump"],
+                              tmp_path / "joined.h5", TRACER_META, timestep_s=2e-6,
+                              progress=False)
+    assert joined["snapshots"] == whole["snapshots"] == 41
+    a = read_track(tmp_path / "whole.h5").data[["x", "y", "z"]].to_numpy()
+    b = read_track(tmp_path / "joined.h5").data[["x", "y", "z"]].to_numpy()
+    assert np.array_equal(a[:37], b[:37])                 # the first job's samples, kept
+    np.testing.assert_allclose(b[37:], a[37:], atol=1e-7)  # the continuation's
+    assert np.linalg.norm(a[-1] - a[30]) > 1e-6           # the tracer did move meanwhile

@@ -21,7 +21,7 @@ __all__ = ["liggghts_scene_from", "export_to_liggghts"]
 
 
 def liggghts_scene_from(scene, *, from_run=None, duration_s=None,
-                        max_sag_fraction=0.005) -> LiggghtsScene:
+                        max_sag_fraction=0.005, restart_interval_s=0.25) -> LiggghtsScene:
     """Build the :class:`LiggghtsScene` of a resolved tumblerlab scene."""
     from ..tumbler import initial_bed, wall_centres
 
@@ -52,6 +52,7 @@ def liggghts_scene_from(scene, *, from_run=None, duration_s=None,
         bed_dump_rows=_bed_track_rows(scene, is_tracer),
         bed_dump_interval_s=scene.output.bed_track_interval_s,
         backing_shell_radius_m=shell, max_sag_fraction=max_sag_fraction,
+        restart_interval_s=restart_interval_s,
         label=scene.title or f"{scene.wall.kind} wall")
 
 
@@ -70,14 +71,16 @@ def _bed_track_rows(scene, is_tracer):
 
 
 def export_to_liggghts(scene, out_dir, *, from_run=None, duration_s=None,
-                       max_sag_fraction=0.005) -> dict:
+                       max_sag_fraction=0.005, restart_interval_s=0.25) -> dict:
     """Write the LIGGGHTS deck of ``scene`` to ``out_dir``; return its record.
 
     ``max_sag_fraction``: largest sag of a mesh sphere's facets, as a fraction of the
-    smallest bead diameter.
+    smallest bead diameter. ``restart_interval_s``: simulated time between the restart
+    files of the rotation, from which ``in.continue`` goes on (0: none).
     """
     lig = liggghts_scene_from(scene, from_run=from_run, duration_s=duration_s,
-                              max_sag_fraction=max_sag_fraction)
+                              max_sag_fraction=max_sag_fraction,
+                              restart_interval_s=restart_interval_s)
     record = write_liggghts_deck(Path(out_dir), lig)
     from ..scene import scene_to_toml
 

@@ -85,6 +85,10 @@ class LiggghtsScene:
     backing_shell_radius_m : float, optional
         A smooth sphere of this radius behind a rough wall, turning with it
         (tumblerlab's ``[wall] backing_shell``); None for none.
+    restart_interval_s : float
+        Simulated time between restart files during the rotation (alternately
+        ``restart.tumbler.a`` and ``.b``), from which ``in.continue`` goes on
+        after a job ends early; 0 for none.
     n_size_types : int
         Atom types the bed is split into by mass.
     settle_s : float
@@ -115,6 +119,7 @@ class LiggghtsScene:
     bed_dump_rows: np.ndarray | None = None
     bed_dump_interval_s: float = 0.0
     backing_shell_radius_m: float | None = None
+    restart_interval_s: float = 0.0
     n_size_types: int = 5
     settle_s: float = 0.0
     max_sag_fraction: float = 0.005
@@ -320,16 +325,11 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
     period_s = 2 * math.pi / scene.omega_rad_s if scene.omega_rad_s else 0.0
     n_steps = int(round(scene.duration_s / scene.dt_s))
     tracer_every = max(1, int(round(scene.tracer_dump_interval_s / scene.dt_s)))
-    lines = [
-        f"# tumblerlab -> LIGGGHTS-PUBLIC 3.8 deck {scene.label}",
-        "# run: mpirun -np N liggghts -in in.tumbler",
-        "atom_style granular",
-        "atom_modify map array",
-        "boundary f f f",
-        "newton off",
-        "communicate single vel yes",
-        "units si",
-        "read_data bed.data",
+    restart_every = max(1, int(round(scene.restart_interval_s / scene.dt_s))) \
+        if scene.restart_interval_s > 0 else 0
+    header = ["atom_style granular", "atom_modify map array", "boundary f f f", "newton off",
+              "communicate single vel yes", "units si"]
+    settings = [
         f"neighbor {0.5 * r_max:.6g} bin",
         "neigh_modify delay 0",
         f"group mobile type {' '.join(str(t) for t in range(1, wall_type))}",
@@ -345,43 +345,60 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         f"timestep {scene.dt_s:.9g}",
         f"fix gravi all gravity {scene.gravity_m_s2:.9g} vector 0.0 0.0 -1.0",
     ]
-    spin = []
     if scene.wall_kind == "rough":
-        lines += [f"group wall type {wall_type}",
-                  f"neigh_modify exclude type {wall_type} {wall_type}"]
-        spin.append(f"fix spin wall move rotate 0.0 0.0 0.0 1.0 0.0 0.0 {period_s:.12g}")
+        settings += [f"group wall type {wall_type}",
+                     f"neigh_modify exclude type {wall_type} {wall_type}"]
+    turning = []   # the walls once the rotation runs
+    if scene.wall_kind == "rough" and scene.omega_rad_s:
+        turning.append(f"fix spin wall move rotate 0.0 0.0 0.0 1.0 0.0 0.0 {period_s:.12g}")
     if mesh_radius:   # the smooth wall, or the smooth backing shell behind a rough one
+        turning += _mesh_wall_lines(wall_type, scene.omega_rad_s)
+    integrate = ["fix integr mobile nve/sphere", "compute ke mobile ke",
+                 "thermo_style custom step atoms c_ke cpu", "thermo 5000",
+                 "thermo_modify lost ignore norm no"]
+    bed_rows = np.asarray(scene.bed_dump_rows if scene.bed_dump_rows is not None else [], int)
+    groups = _group_lines("tracked", np.sort(bed_rows) + 1) if bed_rows.size else []
+
+    def dumps(part=""):
+        out_lines = []
+        if tracer_types:
+            out_lines += [f"dump dtracer tracer custom {tracer_every} tracer{part}.dump id type "
+                          f"x y z vx vy vz radius", f'dump_modify dtracer format "{_DUMP_FORMAT}"']
+        if bed_rows.size:
+            every = max(1, int(round(scene.bed_dump_interval_s / scene.dt_s)))
+            out_lines += [f"dump dbed tracked custom {every} tracks{part}.dump id type x y z vx "
+                          f"vy vz radius", f'dump_modify dbed format "{_DUMP_FORMAT}"']
+        if scene.all_dump_interval_s > 0:
+            every = max(1, int(round(scene.all_dump_interval_s / scene.dt_s)))
+            out_lines += [f"dump dall mobile custom {every} all{part}.dump id type x y z vx vy "
+                          f"vz radius", f'dump_modify dall format "{_DUMP_FORMAT}"']
+        if restart_every:
+            out_lines.append(f"restart {restart_every} restart.tumbler.a restart.tumbler.b")
+        return out_lines
+
+    lines = [f"# tumblerlab -> LIGGGHTS-PUBLIC 3.8 deck {scene.label}",
+             "# run: mpirun -np N liggghts -in in.tumbler", *header, "read_data bed.data",
+             *settings, *groups]
+    if mesh_radius:
         lines += _mesh_wall_lines(wall_type, 0.0)
-        spin += ["unfix walls", "unfix cad"] + _mesh_wall_lines(wall_type, scene.omega_rad_s)
-    lines += [
-        "fix integr mobile nve/sphere",
-        "compute ke mobile ke",
-        "thermo_style custom step atoms c_ke cpu",
-        "thermo 5000",
-        "thermo_modify lost ignore norm no",
-    ]
+    lines += integrate
     n_settle = int(round(scene.settle_s / scene.dt_s))
     if n_settle > 0:
         lines += [f"run {n_settle}", "reset_timestep 0"]
-    if scene.omega_rad_s:
-        lines += spin
-    if tracer_types:
-        lines.append(f"dump dtracer tracer custom {tracer_every} tracer.dump id type x y z vx vy "
-                     f"vz radius")
-        lines.append(f'dump_modify dtracer format "{_DUMP_FORMAT}"')
-    bed_rows = np.asarray(scene.bed_dump_rows if scene.bed_dump_rows is not None else [], int)
-    if bed_rows.size:
-        every = max(1, int(round(scene.bed_dump_interval_s / scene.dt_s)))
-        lines += _group_lines("tracked", np.sort(bed_rows) + 1)
-        lines.append(f"dump dbed tracked custom {every} tracks.dump id type x y z vx vy vz "
-                     f"radius")
-        lines.append(f'dump_modify dbed format "{_DUMP_FORMAT}"')
-    if scene.all_dump_interval_s > 0:
-        every = max(1, int(round(scene.all_dump_interval_s / scene.dt_s)))
-        lines.append(f"dump dall mobile custom {every} all.dump id type x y z vx vy vz radius")
-        lines.append(f'dump_modify dall format "{_DUMP_FORMAT}"')
-    lines.append(f"run {n_steps}")
+    if turning:
+        lines += (["unfix walls", "unfix cad"] if mesh_radius else []) + turning
+    lines += dumps() + [f"run {n_steps}"]
     (out / "in.tumbler").write_text("\n".join(line for line in lines if line) + "\n")
+    if restart_every:
+        cont = [f"# tumblerlab -> LIGGGHTS-PUBLIC 3.8: continue {scene.label} from a restart "
+                f"file of its rotation",
+                "# run: mpirun -np N liggghts -in in.continue -var restart restart.tumbler.a "
+                "-var part 2",
+                "# (the newer of restart.tumbler.a/.b: ls -t restart.tumbler.* | head -1; part "
+                "names the new dumps)",
+                *header, "read_restart ${restart}", *settings, *groups, *turning, *integrate,
+                *dumps(".${part}"), f"run {n_steps} upto"]
+        (out / "in.continue").write_text("\n".join(line for line in cont if line) + "\n")
 
     record = {
         "label": scene.label, "n_mobile": n_mobile, "n_wall_particles": len(atoms) - n_mobile,
@@ -398,7 +415,7 @@ def write_liggghts_deck(out_dir, scene: LiggghtsScene) -> dict:
         "bed_dump_particles": int(bed_rows.size),
         "bed_dump_every_steps": max(1, int(round(scene.bed_dump_interval_s / scene.dt_s)))
         if bed_rows.size else None,
-        "n_settle_steps": n_settle,
+        "n_settle_steps": n_settle, "restart_every_steps": restart_every or None,
         "max_contact_time_error": _max_contact_time_error(scene, types, mass, type_mass),
         "wall_density_factor": WALL_DENSITY_FACTOR if scene.wall_kind == "rough" else None,
         "scene": {k: v for k, v in asdict(scene).items() if not isinstance(v, np.ndarray)
