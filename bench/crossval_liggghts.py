@@ -243,20 +243,24 @@ def engine_wall_times(out: Path, ours: Path, scene) -> dict:
     n_bed = res["n_bed"] + res["n_tracers"]
     steps = (res["settle"]["duration_s"] + scene.time.duration_s) / res["dt_s"]
     log = (out / "liggghts" / "log.txt").read_text()
-    loops = [(float(w), int(n)) for w, n in
-             re.findall(r"Loop time of ([0-9.eE+-]+) on \d+ procs for (\d+) steps", log)]
+    loops = [float(w) for w in re.findall(r"Loop time of ([0-9.eE+-]+) on \d+ procs", log)]
     procs = re.findall(r"Loop time of [0-9.eE+-]+ on (\d+) procs", log)
-    peer_s = sum(w for w, _ in loops)
-    peer_steps = sum(n for _, n in loops)
-    runs = [int(n) for n in re.findall(r"^run (\d+)", (out / "liggghts" / "in.tumbler")
+    # thermo lines (step, atoms, ke, cpu); the step counter restarts with the rotation
+    thermo = [(int(a), float(b)) for a, b in re.findall(
+        r"^\s+(\d+)\s+\d+\s+\S+\s+([0-9.eE+-]+)\s*$", log, flags=re.M)]
+    reached, last = [], None
+    for step, cpu in thermo:
+        if last is None or step < last[0]:
+            reached.append([step, cpu])
+        else:
+            reached[-1] = [step, cpu]
+        last = (step, cpu)
+    planned = [int(n) for n in re.findall(r"^run (\d+)", (out / "liggghts" / "in.tumbler")
                                            .read_text(), flags=re.M)]
-    partial = len(loops) < len(runs)
-    if partial:   # stopped during a run: its last thermo line (step, atoms, ke, cpu)
-        thermo = re.findall(r"^\s+(\d+)\s+\d+\s+\S+\s+([0-9.eE+-]+)\s*$",
-                            log.split("Loop time")[-1], flags=re.M)
-        if thermo:
-            peer_steps += int(thermo[-1][0])
-            peer_s += float(thermo[-1][1])
+    peer_steps = sum(step for step, _ in reached)
+    # a run stopped by a signal still prints its Loop time; one killed outright does not
+    peer_s = sum(loops) + sum(cpu for _, cpu in reached[len(loops):])
+    partial = peer_steps < sum(planned)
     ours_s = float(res["wall_s"])
     return {"tumblerlab_s": ours_s, "tumblerlab_threads": res.get("threads"),
             "liggghts_s": peer_s, "liggghts_procs": int(procs[-1]) if procs else None,
@@ -269,6 +273,19 @@ def _last_time(track_path) -> float:
     from tumblerlab.trackfile import iter_tracks
 
     return float(next(iter(iter_tracks(track_path))).data["t"].iloc[-1])
+
+
+#: Fewest circulations per engine for a verdict on their statistics.
+MIN_CIRCULATIONS = 30
+
+
+def _series_rms_difference(a: dict, b: dict) -> float:
+    """RMS difference [deg] of two angle time series at their common sample times."""
+    ta, tb = np.round(a["t_s"], 9), np.round(b["t_s"], 9)
+    common, ia, ib = np.intersect1d(ta, tb, return_indices=True)
+    d = np.asarray(a["angle_deg"])[ia] - np.asarray(b["angle_deg"])[ib]
+    d = d[np.isfinite(d)]
+    return float(np.sqrt(np.mean(d ** 2))) if d.size else math.nan
 
 
 def _verdict(diff, low, high, tolerance):
@@ -298,6 +315,9 @@ def table_rows(wall: str, r: dict) -> list[str]:
                 f"{1e3 * b['layer_sem_m']:.1f} | {1e3 * d:+.1f} ({1e3 * (d - half):+.1f}, "
                 f"{1e3 * (d + half):+.1f}) | 3 % | "
                 f"{_verdict(d, d - half, d + half, RELATIVE_TOLERANCE * b['layer_m'])} |")
+    rms = _series_rms_difference(a["angle_series"], b["angle_series"])
+    rows.append(f"| {wall} | free-surface angle against time, RMS difference [deg] | | | "
+                f"{rms:.2f} | 1 deg | {'agrees' if rms <= ANGLE_TOLERANCE_DEG else 'differs'} |")
     for q, c in r["circulations"].items():
         unit, scale = ("s", 1.0) if q == "period_s" else ("mm", 1e3)
         # drift and displacement average near zero: 3 % of the per-circulation scatter
@@ -309,7 +329,8 @@ def table_rows(wall: str, r: dict) -> list[str]:
                     f"{scale * c['difference']:+.3f} ({scale * c['ci_low']:+.3f}, "
                     f"{scale * c['ci_high']:+.3f}) | "
                     f"{'3 %' if q == 'period_s' else f'3 % of s.d. ({scale * tol:.2f})'} | "
-                    f"{_verdict(c['difference'], c['ci_low'], c['ci_high'], tol)} |")
+                    + (f"{_verdict(c['difference'], c['ci_low'], c['ci_high'], tol)} |"
+                       if min(c["n"]) >= MIN_CIRCULATIONS else "too few circulations |"))
     w = r["wall_s"]
     rows.append(f"| {wall} | wall time [s] (M bed particle-steps/s) | "
                 f"{w['tumblerlab_s']:.0f} ({w['tumblerlab_M_steps_s']:.2f}; "
