@@ -41,6 +41,9 @@ SCALES = {
     "smoke": (("smooth", "smoke_smooth.toml"), ("rough6", "smoke_rough6.toml")),
     "pilot": (("smooth", "pilot_smooth.toml"), ("rough6", "pilot_rough6.toml"),
               ("rough4", "pilot_rough4.toml")),
+    "mid": (("smooth", "mid_smooth.toml"), ("rough2", "mid_rough2.toml"),
+            ("rough4", "mid_rough4.toml")),
+    "exp": (("smooth", "exp_smooth.toml"), ("rough4", "exp_rough4.toml")),
     "full": (("smooth", "full_smooth.toml"), ("rough2", "full_rough2.toml"),
              ("rough4", "full_rough4.toml")),
 }
@@ -754,6 +757,7 @@ def main(argv=None):
                     help="simulated rotation time per case [s] (default: the scene's)")
     ap.add_argument("--cases", nargs="*", default=None, help="case names to run")
     ap.add_argument("--analyse", action="store_true", help="only analyse what is there")
+    ap.add_argument("--run-only", action="store_true", help="run the cases, do not analyse")
     ap.add_argument("--runs", nargs="+", metavar="NAME=RUN.h5", default=None,
                     help="analyse these finished runs (smooth first) instead of running "
                          "the scale's cases")
@@ -778,6 +782,8 @@ def main(argv=None):
         if not args.analyse and runs is None:
             run_cases(args.scale, args.out, threads=args.threads, duration_s=args.duration,
                       progress=not args.no_progress, only=args.cases)
+            if args.run_only:
+                return 0
         t0 = time.perf_counter()
         analyse(args.out, args.scale, figures=not args.no_figures,
                 progress=not args.no_progress, runs=runs, spin_up_s=args.spin_up_s)

@@ -326,19 +326,16 @@ class _Runner:
 
     # -------------------------------------------------------------- setup
     def _scene_key(self):
-        """Scene text without what a resume may change (duration, checkpoint interval)."""
-        d, c = self.scene.time.duration_s, self.scene.checkpoint.interval_wall_s
-        self.scene.time.duration_s = self.scene.checkpoint.interval_wall_s = 1.0
-        key = scene_to_toml(self.scene)
-        self.scene.time.duration_s, self.scene.checkpoint.interval_wall_s = d, c
-        return key
+        """Scene text without what a resume may change (duration, checkpoint interval, title)."""
+        return _physics_key(self.scene)
 
     def _same_scene(self, stored_key):
         """Whether a checkpoint's scene key is this scene's.
 
         The key is compared as text first, then after parsing it, so that a key
         written before a scene option existed matches the option's default
-        (e.g. ``[time] allow_large_time_step``, added after early checkpoints).
+        (e.g. ``[time] allow_large_time_step``, added after early checkpoints), and a
+        key written when the title was part of it matches a retitled scene.
         """
         key = self._scene_key()
         if stored_key == key:
@@ -346,7 +343,7 @@ class _Runner:
         if not isinstance(stored_key, str):
             return False
         try:
-            return scene_to_toml(parse_scene(stored_key, str(self.ckpt_path))) == key
+            return _physics_key(parse_scene(stored_key, str(self.ckpt_path))) == key
         except TumblerError:   # a key this version no longer knows: not the same scene
             return False
 
@@ -740,3 +737,18 @@ class _NoBar:
 
     def set_postfix_str(self, *a, **k):
         pass
+
+
+def _physics_key(scene):
+    """The scene as TOML text without the keys a resume may change.
+
+    The rotation time, the checkpoint interval and the title do not change what is
+    simulated up to the checkpoint; every other key does.
+    """
+    saved = scene.time.duration_s, scene.checkpoint.interval_wall_s, scene.title
+    scene.time.duration_s = scene.checkpoint.interval_wall_s = 1.0
+    scene.title = ""
+    try:
+        return scene_to_toml(scene)
+    finally:
+        scene.time.duration_s, scene.checkpoint.interval_wall_s, scene.title = saved

@@ -318,6 +318,31 @@ def test_resume_accepts_a_checkpoint_from_before_a_new_scene_option(tiny_run, tm
         run_scene(parse_scene(TINY, "tiny.toml"), copy, api=FAKE, progress=False, resume=True)
 
 
+def test_resume_ignores_the_title_and_keys_written_with_one(tiny_run, tmp_path):
+    """A retitled scene is the same physics; a checkpoint keyed with its old title resumes."""
+    import json
+    import shutil
+
+    import h5py
+
+    path, _, _ = tiny_run
+    copy = tmp_path / "retitled.h5"
+    shutil.copy(path, copy)
+    shutil.copy(checkpoint_path(path), checkpoint_path(copy))
+    with h5py.File(checkpoint_path(copy), "r+") as f:   # keys once held the title
+        loop = json.loads(f["loop"][()])
+        assert 'title = ""' in loop["scene_key"]
+        loop["scene_key"] = loop["scene_key"].replace('title = ""', 'title = "an old title"')
+        del f["loop"]
+        f.create_dataset("loop", data=json.dumps(loop))
+    retitled = parse_scene(TINY.replace('title = "tiny"', 'title = "a new title"'),
+                           "retitled.toml")
+    longer = run_scene(retitled, copy, api=FAKE, progress=False, resume=True,
+                       duration_s=0.25)
+    assert longer.status == "finished"
+    assert len(read_track(copy, "tracer0").data) == 126
+
+
 def test_resume_without_checkpoint_is_a_user_error(tmp_path):
     with pytest.raises(TumblerError, match="no checkpoint"):
         run_scene(parse_scene(TINY, "tiny.toml"), tmp_path / "none.h5", api=FAKE,
