@@ -225,7 +225,7 @@ def _spin_up_s(res: dict, spin_up_s: float) -> float:
 #: Rotation time [s] discarded before circulations count, per scale, for every case. The
 #: pilot's surface angle reaches its plateau within 0.5-1 s (0.5 s window means of the
 #: diagnostics), but its kinetic energy fluctuates by +-15 % between windows (965 beads).
-SPIN_UP_S = {"smoke": 0.5, "pilot": 1.0, "full": 3.0}
+SPIN_UP_S = {"smoke": 0.5, "pilot": 1.0, "mid": 1.5, "exp": 2.0, "full": 3.0}
 
 #: Near-wall selection per scale (the smoke scene's 3 cm sphere has no |x| = 3 cm).
 SELECTIONS = {"smoke": Selection(abs_x_m=(0.0, 0.02), wall_layers=3.0)}
@@ -367,6 +367,12 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
         tables["by_start_depth"] = sd[sd["binning"] == "depth"].reset_index(drop=True)
     else:
         tables["by_start_depth"] = tables["by_start_x"].iloc[:0]
+
+    # the experiment's single tracers, where a scene has several (the "exp" scale)
+    tracer = _is_tracer(circ)
+    if circ.loc[tracer, "track"].nunique() >= 2:
+        tables.update(tracer_experiment(circ, names, selection, rng,
+                                        n_resamples=n_resamples))
 
     # run facts
     facts = []
@@ -610,6 +616,104 @@ def single_tracer_power(circ, names, selection: Selection, rng, *,
     return pd.DataFrame(rows)
 
 
+def _is_tracer(circ):
+    """Rows of circulations made by the scene's tracers (tracks named ``tracer...``)."""
+    return circ["track"].astype(str).str.startswith("tracer").to_numpy()
+
+
+def serial_correlation(circ, quantity="drift_m") -> dict:
+    """Correlation of successive circulations of the same track.
+
+    A single tracer's circulations follow one another: a tracer deep in the bed tends to
+    stay deep, so its successive drifts may be correlated, and n correlated circulations
+    then carry less information than n independent ones. The lag-1 correlation ``rho`` of
+    ``quantity`` over consecutive circulations of each track (pooled) gives the usual
+    inflation ``(1 + rho) / (1 - rho)`` of the count needed (first-order autoregression).
+
+    Returns
+    -------
+    dict
+        ``pairs`` (number of consecutive pairs), ``rho`` (NaN below 10 pairs) and
+        ``inflation`` (1 when rho <= 0 or undefined).
+    """
+    a, b = [], []
+    for _, g in circ.sort_values("start_time_s").groupby("track", sort=False):
+        v = g[quantity].to_numpy(float)
+        a.extend(v[:-1])
+        b.extend(v[1:])
+    rho = float(np.corrcoef(a, b)[0, 1]) if len(a) >= 10 else float("nan")
+    infl = (1 + rho) / (1 - rho) if np.isfinite(rho) and 0 < rho < 1 else 1.0
+    return {"pairs": len(a), "rho": rho, "inflation": float(infl)}
+
+
+def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=2000,
+                      counts=(5, 7, 10, 20, 50, 100, 200, 500)):
+    """Drift statistics of single tracers under the experiment's selection (item 4).
+
+    The paper's experiment keeps one tracer's circulations that start at
+    ``-3.5 cm <= x <= -2.5 cm``, at any depth; here both halves count (``|x|`` in
+    ``selection.abs_x_m``). The scene's tracers (24 of 1.5 bed diameters) stand for
+    independent single-tracer experiments; the beds' circulations under the same
+    selection are shown beside them.
+
+    Returns
+    -------
+    dict of pandas.DataFrame
+        ``tracer_samples`` (per case and particle kind: drift, displacement, period with
+        intervals), ``tracer_differences`` (smooth minus rough, tracers and beds),
+        ``tracer_power`` (resampled power of n tracer circulations per wall and the
+        counts and hours of X-ray tracking for 80 % power, with and without the serial
+        correlation of a tracer's successive circulations).
+    """
+    import pandas as pd
+    from compare import describe_sample, two_sample
+
+    tracer = _is_tracer(circ)
+    lo, hi = selection.abs_x_m
+    in_x = ((circ["start_abs_x_m"] >= lo) & (circ["start_abs_x_m"] <= hi)).to_numpy()
+    rows, diffs, pools = [], [], {}
+    for who, mask in (("tracers", tracer), ("beds", ~tracer)):
+        for n in names:
+            of_case = mask & (circ["wall"] == n).to_numpy()
+            g = circ[of_case & in_x]
+            pools[(who, n)] = g
+            for q in ("drift_m", "displacement_m", "period_s"):
+                rows.append({"case": n, "particles": who, "quantity": q,
+                             "distinct_tracks": int(g["track"].nunique()),
+                             "share_of_starts_in_range": float(of_case[in_x].sum()
+                                                               / max(of_case.sum(), 1)),
+                             **describe_sample(g[q], n_resamples=n_resamples, rng=rng)})
+        for n in names[1:]:
+            for q in ("drift_m", "displacement_m"):
+                a, b = pools[(who, names[0])][q], pools[(who, n)][q]
+                if len(a) >= 2 and len(b) >= 2:
+                    diffs.append({"particles": who, "a": names[0], "b": n, "quantity": q,
+                                  **two_sample(a, b, n_resamples=n_resamples, rng=rng)})
+    power = single_tracer_power(circ[tracer], names, selection, rng, counts=counts)
+    if len(power):
+        extra = []
+        for _, r in power.drop_duplicates("b").iterrows():
+            per_wall = []
+            for n in (r["a"], r["b"]):
+                g = circ[tracer & (circ["wall"] == n).to_numpy()]
+                sc = serial_correlation(g)
+                per_wall.append((sc, float(g["period_s"].mean()),
+                                 float(in_x[tracer & (circ["wall"] == n).to_numpy()].mean())))
+            infl = max(w[0]["inflation"] for w in per_wall)
+            n80 = r["n_for_80pct_normal"]
+            hours = max(n80 / max(share, 1e-12) * period / 3600.0
+                        for _, period, share in per_wall)
+            extra.append({"b": r["b"], "serial_pairs": sum(w[0]["pairs"] for w in per_wall),
+                          "serial_rho_a": per_wall[0][0]["rho"],
+                          "serial_rho_b": per_wall[1][0]["rho"],
+                          "n_for_80pct_correlated": n80 * infl,
+                          "tracking_hours_for_80pct": hours,
+                          "tracking_hours_for_80pct_correlated": hours * infl})
+        power = power.merge(pd.DataFrame(extra), on="b", how="left")
+    return {"tracer_samples": pd.DataFrame(rows), "tracer_differences": pd.DataFrame(diffs),
+            "tracer_power": power}
+
+
 # ---------------------------------------------------------------- reporting
 
 def _fmt(v, scale=1.0, digits=3):
@@ -681,6 +785,17 @@ def summary_markdown(tables, names) -> str:
         fc = tables["fold_check"][["case", "quantity", "n_a", "n_b", "difference", "ci_low",
                                    "ci_high", "welch_p"]]
         out.append(_md(fc, 3))
+    if "tracer_samples" in tables:
+        out += ["", "## Single tracers of 1.5 d, starts at |x| ~ 0.03 m at any depth", ""]
+        for _, r in tables["tracer_samples"].iterrows():
+            u, sc = units[r["quantity"]]
+            out.append(f"- {r['case']}, {r['particles']}: {r['quantity'][:-2]} "
+                       f"{_fmt(r['mean'], sc)} [{_fmt(r['mean_ci_low'], sc)}, "
+                       f"{_fmt(r['mean_ci_high'], sc)}] {u}, std {_fmt(r['std'], sc)}, "
+                       f"n = {int(r['count'])} from {r['distinct_tracks']} tracks")
+        out += ["", "### Smooth minus rough", "", _md(tables["tracer_differences"], 3), "",
+                "### Power and tracking time of a single-tracer experiment", "",
+                _md(tables["tracer_power"], 3)]
     out += ["", "## The paper's k_n and gamma_n from its own formulas", "",
             _md(tables["paper_consistency"].T.rename(columns={0: "value"}), index=True), ""]
     return "\n".join(out)

@@ -87,3 +87,63 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
         list(runs["complete_circulations_steady"])
     with pytest.raises(SystemExit):
         vp.main(["-o", str(other), "--runs", str(out / "smooth.h5")])   # no NAME=
+
+
+def _synthetic_tracer_circulations(seed=3, n_tracers=24, per_tracer=40, rho=0.5):
+    """Circulations of 24 tracers per wall with known drift means, s.d. and serial rho."""
+    import numpy as np
+
+    rng = np.random.default_rng(seed)
+    rows = []
+    for wall, mean in (("smooth", -0.002), ("rough4", 0.002)):
+        for k in range(n_tracers):
+            e = rng.normal(0, 0.005)
+            for i in range(per_tracer):   # AR(1) drifts: rho with the previous circulation
+                e = rho * e + math.sqrt(1 - rho ** 2) * rng.normal(0, 0.005)
+                rows.append({"wall": wall, "track": f"tracer{k:02d}", "drift_m": mean + e,
+                             "displacement_m": abs(e), "period_s": 4.0,
+                             "start_time_s": 4.0 * i,
+                             "start_abs_x_m": 0.03 if i % 2 == 0 else 0.01})
+        for i in range(50):            # beds: another population, not used for tracers
+            rows.append({"wall": wall, "track": f"bed_{i:07d}", "drift_m": 1.0,
+                         "displacement_m": 1.0, "period_s": 1.0, "start_time_s": 0.0,
+                         "start_abs_x_m": 0.03})
+    return pd.DataFrame(rows)
+
+
+def test_serial_correlation_recovers_an_ar1_rho(vp):
+    circ = _synthetic_tracer_circulations(rho=0.5)
+    sc = vp.serial_correlation(circ[vp._is_tracer(circ) & (circ["wall"] == "smooth")])
+    assert sc["pairs"] == 24 * 39
+    assert sc["rho"] == pytest.approx(0.5, abs=0.08)
+    assert sc["inflation"] == pytest.approx((1 + sc["rho"]) / (1 - sc["rho"]))
+    other = _synthetic_tracer_circulations(rho=0.0)
+    independent = vp.serial_correlation(other[vp._is_tracer(other) & (other["wall"] == "smooth")])
+    assert abs(independent["rho"]) < 0.1
+
+
+def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp):
+    import numpy as np
+
+    circ = _synthetic_tracer_circulations(rho=0.5)
+    t = vp.tracer_experiment(circ, ["smooth", "rough4"], vp.Selection(), np.random.default_rng(1),
+                             n_resamples=200)
+    s = t["tracer_samples"]
+    drift = s[(s["particles"] == "tracers") & (s["quantity"] == "drift_m")].set_index("case")
+    assert drift.loc["smooth", "count"] == 24 * 20          # only starts at |x| ~ 3 cm
+    assert drift.loc["smooth", "mean"] == pytest.approx(-0.002, abs=0.001)
+    assert drift.loc["rough4", "share_of_starts_in_range"] == pytest.approx(0.5)
+    beds = s[(s["particles"] == "beds") & (s["quantity"] == "drift_m")]
+    assert (beds["mean"] == 1.0).all()                     # beds kept apart from tracers
+    d = t["tracer_differences"]
+    row = d[(d["particles"] == "tracers") & (d["quantity"] == "drift_m")].iloc[0]
+    assert row["ci_low"] < -0.004 + 0.0015 and row["ci_high"] > -0.004 - 0.0015
+    p = t["tracer_power"]
+    # normal theory: 7.85 (s_a^2 + s_b^2) / diff^2 with s = 5 mm and diff = 4 mm
+    n80 = p["n_for_80pct_normal"].iloc[0]
+    assert n80 == pytest.approx(7.85 * 2 * 0.005 ** 2 / 0.004 ** 2, rel=0.35)
+    assert p["power"].is_monotonic_increasing
+    assert p["n_for_80pct_correlated"].iloc[0] > n80
+    # hours: n80 / share in range * period (4 s), for the slower of the walls
+    assert p["tracking_hours_for_80pct"].iloc[0] == pytest.approx(n80 / 0.5 * 4.0 / 3600,
+                                                                  rel=0.01)
