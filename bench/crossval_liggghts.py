@@ -34,7 +34,9 @@ It prints a Markdown table and writes it with the raw numbers to OUT/crossval.md
 OUT/crossval.json and the angle against time to OUT/crossval_angle.png (``crossval_<wall>``
 when one wall is given, so that two walls can run side by side and be tabled together by a
 last call naming both). A finished run's outputs are reused (delete OUT/<wall>/ to rerun);
-an interrupted tumblerlab run resumes from its checkpoint, a LIGGGHTS run starts again.
+an interrupted tumblerlab run resumes from its checkpoint, an interrupted LIGGGHTS run goes
+on from its newer restart file (``in.continue``, part 2, 3, ...: its own log and dumps, joined
+on import), so a comparison longer than one sitting is run by repeating the command.
 """
 
 from __future__ import annotations
@@ -107,7 +109,45 @@ def run_tumblerlab(scene, out: Path, threads):
     return path, time.perf_counter() - t0
 
 
-def run_liggghts(scene, out: Path, n_proc: int, import_partial=False):
+PRODUCER = "LIGGGHTS-PUBLIC 3.8 (Debian)"
+
+
+def _part_logs(deck: Path) -> list[Path]:
+    """The logs of a LIGGGHTS run in order: the first job's, then each continuation's."""
+    parts = sorted(deck.glob("log.part*.txt"), key=lambda p: int(p.stem.split("part")[1]))
+    return [deck / "log.txt", *parts] if (deck / "log.txt").exists() else parts
+
+
+def _track_dumps(deck: Path) -> list[Path]:
+    """The tracked beds' dumps in order (``tracks.dump``, ``tracks.2.dump``, ...)."""
+    first = next((p for p in (deck / "tracks.dump", deck / "all.dump") if p.exists()), None)
+    parts = sorted(deck.glob("tracks.*.dump"), key=lambda p: int(p.name.split(".")[1]))
+    return ([first] if first else []) + parts
+
+
+def _newest_restart(deck: Path) -> Path | None:
+    files = [p for p in (deck / "restart.tumbler.a", deck / "restart.tumbler.b") if p.exists()]
+    return max(files, key=lambda p: p.stat().st_mtime) if files else None
+
+
+def _mpirun(deck: Path, n_proc: int, args: list[str], log_path: Path):
+    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
+    with open(log_path, "w") as log:
+        subprocess.run(["mpirun", "--bind-to", "none", "-np", str(n_proc), "liggghts", *args],
+                       cwd=deck, env=env, stdout=log, stderr=subprocess.STDOUT, check=True)
+
+
+def run_liggghts(scene, out: Path, n_proc: int, import_partial=False, *,
+                 restart_interval_s=0.25, max_sag_fraction=0.005):
+    """Run (or go on with) the LIGGGHTS half of a comparison and import its dumps.
+
+    A job that ended early (a session's end, a cluster's time limit) leaves restart files
+    of its rotation; the next call goes on from the newer one with the deck's
+    ``in.continue`` as part 2, 3, ... (its own log and dumps), and the import joins the
+    parts. A deck written without restart files starts again from the beginning.
+    ``restart_interval_s`` and ``max_sag_fraction`` go to the export (defaults: 0.25 s of
+    rotation between restart files; facets sagging at most 0.5 % of the smallest bead).
+    """
     from sim.peers.dump import import_dumps
     from sim.peers.export import export_to_liggghts
     from sim.peers.metadata import load_metadata
@@ -116,154 +156,81 @@ def run_liggghts(scene, out: Path, n_proc: int, import_partial=False):
     track = out / "liggghts.h5"
     if track.exists():
         return track, None
-    if import_partial:   # a run stopped early: import what its dump holds
-        meta = load_metadata(deck / "case.toml", producer="LIGGGHTS-PUBLIC 3.8 (Debian)")
-        # decks written before the export dumped tracked beads itself called it all.dump
-        dump = next(p for p in (deck / "tracks.dump", deck / "all.dump") if p.exists())
-        import_dumps([dump], track, meta, timestep_s=scene.dt_s, progress=False)
-        return track, None
-    export_to_liggghts(scene, deck)   # every bed particle tracked: tracks.dump
-    env = dict(os.environ, OMPI_ALLOW_RUN_AS_ROOT="1", OMPI_ALLOW_RUN_AS_ROOT_CONFIRM="1")
     t0 = time.perf_counter()
-    with open(deck / "log.txt", "w") as log:
-        subprocess.run(["mpirun", "--bind-to", "none", "-np", str(n_proc), "liggghts", "-in",
-                        "in.tumbler"], cwd=deck, env=env, stdout=log, stderr=subprocess.STDOUT,
-                       check=True)
-    wall_s = time.perf_counter() - t0
-    meta = load_metadata(deck / "case.toml", producer="LIGGGHTS-PUBLIC 3.8 (Debian)")
-    import_dumps([deck / "tracks.dump"], track, meta, timestep_s=scene.dt_s, progress=False)
-    return track, wall_s
+    if not import_partial and not _liggghts_totals(deck)["finished"]:
+        restart = _newest_restart(deck) if (deck / "in.continue").exists() else None
+        if restart is None:
+            export_to_liggghts(scene, deck, restart_interval_s=restart_interval_s,
+                               max_sag_fraction=max_sag_fraction)   # tracks.dump: every bed
+            _mpirun(deck, n_proc, ["-in", "in.tumbler"], deck / "log.txt")
+        while not _liggghts_totals(deck)["finished"]:
+            part = len(_part_logs(deck)) + 1
+            restart = _newest_restart(deck)
+            print(f"LIGGGHTS: continuing from {restart.name} as part {part}", flush=True)
+            _mpirun(deck, n_proc, ["-in", "in.continue", "-var", "restart", restart.name,
+                                   "-var", "part", str(part)], deck / f"log.part{part}.txt")
+    meta = load_metadata(deck / "case.toml", producer=PRODUCER)
+    import_dumps(_track_dumps(deck), track, meta, timestep_s=scene.dt_s, progress=False)
+    return track, time.perf_counter() - t0
 
 
-def snapshots(track_path, stride=1, t_max=math.inf):
-    """Positions (T, N, 3) and velocities of all tracks sampled at common times <= t_max."""
-    from tumblerlab.trackfile import iter_tracks
+def _liggghts_totals(deck: Path) -> dict:
+    """Steps and seconds LIGGGHTS ran, from its logs (every part), and whether it finished.
 
-    pos, vel, t = [], [], None
-    for tr in iter_tracks(track_path):
-        if t is None:
-            t = tr.data["t"].to_numpy()
-        n = min(len(t), len(tr.data))
-        pos.append(tr.data[["x", "y", "z"]].to_numpy()[:n])
-        vel.append(tr.data[["vx", "vy", "vz"]].to_numpy()[:n])
-    n = min(min(len(p) for p in pos), int(np.searchsorted(t, t_max + 1e-9)))
-    P = np.stack([p[:n] for p in pos], axis=1)[::stride]
-    V = np.stack([v[:n] for v in vel], axis=1)[::stride]
-    return t[:n][::stride], P, V
-
-
-#: Agreement asked for (issue 10): free-surface angle within 1 degree, the other
-#: quantities within 3 % -- where the statistics can resolve that much.
-ANGLE_TOLERANCE_DEG = 1.0
-RELATIVE_TOLERANCE = 0.03
-#: Snapshots are averaged in blocks of this length before standard errors are taken
-#: (consecutive 20 Hz snapshots of the same flow are not independent).
-BLOCK_S = 0.25
-
-
-def _block_mean_sem(t, values, block_s=BLOCK_S):
-    """Mean and standard error of ``values`` from means over blocks of ``block_s``."""
-    ok = np.isfinite(values)
-    t, values = np.asarray(t)[ok], np.asarray(values)[ok]
-    if values.size == 0:
-        return math.nan, math.nan
-    block = np.floor((t - t.min()) / block_s).astype(int)
-    means = np.array([values[block == b].mean() for b in np.unique(block)])
-    sem = float(np.std(means, ddof=1) / math.sqrt(means.size)) if means.size > 1 else math.nan
-    return float(np.mean(values)), sem
-
-
-def surface_and_layer(track_path, radius_m, omega, d_bed, t_max=math.inf):
-    """Free-surface angle [deg] and flowing-layer thickness [m] at the equator.
-
-    Both over the second half of the rotation (up to ``t_max``): the angle per snapshot
-    from a plane fit
-    of the top particles, the layer as the depth below the slab's highest particle of
-    its deepest particle moving faster than 0.3 omega R relative to the solid body.
-    Also returns the angle's whole time series (for the figure).
+    Each ``run`` prints thermo lines (step, atoms, kinetic energy, cpu seconds since the
+    run began) and, when it ends or is signalled, a ``Loop time``; a job killed outright
+    prints no Loop time, and its last thermo line stands for it. A run's steps are its last
+    thermo step minus its first (a continuation starts at its restart's step).
     """
-    from sim.observables import surface_angle_fit
-    from tumblerlab.frame import solid_body_velocity
+    import re
 
-    t, P, V = snapshots(track_path, t_max=t_max)
-    radii = np.full(P.shape[1], d_bed / 2)
-    angle = np.degrees([surface_angle_fit(p, radii, radius_m) for p in P])
-    late = t >= t[-1] / 2
-    thick = np.full(t.size, math.nan)
-    for k in np.flatnonzero(late):
-        p, v = P[k], V[k]
-        slab = (np.abs(p[:, 0]) < d_bed) & (np.abs(p[:, 1]) < 2 * d_bed)
-        if slab.sum() < 5:
-            continue
-        dv = np.linalg.norm(v[slab] - solid_body_velocity(p[slab], omega), axis=1)
-        moving = dv > 0.3 * omega * radius_m
-        if moving.any():
-            thick[k] = p[slab, 2].max() - p[slab, 2][moving].min()
-    a, a_sem = _block_mean_sem(t[late], angle[late])
-    h, h_sem = _block_mean_sem(t[late], thick[late])
-    return {"angle_deg": a, "angle_sem_deg": a_sem, "layer_m": h, "layer_sem_m": h_sem,
-            "window_s": [float(t[late][0]), float(t[-1])], "n_snapshots": int(late.sum()),
-            "angle_series": {"t_s": t.tolist(), "angle_deg": angle.tolist()}}
-
-
-def circulation_stats(paths, t_max=math.inf):
-    """Period, drift and displacement of the complete circulations of both runs that
-    end by ``t_max``."""
-    from compare import CirculationOptions, load_circulations, two_sample
-
-    data = load_circulations(paths, CirculationOptions(use_recorded_velocity=False))
-    done = data.complete
-    done = done[done["start_time_s"] + done["period_s"] <= t_max + 1e-9]
-    by_file = {str(p): g for p, g in done.groupby("file")}
-    a, b = (by_file.get(str(p)) for p in paths)
-    out = {}
-    for q in ("period_s", "drift_m", "displacement_m"):
-        va = a[q].to_numpy() if a is not None else np.array([])
-        vb = b[q].to_numpy() if b is not None else np.array([])
-        res = two_sample(va, vb, rng=0)
-        out[q] = {"tumblerlab": res["mean_a"], "liggghts": res["mean_b"],
-                  "sd": [float(np.std(va, ddof=1)) if va.size > 1 else math.nan,
-                         float(np.std(vb, ddof=1)) if vb.size > 1 else math.nan],
-                  "n": [int(va.size), int(vb.size)],
-                  **{k: res[k] for k in ("difference", "ci_low", "ci_high", "welch_p")}}
-    return out
+    totals = {"steps": 0, "seconds": 0.0, "procs": None, "finished": False, "planned": 0}
+    record = deck / "deck.json"
+    if not record.exists():
+        return totals
+    plan = json.loads(record.read_text())
+    totals["planned"] = plan["n_settle_steps"] + plan["n_steps"]
+    all_segments = []
+    for log_path in _part_logs(deck):
+        log = log_path.read_text(errors="replace")
+        loops = [float(w) for w in re.findall(r"Loop time of ([0-9.eE+-]+) on \d+ procs", log)]
+        procs = re.findall(r"Loop time of [0-9.eE+-]+ on (\d+) procs", log)
+        totals["procs"] = int(procs[-1]) if procs else totals["procs"]
+        segments = []   # [first step, last step, cpu s] per run command
+        for a, b in re.findall(r"^\s+(\d+)\s+\d+\s+\S+\s+([0-9.eE+-]+)\s*$", log, flags=re.M):
+            step, cpu = int(a), float(b)
+            if not segments or step < segments[-1][1]:
+                segments.append([step, step, cpu])
+            else:
+                segments[-1][1:] = [step, cpu]
+        totals["steps"] += sum(last - first for first, last, _ in segments)
+        totals["seconds"] += sum(loops) + sum(cpu for _, _, cpu in segments[len(loops):])
+        all_segments += segments
+    # settling is one run command, the rotation the next (and each continuation's)
+    n_before = 1 if plan["n_settle_steps"] > 0 else 0
+    totals["finished"] = len(all_segments) > n_before and \
+        all_segments[-1][1] >= plan["n_steps"]
+    return totals
 
 
 def engine_wall_times(out: Path, ours: Path, scene) -> dict:
     """Wall time [s] of each engine's run, from its own record, and its speed.
 
     tumblerlab: ``results/wall_s`` of the output (all sessions of a resumed run);
-    LIGGGHTS: the sum of the ``Loop time`` lines of its log (settling and rotation).
+    LIGGGHTS: the sum of the ``Loop time`` lines of its logs (settling, rotation and
+    any continuation; :func:`_liggghts_totals`).
     """
-    import re
-
     from sim.output import read_results
 
     res = read_results(ours)
     n_bed = res["n_bed"] + res["n_tracers"]
     steps = (res["settle"]["duration_s"] + scene.time.duration_s) / res["dt_s"]
-    log = (out / "liggghts" / "log.txt").read_text()
-    loops = [float(w) for w in re.findall(r"Loop time of ([0-9.eE+-]+) on \d+ procs", log)]
-    procs = re.findall(r"Loop time of [0-9.eE+-]+ on (\d+) procs", log)
-    # thermo lines (step, atoms, ke, cpu); the step counter restarts with the rotation
-    thermo = [(int(a), float(b)) for a, b in re.findall(
-        r"^\s+(\d+)\s+\d+\s+\S+\s+([0-9.eE+-]+)\s*$", log, flags=re.M)]
-    reached, last = [], None
-    for step, cpu in thermo:
-        if last is None or step < last[0]:
-            reached.append([step, cpu])
-        else:
-            reached[-1] = [step, cpu]
-        last = (step, cpu)
-    planned = [int(n) for n in re.findall(r"^run (\d+)", (out / "liggghts" / "in.tumbler")
-                                           .read_text(), flags=re.M)]
-    peer_steps = sum(step for step, _ in reached)
-    # a run stopped by a signal still prints its Loop time; one killed outright does not
-    peer_s = sum(loops) + sum(cpu for _, cpu in reached[len(loops):])
-    partial = peer_steps < sum(planned)
+    peer = _liggghts_totals(out / "liggghts")
+    peer_steps, peer_s = peer["steps"], peer["seconds"]
+    partial = not peer["finished"]
     ours_s = float(res["wall_s"])
     return {"tumblerlab_s": ours_s, "tumblerlab_threads": res.get("threads"),
-            "liggghts_s": peer_s, "liggghts_procs": int(procs[-1]) if procs else None,
+            "liggghts_s": peer_s, "liggghts_procs": peer["procs"],
             "liggghts_stopped_early": partial, "liggghts_steps": peer_steps,
             "tumblerlab_M_steps_s": n_bed * steps / ours_s / 1e6 if steps else math.nan,
             "liggghts_M_steps_s": n_bed * peer_steps / peer_s / 1e6 if peer_s else math.nan}
