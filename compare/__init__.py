@@ -9,6 +9,8 @@ on first use, so that ``import compare`` (and ``tumbler --help``) stays fast.
 - :mod:`compare.tracks`: ``load_circulations``, ``CaseData``, ``case_label``
 - :mod:`compare.stats`: ``bootstrap_ci``, ``describe_sample``, ``two_sample``,
   ``case_statistics``, ``pair_cases``, ``compare_pairs``, ``fold_check``
+- :mod:`compare.meanfield`: ``VelocityField``, ``field_from_tracks``, ``mean_circulation``,
+  ``empty_field``, ``accumulate_field``, ``track_velocities`` (the paper's mean trajectories)
 - :mod:`compare.report`: ``ReportOptions``, ``build_report``
 - :mod:`compare.batch`: ``load_batch``, ``run_jobs``
 """
@@ -22,6 +24,8 @@ _EXPORTS = {
     "tracks": ("load_circulations", "CaseData", "case_label", "CASE_FIELDS"),
     "stats": ("bootstrap_ci", "describe_sample", "two_sample", "case_statistics",
               "pair_cases", "compare_pairs", "fold_check"),
+    "meanfield": ("VelocityField", "field_from_tracks", "mean_circulation", "empty_field",
+                  "accumulate_field", "track_velocities"),
     "report": ("ReportOptions", "build_report"),
     "batch": ("load_batch", "run_jobs"),
 }
