@@ -374,6 +374,10 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
         tables.update(tracer_experiment(circ, names, selection, rng,
                                         n_resamples=n_resamples))
 
+    # the paper's own measure: mean trajectories through the mean velocity field
+    mt, mean_paths = mean_trajectory_tables(info, names)
+    tables.update(mt)
+
     # run facts
     facts = []
     for n in names:
@@ -404,7 +408,7 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
         v.to_csv(tdir / f"{k}.csv", index=False, float_format="%.6g")
     (out_dir / "summary.md").write_text(summary_markdown(tables, names))
     if figures:
-        make_figures(tables, wall_near, names, out_dir / "figures")
+        make_figures(tables, wall_near, names, out_dir / "figures", mean_paths)
     return tables
 
 
@@ -616,6 +620,115 @@ def single_tracer_power(circ, names, selection: Selection, rng, *,
     return pd.DataFrame(rows)
 
 
+#: The paper's mean trajectories (its Sec. III B): grid cell and starts, in bed diameters.
+#: Cells of one bed diameter hold about 200 samples each in the bed over 8 s of a 4 mm run
+#: tracked at 20 Hz; the steady window is cut into ``blocks`` equal parts, each giving a
+#: field and trajectories of its own, whose spread is the standard error (batch means).
+MEAN_FIELD = {"cell_diameters": 1.0, "min_count": 20, "blocks": 4, "start_wall_diameters": 1.0,
+              "start_abs_x_fraction_of_r": tuple(k / 7 for k in range(1, 7)), "dt_s": 1e-3}
+
+
+def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
+    """Mean trajectories of one case from its beds' mean velocity field (the paper's way).
+
+    The beds' samples after the spin-up give a mean velocity field on a grid of cells of
+    ``cell_diameters`` bed diameters (``compare.meanfield``); from starts below the axis,
+    ``start_wall_diameters`` bed diameters from the wall (the paper: 2 mm for 2 mm beds),
+    at ``x = +-|x0|`` (``start_abs_x_fraction_of_r``: 1 to 6 cm in the paper's 7 cm
+    sphere, its Fig. 10), one circulation of the mean path gives drift, displacement and
+    period, folded over the two sides. The same on each of ``blocks`` consecutive parts of
+    the window gives the standard errors.
+
+    Returns
+    -------
+    rows : list of dict
+        Per ``|x0|``: the whole window's drift, displacement, period and their standard
+        errors over the blocks, and how many block paths completed their circulation.
+    paths : dict
+        ``x0 -> path (k, 3)`` of the whole window's field, for starts at ``x0 < 0``.
+    """
+    from compare import accumulate_field, empty_field, mean_circulation, track_velocities
+    from tumblerlab.trackfile import iter_tracks
+
+    sc, h5, t0 = case["scene"], case["h5"], case["spin_up_s"]
+    R, d, omega = sc.tumbler.radius_m, sc.bed.diameter_m, sc.tumbler.omega_rad_s
+    tolerance = ANALYSIS_OPTIONS["bed_tolerance_fraction"] * omega * R   # as for circulations
+    cell, k = settings["cell_diameters"] * d, settings["blocks"]
+    t_end = float(next(iter(iter_tracks(h5))).data["t"].iloc[-1])
+    edges = np.linspace(t0, t_end + 1e-9, k + 1)
+    blocks = [empty_field(R, cell, max(1, settings["min_count"] // k)) for _ in range(k)]
+    for tr in iter_tracks(h5):
+        if tr.name.startswith("tracer"):      # beds only: a tracer may differ in size
+            continue
+        t = tr.data["t"].to_numpy(float)
+        which = np.searchsorted(edges, t, side="right") - 1
+        pos, vel = tr.data[["x", "y", "z"]].to_numpy(float), track_velocities(tr.data)
+        for b in range(k):
+            m = which == b
+            if m.any():
+                accumulate_field(blocks[b], pos[m], vel[m])
+    whole = empty_field(R, cell, settings["min_count"])
+    for f in blocks:
+        whole.velocity_sum += f.velocity_sum
+        whole.count += f.count
+    rows, paths = [], {}
+    r0 = R - settings["start_wall_diameters"] * d
+    for ax in (f * R for f in settings["start_abs_x_fraction_of_r"]):
+        if ax >= 0.95 * r0:
+            continue
+
+        def folded(field, keep=False):
+            got = []
+            for side in (-1.0, 1.0):
+                start = [side * ax, 0.0, -math.sqrt(r0 * r0 - ax * ax)]
+                c = mean_circulation(field, start, dt_s=settings["dt_s"], omega_rad_s=omega,
+                                     bed_tolerance_m_s=tolerance)
+                if keep and side < 0:
+                    paths[-ax] = c["path_m"]
+                got.append([c["drift_m"], c["displacement_m"], c["period_s"]])
+            return np.nanmean(np.array(got), axis=0) if np.isfinite(got).any() else \
+                np.full(3, np.nan)
+        best = folded(whole, keep=True)
+        per_block = np.array([folded(f) for f in blocks])
+        ok = np.isfinite(per_block[:, 0])
+        se = per_block[ok].std(axis=0, ddof=1) / math.sqrt(ok.sum()) if ok.sum() >= 2 \
+            else np.full(3, np.nan)
+        rows.append({"start_abs_x_m": ax, "start_wall_distance_m": R - r0,
+                     "drift_m": best[0], "drift_se_m": se[0],
+                     "displacement_m": best[1], "displacement_se_m": se[1],
+                     "period_s": best[2], "period_se_s": se[2],
+                     "blocks_complete": int(ok.sum()), "blocks": k,
+                     "cells_measured": int((whole.count >= whole.min_count).sum()),
+                     "cell_m": cell})
+    return rows, paths
+
+
+def mean_trajectory_tables(info, names, settings=MEAN_FIELD):
+    """``mean_trajectories`` of every case, and smooth minus rough per start ``|x0|``."""
+    import pandas as pd
+
+    rows, paths = [], {}
+    for n in names:
+        r, p = mean_trajectories(info[n], settings)
+        rows += [{"case": n, **row} for row in r]
+        paths[n] = p
+    table = pd.DataFrame(rows)
+    diffs = []
+    a = table[table["case"] == names[0]].set_index("start_abs_x_m")
+    for n in names[1:]:
+        b = table[table["case"] == n].set_index("start_abs_x_m")
+        for ax in a.index:
+            row = {"a": names[0], "b": n, "start_abs_x_m": ax}
+            for q in ("drift", "displacement"):
+                row[f"{q}_difference_m"] = a.loc[ax, f"{q}_m"] - b.loc[ax, f"{q}_m"]
+                row[f"{q}_difference_se_m"] = math.hypot(a.loc[ax, f"{q}_se_m"],
+                                                         b.loc[ax, f"{q}_se_m"])
+            row["displacement_ratio"] = a.loc[ax, "displacement_m"] / b.loc[ax, "displacement_m"]
+            diffs.append(row)
+    return {"mean_trajectories": table, "mean_trajectory_differences": pd.DataFrame(diffs)}, \
+        paths
+
+
 def _is_tracer(circ):
     """Rows of circulations made by the scene's tracers (tracks named ``tracer...``)."""
     return circ["track"].astype(str).str.startswith("tracer").to_numpy()
@@ -785,6 +898,13 @@ def summary_markdown(tables, names) -> str:
         fc = tables["fold_check"][["case", "quantity", "n_a", "n_b", "difference", "ci_low",
                                    "ci_high", "welch_p"]]
         out.append(_md(fc, 3))
+    if "mean_trajectories" in tables:
+        mt = tables["mean_trajectories"][["case", "start_abs_x_m", "drift_m", "drift_se_m",
+                                           "displacement_m", "displacement_se_m", "period_s",
+                                           "blocks_complete"]]
+        out += ["", "## Mean trajectories through the mean velocity field (the paper's "
+                "measure; starts 1 d from the wall below the axis, folded; s.e. over time "
+                "blocks)", "", _md(mt, 3), "", _md(tables["mean_trajectory_differences"], 3)]
     if "tracer_samples" in tables:
         out += ["", "## Single tracers of 1.5 d, starts at |x| ~ 0.03 m at any depth", ""]
         for _, r in tables["tracer_samples"].iterrows():
@@ -801,8 +921,8 @@ def summary_markdown(tables, names) -> str:
     return "\n".join(out)
 
 
-def make_figures(tables, wall_near, names, fig_dir: Path):
-    """Three small PNGs: near-wall drift/displacement vs |x|, free surface, power."""
+def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None):
+    """Small PNGs: near-wall drift/displacement vs |x|, free surface, power, mean paths."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -842,6 +962,10 @@ def make_figures(tables, wall_near, names, fig_dir: Path):
     fig.savefig(fig_dir / "surface_profile.png")
     plt.close(fig)
 
+    if mean_paths:
+        mean_trajectory_figure(tables["mean_trajectories"], mean_paths, names, colours,
+                               fig_dir / "mean_trajectories.png")
+
     pw = tables["single_tracer"]
     if len(pw):
         fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=90)
@@ -857,6 +981,37 @@ def make_figures(tables, wall_near, names, fig_dir: Path):
         fig.tight_layout()
         fig.savefig(fig_dir / "single_tracer_power.png")
         plt.close(fig)
+
+
+def mean_trajectory_figure(table, paths, names, colours, path: Path):
+    """Top view of the mean paths (the paper's Fig. 6) and their drift and displacement."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 3, figsize=(10.5, 3.2), dpi=90)
+    styles = dict(zip(names, ("-", "--", ":", "-.")))
+    for n in names:
+        for x0, p in paths[n].items():
+            axes[0].plot(p[:, 0] * 100, p[:, 1] * 100, styles[n], lw=0.8, color=colours[n],
+                         label=n if x0 == min(paths[n]) else None)
+            axes[0].plot(p[0, 0] * 100, p[0, 1] * 100, "*", ms=5, color="k")
+    axes[0].set_xlabel("x [cm] (equator at 0)")
+    axes[0].set_ylabel("y [cm]")
+    axes[0].set_title("mean paths, top view (cf. the paper's Fig. 6)", fontsize=9)
+    axes[0].legend(fontsize=7)
+    for ax, q in zip(axes[1:], ("drift", "displacement")):
+        for n in names:
+            r = table[table["case"] == n]
+            ax.errorbar(r["start_abs_x_m"] * 100, r[f"{q}_m"] * 1e3,
+                        yerr=2 * r[f"{q}_se_m"] * 1e3, fmt="o-", ms=3, capsize=2,
+                        color=colours[n], label=n)
+        ax.axhline(0, color="0.6", lw=0.6)
+        ax.set_xlabel("start |x0| [cm]")
+        ax.set_ylabel(f"{q} [mm] (poleward +)")
+        ax.set_title(f"mean-path {q}, +- 2 s.e. (blocks)", fontsize=9)
+    axes[1].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 # ---------------------------------------------------------------- command line

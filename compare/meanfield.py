@@ -153,7 +153,8 @@ def field_from_tracks(tracks, radius_m: float, cell_m: float, *, t_min_s=0.0,
     return field
 
 
-def mean_circulation(field: VelocityField, start_m, *, dt_s=1e-3, max_time_s=60.0) -> dict:
+def mean_circulation(field: VelocityField, start_m, *, dt_s=1e-3, max_time_s=60.0,
+                     omega_rad_s=None, bed_tolerance_m_s=None) -> dict:
     """One circulation of the mean path from ``start_m`` (in the fixed bed below the axis).
 
     The path is integrated with the midpoint (second-order Runge-Kutta) rule until it
@@ -163,23 +164,39 @@ def mean_circulation(field: VelocityField, start_m, *, dt_s=1e-3, max_time_s=60.
     circulation, displacement the poleward offset of largest magnitude on the way (signed),
     as for individual circulations (:mod:`compare.circulations`).
 
+    With ``omega_rad_s`` and ``bed_tolerance_m_s`` the start must be in the fixed bed:
+    its mean velocity within ``bed_tolerance_m_s`` of the solid body's ``omega x r``
+    (near the poles a start below the axis can lie in the flowing layer, whose path would
+    close after half a circulation).
+
     Returns
     -------
     dict
-        ``start_x_m, drift_m, displacement_m, period_s, end_m`` and ``complete`` (False
-        when the path left the measured field or ran past ``max_time_s``; then the
-        numbers are NaN) and ``path_m`` (the points, shape (k, 3)).
+        ``start_x_m, drift_m, displacement_m, period_s, end_m``, ``complete`` and
+        ``reason`` (``"complete"``, ``"left the measured field"``, ``"ran past
+        max_time_s"`` or ``"start not in the fixed bed"``; the numbers are NaN unless
+        complete) and ``path_m`` (the points, shape (k, 3)).
     """
     p0 = np.asarray(start_m, float)
     if p0.shape != (3,):
         raise TumblerError(f"mean circulation: start {start_m!r}: expected [x, y, z] in m")
+    if omega_rad_s is not None and bed_tolerance_m_s is not None:
+        v0 = field.velocity_at(p0[None, :])[0]
+        solid = omega_rad_s * np.array([0.0, -p0[2], p0[1]])
+        if not np.isfinite(v0).all() or np.linalg.norm(v0 - solid) > bed_tolerance_m_s:
+            return {"start_x_m": float(p0[0]), "complete": False,
+                    "reason": "start not in the fixed bed", "path_m": p0[None, :].copy(),
+                    "drift_m": math.nan, "displacement_m": math.nan, "period_s": math.nan,
+                    "end_m": p0.copy()}
     mean = np.ascontiguousarray(np.nan_to_num(field.mean_velocity_m_s))
     valid = np.ascontiguousarray(field.count >= field.min_count)
     n_max = int(math.ceil(max_time_s / dt_s))
     path = np.empty((n_max + 1, 3))
     n, status = _integrate(mean, valid, field.radius_m, field.cell_m, p0, dt_s, path)
     path = path[:n + 1]
-    out = {"start_x_m": float(p0[0]), "complete": status == 1, "path_m": path}
+    reasons = {1: "complete", 0: "ran past max_time_s", -1: "left the measured field"}
+    out = {"start_x_m": float(p0[0]), "complete": status == 1, "reason": reasons[status],
+           "path_m": path}
     if status != 1:
         out.update(drift_m=math.nan, displacement_m=math.nan, period_s=math.nan,
                    end_m=path[-1])

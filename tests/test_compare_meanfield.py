@@ -66,6 +66,7 @@ def test_leaving_the_measured_field_is_reported():
     f.count[:, :, f.shape[2] // 2:] = 0           # nothing measured above the axis' level
     c = mean_circulation(f, [0.0, 0.0, -0.05])
     assert not c["complete"] and math.isnan(c["drift_m"])
+    assert c["reason"] == "left the measured field"
     assert np.isnan(f.velocity_at([[0.0, 0.0, 0.05]])).all()
     assert np.isnan(f.velocity_at([[0.0, 0.0, 1.0]])).all()   # outside the grid
 
@@ -115,3 +116,18 @@ def test_bad_input_is_a_clear_error():
         accumulate_field(f, np.zeros((4, 3)), np.zeros((4, 2)))
     with pytest.raises(TumblerError, match="start"):
         mean_circulation(f, [0.0, 0.0])
+
+
+def test_a_start_outside_the_fixed_bed_is_refused():
+    """A start whose mean velocity is not the solid body's (a flowing layer) is no start."""
+    def field(p):
+        v = _solid_body(p)
+        v[p[:, 2] > -0.03, 1] = -0.2        # everything above z = -3 cm flows toward -y
+        return v
+
+    f = _analytic_field(field)
+    kw = {"omega_rad_s": OMEGA, "bed_tolerance_m_s": 0.5 * OMEGA * R}
+    c = mean_circulation(f, [0.0, 0.0, -0.02], **kw)
+    assert not c["complete"] and c["reason"] == "start not in the fixed bed"
+    deep = mean_circulation(f, [0.0, 0.0, -0.06], max_time_s=0.5, **kw)
+    assert deep["reason"] == "ran past max_time_s"     # a fixed-bed start is integrated

@@ -62,8 +62,12 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
         assert entry["wall_s_total"] > 0
     for table in ("runs", "near_wall", "differences", "by_start_x", "by_start_depth",
                   "surface_profile",
-                  "angle_of_repose", "bed_slip", "single_tracer", "paper_consistency"):
+                  "angle_of_repose", "bed_slip", "single_tracer", "paper_consistency",
+                  "mean_trajectories", "mean_trajectory_differences"):
         assert (out / "tables" / f"{table}.csv").exists(), table
+    mt = pd.read_csv(out / "tables" / "mean_trajectories.csv")
+    assert set(mt["case"]) == {"smooth", "rough6"} and (mt["cells_measured"] > 0).all()
+    assert (out / "figures" / "mean_trajectories.png").exists()
     runs = pd.read_csv(out / "tables" / "runs.csv")
     assert list(runs["case"]) == ["smooth", "rough6"]
     assert (runs["n_bed"] > 100).all() and (runs["tracks"] == runs["n_bed"] + 1).all()
