@@ -535,14 +535,14 @@ class _Runner:
         chunk = self._chunk_steps(len(self.radii))
         bar = self._bar(k_max * self.dt, "settling")
         step = self.loop["settle_step"]
-        bar.update(step * self.dt)
+        _progress_to(bar, step * self.dt)
         wall_last, step_last = time.perf_counter(), step
         while True:
             nxt = min((step // k_check + 1) * k_check, (step // chunk + 1) * chunk, k_max)
             if sc.output.record_settling:
                 nxt = min(nxt, (step // k_diag + 1) * k_diag)
             self.engine.run(nxt - step)
-            bar.update((nxt - step) * self.dt)
+            _progress_to(bar, nxt * self.dt)
             step = nxt
             self.loop["settle_step"] = step
             if sc.output.record_settling and step % k_diag == 0:
@@ -660,7 +660,7 @@ class _Runner:
             self._sample(step, k_tr, k_bt, k_dg, k_sn, 0.0, 0)
             self.loop["sampled0"] = True
         bar = self._bar(k_end * self.dt, "rotating")
-        bar.update(min(step, k_end) * self.dt)
+        _progress_to(bar, min(step, k_end) * self.dt)
         wall_last, step_last = time.perf_counter(), step
         while step < k_end:
             events = [(step // k + 1) * k for k in (k_tr, k_dg, chunk) if k]
@@ -670,7 +670,7 @@ class _Runner:
                 events.append((step // k_sn + 1) * k_sn)
             nxt = min(min(events), k_end)
             self.engine.run(nxt - step)
-            bar.update((nxt - step) * self.dt)
+            _progress_to(bar, nxt * self.dt)
             step = nxt
             self.loop["step"] = step
             now = time.perf_counter()
@@ -728,7 +728,16 @@ class _Runner:
         return self.bar_obj
 
 
+def _progress_to(bar, value_s):
+    """Set a progress bar to ``value_s`` of simulated time, never past its total (sums of
+    step increments in floating point overshoot it)."""
+    bar.n = min(value_s, bar.total)
+    bar.update(0)
+
+
 class _NoBar:
+    n = total = 0.0
+
     def update(self, n):
         pass
 
