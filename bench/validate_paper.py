@@ -233,7 +233,7 @@ SELECTIONS = {"smoke": Selection(abs_x_m=(0.0, 0.02), wall_layers=3.0)}
 
 def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, seed=2015,
             n_resamples=2000, figures=True, progress=True, runs: dict | None = None,
-            spin_up_s: float | None = None) -> dict:
+            spin_up_s: float | None = None, window_end_s: float = math.inf) -> dict:
     """Analyse the finished cases of ``out_dir``: tables, figures and a summary.
 
     Parameters
@@ -244,6 +244,9 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
         cases; the first must be ``smooth``. Results go to ``out_dir``.
     spin_up_s : float, optional
         Rotation time discarded before circulations count (default: the scale's).
+    window_end_s : float, optional
+        Rotation time after which nothing counts (circulations must end by then), so
+        that runs of different lengths are compared over the same window.
 
     Returns
     -------
@@ -285,7 +288,10 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
         sc = info[n]["scene"]
         t0 = _spin_up_s(info[n]["results"], spin_up)
         info[n]["spin_up_s"] = t0
-        keep |= (circ["wall"].to_numpy() == n) & (circ["start_time_s"].to_numpy() >= t0)
+        info[n]["window_end_s"] = window_end_s
+        start = circ["start_time_s"].to_numpy()
+        keep |= (circ["wall"].to_numpy() == n) & (start >= t0) & \
+            (start + circ["period_s"].to_numpy() <= window_end_s)
     circ = circ[keep]
     circ["case"] = circ["wall"]
     tables = {}
@@ -349,7 +355,8 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     # the bed's rotation below the axis (slip at the wall)
     slip = []
     for n in names:
-        for row in bed_slip(info[n]["h5"], info[n]["scene"], info[n]["spin_up_s"]):
+        for row in bed_slip(info[n]["h5"], info[n]["scene"], info[n]["spin_up_s"],
+                            info[n]["window_end_s"]):
             slip.append({"case": n, **row})
     tables["bed_slip"] = pd.DataFrame(slip)
 
@@ -391,6 +398,8 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
                       "dt_s": sc.dt_s,
                       "steady_time_s": r.get("steady_time_s"),
                       "spin_up_discarded_s": info[n]["spin_up_s"],
+                      "window_end_s": min(window_end_s, man["cases"][n].get(
+                          "duration_s", sc.time.duration_s)),
                       "max_overlap_ratio": _max_overlap(info[n]["h5"]),
                       "fixed_bed_share_median": float(data.tracks.loc[
                           data.tracks["file"] == str(info[n]["h5"]),
@@ -412,10 +421,10 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     return tables
 
 
-def bed_slip(h5, scene, spin_up_s) -> list[dict]:
+def bed_slip(h5, scene, spin_up_s, t_end=math.inf) -> list[dict]:
     """How well the bed below the axis turns with the tumbler: ``v_theta / (omega rho)``.
 
-    Samples of every track after ``spin_up_s`` with ``|y| < d`` and ``z < 0`` (the fixed
+    Samples of every track from ``spin_up_s`` to ``t_end`` with ``|y| < d`` and ``z < 0`` (the fixed
     bed directly below the axis), in three layers of distance from the wall ``R - |r|``:
     below 1.5 d (touching the wall), 1.5 d to 3 d, and deeper. ``v_theta`` is the recorded
     azimuthal velocity ``(y v_z - z v_y) / rho``; 1 is solid-body rotation.
@@ -437,7 +446,7 @@ def bed_slip(h5, scene, spin_up_s) -> list[dict]:
             continue
         t, x, y, z = (c[k].to_numpy() for k in ("t", "x", "y", "z"))
         vy, vz = c["vy"].to_numpy(), c["vz"].to_numpy()
-        m = (t >= spin_up_s) & (np.abs(y) < d) & (z < 0)
+        m = (t >= spin_up_s) & (t < t_end) & (np.abs(y) < d) & (z < 0)
         if not m.any():
             continue
         rho = np.hypot(y[m], z[m])
@@ -480,7 +489,8 @@ def _surface(case: dict, rng, n_resamples=2000):
     h5, sc = case["h5"], case["scene"]
     d, R, t0 = sc.bed.diameter_m, sc.tumbler.radius_m, case["spin_up_s"]
     edges = np.arange(-R, R + d, d)
-    frames = list(_bed_frames(h5, sc, t0))
+    t_end = case.get("window_end_s", math.inf)
+    frames = list(_bed_frames(h5, sc, t0, t_end=t_end))
     tops = np.full((len(frames), len(edges) - 1), np.nan)
     for k, (p, radii) in enumerate(frames):
         m = np.abs(p[:, 0]) < d
@@ -514,7 +524,7 @@ def _surface(case: dict, rng, n_resamples=2000):
         if g.sum() >= 3:
             fit_angles.append(math.atan(np.polyfit(yy[g], zz[g], 1)[0]))
     diag = read_diagnostics(h5)
-    rot = diag[(diag["phase"] == 1) & (diag["t_s"] >= t0)]
+    rot = diag[(diag["phase"] == 1) & (diag["t_s"] >= t0) & (diag["t_s"] < t_end)]
     block = np.floor(rot["t_s"].to_numpy() / 0.5)
     com_blocks = rot.groupby(block)["surface_angle_rad"].mean().to_numpy()
     ang = {"angle_com_deg": float(np.degrees(com_blocks.mean())) if len(com_blocks) else np.nan,
@@ -529,8 +539,8 @@ def _surface(case: dict, rng, n_resamples=2000):
     return prof, ang
 
 
-def _bed_frames(h5, scene, t0, every_s=0.5):
-    """Positions (N, 3) and radii of the whole bed at times >= ``t0``.
+def _bed_frames(h5, scene, t0, every_s=0.5, t_end=math.inf):
+    """Positions (N, 3) and radii of the whole bed at times ``t0 <= t < t_end``.
 
     From the run's snapshots; a run without snapshots whose tracks cover every bead
     (``bed_track_fraction = 1``, e.g. the LIGGGHTS cross-validation's) gives its track
@@ -545,7 +555,7 @@ def _bed_frames(h5, scene, t0, every_s=0.5):
         if "sim/snapshots" in f:
             radii = f["sim/particles/radii_m"][...]
             ts = f["sim/snapshots/t_s"][...]
-            for i in np.nonzero(ts >= t0)[0]:
+            for i in np.nonzero((ts >= t0) & (ts < t_end))[0]:
                 yield f["sim/snapshots/positions_m"][i], radii
             return
     res = read_results(h5)
@@ -562,7 +572,7 @@ def _bed_frames(h5, scene, t0, every_s=0.5):
     P = np.stack(pos, axis=1)
     radii = np.full(P.shape[1], scene.bed.diameter_m / 2)
     step = max(1, int(round(every_s / scene.output.bed_track_interval_s)))
-    for i in np.nonzero(t >= t0)[0][::step]:
+    for i in np.nonzero((t >= t0) & (t < t_end))[0][::step]:
         yield P[i], radii
 
 
@@ -654,7 +664,8 @@ def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
     R, d, omega = sc.tumbler.radius_m, sc.bed.diameter_m, sc.tumbler.omega_rad_s
     tolerance = ANALYSIS_OPTIONS["bed_tolerance_fraction"] * omega * R   # as for circulations
     cell, k = settings["cell_diameters"] * d, settings["blocks"]
-    t_end = float(next(iter(iter_tracks(h5))).data["t"].iloc[-1])
+    t_end = min(float(next(iter(iter_tracks(h5))).data["t"].iloc[-1]),
+                case.get("window_end_s", math.inf))
     edges = np.linspace(t0, t_end + 1e-9, k + 1)
     blocks = [empty_field(R, cell, max(1, settings["min_count"] // k)) for _ in range(k)]
     for tr in iter_tracks(h5):
@@ -1034,6 +1045,9 @@ def main(argv=None):
     ap.add_argument("--spin-up-s", type=float, default=None,
                     help="rotation time discarded before circulations count [s] "
                          "(default: the scale's)")
+    ap.add_argument("--window-end-s", type=float, default=math.inf,
+                    help="rotation time after which nothing counts [s] (default: the end "
+                         "of each run); compares runs of different lengths over one window")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -1056,7 +1070,8 @@ def main(argv=None):
                 return 0
         t0 = time.perf_counter()
         analyse(args.out, args.scale, figures=not args.no_figures,
-                progress=not args.no_progress, runs=runs, spin_up_s=args.spin_up_s)
+                progress=not args.no_progress, runs=runs, spin_up_s=args.spin_up_s,
+                window_end_s=args.window_end_s)
         print(f"analysis: {time.perf_counter() - t0:.1f} s; tables in {args.out / 'tables'}, "
               f"summary {args.out / 'summary.md'}", flush=True)
     except TumblerError as exc:

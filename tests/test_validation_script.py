@@ -89,6 +89,15 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
     assert list(theirs["case"]) == ["smooth", "rough"]
     assert list(theirs["complete_circulations_steady"]) == \
         list(runs["complete_circulations_steady"])
+    # a common window: circulations must end by --window-end-s
+    short = tmp_path / "short"
+    assert vp.main(["--smoke", "-o", str(short), "--no-progress", "--no-figures",
+                    "--window-end-s", "0.8", "--runs", f"smooth={out / 'smooth.h5'}",
+                    f"rough={out / 'rough6.h5'}"]) == 0
+    cut = pd.read_csv(short / "tables" / "runs.csv")
+    assert (cut["window_end_s"] == 0.8).all() and (runs["window_end_s"] == 1.0).all()
+    assert (cut["complete_circulations_steady"] <= runs["complete_circulations_steady"]).all()
+    assert cut["complete_circulations_steady"].sum() < runs["complete_circulations_steady"].sum()
     with pytest.raises(SystemExit):
         vp.main(["-o", str(other), "--runs", str(out / "smooth.h5")])   # no NAME=
 
