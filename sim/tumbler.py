@@ -533,9 +533,8 @@ class _Runner:
         k_diag = _steps(sc.output.diagnostics_interval_s, self.dt)
         k_max = _steps(sc.settle.max_duration_s, self.dt)
         chunk = self._chunk_steps(len(self.radii))
-        bar = self._bar(k_max * self.dt, "settling")
         step = self.loop["settle_step"]
-        _progress_to(bar, step * self.dt)
+        bar = self._bar(k_max * self.dt, "settling", step * self.dt)
         wall_last, step_last = time.perf_counter(), step
         while True:
             nxt = min((step // k_check + 1) * k_check, (step // chunk + 1) * chunk, k_max)
@@ -659,8 +658,7 @@ class _Runner:
         if step == 0 and not self.loop.get("sampled0"):
             self._sample(step, k_tr, k_bt, k_dg, k_sn, 0.0, 0)
             self.loop["sampled0"] = True
-        bar = self._bar(k_end * self.dt, "rotating")
-        _progress_to(bar, min(step, k_end) * self.dt)
+        bar = self._bar(k_end * self.dt, "rotating", min(step, k_end) * self.dt)
         wall_last, step_last = time.perf_counter(), step
         while step < k_end:
             events = [(step // k + 1) * k for k in (k_tr, k_dg, chunk) if k]
@@ -715,13 +713,16 @@ class _Runner:
             return True
         return False
 
-    def _bar(self, total_s, what):
+    def _bar(self, total_s, what, initial_s=0.0):
+        """A progress bar of simulated time from ``initial_s`` (a resumed run's start: the
+        rate and the time left count from there)."""
         if not self.progress:
             self.bar_obj = None
             return _NoBar()
         from tqdm import tqdm
 
-        self.bar_obj = tqdm(total=round(total_s, 9), unit="s", unit_scale=False,
+        self.bar_obj = tqdm(total=round(total_s, 9), initial=min(initial_s, total_s), unit="s",
+                            unit_scale=False,
                             desc=f"{what} (simulated s)",
                             bar_format="{desc}: {percentage:3.0f}%|{bar}| {n:.3f}/{total:.3f} s "
                                        "[{elapsed}<{remaining}{postfix}]")
