@@ -26,6 +26,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import time
 from dataclasses import dataclass
@@ -90,8 +91,16 @@ def _load_manifest(out_dir: Path) -> dict:
     return {"cases": {}}
 
 
-def _save_manifest(out_dir: Path, manifest: dict):
-    tmp = out_dir / "manifest.json.tmp"
+def _save_manifest(out_dir: Path, manifest: dict, case: str | None = None):
+    """Write the manifest; with ``case``, only that case's entry changes on disk, so that
+    cases run side by side into one folder (one process each) keep each other's records."""
+    if case is not None:
+        entry, scale = manifest["cases"][case], manifest.get("scale")
+        manifest = _load_manifest(out_dir)
+        manifest.setdefault("cases", {})[case] = entry
+        if scale is not None:
+            manifest["scale"] = scale
+    tmp = out_dir / f"manifest.json.{os.getpid()}.tmp"
     tmp.write_text(json.dumps(manifest, indent=1, default=float))
     tmp.replace(out_dir / "manifest.json")
 
@@ -162,7 +171,7 @@ def run_cases(scale: str, out_dir: Path, *, threads=1, duration_s=None, progress
                                       "status": status, "threads": threads,
                                       "duration_s": scene.time.duration_s})
             entry["wall_s_total"] = sum(s["wall_s"] for s in entry["sessions"])
-            _save_manifest(out_dir, manifest)
+            _save_manifest(out_dir, manifest, name)
         if status != "finished":
             print(f"{name}: {status}; run the same command again to resume", flush=True)
             raise SystemExit(130)

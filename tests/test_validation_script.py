@@ -160,3 +160,15 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp):
     # hours: n80 / share in range * period (4 s), for the slower of the walls
     assert p["tracking_hours_for_80pct"].iloc[0] == pytest.approx(n80 / 0.5 * 4.0 / 3600,
                                                                   rel=0.01)
+
+
+def test_cases_run_side_by_side_keep_each_others_manifest_entries(vp, tmp_path):
+    """Two processes, one case each, into one folder: each save changes its own entry."""
+    first = {"scale": "mid", "cases": {"smooth": {"sessions": [{"status": "finished"}]}}}
+    vp._save_manifest(tmp_path, first, "smooth")
+    # the other process loaded the manifest before "smooth" was saved
+    second = {"scale": "mid", "cases": {"rough2": {"sessions": [{"status": "interrupted"}]}}}
+    vp._save_manifest(tmp_path, second, "rough2")
+    disk = json.loads((tmp_path / "manifest.json").read_text())
+    assert set(disk["cases"]) == {"smooth", "rough2"} and disk["scale"] == "mid"
+    assert not list(tmp_path.glob("*.tmp"))
