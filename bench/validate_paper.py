@@ -643,36 +643,45 @@ def single_tracer_power(circ, names, selection: Selection, rng, *,
 #: Cells of one bed diameter hold about 200 samples each in the bed over 8 s of a 4 mm run
 #: tracked at 20 Hz; the steady window is cut into ``blocks`` equal parts, each giving a
 #: field and trajectories of its own, whose spread is the standard error (batch means).
-MEAN_FIELD = {"cell_diameters": 1.0, "min_count": 20, "blocks": 4, "start_wall_diameters": 1.0,
-              "start_abs_x_fraction_of_r": tuple(k / 7 for k in range(1, 7)), "dt_s": 1e-3}
+#: Starts: 1 d from the wall at |x0| = R/7 ... 6R/7 (1-6 cm in the paper's sphere; its
+#: Figs. 10, 11, 20 start at 3 cm and 2 mm = 1 d from the wall), and at |x0| = 3R/7 from
+#: 2 to 5 d from the wall (its Fig. 12: 1, 3, 5, 7, 9 d; starts in the flowing layer are
+#: refused, so the fixed bed's thickness there limits the series).
+MEAN_FIELD = {"cell_diameters": 1.0, "min_count": 20, "blocks": 4, "dt_s": 1e-3,
+              "x_series_fraction_of_r": tuple(k / 7 for k in range(1, 7)),
+              "x_series_wall_diameters": 1.0,
+              "depth_series_fraction_of_r": 3 / 7,
+              "depth_series_wall_diameters": (2.0, 3.0, 4.0, 5.0)}
 
 
-def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
-    """Mean trajectories of one case from its beds' mean velocity field (the paper's way).
+def _folded_circulation(field, abs_x, r0, settings, omega, tolerance, paths=None, key=None):
+    """Drift, displacement, period of the mean paths from ``x = -|x0|`` and ``+|x0|``
+    (below the axis at distance ``r0`` from the centre), averaged over the sides that
+    complete a circulation; NaN when neither does."""
+    from compare import mean_circulation
 
-    The beds' samples after the spin-up give a mean velocity field on a grid of cells of
-    ``cell_diameters`` bed diameters (``compare.meanfield``); from starts below the axis,
-    ``start_wall_diameters`` bed diameters from the wall (the paper: 2 mm for 2 mm beds),
-    at ``x = +-|x0|`` (``start_abs_x_fraction_of_r``: 1 to 6 cm in the paper's 7 cm
-    sphere, its Fig. 10), one circulation of the mean path gives drift, displacement and
-    period, folded over the two sides. The same on each of ``blocks`` consecutive parts of
-    the window gives the standard errors.
+    got = []
+    for side in (-1.0, 1.0):
+        start = [side * abs_x, 0.0, -math.sqrt(r0 * r0 - abs_x * abs_x)]
+        c = mean_circulation(field, start, dt_s=settings["dt_s"], omega_rad_s=omega,
+                             bed_tolerance_m_s=tolerance)
+        if paths is not None and side < 0:
+            paths[key] = c["path_m"]
+        got.append([c["drift_m"], c["displacement_m"], c["period_s"]])
+    got = np.array(got)
+    ok = np.isfinite(got[:, 0])
+    return got[ok].mean(axis=0) if ok.any() else np.full(3, np.nan)
 
-    Returns
-    -------
-    rows : list of dict
-        Per ``|x0|``: the whole window's drift, displacement, period and their standard
-        errors over the blocks, and how many block paths completed their circulation.
-    paths : dict
-        ``x0 -> path (k, 3)`` of the whole window's field, for starts at ``x0 < 0``.
-    """
-    from compare import accumulate_field, empty_field, mean_circulation, track_velocities
+
+def _block_fields(case: dict, settings) -> tuple:
+    """The beds' mean velocity fields of ``blocks`` consecutive parts of the window, and
+    their sum (the whole window)."""
+    from compare import accumulate_field, empty_field, track_velocities
     from tumblerlab.trackfile import iter_tracks
 
     sc, h5, t0 = case["scene"], case["h5"], case["spin_up_s"]
-    R, d, omega = sc.tumbler.radius_m, sc.bed.diameter_m, sc.tumbler.omega_rad_s
-    tolerance = ANALYSIS_OPTIONS["bed_tolerance_fraction"] * omega * R   # as for circulations
-    cell, k = settings["cell_diameters"] * d, settings["blocks"]
+    R, d, k = sc.tumbler.radius_m, sc.bed.diameter_m, settings["blocks"]
+    cell = settings["cell_diameters"] * d
     t_end = min(float(next(iter(iter_tracks(h5))).data["t"].iloc[-1]),
                 case.get("window_end_s", math.inf))
     edges = np.linspace(t0, t_end + 1e-9, k + 1)
@@ -691,40 +700,62 @@ def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
     for f in blocks:
         whole.velocity_sum += f.velocity_sum
         whole.count += f.count
+    return whole, blocks
+
+
+def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
+    """Mean trajectories of one case from its beds' mean velocity field (the paper's way).
+
+    The beds' samples after the spin-up give a mean velocity field on a grid of cells of
+    ``cell_diameters`` bed diameters (``compare.meanfield``). From each start below the
+    axis (``settings``: a series in ``|x0|`` and one in the distance from the wall), one
+    circulation of the mean path gives drift, displacement and period, folded over
+    ``x = +-|x0|``. The same on each of ``blocks`` consecutive parts of the window gives
+    the standard errors. A start must be in the fixed bed (its mean velocity within the
+    circulation analysis' tolerance of the solid body's).
+
+    Returns
+    -------
+    rows : list of dict
+        Per start: series (``"x"`` or ``"depth"``), ``|x0|``, distance from the wall, the
+        whole window's drift, displacement, period, their standard errors over the
+        blocks, and how many block paths completed their circulation.
+    paths : dict
+        ``(|x0|, distance from the wall) -> path (k, 3)`` of the whole window's field,
+        from ``x = -|x0|``.
+    """
+    sc = case["scene"]
+    R, d, omega = sc.tumbler.radius_m, sc.bed.diameter_m, sc.tumbler.omega_rad_s
+    tolerance = ANALYSIS_OPTIONS["bed_tolerance_fraction"] * omega * R   # as for circulations
+    whole, blocks = _block_fields(case, settings)
+    starts = [("x", f * R, settings["x_series_wall_diameters"])
+              for f in settings["x_series_fraction_of_r"]]
+    starts += [("depth", settings["depth_series_fraction_of_r"] * R, w)
+               for w in settings["depth_series_wall_diameters"]]
     rows, paths = [], {}
-    r0 = R - settings["start_wall_diameters"] * d
-    for ax in (f * R for f in settings["start_abs_x_fraction_of_r"]):
+    for series, ax, walls in starts:
+        r0 = R - walls * d
         if ax >= 0.95 * r0:
             continue
-
-        def folded(field, keep=False):
-            got = []
-            for side in (-1.0, 1.0):
-                start = [side * ax, 0.0, -math.sqrt(r0 * r0 - ax * ax)]
-                c = mean_circulation(field, start, dt_s=settings["dt_s"], omega_rad_s=omega,
-                                     bed_tolerance_m_s=tolerance)
-                if keep and side < 0:
-                    paths[-ax] = c["path_m"]
-                got.append([c["drift_m"], c["displacement_m"], c["period_s"]])
-            return np.nanmean(np.array(got), axis=0) if np.isfinite(got).any() else \
-                np.full(3, np.nan)
-        best = folded(whole, keep=True)
-        per_block = np.array([folded(f) for f in blocks])
+        best = _folded_circulation(whole, ax, r0, settings, omega, tolerance, paths,
+                                   key=(ax, R - r0))
+        per_block = np.array([_folded_circulation(f, ax, r0, settings, omega, tolerance)
+                              for f in blocks])
         ok = np.isfinite(per_block[:, 0])
         se = per_block[ok].std(axis=0, ddof=1) / math.sqrt(ok.sum()) if ok.sum() >= 2 \
             else np.full(3, np.nan)
-        rows.append({"start_abs_x_m": ax, "start_wall_distance_m": R - r0,
+        rows.append({"series": series, "start_abs_x_m": ax, "start_wall_distance_m": R - r0,
                      "drift_m": best[0], "drift_se_m": se[0],
                      "displacement_m": best[1], "displacement_se_m": se[1],
                      "period_s": best[2], "period_se_s": se[2],
-                     "blocks_complete": int(ok.sum()), "blocks": k,
+                     "blocks_complete": int(ok.sum()), "blocks": len(blocks),
                      "cells_measured": int((whole.count >= whole.min_count).sum()),
-                     "cell_m": cell})
+                     "cell_m": whole.cell_m})
     return rows, paths
 
 
 def mean_trajectory_tables(info, names, settings=MEAN_FIELD):
-    """``mean_trajectories`` of every case, and smooth minus rough per start ``|x0|``."""
+    """``mean_trajectories`` of every case, and smooth minus rough per start."""
     import pandas as pd
 
     rows, paths = [], {}
@@ -734,16 +765,18 @@ def mean_trajectory_tables(info, names, settings=MEAN_FIELD):
         paths[n] = p
     table = pd.DataFrame(rows)
     diffs = []
-    a = table[table["case"] == names[0]].set_index("start_abs_x_m")
+    key = ["series", "start_abs_x_m", "start_wall_distance_m"]
+    a = table[table["case"] == names[0]].set_index(key)
     for n in names[1:]:
-        b = table[table["case"] == n].set_index("start_abs_x_m")
-        for ax in a.index:
-            row = {"a": names[0], "b": n, "start_abs_x_m": ax}
+        b = table[table["case"] == n].set_index(key)
+        for idx in a.index.intersection(b.index):
+            row = {"a": names[0], "b": n, **dict(zip(key, idx))}
             for q in ("drift", "displacement"):
-                row[f"{q}_difference_m"] = a.loc[ax, f"{q}_m"] - b.loc[ax, f"{q}_m"]
-                row[f"{q}_difference_se_m"] = math.hypot(a.loc[ax, f"{q}_se_m"],
-                                                         b.loc[ax, f"{q}_se_m"])
-            row["displacement_ratio"] = a.loc[ax, "displacement_m"] / b.loc[ax, "displacement_m"]
+                row[f"{q}_difference_m"] = a.loc[idx, f"{q}_m"] - b.loc[idx, f"{q}_m"]
+                row[f"{q}_difference_se_m"] = math.hypot(a.loc[idx, f"{q}_se_m"],
+                                                         b.loc[idx, f"{q}_se_m"])
+            row["displacement_ratio"] = a.loc[idx, "displacement_m"] / \
+                b.loc[idx, "displacement_m"]
             diffs.append(row)
     return {"mean_trajectories": table, "mean_trajectory_differences": pd.DataFrame(diffs)}, \
         paths
@@ -919,12 +952,13 @@ def summary_markdown(tables, names) -> str:
                                    "ci_high", "welch_p"]]
         out.append(_md(fc, 3))
     if "mean_trajectories" in tables:
-        mt = tables["mean_trajectories"][["case", "start_abs_x_m", "drift_m", "drift_se_m",
+        mt = tables["mean_trajectories"][["case", "series", "start_abs_x_m",
+                                           "start_wall_distance_m", "drift_m", "drift_se_m",
                                            "displacement_m", "displacement_se_m", "period_s",
                                            "blocks_complete"]]
         out += ["", "## Mean trajectories through the mean velocity field (the paper's "
-                "measure; starts 1 d from the wall below the axis, folded; s.e. over time "
-                "blocks)", "", _md(mt, 3), "", _md(tables["mean_trajectory_differences"], 3)]
+                "measure; starts below the axis, folded; s.e. over time blocks)", "",
+                _md(mt, 3), "", _md(tables["mean_trajectory_differences"], 3)]
     if "tracer_samples" in tables:
         out += ["", "## Single tracers of 1.5 d, starts at |x| ~ 0.03 m at any depth", ""]
         for _, r in tables["tracer_samples"].iterrows():
@@ -1010,9 +1044,13 @@ def mean_trajectory_figure(table, paths, names, colours, path: Path):
     fig, axes = plt.subplots(1, 3, figsize=(10.5, 3.2), dpi=90)
     styles = dict(zip(names, ("-", "--", ":", "-.")))
     for n in names:
-        for x0, p in paths[n].items():
+        xs = table[(table["case"] == n) & (table["series"] == "x")]
+        for j, (_, row) in enumerate(xs.iterrows()):
+            p = paths[n].get((row["start_abs_x_m"], row["start_wall_distance_m"]))
+            if p is None:
+                continue
             axes[0].plot(p[:, 0] * 100, p[:, 1] * 100, styles[n], lw=0.8, color=colours[n],
-                         label=n if x0 == min(paths[n]) else None)
+                         label=n if j == 0 else None)
             axes[0].plot(p[0, 0] * 100, p[0, 1] * 100, "*", ms=5, color="k")
     axes[0].set_xlabel("x [cm] (equator at 0)")
     axes[0].set_ylabel("y [cm]")
@@ -1020,7 +1058,7 @@ def mean_trajectory_figure(table, paths, names, colours, path: Path):
     axes[0].legend(fontsize=7)
     for ax, q in zip(axes[1:], ("drift", "displacement")):
         for n in names:
-            r = table[table["case"] == n]
+            r = table[(table["case"] == n) & (table["series"] == "x")]
             ax.errorbar(r["start_abs_x_m"] * 100, r[f"{q}_m"] * 1e3,
                         yerr=2 * r[f"{q}_se_m"] * 1e3, fmt="o-", ms=3, capsize=2,
                         color=colours[n], label=n)
