@@ -242,7 +242,8 @@ SELECTIONS = {"smoke": Selection(abs_x_m=(0.0, 0.02), wall_layers=3.0)}
 
 def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, seed=2015,
             n_resamples=2000, figures=True, progress=True, runs: dict | None = None,
-            spin_up_s: float | None = None, window_end_s: float = math.inf) -> dict:
+            spin_up_s: float | None = None, window_end_s: float = math.inf,
+            mean_field: dict | None = None) -> dict:
     """Analyse the finished cases of ``out_dir``: tables, figures and a summary.
 
     Parameters
@@ -256,6 +257,8 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     window_end_s : float, optional
         Rotation time after which nothing counts (circulations must end by then), so
         that runs of different lengths are compared over the same window.
+    mean_field : dict, optional
+        Settings of the mean trajectories (default :data:`MEAN_FIELD`).
 
     Returns
     -------
@@ -391,7 +394,7 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
                                         n_resamples=n_resamples))
 
     # the paper's own measure: mean trajectories through the mean velocity field
-    mt, mean_paths = mean_trajectory_tables(info, names)
+    mt, mean_paths = mean_trajectory_tables(info, names, mean_field or MEAN_FIELD)
     tables.update(mt)
 
     # run facts
@@ -1095,6 +1098,8 @@ def main(argv=None):
     ap.add_argument("--window-end-s", type=float, default=math.inf,
                     help="rotation time after which nothing counts [s] (default: the end "
                          "of each run); compares runs of different lengths over one window")
+    ap.add_argument("--mean-field-cell-d", type=float, default=MEAN_FIELD["cell_diameters"],
+                    help="cell edge of the mean velocity field, in bed diameters (%(default)s)")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -1118,7 +1123,10 @@ def main(argv=None):
         t0 = time.perf_counter()
         analyse(args.out, args.scale, figures=not args.no_figures,
                 progress=not args.no_progress, runs=runs, spin_up_s=args.spin_up_s,
-                window_end_s=args.window_end_s)
+                window_end_s=args.window_end_s,
+                mean_field=dict(MEAN_FIELD, cell_diameters=args.mean_field_cell_d,
+                                min_count=round(MEAN_FIELD["min_count"]
+                                                * args.mean_field_cell_d ** 3)))
         print(f"analysis: {time.perf_counter() - t0:.1f} s; tables in {args.out / 'tables'}, "
               f"summary {args.out / 'summary.md'}", flush=True)
     except TumblerError as exc:
