@@ -396,6 +396,8 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     # the paper's own measure: mean trajectories through the mean velocity field
     mt, mean_paths = mean_trajectory_tables(info, names, mean_field or MEAN_FIELD)
     tables.update(mt)
+    tables["layer_thickness"] = layer_thickness_summary(
+        tables["layer_topography"], info[names[0]]["scene"].tumbler.radius_m)
 
     # run facts
     facts = []
@@ -429,7 +431,8 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
         v.to_csv(tdir / f"{k}.csv", index=False, float_format="%.6g")
     (out_dir / "summary.md").write_text(summary_markdown(tables, names))
     if figures:
-        make_figures(tables, wall_near, names, out_dir / "figures", mean_paths)
+        make_figures(tables, wall_near, names, out_dir / "figures", mean_paths,
+                     info[names[0]]["scene"].tumbler.radius_m)
     return tables
 
 
@@ -677,8 +680,8 @@ def _folded_circulation(field, abs_x, r0, settings, omega, tolerance, paths=None
 
 
 def _block_fields(case: dict, settings) -> tuple:
-    """The beds' mean velocity fields of ``blocks`` consecutive parts of the window, and
-    their sum (the whole window)."""
+    """The beds' mean velocity fields of ``blocks`` consecutive parts of the window, their
+    sum (the whole window) and the number of sample times in the window."""
     from compare import accumulate_field, empty_field, track_velocities
     from tumblerlab.trackfile import iter_tracks
 
@@ -689,10 +692,13 @@ def _block_fields(case: dict, settings) -> tuple:
                 case.get("window_end_s", math.inf))
     edges = np.linspace(t0, t_end + 1e-9, k + 1)
     blocks = [empty_field(R, cell, max(1, settings["min_count"] // k)) for _ in range(k)]
+    sample_times = None
     for tr in iter_tracks(h5):
         if tr.name.startswith("tracer"):      # beds only: a tracer may differ in size
             continue
         t = tr.data["t"].to_numpy(float)
+        if sample_times is None:
+            sample_times = int(((t >= edges[0]) & (t < edges[-1])).sum())
         which = np.searchsorted(edges, t, side="right") - 1
         pos, vel = tr.data[["x", "y", "z"]].to_numpy(float), track_velocities(tr.data)
         for b in range(k):
@@ -703,10 +709,10 @@ def _block_fields(case: dict, settings) -> tuple:
     for f in blocks:
         whole.velocity_sum += f.velocity_sum
         whole.count += f.count
-    return whole, blocks
+    return whole, blocks, sample_times or 0
 
 
-def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
+def mean_trajectories(case: dict, settings=MEAN_FIELD, fields=None) -> tuple:
     """Mean trajectories of one case from its beds' mean velocity field (the paper's way).
 
     The beds' samples after the spin-up give a mean velocity field on a grid of cells of
@@ -715,7 +721,8 @@ def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
     circulation of the mean path gives drift, displacement and period, folded over
     ``x = +-|x0|``. The same on each of ``blocks`` consecutive parts of the window gives
     the standard errors. A start must be in the fixed bed (its mean velocity within the
-    circulation analysis' tolerance of the solid body's).
+    circulation analysis' tolerance of the solid body's). ``fields``: the output of
+    :func:`_block_fields`, when already computed.
 
     Returns
     -------
@@ -730,7 +737,7 @@ def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
     sc = case["scene"]
     R, d, omega = sc.tumbler.radius_m, sc.bed.diameter_m, sc.tumbler.omega_rad_s
     tolerance = ANALYSIS_OPTIONS["bed_tolerance_fraction"] * omega * R   # as for circulations
-    whole, blocks = _block_fields(case, settings)
+    whole, blocks, _ = fields or _block_fields(case, settings)
     starts = [("x", f * R, settings["x_series_wall_diameters"])
               for f in settings["x_series_fraction_of_r"]]
     starts += [("depth", settings["depth_series_fraction_of_r"] * R, w)
@@ -757,15 +764,70 @@ def mean_trajectories(case: dict, settings=MEAN_FIELD) -> tuple:
     return rows, paths
 
 
+def layer_topography(field, sample_times: int, scene, planes_fraction_of_r=(0.5, 0.0, -0.5),
+                     surface_compacity=0.3) -> list[dict]:
+    """The flowing layer's upper and lower boundaries across the tumbler (the paper's Fig. 13).
+
+    In the planes ``y = f R`` (upstream +R/2, the axis, downstream -R/2), per column of
+    cells along ``x``: the free surface is where the time-averaged solid fraction (samples
+    times a bed's volume over sample times times the cell's volume) falls through
+    ``surface_compacity`` going up (the paper's 0.3 iso-compacity contour), and the
+    boundary with the fixed bed is where the out-of-plane velocity ``v_y`` changes from
+    the fixed bed's positive sign to the layer's negative one (the paper's ``v_y = 0``),
+    both interpolated linearly between cell centres.
+
+    Returns
+    -------
+    list of dict
+        ``y_plane_m, x_m, surface_z_m, boundary_z_m, thickness_m`` (vertical), NaN where a
+        column has no such crossing.
+    """
+    R, d = scene.tumbler.radius_m, scene.bed.diameter_m
+    c = field.cell_centres_m()
+    bead = math.pi / 6 * d ** 3
+    phi = field.count * bead / (max(sample_times, 1) * field.cell_m ** 3)
+    vy = field.mean_velocity_m_s[..., 1]
+    rows = []
+    for f in planes_fraction_of_r:
+        j = int(np.clip(np.searchsorted(c, f * R), 0, len(c) - 1))
+        for i, x in enumerate(c):
+            col_phi, col_vy = phi[i, j, :], vy[i, j, :]
+            z_top = _crossing(c, col_phi - surface_compacity, downward=True, last=True)
+            below = c < (z_top if np.isfinite(z_top) else -np.inf)
+            z_low = _crossing(c[below], col_vy[below], downward=True, last=True) \
+                if below.sum() >= 2 else math.nan
+            rows.append({"y_plane_m": float(c[j]), "x_m": float(x), "surface_z_m": z_top,
+                         "boundary_z_m": z_low, "thickness_m": z_top - z_low})
+    return rows
+
+
+def _crossing(z, values, downward=True, last=True) -> float:
+    """Height where ``values`` (finite ones, ordered by ``z``) changes from > 0 to <= 0
+    going up (``downward``), interpolated; the highest such (``last``) or the lowest."""
+    ok = np.isfinite(values)
+    z, v = np.asarray(z)[ok], np.asarray(values)[ok]
+    if len(v) < 2:
+        return math.nan
+    idx = np.nonzero((v[:-1] > 0) & (v[1:] <= 0))[0] if downward else \
+        np.nonzero((v[:-1] <= 0) & (v[1:] > 0))[0]
+    if not len(idx):
+        return math.nan
+    k = idx[-1] if last else idx[0]
+    return float(z[k] + (z[k + 1] - z[k]) * v[k] / (v[k] - v[k + 1]))
+
+
 def mean_trajectory_tables(info, names, settings=MEAN_FIELD):
     """``mean_trajectories`` of every case, and smooth minus rough per start."""
     import pandas as pd
 
-    rows, paths = [], {}
+    rows, paths, topo = [], {}, []
     for n in names:
-        r, p = mean_trajectories(info[n], settings)
+        fields = _block_fields(info[n], settings)
+        r, p = mean_trajectories(info[n], settings, fields)
         rows += [{"case": n, **row} for row in r]
         paths[n] = p
+        topo += [{"case": n, **row} for row in layer_topography(fields[0], fields[2],
+                                                                 info[n]["scene"])]
     table = pd.DataFrame(rows)
     diffs = []
     key = ["series", "start_abs_x_m", "start_wall_distance_m"]
@@ -781,8 +843,8 @@ def mean_trajectory_tables(info, names, settings=MEAN_FIELD):
             row["displacement_ratio"] = a.loc[idx, "displacement_m"] / \
                 b.loc[idx, "displacement_m"]
             diffs.append(row)
-    return {"mean_trajectories": table, "mean_trajectory_differences": pd.DataFrame(diffs)}, \
-        paths
+    return {"mean_trajectories": table, "mean_trajectory_differences": pd.DataFrame(diffs),
+            "layer_topography": pd.DataFrame(topo)}, paths
 
 
 def _is_tracer(circ):
@@ -961,7 +1023,9 @@ def summary_markdown(tables, names) -> str:
                                            "blocks_complete"]]
         out += ["", "## Mean trajectories through the mean velocity field (the paper's "
                 "measure; starts below the axis, folded; s.e. over time blocks)", "",
-                _md(mt, 3), "", _md(tables["mean_trajectory_differences"], 3)]
+                _md(mt, 3), "", _md(tables["mean_trajectory_differences"], 3), "",
+                "## Flowing-layer thickness (v_y = 0 to the 0.3 solid-fraction surface, "
+                "vertical; the paper's Fig. 13)", "", _md(tables["layer_thickness"], 4)]
     if "tracer_samples" in tables:
         out += ["", "## Single tracers of 1.5 d, starts at |x| ~ 0.03 m at any depth", ""]
         for _, r in tables["tracer_samples"].iterrows():
@@ -978,7 +1042,7 @@ def summary_markdown(tables, names) -> str:
     return "\n".join(out)
 
 
-def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None):
+def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None, radius_m=0.07):
     """Small PNGs: near-wall drift/displacement vs |x|, free surface, power, mean paths."""
     import matplotlib
 
@@ -1022,6 +1086,9 @@ def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None):
     if mean_paths:
         mean_trajectory_figure(tables["mean_trajectories"], mean_paths, names, colours,
                                fig_dir / "mean_trajectories.png")
+    if "layer_topography" in tables and len(tables["layer_topography"]):
+        topography_figure(tables["layer_topography"], names, colours, radius_m,
+                          fig_dir / "layer_topography.png")
 
     pw = tables["single_tracer"]
     if len(pw):
@@ -1038,6 +1105,50 @@ def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None):
         fig.tight_layout()
         fig.savefig(fig_dir / "single_tracer_power.png")
         plt.close(fig)
+
+
+def topography_figure(topo, names, colours, radius_m, path: Path):
+    """The flowing layer's surface and lower boundary in three planes (the paper's Fig. 13)."""
+    import matplotlib.pyplot as plt
+
+    planes = sorted(topo["y_plane_m"].unique(), reverse=True)
+    fig, axes = plt.subplots(1, len(planes), figsize=(3.6 * len(planes), 3.0), dpi=90,
+                             sharey=True)
+    for ax, y in zip(np.atleast_1d(axes), planes):
+        xw = np.linspace(-1, 1, 201) * math.sqrt(max(radius_m ** 2 - y ** 2, 0))
+        ax.plot(xw * 100, -np.sqrt(np.maximum(radius_m ** 2 - y ** 2 - xw ** 2, 0)) * 100,
+                ":", color="0.5", lw=0.8)
+        for n in names:
+            r = topo[(topo["case"] == n) & (topo["y_plane_m"] == y)]
+            ax.plot(r["x_m"] * 100, r["surface_z_m"] * 100, "-", color=colours[n], lw=1,
+                    label=n)
+            ax.plot(r["x_m"] * 100, r["boundary_z_m"] * 100, "--", color=colours[n], lw=1)
+        ax.set_title(f"plane y = {y * 100:+.1f} cm", fontsize=9)
+        ax.set_xlabel("x [cm]")
+    np.atleast_1d(axes)[0].set_ylabel("z [cm]: surface (solid), v_y = 0 (dashed)")
+    np.atleast_1d(axes)[0].legend(fontsize=7)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
+
+
+def layer_thickness_summary(topo, radius_m):
+    """Layer thickness per case and plane at the equator and near the wall (|x| = 5R/7)."""
+    import pandas as pd
+
+    rows = []
+    for (n, y), g in topo.groupby(["case", "y_plane_m"], sort=False):
+        g = g[np.isfinite(g["thickness_m"])]
+        if len(g) < 2:
+            continue
+        x, th = g["x_m"].to_numpy(), g["thickness_m"].to_numpy()
+        near = 5 / 7 * radius_m
+        side = [np.interp(sgn * near, x, th, left=np.nan, right=np.nan) for sgn in (-1, 1)]
+        rows.append({"case": n, "y_plane_m": y,
+                     "thickness_equator_m": float(np.interp(0.0, x, th)),
+                     "thickness_abs_x_5R7_m": float(np.nanmean(side)) if np.isfinite(side).any()
+                     else np.nan})
+    return pd.DataFrame(rows)
 
 
 def mean_trajectory_figure(table, paths, names, colours, path: Path):

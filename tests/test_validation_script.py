@@ -63,11 +63,13 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
     for table in ("runs", "near_wall", "differences", "by_start_x", "by_start_depth",
                   "surface_profile",
                   "angle_of_repose", "bed_slip", "single_tracer", "paper_consistency",
-                  "mean_trajectories", "mean_trajectory_differences"):
+                  "mean_trajectories", "mean_trajectory_differences", "layer_topography",
+                  "layer_thickness"):
         assert (out / "tables" / f"{table}.csv").exists(), table
     mt = pd.read_csv(out / "tables" / "mean_trajectories.csv")
     assert set(mt["case"]) == {"smooth", "rough6"} and (mt["cells_measured"] > 0).all()
     assert (out / "figures" / "mean_trajectories.png").exists()
+    assert (out / "figures" / "layer_topography.png").exists()
     runs = pd.read_csv(out / "tables" / "runs.csv")
     assert list(runs["case"]) == ["smooth", "rough6"]
     assert (runs["n_bed"] > 100).all() and (runs["tracks"] == runs["n_bed"] + 1).all()
@@ -172,3 +174,31 @@ def test_cases_run_side_by_side_keep_each_others_manifest_entries(vp, tmp_path):
     disk = json.loads((tmp_path / "manifest.json").read_text())
     assert set(disk["cases"]) == {"smooth", "rough2"} and disk["scale"] == "mid"
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_layer_topography_finds_the_surface_and_the_vy_reversal(vp):
+    """A synthetic bed: solid fraction 0.6 below z = -2 cm, v_y > 0 below -4 cm, < 0 above."""
+    import numpy as np
+
+    from compare.meanfield import empty_field
+    from sim.scene import parse_scene
+
+    scene = parse_scene('[bed]\ndiameter_m = 0.004\n', "s.toml")
+    R = scene.tumbler.radius_m
+    f = empty_field(R, 0.004, min_count=1)
+    c = f.cell_centres_m()
+    times = 100
+    per_cell = round(0.6 * times * 0.004 ** 3 / (math.pi / 6 * 0.004 ** 3))
+    X, Y, Z = np.meshgrid(c, c, c, indexing="ij")
+    inside = (X ** 2 + Y ** 2 + Z ** 2 < R ** 2) & (Z < -0.02)
+    f.count[inside] = per_cell
+    f.velocity_sum[..., 1] = np.where(Z < -0.04, 1.0, -1.0) * f.count
+    rows = pd.DataFrame(vp.layer_topography(f, times, scene))
+    mid = rows[(rows["y_plane_m"].abs() < 0.003) & (rows["x_m"].abs() < 0.02)]
+    # step profiles: the crossing lies between the last cell below and the first above
+    assert np.allclose(mid["surface_z_m"], -0.02, atol=0.004)
+    assert np.allclose(mid["boundary_z_m"], -0.04, atol=0.004)
+    assert np.allclose(mid["thickness_m"], 0.02, atol=0.006)
+    summary = vp.layer_thickness_summary(rows.assign(case="smooth"), R)
+    assert set(summary["y_plane_m"].round(3)) == set(rows["y_plane_m"].round(3))
+    assert np.allclose(summary["thickness_equator_m"], 0.02, atol=0.006)
