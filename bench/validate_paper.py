@@ -408,12 +408,11 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
                       "bed_diameter_m": sc.bed.diameter_m, "n_bed": r.get("n_bed"),
                       "n_wall_particles": r.get("n_wall_particles"),
                       "fill_reached": r.get("settle", {}).get("fill_fraction_reached"),
-                      "duration_s": man["cases"][n].get("duration_s", sc.time.duration_s),
+                      "duration_s": _rotation_reached_s(info[n]["h5"]),
                       "dt_s": sc.dt_s,
                       "steady_time_s": r.get("steady_time_s"),
                       "spin_up_discarded_s": info[n]["spin_up_s"],
-                      "window_end_s": min(window_end_s, man["cases"][n].get(
-                          "duration_s", sc.time.duration_s)),
+                      "window_end_s": min(window_end_s, _rotation_reached_s(info[n]["h5"])),
                       "max_overlap_ratio": _max_overlap(info[n]["h5"]),
                       "fixed_bed_share_median": float(data.tracks.loc[
                           data.tracks["file"] == str(info[n]["h5"]),
@@ -477,6 +476,16 @@ def bed_slip(h5, scene, spin_up_s, t_end=math.inf) -> list[dict]:
                     "mean_ratio": float(v.mean()) if v.size else np.nan,
                     "median_ratio": float(np.median(v)) if v.size else np.nan})
     return out
+
+
+def _rotation_reached_s(h5) -> float:
+    """Rotation time [s] a run reached (its last diagnostics sample; a resumed, extended
+    run's scene still holds the duration it was started with)."""
+    from sim.output import read_diagnostics
+
+    d = read_diagnostics(h5)
+    rot = d[d["phase"] == 1]
+    return float(rot["t_s"].max()) if len(rot) else 0.0
 
 
 def _max_overlap(h5):
@@ -671,7 +680,7 @@ def _folded_circulation(field, abs_x, r0, settings, omega, tolerance, paths=None
         start = [side * abs_x, 0.0, -math.sqrt(r0 * r0 - abs_x * abs_x)]
         c = mean_circulation(field, start, dt_s=settings["dt_s"], omega_rad_s=omega,
                              bed_tolerance_m_s=tolerance)
-        if paths is not None and side < 0:
+        if paths is not None and side < 0 and c["complete"]:
             paths[key] = c["path_m"]
         got.append([c["drift_m"], c["displacement_m"], c["period_s"]])
     got = np.array(got)
@@ -789,7 +798,7 @@ def layer_topography(field, sample_times: int, scene, planes_fraction_of_r=(0.5,
     vy = field.mean_velocity_m_s[..., 1]
     rows = []
     for f in planes_fraction_of_r:
-        j = int(np.clip(np.searchsorted(c, f * R), 0, len(c) - 1))
+        j = int(np.argmin(np.abs(c - f * R)))   # the cells' plane nearest y = f R
         for i, x in enumerate(c):
             col_phi, col_vy = phi[i, j, :], vy[i, j, :]
             z_top = _crossing(c, col_phi - surface_compacity, downward=True, last=True)
@@ -1125,9 +1134,10 @@ def topography_figure(topo, names, colours, radius_m, path: Path):
             ax.plot(r["x_m"] * 100, r["boundary_z_m"] * 100, "--", color=colours[n], lw=1)
         ax.set_title(f"plane y = {y * 100:+.1f} cm", fontsize=9)
         ax.set_xlabel("x [cm]")
-    np.atleast_1d(axes)[0].set_ylabel("z [cm]: surface (solid), v_y = 0 (dashed)")
+    np.atleast_1d(axes)[0].set_ylabel("z [cm]")
+    fig.suptitle("free surface (solid) and v_y = 0 boundary (dashed)", fontsize=9)
     np.atleast_1d(axes)[0].legend(fontsize=7)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0, 1, 0.95))
     fig.savefig(path)
     plt.close(fig)
 
