@@ -420,7 +420,9 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
                       "tracks": int((data.tracks["file"] == str(info[n]["h5"])).sum()),
                       "complete_circulations_steady": int((circ["wall"] == n).sum()),
                       "near_wall_circulations": len(near[n]),
-                      "wall_s": man.get("cases", {}).get(n, {}).get("wall_s_total")})
+                      # the run's own record spans every session, this folder's too
+                      "wall_s": info[n]["results"].get("wall_s") or
+                      man.get("cases", {}).get(n, {}).get("wall_s_total")})
     tables["runs"] = pd.DataFrame(facts)
     tables["paper_consistency"] = pd.DataFrame([paper_consistency()])
 
