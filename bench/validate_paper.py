@@ -1181,7 +1181,8 @@ def mean_trajectory_figure(table, paths, names, colours, path: Path):
     axes[0].set_xlabel("x [cm] (equator at 0)")
     axes[0].set_ylabel("y [cm]")
     axes[0].set_title("mean paths, top view (cf. the paper's Fig. 6)", fontsize=9)
-    axes[0].legend(fontsize=7)
+    if axes[0].get_legend_handles_labels()[0]:      # no complete path: no legend
+        axes[0].legend(fontsize=7)
     for ax, q in zip(axes[1:], ("drift", "displacement")):
         for n in names:
             r = table[(table["case"] == n) & (table["series"] == "x")]
