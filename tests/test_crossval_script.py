@@ -1,24 +1,9 @@
 """bench/crossval_liggghts.py: LIGGGHTS' logs read across continued jobs, and (when LIGGGHTS is
 installed) a comparison job that ended early goes on from its restart file."""
 
-import importlib.util
 import shutil
-import sys
-from pathlib import Path
 
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def cv():
-    spec = importlib.util.spec_from_file_location("crossval_liggghts",
-                                                  ROOT / "bench" / "crossval_liggghts.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def _thermo(steps, cpu_per_step):

@@ -1,25 +1,10 @@
 """Plumbing of bench/validate_paper.py on its tiny smoke scenes (seconds, not physics)."""
 
-import importlib.util
 import json
 import math
-import sys
-from pathlib import Path
 
 import pandas as pd
 import pytest
-
-ROOT = Path(__file__).resolve().parents[1]
-
-
-@pytest.fixture(scope="module")
-def vp():
-    spec = importlib.util.spec_from_file_location("validate_paper",
-                                                  ROOT / "bench" / "validate_paper.py")
-    mod = importlib.util.module_from_spec(spec)
-    sys.modules[spec.name] = mod            # dataclasses look their module up
-    spec.loader.exec_module(mod)
-    return mod
 
 
 def test_paper_consistency_from_its_own_formulas(vp):
