@@ -705,7 +705,7 @@ def _block_fields(case: dict, settings) -> tuple:
     blocks = [empty_field(R, cell, max(1, settings["min_count"] // k)) for _ in range(k)]
     sample_times = None
     for tr in iter_tracks(h5):
-        if tr.name.startswith("tracer"):      # beds only: a tracer may differ in size
+        if _is_tracer_name(tr.name):          # beds only: a tracer may differ in size
             continue
         t = tr.data["t"].to_numpy(float)
         if sample_times is None:
@@ -858,9 +858,14 @@ def mean_trajectory_tables(info, names, settings=MEAN_FIELD):
             "layer_topography": pd.DataFrame(topo)}, paths
 
 
+def _is_tracer_name(name: str) -> bool:
+    """Whether a track is one of the scene's tracers (``sim`` names them ``tracer...``)."""
+    return str(name).startswith("tracer")
+
+
 def _is_tracer(circ):
-    """Rows of circulations made by the scene's tracers (tracks named ``tracer...``)."""
-    return circ["track"].astype(str).str.startswith("tracer").to_numpy()
+    """Rows of circulations made by the scene's tracers."""
+    return circ["track"].map(_is_tracer_name).to_numpy(bool)
 
 
 def serial_correlation(circ, quantity="drift_m") -> dict:
@@ -958,6 +963,11 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
 
 # ---------------------------------------------------------------- reporting
 
+def _ci_text(row, scale=1.0) -> str:
+    """A sample row's interval of the mean as ``[low, high]``, scaled."""
+    return f"[{_fmt(row['mean_ci_low'], scale)}, {_fmt(row['mean_ci_high'], scale)}]"
+
+
 def _fmt(v, scale=1.0, digits=3):
     return "nan" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
 
@@ -991,8 +1001,7 @@ def summary_markdown(tables, names) -> str:
     for _, r in tables["near_wall"].iterrows():
         u, s = units[r["quantity"]]
         out.append(f"| {r['case']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
-                   f"{int(r['count'])} | {_fmt(r['mean'], s)} | "
-                   f"[{_fmt(r['mean_ci_low'], s)}, {_fmt(r['mean_ci_high'], s)}] | "
+                   f"{int(r['count'])} | {_fmt(r['mean'], s)} | {_ci_text(r, s)} | "
                    f"{_fmt(r['median'], s)} | {_fmt(r['std'], s)} |")
     out += ["", "## Smooth minus rough (bootstrap 95 % CI, Welch p)", "",
             "| a - b | starts | quantity | difference | 95 % CI | Welch p | ratio a / b |",
@@ -1042,8 +1051,7 @@ def summary_markdown(tables, names) -> str:
         for _, r in tables["tracer_samples"].iterrows():
             u, sc = units[r["quantity"]]
             out.append(f"- {r['case']}, {r['particles']}: {r['quantity'][:-2]} "
-                       f"{_fmt(r['mean'], sc)} [{_fmt(r['mean_ci_low'], sc)}, "
-                       f"{_fmt(r['mean_ci_high'], sc)}] {u}, std {_fmt(r['std'], sc)}, "
+                       f"{_fmt(r['mean'], sc)} {_ci_text(r, sc)} {u}, std {_fmt(r['std'], sc)}, "
                        f"n = {int(r['count'])} from {r['distinct_tracks']} tracks")
         out += ["", "### Smooth minus rough", "", _md(tables["tracer_differences"], 3), "",
                 "### Power and tracking time of a single-tracer experiment", "",
