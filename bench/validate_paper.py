@@ -27,6 +27,7 @@ import argparse
 import json
 import math
 import os
+import socket
 import sys
 import time
 from dataclasses import dataclass
@@ -105,6 +106,21 @@ def _save_manifest(out_dir: Path, manifest: dict, case: str | None = None):
     tmp.replace(out_dir / "manifest.json")
 
 
+def _writer_alive(entry: dict) -> bool:
+    """Whether the process the manifest names as running ``entry``'s case is still alive
+    on this host (a run killed outright leaves a stale record, which does not count)."""
+    running = entry.get("running")
+    if not running or running.get("host") != socket.gethostname():
+        return False
+    try:
+        os.kill(int(running["pid"]), 0)
+    except ProcessLookupError:
+        return False
+    except PermissionError:
+        return True
+    return True
+
+
 def _finished(entry: dict, h5_path: Path, duration_s: float) -> bool:
     """True when the manifest records a finished session of at least ``duration_s``."""
     done = [s for s in entry.get("sessions", []) if s["status"] == "finished"]
@@ -162,10 +178,14 @@ def run_cases(scale: str, out_dir: Path, *, threads=1, duration_s=None, progress
         t0 = time.perf_counter()
         started = time.strftime("%Y-%m-%dT%H:%M:%SZ", time.gmtime())
         status = "crashed"
+        entry["running"] = {"pid": os.getpid(), "host": socket.gethostname(),
+                            "started_utc": started}
+        _save_manifest(out_dir, manifest, name)
         try:
             result = run_scene(scene, h5, threads=threads, resume=resume, progress=progress)
             status = result.status
         finally:
+            entry.pop("running", None)
             entry["sessions"].append({"started_utc": started, "resumed": resume,
                                       "wall_s": time.perf_counter() - t0,
                                       "status": status, "threads": threads,
@@ -279,6 +299,12 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
                          for n in names}}
     else:
         man = _load_manifest(out_dir)
+        busy = [n for n, e in man["cases"].items() if _writer_alive(e)]
+        if busy:
+            raise SystemExit(
+                f"{out_dir}: {', '.join(f'{n}.h5' for n in busy)} still being written by "
+                f"process {', '.join(str(man['cases'][n]['running']['pid']) for n in busy)}; "
+                "stop it first (SIGTERM saves a checkpoint; the same run command resumes)")
         names = [n for n, _ in SCALES[scale]
                  if _finished(man["cases"].get(n, {}), out_dir / f"{n}.h5", 0.0)]
         info = _case_info({n: out_dir / f"{n}.h5" for n in names})

@@ -44,7 +44,7 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
     assert set(manifest["cases"]) == {"smooth", "rough6"}
     for entry in manifest["cases"].values():
         assert [s["status"] for s in entry["sessions"]] == ["finished"]
-        assert entry["wall_s_total"] > 0
+        assert entry["wall_s_total"] > 0 and "running" not in entry
     for table in ("runs", "near_wall", "differences", "by_start_x", "by_start_depth",
                   "surface_profile",
                   "angle_of_repose", "bed_slip", "single_tracer", "paper_consistency",
@@ -159,6 +159,31 @@ def test_cases_run_side_by_side_keep_each_others_manifest_entries(vp, tmp_path):
     disk = json.loads((tmp_path / "manifest.json").read_text())
     assert set(disk["cases"]) == {"smooth", "rough2"} and disk["scale"] == "mid"
     assert not list(tmp_path.glob("*.tmp"))
+
+
+def test_analysis_refuses_a_case_still_being_written(vp, tmp_path):
+    """An analysis never reads a track file that a live run is writing; a stale record
+    (a run killed outright) does not block it."""
+    import os
+    import socket
+    import subprocess
+    import sys
+
+    host = socket.gethostname()
+    live = {"sessions": [{"status": "finished"}],
+            "running": {"pid": os.getpid(), "host": host}}
+    vp._save_manifest(tmp_path, {"scale": "mid", "cases": {"rough2": live}})
+    with pytest.raises(SystemExit, match=r"rough2\.h5 still being written by process"):
+        vp.analyse(tmp_path, "mid", figures=False, progress=False)
+    gone = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    assert not vp._writer_alive({"running": {"pid": int(gone.stdout), "host": host}})
+    assert not vp._writer_alive({"running": {"pid": os.getpid(), "host": host + "-other"}})
+    assert not vp._writer_alive({})
+    stale = dict(live, running={"pid": int(gone.stdout), "host": host})
+    vp._save_manifest(tmp_path, {"scale": "mid", "cases": {"rough2": stale}})
+    with pytest.raises(SystemExit, match="needs the smooth case"):
+        vp.analyse(tmp_path, "mid", figures=False, progress=False)
 
 
 def test_layer_topography_finds_the_surface_and_the_vy_reversal(vp):
