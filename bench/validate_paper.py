@@ -416,8 +416,9 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     # the experiment's single tracers, where a scene has several (the "exp" scale)
     tracer = _is_tracer(circ)
     if circ.loc[tracer, "track"].nunique() >= 2:
-        tables.update(tracer_experiment(circ, names, selection, rng,
-                                        n_resamples=n_resamples))
+        tables.update(tracer_experiment(
+            circ, names, selection, rng, n_resamples=n_resamples,
+            d_bed_m=min(info[n]["scene"].bed.diameter_m for n in names)))
 
     # the paper's own measure: mean trajectories through the mean velocity field
     mt, mean_paths = mean_trajectory_tables(info, names, mean_field or MEAN_FIELD)
@@ -919,8 +920,68 @@ def serial_correlation(circ, quantity="drift_m") -> dict:
     return {"pairs": len(a), "rho": rho, "inflation": float(infl)}
 
 
+def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
+                      n_resamples=2000):
+    """How many circulations per wall separate smooth from rough, per kind of start.
+
+    For tracers and beds apart, starts at ``|x|`` in ``selection.abs_x_m`` at any depth
+    (the experiment's selection) and those of them within ``selection.wall_layers`` bed
+    diameters of the wall (a depth selection that X-ray tracking allows), drift and
+    displacement: the difference of means with its bootstrap interval, the normal-theory
+    count for 80 % power at the 5 % level, ``7.85 (s_a^2 + s_b^2) / diff^2``, that count
+    scaled by the serial-correlation inflation of the particles' successive circulations
+    (:func:`serial_correlation`), and the hours of tracking one tracer needs to collect
+    it: the count over the share of all its circulations that start in the selection,
+    times the mean recirculation time (the larger of the two walls').
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per particles, starts, rough case and quantity.
+    """
+    import pandas as pd
+    from compare import two_sample
+
+    tracer = _is_tracer(circ)
+    in_x = ((circ["start_abs_x_m"] >= selection.abs_x_m[0])
+            & (circ["start_abs_x_m"] <= selection.abs_x_m[1])).to_numpy()
+    near = (circ["start_wall_distance_m"] <= selection.wall_layers * d_bed_m).to_numpy()
+    rows = []
+    for who, kind in (("tracers", tracer), ("beds", ~tracer)):
+        for starts, sel in (("abs(x) ~ 0.03 m, any depth", in_x),
+                            ("abs(x) ~ 0.03 m, near wall", in_x & near)):
+            wall = {n: kind & (circ["wall"] == n).to_numpy() for n in names}
+            for other in names[1:]:
+                pair = (names[0], other)
+                share = [sel[wall[n]].mean() if wall[n].any() else np.nan for n in pair]
+                period = [circ.loc[wall[n], "period_s"].mean() for n in pair]
+                for q in ("drift_m", "displacement_m"):
+                    a, b = (circ.loc[wall[n] & sel, q].to_numpy(float) for n in pair)
+                    if len(a) < 2 or len(b) < 2:
+                        continue
+                    diff = two_sample(a, b, n_resamples=n_resamples, rng=rng)
+                    spread = a.var(ddof=1) + b.var(ddof=1)
+                    n80 = 7.85 * spread / diff["difference"] ** 2 \
+                        if diff["difference"] != 0 else (np.inf if spread > 0 else np.nan)
+                    infl = max(serial_correlation(circ[wall[n]], q)["inflation"]
+                               for n in pair)
+                    hours = max(n80 / max(f, 1e-12) * t / 3600.0
+                                for f, t in zip(share, period))
+                    rows.append({"particles": who, "starts": starts, "a": pair[0],
+                                 "b": other, "quantity": q, "n_a": len(a), "n_b": len(b),
+                                 "difference": diff["difference"],
+                                 "ci_low": diff["ci_low"], "ci_high": diff["ci_high"],
+                                 "std_a": float(a.std(ddof=1)),
+                                 "std_b": float(b.std(ddof=1)),
+                                 "n_for_80pct": n80, "serial_inflation": infl,
+                                 "n_for_80pct_correlated": n80 * infl,
+                                 "share_of_circulations": float(np.nanmin(share)),
+                                 "tracking_hours_for_80pct_correlated": hours * infl})
+    return pd.DataFrame(rows)
+
+
 def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=2000,
-                      counts=(5, 7, 10, 20, 50, 100, 200, 500)):
+                      counts=(5, 7, 10, 20, 50, 100, 200, 500), d_bed_m=None):
     """Drift statistics of single tracers under the experiment's selection (item 4).
 
     The paper's experiment keeps one tracer's circulations that start at
@@ -936,7 +997,8 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
         intervals), ``tracer_differences`` (smooth minus rough, tracers and beds),
         ``tracer_power`` (resampled power of n tracer circulations per wall and the
         counts and hours of X-ray tracking for 80 % power, with and without the serial
-        correlation of a tracer's successive circulations).
+        correlation of a tracer's successive circulations) and, given ``d_bed_m`` (the
+        beds' diameter [m]), ``tracer_separation`` (:func:`separation_counts`).
     """
     import pandas as pd
     from compare import describe_sample, two_sample
@@ -983,8 +1045,12 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
                           "tracking_hours_for_80pct": hours,
                           "tracking_hours_for_80pct_correlated": hours * infl})
         power = power.merge(pd.DataFrame(extra), on="b", how="left")
-    return {"tracer_samples": pd.DataFrame(rows), "tracer_differences": pd.DataFrame(diffs),
-            "tracer_power": power}
+    out = {"tracer_samples": pd.DataFrame(rows), "tracer_differences": pd.DataFrame(diffs),
+           "tracer_power": power}
+    if d_bed_m is not None:
+        out["tracer_separation"] = separation_counts(circ, names, selection, d_bed_m, rng,
+                                                     n_resamples=n_resamples)
+    return out
 
 
 # ---------------------------------------------------------------- reporting
@@ -1082,6 +1148,9 @@ def summary_markdown(tables, names) -> str:
         out += ["", "### Smooth minus rough", "", _md(tables["tracer_differences"], 3), "",
                 "### Power and tracking time of a single-tracer experiment", "",
                 _md(tables["tracer_power"], 3)]
+        if "tracer_separation" in tables:
+            out += ["", "### Circulations per wall for 80 % power, by kind of start", "",
+                    _md(tables["tracer_separation"], 3)]
     out += ["", "## The paper's k_n and gamma_n from its own formulas", "",
             _md(tables["paper_consistency"].T.rename(columns={0: "value"}), index=True), ""]
     return "\n".join(out)

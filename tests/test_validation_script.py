@@ -103,11 +103,12 @@ def _synthetic_tracer_circulations(seed=3, n_tracers=24, per_tracer=40, rho=0.5)
                 rows.append({"wall": wall, "track": f"tracer{k:02d}", "drift_m": mean + e,
                              "displacement_m": abs(e), "period_s": 4.0,
                              "start_time_s": 4.0 * i,
-                             "start_abs_x_m": 0.03 if i % 2 == 0 else 0.01})
+                             "start_abs_x_m": 0.03 if i % 2 == 0 else 0.01,
+                             "start_wall_distance_m": 0.004 if i % 4 == 0 else 0.02})
         for i in range(50):            # beds: another population, not used for tracers
             rows.append({"wall": wall, "track": f"bed_{i:07d}", "drift_m": 1.0,
                          "displacement_m": 1.0, "period_s": 1.0, "start_time_s": 0.0,
-                         "start_abs_x_m": 0.03})
+                         "start_abs_x_m": 0.03, "start_wall_distance_m": 0.004})
     return pd.DataFrame(rows)
 
 
@@ -127,7 +128,7 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp):
 
     circ = _synthetic_tracer_circulations(rho=0.5)
     t = vp.tracer_experiment(circ, ["smooth", "rough4"], vp.Selection(), np.random.default_rng(1),
-                             n_resamples=200)
+                             n_resamples=200, d_bed_m=0.004)
     s = t["tracer_samples"]
     drift = s[(s["particles"] == "tracers") & (s["quantity"] == "drift_m")].set_index("case")
     assert drift.loc["smooth", "count"] == 24 * 20          # only starts at |x| ~ 3 cm
@@ -147,6 +148,19 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp):
     # hours: n80 / share in range * period (4 s), for the slower of the walls
     assert p["tracking_hours_for_80pct"].iloc[0] == pytest.approx(n80 / 0.5 * 4.0 / 3600,
                                                                   rel=0.01)
+    # by kind of start: near-wall starts (1.5 d = 6 mm) are every fourth circulation
+    sep = t["tracer_separation"].set_index(["particles", "starts", "quantity"])
+    near = sep.loc[("tracers", "abs(x) ~ 0.03 m, near wall", "drift_m")]
+    assert (near["n_a"], near["n_b"]) == (24 * 10, 24 * 10)
+    assert near["share_of_circulations"] == pytest.approx(0.25)
+    assert near["ci_low"] < -0.004 < near["ci_high"]
+    assert near["n_for_80pct"] == pytest.approx(7.85 * 2 * 0.005 ** 2 / 0.004 ** 2, rel=0.35)
+    assert near["serial_inflation"] > 1.5                # rho = 0.5: about 3
+    assert near["tracking_hours_for_80pct_correlated"] == pytest.approx(
+        near["n_for_80pct_correlated"] / 0.25 * 4.0 / 3600, rel=1e-9)
+    beds = sep.loc[("beds", "abs(x) ~ 0.03 m, any depth", "displacement_m")]
+    assert beds["n_a"] == 50 and beds["difference"] == 0.0   # same beds: never separated
+    assert not np.isfinite(beds["n_for_80pct"])
 
 
 def test_cases_run_side_by_side_keep_each_others_manifest_entries(vp, tmp_path):
