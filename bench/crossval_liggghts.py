@@ -126,7 +126,11 @@ def _track_dumps(deck: Path) -> list[Path]:
 
 
 def _newest_restart(deck: Path) -> Path | None:
+    """The newest restart file of a run: the deck's own (``restart.tumbler.a``/``.b``) or
+    one LIGGGHTS wrote when the job was stopped by a signal (``restart_forced_*.data``,
+    e.g. a cluster's time limit)."""
     files = [p for p in (deck / "restart.tumbler.a", deck / "restart.tumbler.b") if p.exists()]
+    files += sorted(deck.glob("restart_forced_*.data"))
     return max(files, key=lambda p: p.stat().st_mtime) if files else None
 
 
@@ -142,7 +146,8 @@ def run_liggghts(scene, out: Path, n_proc: int, import_partial=False, *,
     """Run (or go on with) the LIGGGHTS half of a comparison and import its dumps.
 
     A job that ended early (a session's end, a cluster's time limit) leaves restart files
-    of its rotation; the next call goes on from the newer one with the deck's
+    of its rotation (the deck's, and the one LIGGGHTS writes when a signal stops it); the
+    next call goes on from the newest with the deck's
     ``in.continue`` as part 2, 3, ... (its own log and dumps), and the import joins the
     parts. A deck written without restart files starts again from the beginning.
     ``restart_interval_s`` and ``max_sag_fraction`` go to the export (defaults: 0.25 s of

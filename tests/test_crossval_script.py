@@ -39,6 +39,19 @@ def test_totals_over_a_killed_job_and_its_continuation(cv, tmp_path):
     assert [p.name for p in cv._part_logs(deck)] == ["log.txt", "log.part2.txt"]
 
 
+def test_the_newest_restart_includes_the_one_a_signal_forced(cv, tmp_path):
+    import os
+
+    assert cv._newest_restart(tmp_path) is None
+    for age_s, name in ((300, "restart.tumbler.a"), (200, "restart.tumbler.b"),
+                        (100, "restart_forced_liggghts_438315.data")):
+        (tmp_path / name).write_bytes(b"")
+        os.utime(tmp_path / name, (1e9 - age_s, 1e9 - age_s))
+    assert cv._newest_restart(tmp_path).name == "restart_forced_liggghts_438315.data"
+    os.utime(tmp_path / "restart.tumbler.a", (1e9, 1e9))   # the deck wrote one since
+    assert cv._newest_restart(tmp_path).name == "restart.tumbler.a"
+
+
 def test_a_settling_job_is_not_a_finished_rotation(cv, tmp_path):
     deck = tmp_path / "liggghts"
     _write_deck(deck, n_settle=5000, n_steps=4000)
