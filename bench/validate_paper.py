@@ -1204,6 +1204,9 @@ def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None, radiu
         topography_figure(tables["layer_topography"], names, colours, radius_m,
                           fig_dir / "layer_topography.png")
 
+    if "tracer_separation" in tables and len(tables["tracer_separation"]):
+        separation_figure(tables["tracer_separation"], fig_dir / "tracer_separation.png")
+
     pw = tables["single_tracer"]
     if len(pw):
         fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=90)
@@ -1219,6 +1222,41 @@ def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None, radiu
         fig.tight_layout()
         fig.savefig(fig_dir / "single_tracer_power.png")
         plt.close(fig)
+
+
+def separation_figure(sep, path: Path, counts=np.logspace(0, 5, 60)):
+    """When n circulations per wall separate the walls: |difference| over the expected
+    half-width of its 95 % interval, ``|d| sqrt(n) / (1.96 sqrt((s_a^2 + s_b^2) f))`` with
+    ``f`` the serial-correlation inflation; above 1 the interval excludes 0 on average,
+    above 1.43 in 80 % of experiments."""
+    import matplotlib.pyplot as plt
+
+    styles = {("tracers", "any depth"): ("tab:purple", "-"),
+              ("tracers", "near wall"): ("tab:purple", "--"),
+              ("beds", "any depth"): ("tab:gray", "-"), ("beds", "near wall"): ("tab:gray", "--")}
+    fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.2), dpi=90, sharey=True)
+    for ax, q in zip(axes, ("drift_m", "displacement_m")):
+        for _, r in sep[sep["quantity"] == q].iterrows():
+            if not 0 < r["n_for_80pct"] < np.inf:   # identical samples: nothing to draw
+                continue
+            where = r["starts"].split(", ")[-1]
+            colour, ls = styles.get((r["particles"], where), ("k", ":"))
+            half = 1.96 * np.sqrt((r["std_a"] ** 2 + r["std_b"] ** 2) * r["serial_inflation"]
+                                  / counts)
+            lw = 1.0 + sep["b"].drop_duplicates().tolist().index(r["b"])
+            ax.loglog(counts, abs(r["difference"]) / half, color=colour, ls=ls, lw=lw,
+                      label=f"{r['a']} - {r['b']}, {r['particles']}, {where}")
+        for level, txt, shift in ((1.0, "CI excludes 0 (mean)", 0.75),
+                                  (2.8 / 1.96, "80 % power", 1.12)):
+            ax.axhline(level, color="0.5", lw=0.6, ls=":")
+            ax.text(1.2, level * shift, txt, fontsize=7, color="0.4")
+        ax.set_xlabel("circulations per wall (starts at |x| ~ 3 cm)")
+        ax.set_title(q[:-2], fontsize=9)
+    axes[0].set_ylabel("|difference| / 95 % half-width")
+    axes[1].legend(fontsize=6, loc="upper left")
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def topography_figure(topo, names, colours, radius_m, path: Path):

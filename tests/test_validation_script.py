@@ -123,7 +123,7 @@ def test_serial_correlation_recovers_an_ar1_rho(vp):
     assert abs(independent["rho"]) < 0.1
 
 
-def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp):
+def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp, tmp_path):
     import numpy as np
 
     circ = _synthetic_tracer_circulations(rho=0.5)
@@ -161,6 +161,8 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp):
     beds = sep.loc[("beds", "abs(x) ~ 0.03 m, any depth", "displacement_m")]
     assert beds["n_a"] == 50 and beds["difference"] == 0.0   # same beds: never separated
     assert not np.isfinite(beds["n_for_80pct"])
+    vp.separation_figure(t["tracer_separation"], tmp_path / "separation.png")
+    assert (tmp_path / "separation.png").stat().st_size > 10_000
 
 
 def test_cases_run_side_by_side_keep_each_others_manifest_entries(vp, tmp_path):
