@@ -383,7 +383,7 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     # 3. free surface at the equator and the dynamic angle of repose
     surf_rows, angle_rows = [], []
     for n in names:
-        prof, ang = _surface(info[n], rng)
+        prof, ang, _ = _surface(info[n], rng)
         prof["case"] = n
         surf_rows.append(prof)
         angle_rows.append({"case": n, **ang})
@@ -534,6 +534,14 @@ def _surface(case: dict, rng, n_resamples=2000):
     the mean over steady flow of the diagnostics' centre-of-mass angle
     (:func:`sim.observables.surface_angle_com`) and of a straight-line fit to the profile,
     with a bootstrap interval over snapshots (profile) and over 0.5 s blocks (centre of mass).
+
+    Returns
+    -------
+    profile : pandas.DataFrame
+    angles : dict
+        Means, intervals and counts.
+    samples : dict
+        ``com`` (block means) and ``fit`` (one per snapshot) [deg].
     """
     import pandas as pd
     from compare import bootstrap_ci
@@ -589,7 +597,41 @@ def _surface(case: dict, rng, n_resamples=2000):
         else:
             lo = hi = np.nan
         ang[f"angle_{key}_ci_low_deg"], ang[f"angle_{key}_ci_high_deg"] = lo, hi
-    return prof, ang
+    return prof, ang, {"com": np.degrees(com_blocks), "fit": np.degrees(np.array(fit_angles))}
+
+
+def angle_table(runs: dict, spin_up_s: float, window_end_s=math.inf, *, seed=2015,
+                n_resamples=2000):
+    """Dynamic angle of repose of any runs, and each run's difference to the first.
+
+    For checks that need no circulations, e.g. the same pair of walls at two time steps:
+    the centre-of-mass angle (0.5 s blocks of the diagnostics) and the line fit to the
+    equatorial profile (snapshots), as in :func:`analyse`.
+
+    Returns
+    -------
+    angles, differences : pandas.DataFrame
+        Per run; per run after the first and per measure (``com``, ``fit``): the
+        difference of means to the first run with its bootstrap interval and Welch p.
+    """
+    import pandas as pd
+    from compare import two_sample
+
+    rng = np.random.default_rng(seed)
+    info = _case_info({n: Path(p) for n, p in runs.items()})
+    rows, samples = [], {}
+    for n, case in info.items():
+        case.update(spin_up_s=float(spin_up_s), window_end_s=float(window_end_s))
+        _, ang, samples[n] = _surface(case, rng, n_resamples=n_resamples)
+        rows.append({"run": n, "dt_s": case["scene"].dt_s,
+                     "duration_s": _rotation_reached_s(case["h5"]), **ang})
+    first, diffs = next(iter(info)), []
+    for n in list(info)[1:]:
+        for key in ("com", "fit"):
+            diffs.append({"a": n, "b": first, "measure": key,
+                          **two_sample(samples[n][key], samples[first][key],
+                                       n_resamples=n_resamples, rng=rng)})
+    return pd.DataFrame(rows), pd.DataFrame(diffs)
 
 
 def _bed_frames(h5, scene, t0, every_s=0.5, t_end=math.inf):
@@ -1342,6 +1384,21 @@ def mean_trajectory_figure(table, paths, names, colours, path: Path):
 
 # ---------------------------------------------------------------- command line
 
+def _angles_only(runs: dict, args) -> int:
+    spin_up = SPIN_UP_S.get(args.scale, 1.0) if args.spin_up_s is None else args.spin_up_s
+    angles, diffs = angle_table(runs, spin_up, args.window_end_s)
+    (args.out / "tables").mkdir(parents=True, exist_ok=True)
+    angles.to_csv(args.out / "tables" / "angles.csv", index=False)
+    diffs.to_csv(args.out / "tables" / "angle_differences.csv", index=False)
+    text = "\n".join([f"# Dynamic angle of repose (spin-up {spin_up:g} s discarded)", "",
+                      _md(angles, 4), "", "## Each run minus the first [deg]", "",
+                      _md(diffs[["a", "b", "measure", "n_a", "n_b", "difference", "ci_low",
+                                 "ci_high", "welch_p"]], 3), ""])
+    (args.out / "angles.md").write_text(text)
+    print(text, flush=True)
+    return 0
+
+
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--scale", choices=sorted(SCALES), default="pilot")
@@ -1365,6 +1422,9 @@ def main(argv=None):
                          "of each run); compares runs of different lengths over one window")
     ap.add_argument("--mean-field-cell-d", type=float, default=MEAN_FIELD["cell_diameters"],
                     help="cell edge of the mean velocity field, in bed diameters (%(default)s)")
+    ap.add_argument("--angles-only", action="store_true",
+                    help="with --runs: only the dynamic angle of repose of each run and its "
+                         "difference to the first (e.g. one wall at two time steps)")
     ap.add_argument("--no-figures", action="store_true")
     ap.add_argument("--no-progress", action="store_true")
     args = ap.parse_args(argv)
@@ -1379,7 +1439,11 @@ def main(argv=None):
         missing = [p for p in runs.values() if not Path(p).exists()]
         if missing:
             ap.error(f"--runs: {missing[0]}: no such file")
+    if args.angles_only and runs is None:
+        ap.error("--angles-only needs --runs")
     try:
+        if args.angles_only:
+            return _angles_only(runs, args)
         if not args.analyse and runs is None:
             run_cases(args.scale, args.out, threads=args.threads, duration_s=args.duration,
                       progress=not args.no_progress, only=args.cases)

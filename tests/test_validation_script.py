@@ -83,6 +83,20 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
                     f"rough={out / 'rough6.h5'}"]) == 0
     cut = pd.read_csv(short / "tables" / "runs.csv")
     assert (cut["window_end_s"] == 0.8).all() and (runs["window_end_s"] == 1.0).all()
+    # the angles alone (e.g. one wall at two time steps): the analysis's numbers
+    only = tmp_path / "angles"
+    assert vp.main(["--smoke", "-o", str(only), "--angles-only", "--runs",
+                    f"smooth={out / 'smooth.h5'}", f"rough6={out / 'rough6.h5'}"]) == 0
+    got = pd.read_csv(only / "tables" / "angles.csv").set_index("run")
+    want = angles.set_index("case")
+    for col in ("angle_com_deg", "angle_fit_deg"):
+        assert got.loc["rough6", col] == pytest.approx(want.loc["rough6", col], abs=1e-3)
+    diff = pd.read_csv(only / "tables" / "angle_differences.csv").set_index("measure")
+    assert diff.loc["com", "difference"] == pytest.approx(
+        want.loc["rough6", "angle_com_deg"] - want.loc["smooth", "angle_com_deg"], abs=2e-3)
+    assert "Each run minus the first" in (only / "angles.md").read_text()
+    with pytest.raises(SystemExit):
+        vp.main(["--smoke", "-o", str(only), "--angles-only"])
     assert (cut["complete_circulations_steady"] <= runs["complete_circulations_steady"]).all()
     assert cut["complete_circulations_steady"].sum() < runs["complete_circulations_steady"].sum()
     with pytest.raises(SystemExit):
