@@ -418,7 +418,8 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     if circ.loc[tracer, "track"].nunique() >= 2:
         tables.update(tracer_experiment(
             circ, names, selection, rng, n_resamples=n_resamples,
-            d_bed_m=min(info[n]["scene"].bed.diameter_m for n in names)))
+            d_bed_m=min(info[n]["scene"].bed.diameter_m for n in names),
+            d_tracer_m=max(t.diameter_m for n in names for t in info[n]["scene"].tracers)))
 
     # the paper's own measure: mean trajectories through the mean velocity field
     mt, mean_paths = mean_trajectory_tables(info, names, mean_field or MEAN_FIELD)
@@ -963,12 +964,14 @@ def serial_correlation(circ, quantity="drift_m") -> dict:
 
 
 def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
-                      n_resamples=2000):
+                      d_tracer_m=None, n_resamples=2000):
     """How many circulations per wall separate smooth from rough, per kind of start.
 
     For tracers and beds apart, starts at ``|x|`` in ``selection.abs_x_m`` at any depth
     (the experiment's selection) and those of them within ``selection.wall_layers`` bed
-    diameters of the wall (a depth selection that X-ray tracking allows), drift and
+    diameters of the wall (a depth selection that X-ray tracking allows; for tracers of
+    ``d_tracer_m`` the band is wider by their extra radius, ``(d_tracer - d_bed) / 2``, so
+    that it holds the same contact layer), drift and
     displacement: the difference of means with its bootstrap interval, the normal-theory
     count for 80 % power at the 5 % level, ``7.85 (s_a^2 + s_b^2) / diff^2``, that count
     scaled by the serial-correlation inflation of the particles' successive circulations
@@ -987,7 +990,9 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
     tracer = _is_tracer(circ)
     in_x = ((circ["start_abs_x_m"] >= selection.abs_x_m[0])
             & (circ["start_abs_x_m"] <= selection.abs_x_m[1])).to_numpy()
-    near = (circ["start_wall_distance_m"] <= selection.wall_layers * d_bed_m).to_numpy()
+    band_m = selection.wall_layers * d_bed_m + np.where(
+        tracer, 0.5 * ((d_tracer_m or d_bed_m) - d_bed_m), 0.0)
+    near = circ["start_wall_distance_m"].to_numpy(float) <= band_m
     rows = []
     for who, kind in (("tracers", tracer), ("beds", ~tracer)):
         for starts, sel in (("abs(x) ~ 0.03 m, any depth", in_x),
@@ -1023,7 +1028,8 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
 
 
 def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=2000,
-                      counts=(5, 7, 10, 20, 50, 100, 200, 500), d_bed_m=None):
+                      counts=(5, 7, 10, 20, 50, 100, 200, 500), d_bed_m=None,
+                      d_tracer_m=None):
     """Drift statistics of single tracers under the experiment's selection (item 4).
 
     The paper's experiment keeps one tracer's circulations that start at
@@ -1040,7 +1046,8 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
         ``tracer_power`` (resampled power of n tracer circulations per wall and the
         counts and hours of X-ray tracking for 80 % power, with and without the serial
         correlation of a tracer's successive circulations) and, given ``d_bed_m`` (the
-        beds' diameter [m]), ``tracer_separation`` (:func:`separation_counts`).
+        beds' diameter [m]) and optionally ``d_tracer_m``, ``tracer_separation``
+        (:func:`separation_counts`).
     """
     import pandas as pd
     from compare import describe_sample, two_sample
@@ -1091,6 +1098,7 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
            "tracer_power": power}
     if d_bed_m is not None:
         out["tracer_separation"] = separation_counts(circ, names, selection, d_bed_m, rng,
+                                                     d_tracer_m=d_tracer_m,
                                                      n_resamples=n_resamples)
     return out
 

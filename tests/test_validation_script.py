@@ -118,7 +118,7 @@ def _synthetic_tracer_circulations(seed=3, n_tracers=24, per_tracer=40, rho=0.5)
                              "displacement_m": abs(e), "period_s": 4.0,
                              "start_time_s": 4.0 * i,
                              "start_abs_x_m": 0.03 if i % 2 == 0 else 0.01,
-                             "start_wall_distance_m": 0.004 if i % 4 == 0 else 0.02})
+                             "start_wall_distance_m": 0.0065 if i % 4 == 0 else 0.02})
         for i in range(50):            # beds: another population, not used for tracers
             rows.append({"wall": wall, "track": f"bed_{i:07d}", "drift_m": 1.0,
                          "displacement_m": 1.0, "period_s": 1.0, "start_time_s": 0.0,
@@ -142,7 +142,7 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp, tmp_pa
 
     circ = _synthetic_tracer_circulations(rho=0.5)
     t = vp.tracer_experiment(circ, ["smooth", "rough4"], vp.Selection(), np.random.default_rng(1),
-                             n_resamples=200, d_bed_m=0.004)
+                             n_resamples=200, d_bed_m=0.004, d_tracer_m=0.006)
     s = t["tracer_samples"]
     drift = s[(s["particles"] == "tracers") & (s["quantity"] == "drift_m")].set_index("case")
     assert drift.loc["smooth", "count"] == 24 * 20          # only starts at |x| ~ 3 cm
@@ -162,7 +162,8 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp, tmp_pa
     # hours: n80 / share in range * period (4 s), for the slower of the walls
     assert p["tracking_hours_for_80pct"].iloc[0] == pytest.approx(n80 / 0.5 * 4.0 / 3600,
                                                                   rel=0.01)
-    # by kind of start: near-wall starts (1.5 d = 6 mm) are every fourth circulation
+    # by kind of start: near-wall starts are every fourth circulation (at 6.5 mm: within
+    # 1.5 bed diameters plus the 6 mm tracer's extra 1 mm of radius)
     sep = t["tracer_separation"].set_index(["particles", "starts", "quantity"])
     near = sep.loc[("tracers", "abs(x) ~ 0.03 m, near wall", "drift_m")]
     assert (near["n_a"], near["n_b"]) == (24 * 10, 24 * 10)
