@@ -1274,11 +1274,12 @@ def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None, radiu
         plt.close(fig)
 
 
-def separation_figure(sep, path: Path, counts=np.logspace(0, 5, 60)):
+def separation_figure(sep, path: Path, counts=np.logspace(0, 5, 60), min_pool=10):
     """When n circulations per wall separate the walls: |difference| over the expected
     half-width of its 95 % interval, ``|d| sqrt(n) / (1.96 sqrt((s_a^2 + s_b^2) f))`` with
     ``f`` the serial-correlation inflation; above 1 the interval excludes 0 on average,
-    above 1.43 in 80 % of experiments."""
+    above 1.43 in 80 % of experiments. Rows measured on fewer than ``min_pool``
+    circulations of either wall are left out (their s.d. and difference mean little)."""
     import matplotlib.pyplot as plt
 
     styles = {("tracers", "any depth"): ("tab:purple", "-"),
@@ -1287,7 +1288,7 @@ def separation_figure(sep, path: Path, counts=np.logspace(0, 5, 60)):
     fig, axes = plt.subplots(1, 2, figsize=(8.0, 3.2), dpi=90, sharey=True)
     for ax, q in zip(axes, ("drift_m", "displacement_m")):
         for _, r in sep[sep["quantity"] == q].iterrows():
-            if not 0 < r["n_for_80pct"] < np.inf:   # identical samples: nothing to draw
+            if not 0 < r["n_for_80pct"] < np.inf or min(r["n_a"], r["n_b"]) < min_pool:
                 continue
             where = r["starts"].split(", ")[-1]
             colour, ls = styles.get((r["particles"], where), ("k", ":"))
