@@ -995,9 +995,12 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
     near = circ["start_wall_distance_m"].to_numpy(float) <= band_m
     rows = []
     for who, kind in (("tracers", tracer), ("beds", ~tracer)):
+        wall = {n: kind & (circ["wall"] == n).to_numpy() for n in names}
+        inflation = {(n, q): serial_correlation(circ[wall[n]], q)["inflation"]
+                     for n in names for q in ("drift_m", "displacement_m")
+                     if wall[n].any()}
         for starts, sel in (("abs(x) ~ 0.03 m, any depth", in_x),
                             ("abs(x) ~ 0.03 m, near wall", in_x & near)):
-            wall = {n: kind & (circ["wall"] == n).to_numpy() for n in names}
             for other in names[1:]:
                 pair = (names[0], other)
                 share = [sel[wall[n]].mean() if wall[n].any() else np.nan for n in pair]
@@ -1010,8 +1013,7 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
                     spread = a.var(ddof=1) + b.var(ddof=1)
                     n80 = 7.85 * spread / diff["difference"] ** 2 \
                         if diff["difference"] != 0 else (np.inf if spread > 0 else np.nan)
-                    infl = max(serial_correlation(circ[wall[n]], q)["inflation"]
-                               for n in pair)
+                    infl = max(inflation[(n, q)] for n in pair)
                     hours = max(n80 / max(f, 1e-12) * t / 3600.0
                                 for f, t in zip(share, period))
                     rows.append({"particles": who, "starts": starts, "a": pair[0],
