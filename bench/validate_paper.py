@@ -431,16 +431,17 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     facts = []
     for n in names:
         r, sc = info[n]["results"], info[n]["scene"]
+        reached_s = _rotation_reached_s(info[n]["h5"])
         facts.append({"case": n, "wall": sc.wall.kind,
                       "wall_particle_diameter_m": sc.wall.particle_diameter_m,
                       "bed_diameter_m": sc.bed.diameter_m, "n_bed": r.get("n_bed"),
                       "n_wall_particles": r.get("n_wall_particles"),
                       "fill_reached": r.get("settle", {}).get("fill_fraction_reached"),
-                      "duration_s": _rotation_reached_s(info[n]["h5"]),
+                      "duration_s": reached_s,
                       "dt_s": sc.dt_s,
                       "steady_time_s": r.get("steady_time_s"),
                       "spin_up_discarded_s": info[n]["spin_up_s"],
-                      "window_end_s": min(window_end_s, _rotation_reached_s(info[n]["h5"])),
+                      "window_end_s": min(window_end_s, reached_s),
                       "max_overlap_ratio": _max_overlap(info[n]["h5"]),
                       "fixed_bed_share_median": float(data.tracks.loc[
                           data.tracks["file"] == str(info[n]["h5"]),
