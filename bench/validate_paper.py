@@ -24,6 +24,7 @@ Outputs (``OUT/``): ``<case>.h5`` (runs), ``manifest.json`` (run times, scenes, 
 from __future__ import annotations
 
 import argparse
+import itertools
 import json
 import math
 import os
@@ -80,6 +81,9 @@ class Selection:
 #: default fifth of the wall speed classed most of the bed as flowing. Drift, displacement
 #: and period run from start to start and do not depend on this tolerance beyond which
 #: starts are detected.
+#: One colour per case in the figures, in the order the cases are given (smooth first).
+CASE_COLOURS = ("tab:blue", "tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown",
+                "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 ANALYSIS_OPTIONS = {"bed_tolerance_fraction": 0.5, "use_recorded_velocity": False}
 
 
@@ -293,6 +297,13 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
     selection = selection or SELECTIONS.get(scale, Selection())
     if runs:
         names = list(runs)
+        by_file = {}
+        for n, p in runs.items():
+            by_file.setdefault(Path(p).resolve(), []).append(n)
+        twice = [ns for ns in by_file.values() if len(ns) > 1]
+        if twice:   # circulations are labelled by their file: one file, one case
+            raise SystemExit(f"runs {', '.join(twice[0])} are the same file "
+                             f"{runs[twice[0][0]]}; give each case its own run")
         info = _case_info({n: Path(p) for n, p in runs.items()})
         man = {"cases": {n: {"duration_s": info[n]["scene"].time.duration_s,
                              "wall_s_total": info[n]["results"].get("wall_s")}
@@ -1217,7 +1228,7 @@ def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None, radiu
     import matplotlib.pyplot as plt
 
     fig_dir.mkdir(parents=True, exist_ok=True)
-    colours = dict(zip(names, ("tab:blue", "tab:red", "tab:orange", "tab:green")))
+    colours = dict(zip(names, itertools.cycle(CASE_COLOURS)))
     bx = tables["by_start_x"]
     fig, axes = plt.subplots(1, 2, figsize=(7.5, 3.0), dpi=90)
     for ax, q, title in zip(axes, ("drift_m", "displacement_m"), ("drift", "displacement")):
@@ -1363,7 +1374,7 @@ def mean_trajectory_figure(table, paths, names, colours, path: Path):
     import matplotlib.pyplot as plt
 
     fig, axes = plt.subplots(1, 3, figsize=(10.5, 3.2), dpi=90)
-    styles = dict(zip(names, ("-", "--", ":", "-.")))
+    styles = dict(zip(names, itertools.cycle(("-", "--", ":", "-."))))
     for n in names:
         xs = table[(table["case"] == n) & (table["series"] == "x")]
         for j, (_, row) in enumerate(xs.iterrows()):

@@ -2,6 +2,7 @@
 
 import json
 import math
+import shutil
 
 import pandas as pd
 import pytest
@@ -76,13 +77,23 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
     assert list(theirs["case"]) == ["smooth", "rough"]
     assert list(theirs["complete_circulations_steady"]) == \
         list(runs["complete_circulations_steady"])
-    # a common window: circulations must end by --window-end-s
+    # a common window: circulations must end by --window-end-s; more cases than the
+    # figures' first four colours (e.g. a friction or seed series) are drawn too
     short = tmp_path / "short"
-    assert vp.main(["--smoke", "-o", str(short), "--no-progress", "--no-figures",
-                    "--window-end-s", "0.8", "--runs", f"smooth={out / 'smooth.h5'}",
-                    f"rough={out / 'rough6.h5'}"]) == 0
+    series = [f"smooth={out / 'smooth.h5'}", f"rough={out / 'rough6.h5'}"]
+    for name, f in (("smooth_b", "smooth.h5"), ("rough_b", "rough6.h5"),
+                    ("rough_c", "rough6.h5")):
+        shutil.copy(out / f, tmp_path / f"{name}.h5")
+        series.append(f"{name}={tmp_path / f'{name}.h5'}")
+    with pytest.raises(SystemExit, match="same file"):   # one file under two names
+        vp.main(["--smoke", "-o", str(short), "--no-progress", "--no-figures", "--runs",
+                 series[0], f"again={out / 'smooth.h5'}"])
+    assert vp.main(["--smoke", "-o", str(short), "--no-progress", "--window-end-s", "0.8",
+                    "--runs", *series]) == 0
     cut = pd.read_csv(short / "tables" / "runs.csv")
     assert (cut["window_end_s"] == 0.8).all() and (runs["window_end_s"] == 1.0).all()
+    assert list(cut["case"]) == ["smooth", "rough", "smooth_b", "rough_b", "rough_c"]
+    assert (short / "figures" / "mean_trajectories.png").exists()
     # the angles alone (e.g. one wall at two time steps): the analysis's numbers
     only = tmp_path / "angles"
     assert vp.main(["--smoke", "-o", str(only), "--angles-only", "--runs",
@@ -97,8 +108,10 @@ def test_smoke_runs_analyses_and_skips_finished_cases(vp, tmp_path):
     assert "Each run minus the first" in (only / "angles.md").read_text()
     with pytest.raises(SystemExit):
         vp.main(["--smoke", "-o", str(only), "--angles-only"])
-    assert (cut["complete_circulations_steady"] <= runs["complete_circulations_steady"]).all()
-    assert cut["complete_circulations_steady"].sum() < runs["complete_circulations_steady"].sum()
+    got, full = cut.set_index("case")["complete_circulations_steady"], \
+        runs.set_index("case")["complete_circulations_steady"].rename({"rough6": "rough"})
+    assert got["smooth_b"] == got["smooth"] and got["rough_b"] == got["rough_c"] == got["rough"]
+    assert (got[full.index] <= full).all() and got[full.index].sum() < full.sum()
     with pytest.raises(SystemExit):
         vp.main(["-o", str(other), "--runs", str(out / "smooth.h5")])   # no NAME=
 
