@@ -69,6 +69,24 @@ def test_import_selected_types_with_velocity_and_radius(tmp_path):
     assert tracks["p3"].meta.tracer_diameter_m == pytest.approx(0.004)
 
 
+def test_chunks_fit_the_import_so_short_imports_stay_small(tmp_path):
+    import h5py
+
+    dump = tmp_path / "run.dump"
+    dump.write_text("".join(snapshot(s, rows_at(s)) for s in range(0, 150_000, 1000)))
+    short, long = tmp_path / "short.h5", tmp_path / "long.h5"
+    import_dumps([dump], short, meta(), timestep_s=2e-6, progress=False)
+    import_dumps([dump], long, meta(), timestep_s=2e-6, chunk_snapshots=100, progress=False)
+    with h5py.File(short) as a, h5py.File(long) as b:
+        # 150 snapshots in one batch: one chunk of 150 samples (not 4096) per column
+        assert a["tracks/p1/x"].chunks == (150,) and a["tracks/p1/x"].shape == (150,)
+        # batches of 100: chunks of 100, the track still whole and in order
+        assert b["tracks/p1/x"].chunks == (100,) and b["tracks/p1/x"].shape == (150,)
+    np.testing.assert_array_equal(read_track(long, "p1").data["x"],
+                                  read_track(short, "p1").data["x"])
+    assert short.stat().st_size < 200_000
+
+
 def test_axis_map_origin_scale_and_item_time(tmp_path):
     # dump in millimetres, rotation axis along dump z, dump y is up, centre at (100, 100, 100)
     rows = [(1, 1, 110.0, 130.0, 70.0)]

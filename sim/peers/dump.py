@@ -370,7 +370,14 @@ def _buffer_snapshot(snap, path, buffers, metadata, timestep_s, time_scale_s, ax
 
 
 def _flush(writer, buffers, created) -> int:
+    """Append every particle's buffered samples in one batch; returns the samples written.
+
+    A particle's track is created at its first flush, with an HDF5 chunk as long as that
+    first batch (64 to 4096 samples): an import of a few hundred snapshots is then about
+    the size of its data, not one 4096-sample chunk per column per particle.
+    """
     n = 0
+    batch = {}
     for pid, rows in buffers.items():
         if not rows:
             continue
@@ -379,7 +386,8 @@ def _flush(writer, buffers, created) -> int:
         if pid not in created:
             over = {} if rows[0][4] is None else {"tracer_diameter_m": float(rows[0][4])}
             writer.create_track(name, over, columns=["frame"] + (["vx", "vy", "vz"] if has_vel
-                                                                 else []))
+                                                                 else []),
+                                flush=False, chunk_samples=min(max(len(rows), 64), 4096))
             created.add(pid)
         pos = np.array([r[2] for r in rows])
         cols = dict(t=np.array([r[0] for r in rows]), x=pos[:, 0], y=pos[:, 1], z=pos[:, 2],
@@ -387,7 +395,9 @@ def _flush(writer, buffers, created) -> int:
         if has_vel:
             vel = np.array([r[3] for r in rows])
             cols.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])
-        writer.append(name, **cols)
+        batch[name] = cols
         n += len(rows)
         rows.clear()
+    if batch:
+        writer.append_many(batch)
     return n
