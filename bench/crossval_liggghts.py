@@ -218,6 +218,103 @@ def _liggghts_totals(deck: Path) -> dict:
     return totals
 
 
+def snapshots(track_path, stride=1, t_max=math.inf):
+    """Positions (T, N, 3) and velocities of all tracks sampled at common times <= t_max."""
+    from tumblerlab.trackfile import iter_tracks
+
+    pos, vel, t = [], [], None
+    for tr in iter_tracks(track_path):
+        if t is None:
+            t = tr.data["t"].to_numpy()
+        n = min(len(t), len(tr.data))
+        pos.append(tr.data[["x", "y", "z"]].to_numpy()[:n])
+        vel.append(tr.data[["vx", "vy", "vz"]].to_numpy()[:n])
+    n = min(min(len(p) for p in pos), int(np.searchsorted(t, t_max + 1e-9)))
+    P = np.stack([p[:n] for p in pos], axis=1)[::stride]
+    V = np.stack([v[:n] for v in vel], axis=1)[::stride]
+    return t[:n][::stride], P, V
+
+
+#: Agreement asked for (issue 10): free-surface angle within 1 degree, the other
+#: quantities within 3 % -- where the statistics can resolve that much.
+ANGLE_TOLERANCE_DEG = 1.0
+RELATIVE_TOLERANCE = 0.03
+#: Snapshots are averaged in blocks of this length before standard errors are taken
+#: (consecutive 20 Hz snapshots of the same flow are not independent).
+BLOCK_S = 0.25
+
+
+def _block_mean_sem(t, values, block_s=BLOCK_S):
+    """Mean and standard error of ``values`` from means over blocks of ``block_s``."""
+    ok = np.isfinite(values)
+    t, values = np.asarray(t)[ok], np.asarray(values)[ok]
+    if values.size == 0:
+        return math.nan, math.nan
+    block = np.floor((t - t.min()) / block_s).astype(int)
+    means = np.array([values[block == b].mean() for b in np.unique(block)])
+    sem = float(np.std(means, ddof=1) / math.sqrt(means.size)) if means.size > 1 else math.nan
+    return float(np.mean(values)), sem
+
+
+def surface_and_layer(track_path, radius_m, omega, d_bed, t_max=math.inf):
+    """Free-surface angle [deg] and flowing-layer thickness [m] at the equator.
+
+    Both over the second half of the rotation (up to ``t_max``): the angle per snapshot
+    from a plane fit of the top particles; the layer, in the slab |x| < d, |y| < 2 d, as
+    the vertical depth below the slab's highest particle of its deepest particle moving
+    faster than 0.3 omega R relative to the solid body, with heights taken relative to
+    the fitted surface's slope (``z - y tan(angle)``, the depth at y = 0; without it the
+    slope across the slab, 4 d tan(angle), would add up to 9 mm for 4 mm beds).
+    Also returns the angle's whole time series (for the figure).
+    """
+    from sim.observables import surface_angle_fit
+    from tumblerlab.frame import solid_body_velocity
+
+    t, P, V = snapshots(track_path, t_max=t_max)
+    radii = np.full(P.shape[1], d_bed / 2)
+    angle = np.degrees([surface_angle_fit(p, radii, radius_m) for p in P])
+    late = t >= t[-1] / 2
+    thick = np.full(t.size, math.nan)
+    for k in np.flatnonzero(late & np.isfinite(angle)):
+        p, v = P[k], V[k]
+        slab = (np.abs(p[:, 0]) < d_bed) & (np.abs(p[:, 1]) < 2 * d_bed)
+        if slab.sum() < 5:
+            continue
+        dv = np.linalg.norm(v[slab] - solid_body_velocity(p[slab], omega), axis=1)
+        moving = dv > 0.3 * omega * radius_m
+        if moving.any():
+            height = p[slab, 2] - p[slab, 1] * math.tan(math.radians(angle[k]))
+            thick[k] = height.max() - height[moving].min()
+    a, a_sem = _block_mean_sem(t[late], angle[late])
+    h, h_sem = _block_mean_sem(t[late], thick[late])
+    return {"angle_deg": a, "angle_sem_deg": a_sem, "layer_m": h, "layer_sem_m": h_sem,
+            "window_s": [float(t[late][0]), float(t[-1])], "n_snapshots": int(late.sum()),
+            "angle_series": {"t_s": t.tolist(), "angle_deg": angle.tolist()}}
+
+
+def circulation_stats(paths, t_max=math.inf):
+    """Period, drift and displacement of the complete circulations of both runs that
+    end by ``t_max``."""
+    from compare import CirculationOptions, load_circulations, two_sample
+
+    data = load_circulations(paths, CirculationOptions(use_recorded_velocity=False))
+    done = data.complete
+    done = done[done["start_time_s"] + done["period_s"] <= t_max + 1e-9]
+    by_file = {str(p): g for p, g in done.groupby("file")}
+    a, b = (by_file.get(str(p)) for p in paths)
+    out = {}
+    for q in ("period_s", "drift_m", "displacement_m"):
+        va = a[q].to_numpy() if a is not None else np.array([])
+        vb = b[q].to_numpy() if b is not None else np.array([])
+        res = two_sample(va, vb, rng=0)
+        out[q] = {"tumblerlab": res["mean_a"], "liggghts": res["mean_b"],
+                  "sd": [float(np.std(va, ddof=1)) if va.size > 1 else math.nan,
+                         float(np.std(vb, ddof=1)) if vb.size > 1 else math.nan],
+                  "n": [int(va.size), int(vb.size)],
+                  **{k: res[k] for k in ("difference", "ci_low", "ci_high", "welch_p")}}
+    return out
+
+
 def engine_wall_times(out: Path, ours: Path, scene) -> dict:
     """Wall time [s] of each engine's run, from its own record, and its speed.
 

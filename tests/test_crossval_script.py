@@ -1,8 +1,10 @@
 """bench/crossval_liggghts.py: LIGGGHTS' logs read across continued jobs, and (when LIGGGHTS is
-installed) a comparison job that ended early goes on from its restart file."""
+installed) a comparison job that ended early goes on from its restart file; the
+comparison's measures on synthetic beds and tracks of known truth."""
 
 import shutil
 
+import numpy as np
 import pytest
 
 
@@ -121,3 +123,97 @@ def test_a_job_that_ended_early_goes_on_from_its_restart(cv, tmp_path, monkeypat
     calls.clear()
     cv.run_liggghts(scene, tmp_path, 1)
     assert calls == []
+
+
+R_M, D_BED_M, OMEGA = 0.035, 0.002, np.pi / 2
+
+
+def _tilted_bed_track_file(path, angle_deg, layer_m, n_times=5, seed=0):
+    """Beds in a 3.5 cm sphere below the plane z = -0.015 + y tan(angle); those within
+    ``layer_m`` (vertically) of it flow at 0.5 m/s down the slope, the rest turn with the
+    tumbler. One track per bed, sampled at 20 Hz."""
+    from compare.kinematic import kinematic_metadata
+    from tumblerlab.frame import solid_body_velocity
+    from tumblerlab.trackfile import TrackWriter
+
+    rng = np.random.default_rng(seed)
+    slope = np.tan(np.radians(angle_deg))
+    # a skin of beds just under the whole surface (what the plane fit sees) and the
+    # equatorial slab filled from the surface down (what the layer measure sees)
+    xy = rng.uniform(-R_M, R_M, (900, 2))
+    skin = np.column_stack([xy, -0.015 + xy[:, 1] * slope - rng.uniform(0, 5e-4, len(xy))])
+    slab = rng.uniform((-D_BED_M, -2 * D_BED_M, -R_M), (D_BED_M, 2 * D_BED_M, 0.0), (400, 3))
+    slab = slab[slab[:, 2] < -0.015 + slab[:, 1] * slope]
+    pts = np.concatenate([skin, slab])
+    pts = pts[np.linalg.norm(pts, axis=1) < R_M - D_BED_M / 2]
+    depth = -0.015 + pts[:, 1] * slope - pts[:, 2]
+    vel = solid_body_velocity(pts, OMEGA)
+    vel[depth < layer_m, 1] -= 0.5
+    t = np.arange(n_times) * 0.05
+    with TrackWriter(path, file_metadata=kinematic_metadata(radius_m=R_M)) as w:
+        batch = {}
+        for i, (p, v) in enumerate(zip(pts, vel)):
+            w.create_track(f"p{i}", columns=["vx", "vy", "vz"], flush=False)
+            batch[f"p{i}"] = dict(t=t, x=np.full(t.size, p[0]), y=np.full(t.size, p[1]),
+                                  z=np.full(t.size, p[2]), vx=np.full(t.size, v[0]),
+                                  vy=np.full(t.size, v[1]), vz=np.full(t.size, v[2]))
+        w.append_many(batch)
+
+
+@pytest.fixture(scope="module")
+def tilted_beds(cv, tmp_path_factory):
+    """surface_and_layer of beds at 30 deg (two random fills) and at 33 deg, layer 6 mm."""
+    folder = tmp_path_factory.mktemp("beds")
+    got = {}
+    for name, angle, seed in (("a", 30.0, 0), ("b", 30.0, 1), ("steep", 33.0, 0)):
+        _tilted_bed_track_file(folder / f"{name}.h5", angle, 0.006, seed=seed)
+        got[name] = cv.surface_and_layer(folder / f"{name}.h5", R_M, OMEGA, D_BED_M)
+    got["cut"] = cv.surface_and_layer(folder / "a.h5", R_M, OMEGA, D_BED_M, t_max=0.1)
+    return got
+
+
+def test_surface_angle_and_layer_of_a_known_bed(tilted_beds):
+    got = tilted_beds["a"]
+    # a plane fit of the highest beds' tops: the angle within 1 deg of the bed's 30 deg
+    assert got["angle_deg"] == pytest.approx(30.0, abs=1.0)
+    assert tilted_beds["steep"]["angle_deg"] == pytest.approx(33.0, abs=1.0)
+    # the deepest flowing bed of the equatorial slab lies 6 mm (vertically, at y = 0)
+    # below the surface, which the slab's highest bed nearly touches
+    assert got["layer_m"] == pytest.approx(0.006, abs=0.0015)
+    assert got["window_s"] == [0.1, 0.2] and got["n_snapshots"] == 3
+    assert len(got["angle_series"]["t_s"]) == 5
+    # t_max cuts the window: the second half of what is left
+    assert tilted_beds["cut"]["window_s"] == [0.05, 0.1]
+
+
+def test_circulation_stats_recover_known_drifts_and_cut_at_t_max(cv, tmp_path):
+    from compare.kinematic import kinematic_metadata, kinematic_track
+
+    a = kinematic_track(6, drift_m=1e-3, meta=kinematic_metadata(wall_kind="smooth"))
+    b = kinematic_track(6, drift_m=3e-3, meta=kinematic_metadata(wall_kind="smooth"))
+    a.write(tmp_path / "a.h5", "tracer0")
+    b.write(tmp_path / "b.h5", "tracer0")
+    paths = [tmp_path / "a.h5", tmp_path / "b.h5"]
+    got = cv.circulation_stats(paths)
+    drift = got["drift_m"]
+    assert drift["n"] == [6, 6]
+    assert drift["tumblerlab"] == pytest.approx(1e-3, abs=2e-4)
+    assert drift["liggghts"] == pytest.approx(3e-3, abs=2e-4)
+    assert drift["difference"] == pytest.approx(-2e-3, abs=3e-4)
+    period = got["period_s"]["tumblerlab"]
+    cut = cv.circulation_stats(paths, t_max=3.5 * period)["drift_m"]["n"]
+    assert 1 <= cut[0] < 6 and 1 <= cut[1] < 6
+
+
+def test_table_rows_judge_each_quantity_against_its_tolerance(cv, tilted_beds):
+    wall_s = {"tumblerlab_s": 10.0, "tumblerlab_M_steps_s": 5.0, "tumblerlab_threads": 1,
+              "liggghts_s": 20.0, "liggghts_M_steps_s": 2.5, "liggghts_procs": 1,
+              "liggghts_stopped_early": False}
+    same = {"tumblerlab": tilted_beds["a"], "liggghts": tilted_beds["b"], "circulations": {},
+            "wall_s": wall_s, "rotation_compared_s": 0.2}
+    rows = cv.table_rows("smooth", same)
+    assert next(r for r in rows if "free-surface angle [deg]" in r).endswith("| agrees |")
+    steeper = dict(same, liggghts=tilted_beds["steep"])
+    rows = cv.table_rows("smooth", steeper)
+    assert not next(r for r in rows if "free-surface angle [deg]" in r).endswith("| agrees |")
+    assert next(r for r in rows if "RMS difference" in r).endswith("| differs |")
