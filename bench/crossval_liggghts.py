@@ -219,19 +219,22 @@ def _liggghts_totals(deck: Path) -> dict:
 
 
 def snapshots(track_path, stride=1, t_max=math.inf):
-    """Positions (T, N, 3) and velocities of all tracks sampled at common times <= t_max."""
+    """Positions (T, N, 3) and velocities of the tracks sampled at common times <= t_max.
+
+    The times are those of the longest track; a track that lacks some of them (a particle
+    one part of a continued run did not dump, e.g. the tracer of an old deck's first part)
+    is left out rather than cutting every track to its length.
+    """
     from tumblerlab.trackfile import iter_tracks
 
-    pos, vel, t = [], [], None
-    for tr in iter_tracks(track_path):
-        if t is None:
-            t = tr.data["t"].to_numpy()
-        n = min(len(t), len(tr.data))
-        pos.append(tr.data[["x", "y", "z"]].to_numpy()[:n])
-        vel.append(tr.data[["vx", "vy", "vz"]].to_numpy()[:n])
-    n = min(min(len(p) for p in pos), int(np.searchsorted(t, t_max + 1e-9)))
-    P = np.stack([p[:n] for p in pos], axis=1)[::stride]
-    V = np.stack([v[:n] for v in vel], axis=1)[::stride]
+    tracks = [(tr.data["t"].to_numpy(), tr.data[["x", "y", "z"]].to_numpy(),
+               tr.data[["vx", "vy", "vz"]].to_numpy()) for tr in iter_tracks(track_path)]
+    t = max((tt for tt, _, _ in tracks), key=len)
+    n = int(np.searchsorted(t, t_max + 1e-9))
+    whole = [(p[:n], v[:n]) for tt, p, v in tracks
+             if len(tt) >= n and np.allclose(tt[:n], t[:n], rtol=0, atol=1e-9)]
+    P = np.stack([p for p, _ in whole], axis=1)[::stride]
+    V = np.stack([v for _, v in whole], axis=1)[::stride]
     return t[:n][::stride], P, V
 
 
@@ -339,9 +342,10 @@ def engine_wall_times(out: Path, ours: Path, scene) -> dict:
 
 
 def _last_time(track_path) -> float:
+    """The latest time any track of the file reached [s] (how far the run got)."""
     from tumblerlab.trackfile import iter_tracks
 
-    return float(next(iter(iter_tracks(track_path))).data["t"].iloc[-1])
+    return max(float(tr.data["t"].iloc[-1]) for tr in iter_tracks(track_path))
 
 
 #: Fewest circulations per engine for a verdict on their statistics.

@@ -217,3 +217,20 @@ def test_table_rows_judge_each_quantity_against_its_tolerance(cv, tilted_beds):
     rows = cv.table_rows("smooth", steeper)
     assert not next(r for r in rows if "free-surface angle [deg]" in r).endswith("| agrees |")
     assert next(r for r in rows if "RMS difference" in r).endswith("| differs |")
+
+
+def test_snapshots_leave_out_a_track_that_lacks_later_times(cv, tmp_path):
+    from compare.kinematic import kinematic_metadata
+    from tumblerlab.trackfile import TrackWriter
+
+    t = np.arange(6) * 0.05
+    with TrackWriter(tmp_path / "run.h5", file_metadata=kinematic_metadata()) as w:
+        for name, n in (("p1", 3), ("p2", 6), ("p3", 6)):   # p1: only the first part's
+            w.create_track(name, columns=["vx", "vy", "vz"])
+            w.append(name, t=t[:n], x=np.full(n, 0.01), y=np.zeros(n), z=np.full(n, -0.03),
+                     vx=np.zeros(n), vy=np.zeros(n), vz=np.zeros(n))
+    times, P, V = cv.snapshots(tmp_path / "run.h5")
+    assert P.shape == V.shape == (6, 2, 3) and times[-1] == pytest.approx(0.25)
+    assert cv._last_time(tmp_path / "run.h5") == pytest.approx(0.25)
+    times, P, _ = cv.snapshots(tmp_path / "run.h5", t_max=0.1)   # all three reach 0.1 s
+    assert P.shape == (3, 3, 3)
