@@ -74,6 +74,9 @@ class Selection:
     wall_layers: float = 1.5
 
 
+#: One colour per case in the figures, in the order the cases are given (smooth first).
+CASE_COLOURS = ("tab:blue", "tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown",
+                "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 #: How circulations are found, the same for every case. A fixed-bed sample moves at less
 #: than half the wall speed relative to the solid body, measured from position differences
 #: over neighbouring samples (0.04 s): the instantaneous DEM velocities of coarse beads rattle
@@ -81,9 +84,6 @@ class Selection:
 #: default fifth of the wall speed classed most of the bed as flowing. Drift, displacement
 #: and period run from start to start and do not depend on this tolerance beyond which
 #: starts are detected.
-#: One colour per case in the figures, in the order the cases are given (smooth first).
-CASE_COLOURS = ("tab:blue", "tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown",
-                "tab:pink", "tab:gray", "tab:olive", "tab:cyan")
 ANALYSIS_OPTIONS = {"bed_tolerance_fraction": 0.5, "use_recorded_velocity": False}
 
 
