@@ -343,9 +343,9 @@ def engine_wall_times(out: Path, ours: Path, scene) -> dict:
 
 def _last_time(track_path) -> float:
     """The latest time any track of the file reached [s] (how far the run got)."""
-    from tumblerlab.trackfile import iter_tracks
+    from tumblerlab.trackfile import time_spans
 
-    return max(float(tr.data["t"].iloc[-1]) for tr in iter_tracks(track_path))
+    return max(last for _, last, n in time_spans(track_path).values() if n)
 
 
 #: Fewest circulations per engine for a verdict on their statistics.

@@ -66,6 +66,28 @@ def test_many_tracks_inherit_file_metadata(tmp_path):
     assert tracks["p0001"].meta.wall_kind == "rough"
 
 
+def test_time_spans_match_the_tracks_and_name_damage(tmp_path):
+    path = tmp_path / "spans.h5"
+    with tf.TrackWriter(path, file_metadata=make_meta()) as w:
+        for i, (n, t0) in enumerate([(10, 0.0), (250, 1.5), (0, 0.0)]):
+            w.create_track(f"p{i}")
+            if n:
+                w.append(f"p{i}", **sample_columns(n, t0))
+    spans = tf.time_spans(path)
+    assert list(spans) == ["p0", "p1", "p2"]
+    for name, track in tf.read_tracks(path).items():
+        first, last, n = spans[name]
+        assert n == len(track.data)
+        if n:
+            assert (first, last) == (track.data["t"].iloc[0], track.data["t"].iloc[-1])
+        else:
+            assert np.isnan(first) and np.isnan(last)
+    with h5py.File(path, "r+") as f:
+        f["tracks/p1"].attrs["n_samples"] = 9999
+    with pytest.raises(TrackFileError, match=r"track 'p1'.*n_samples says 9999"):
+        tf.time_spans(path)
+
+
 def test_chunked_append_equals_single_write(tmp_path):
     cols = sample_columns(10_000)
     with tf.TrackWriter(tmp_path / "c.h5") as w:

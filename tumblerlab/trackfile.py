@@ -61,6 +61,7 @@ __all__ = [
     "read_tracks",
     "iter_tracks",
     "read_metadata",
+    "time_spans",
 ]
 
 FORMAT_NAME = "tumblerlab-track"
@@ -610,6 +611,40 @@ def iter_tracks(path) -> Iterator[Track]:
 def read_tracks(path) -> dict[str, Track]:
     """Read every track of a file into a dict keyed by name."""
     return {tr.name: tr for tr in iter_tracks(path)}
+
+
+def time_spans(path) -> dict[str, tuple[float, float, int]]:
+    """First and last time [s] and sample count of every track, without reading the tracks.
+
+    Reads two values per track, so it answers "how far did this run get" for a file of
+    thousands of tracks in milliseconds; the samples themselves are not validated (use
+    :func:`read_track` for that).
+
+    Returns
+    -------
+    dict
+        ``{name: (t_first_s, t_last_s, n_samples)}`` in name order; a track with no
+        samples has NaN times.
+    """
+    spans = {}
+    with _open(path, "r") as f:
+        _check_format(f, path)
+        for name in sorted(f["tracks"].keys()):
+            group = f["tracks"][name]
+            where = f"{path}: track '{name}'"
+            if "n_samples" not in group.attrs:
+                raise TrackFileError(f"{where}: attribute 'n_samples' is missing")
+            if "t" not in group:
+                raise TrackFileError(f"{where}: required column 't' is missing")
+            n, ds = int(group.attrs["n_samples"]), group["t"]
+            if ds.ndim != 1 or ds.shape[0] < n:
+                raise TrackFileError(f"{where}: column 't' holds {ds.shape} samples but "
+                                     f"n_samples says {n} (file damaged)")
+            first, last = (float(ds[0]), float(ds[n - 1])) if n else (math.nan, math.nan)
+            if n and not (math.isfinite(first) and math.isfinite(last) and first <= last):
+                raise TrackFileError(f"{where}: column 't' runs from {first} to {last} s")
+            spans[name] = (first, last, n)
+    return spans
 
 
 def metadata_to_json(meta: TrackMetadata) -> str:
