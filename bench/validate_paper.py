@@ -684,6 +684,12 @@ def _bed_frames(h5, scene, t0, every_s=0.5, t_end=math.inf):
         yield P[i], radii
 
 
+#: Fewest circulations per wall from which a power or a count for 80 % power is computed:
+#: below it the sample's s.d. and difference are too uncertain to resample (a pool of 3
+#: would "separate" the walls in 5 circulations), and the rows say so instead.
+MIN_POOL = 10
+
+
 def single_tracer_power(circ, names, selection: Selection, rng, *,
                         counts=(5, 10, 20, 50, 100, 200, 500, 1000), draws=2000,
                         confidence=0.95):
@@ -693,7 +699,8 @@ def single_tracer_power(circ, names, selection: Selection, rng, *,
     lies at ``|x|`` in ``selection.abs_x_m``, at any depth. For each rough case and each
     ``n``, ``draws`` pairs of samples of n circulations are drawn with replacement from the
     pilot's smooth and rough drift distributions of such starts; the fraction whose 95 %
-    Welch interval of the difference of means excludes 0 is the power. The column
+    Welch interval of the difference of means excludes 0 is the power. Pairs of pools
+    with fewer than :data:`MIN_POOL` circulations give no rows. The column
     ``n_for_80pct_normal`` is the normal-theory count for 80 % power at the 5 % level,
     ``(1.96 + 0.84)^2 (s_a^2 + s_b^2) / (mean_a - mean_b)^2``.
 
@@ -716,7 +723,7 @@ def single_tracer_power(circ, names, selection: Selection, rng, *,
     for other in names[1:]:
         b, share_b = pool(other)
         for n in counts:
-            if len(a) < 2 or len(b) < 2:
+            if min(len(a), len(b)) < MIN_POOL:
                 break
             xa = rng.choice(a, size=(draws, n))
             xb = rng.choice(b, size=(draws, n))
@@ -989,7 +996,9 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
     scaled by the serial-correlation inflation of the particles' successive circulations
     (:func:`serial_correlation`), and the hours of tracking one tracer needs to collect
     it: the count over the share of all its circulations that start in the selection,
-    times the mean recirculation time (the larger of the two walls').
+    times the mean recirculation time (the larger of the two walls'). Below
+    :data:`MIN_POOL` circulations in either pool the counts are NaN: the difference and
+    its interval still describe the sample.
 
     Returns
     -------
@@ -1025,6 +1034,8 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
                     spread = a.var(ddof=1) + b.var(ddof=1)
                     n80 = 7.85 * spread / diff["difference"] ** 2 \
                         if diff["difference"] != 0 else (np.inf if spread > 0 else np.nan)
+                    if min(len(a), len(b)) < MIN_POOL:
+                        n80 = np.nan
                     infl = max(inflation[(n, q)] for n in pair)
                     hours = max(n80 / max(f, 1e-12) * t / 3600.0
                                 for f, t in zip(share, period))
@@ -1211,7 +1222,10 @@ def summary_markdown(tables, names) -> str:
                        f"n = {int(r['count'])} from {r['distinct_tracks']} tracks")
         out += ["", "### Smooth minus rough", "", _md(tables["tracer_differences"], 3), "",
                 "### Power and tracking time of a single-tracer experiment", "",
-                _md(tables["tracer_power"], 3)]
+                _md(tables["tracer_power"], 3)
+                if len(tables["tracer_power"])
+                else f"(none: fewer than {MIN_POOL} tracer circulations per wall start in "
+                     "the range)"]
         if "tracer_separation" in tables:
             out += ["", "### Circulations per wall for 80 % power, by kind of start", "",
                     _md(tables["tracer_separation"], 3)]
@@ -1288,7 +1302,7 @@ def make_figures(tables, wall_near, names, fig_dir: Path, mean_paths=None, radiu
         plt.close(fig)
 
 
-def separation_figure(sep, path: Path, counts=np.logspace(0, 5, 60), min_pool=10):
+def separation_figure(sep, path: Path, counts=np.logspace(0, 5, 60), min_pool=MIN_POOL):
     """When n circulations per wall separate the walls: |difference| over the expected
     half-width of its 95 % interval, ``|d| sqrt(n) / (1.96 sqrt((s_a^2 + s_b^2) f))`` with
     ``f`` the serial-correlation inflation; above 1 the interval excludes 0 on average,

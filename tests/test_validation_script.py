@@ -193,6 +193,22 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp, tmp_pa
     assert (tmp_path / "separation.png").stat().st_size > 10_000
 
 
+def test_too_few_tracer_circulations_give_no_power_and_no_counts(vp):
+    """Eight circulations a wall in range are too few to resample: no power, no counts."""
+    import numpy as np
+
+    circ = _synthetic_tracer_circulations(n_tracers=2, per_tracer=8, rho=0.0)
+    t = vp.tracer_experiment(circ, ["smooth", "rough4"], vp.Selection(),
+                             np.random.default_rng(1), n_resamples=200, d_bed_m=0.004,
+                             d_tracer_m=0.006)
+    drift = t["tracer_samples"].query("particles == 'tracers' and quantity == 'drift_m'")
+    assert (drift["count"] == 8).all() and 8 < vp.MIN_POOL
+    assert t["tracer_power"].empty
+    tracers = t["tracer_separation"].query("particles == 'tracers'")
+    assert len(tracers) == 4 and tracers["n_for_80pct"].isna().all()
+    assert np.isfinite(tracers["difference"]).all()       # the samples are still described
+
+
 def test_cases_run_side_by_side_keep_each_others_manifest_entries(vp, tmp_path):
     """Two processes, one case each, into one folder: each save changes its own entry."""
     first = {"scale": "mid", "cases": {"smooth": {"sessions": [{"status": "finished"}]}}}
