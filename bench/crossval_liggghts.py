@@ -295,6 +295,19 @@ def surface_and_layer(track_path, radius_m, omega, d_bed, t_max=math.inf):
             "angle_series": {"t_s": t.tolist(), "angle_deg": angle.tolist()}}
 
 
+def wall_rotation(track_path, radius_m, omega, d_bed, t_max) -> float:
+    """The bed's rotation at the wall over the second half of the rotation (up to
+    ``t_max``): the median of ``v_theta / (omega rho)`` in the layer touching the wall
+    below the axis (:func:`compare.wall_slip`); 1 is solid-body rotation. A diagnostic:
+    a smooth wall's grip sets how far its bed slips, and so its drift."""
+    from compare import wall_slip
+    from tumblerlab.trackfile import iter_tracks
+
+    slip = wall_slip(iter_tracks(track_path), radius_m, omega, d_bed,
+                     t_min_s=t_max / 2, t_max_s=t_max + 1e-9)
+    return float(slip["median_ratio"].iloc[0])
+
+
 def circulation_stats(paths, t_max=math.inf):
     """Period, drift and displacement of the complete circulations of both runs that
     end by ``t_max``."""
@@ -404,6 +417,10 @@ def table_rows(wall: str, r: dict) -> list[str]:
                     f"{'3 %' if q == 'period_s' else f'3 % of s.d. ({scale * tol:.2f})'} | "
                     + (f"{_verdict(c['difference'], c['ci_low'], c['ci_high'], tol)} |"
                        if min(c["n"]) >= MIN_CIRCULATIONS else "too few circulations |"))
+    if "wall_rotation" in r:
+        ra, rb = r["wall_rotation"]
+        rows.append(f"| {wall} | bed rotation at the wall, median v_theta / (omega rho) "
+                    f"(diagnostic) | {ra:.3f} | {rb:.3f} | {ra - rb:+.3f} | | |")
     w = r["wall_s"]
     rows.append(f"| {wall} | wall time [s] (M bed particle-steps/s) | "
                 f"{w['tumblerlab_s']:.0f} ({w['tumblerlab_M_steps_s']:.2f}; "
@@ -471,7 +488,9 @@ def main():
                          "rotation_compared_s": t_max,
                          "tumblerlab": surface_and_layer(ours, R, om, d, t_max),
                          "liggghts": surface_and_layer(peer, R, om, d, t_max),
-                         "circulations": circulation_stats([ours, peer], t_max)}
+                         "circulations": circulation_stats([ours, peer], t_max),
+                         "wall_rotation": [wall_rotation(p, R, om, d, t_max)
+                                           for p in (ours, peer)]}
     lines = ["| wall | quantity | tumblerlab | LIGGGHTS | difference (95 % CI) | tolerance "
              "| verdict |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for wall, r in results.items():

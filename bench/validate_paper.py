@@ -478,46 +478,14 @@ def analyse(out_dir: Path, scale: str, *, selection: Selection | None = None, se
 
 
 def bed_slip(h5, scene, spin_up_s, t_end=math.inf) -> list[dict]:
-    """How well the bed below the axis turns with the tumbler: ``v_theta / (omega rho)``.
-
-    Samples of every track from ``spin_up_s`` to ``t_end`` with ``|y| < d`` and ``z < 0`` (the fixed
-    bed directly below the axis), in three layers of distance from the wall ``R - |r|``:
-    below 1.5 d (touching the wall), 1.5 d to 3 d, and deeper. ``v_theta`` is the recorded
-    azimuthal velocity ``(y v_z - z v_y) / rho``; 1 is solid-body rotation.
-
-    Returns
-    -------
-    list of dict
-        ``layer, samples, mean_ratio, median_ratio`` per layer.
-    """
+    """How well the bed below the axis turns with the tumbler (:func:`compare.wall_slip`
+    on every track of ``h5`` from ``spin_up_s`` to ``t_end``), as a list of row dicts."""
+    from compare import wall_slip
     from tumblerlab.trackfile import iter_tracks
 
-    d, R, om = scene.bed.diameter_m, scene.tumbler.radius_m, scene.tumbler.omega_rad_s
-    layers = (("wall layer (< 1.5 d)", 0.0, 1.5 * d), ("1.5 d - 3 d", 1.5 * d, 3 * d),
-              ("> 3 d (reaches the flowing layer)", 3 * d, np.inf))
-    ratios = {name: [] for name, _, _ in layers}
-    for tr in iter_tracks(h5):
-        c = tr.data
-        if "vy" not in c:
-            continue
-        t, x, y, z = (c[k].to_numpy() for k in ("t", "x", "y", "z"))
-        vy, vz = c["vy"].to_numpy(), c["vz"].to_numpy()
-        m = (t >= spin_up_s) & (t < t_end) & (np.abs(y) < d) & (z < 0)
-        if not m.any():
-            continue
-        rho = np.hypot(y[m], z[m])
-        ratio = (y[m] * vz[m] - z[m] * vy[m]) / (om * rho ** 2)
-        wall = R - np.sqrt(x[m] ** 2 + rho ** 2)
-        for name, lo, hi in layers:
-            k = (wall >= lo) & (wall < hi)
-            ratios[name].append(ratio[k])
-    out = []
-    for name, _, _ in layers:
-        v = np.concatenate(ratios[name]) if ratios[name] else np.zeros(0)
-        out.append({"layer": name, "samples": int(v.size),
-                    "mean_ratio": float(v.mean()) if v.size else np.nan,
-                    "median_ratio": float(np.median(v)) if v.size else np.nan})
-    return out
+    slip = wall_slip(iter_tracks(h5), scene.tumbler.radius_m, scene.tumbler.omega_rad_s,
+                     scene.bed.diameter_m, t_min_s=spin_up_s, t_max_s=t_end)
+    return slip.to_dict("records")
 
 
 def _rotation_reached_s(h5) -> float:

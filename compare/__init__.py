@@ -11,6 +11,7 @@ on first use, so that ``import compare`` (and ``tumbler --help``) stays fast.
   ``case_statistics``, ``pair_cases``, ``compare_pairs``, ``fold_check``
 - :mod:`compare.meanfield`: ``VelocityField``, ``field_from_tracks``, ``mean_circulation``,
   ``empty_field``, ``accumulate_field``, ``track_velocities`` (the paper's mean trajectories)
+- :mod:`compare.slip`: ``wall_slip`` (the fixed bed's rotation at the wall)
 - :mod:`compare.report`: ``ReportOptions``, ``build_report``
 - :mod:`compare.batch`: ``load_batch``, ``run_jobs``
 """
@@ -26,6 +27,7 @@ _EXPORTS = {
               "pair_cases", "compare_pairs", "fold_check"),
     "meanfield": ("VelocityField", "field_from_tracks", "mean_circulation", "empty_field",
                   "accumulate_field", "track_velocities"),
+    "slip": ("wall_slip", "WALL_LAYERS_D"),
     "report": ("ReportOptions", "build_report"),
     "batch": ("load_batch", "run_jobs"),
 }

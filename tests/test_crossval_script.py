@@ -169,6 +169,7 @@ def tilted_beds(cv, tmp_path_factory):
         _tilted_bed_track_file(folder / f"{name}.h5", angle, 0.006, seed=seed)
         got[name] = cv.surface_and_layer(folder / f"{name}.h5", R_M, OMEGA, D_BED_M)
     got["cut"] = cv.surface_and_layer(folder / "a.h5", R_M, OMEGA, D_BED_M, t_max=0.1)
+    got["wall_rotation"] = cv.wall_rotation(folder / "a.h5", R_M, OMEGA, D_BED_M, 0.2)
     return got
 
 
@@ -184,6 +185,8 @@ def test_surface_angle_and_layer_of_a_known_bed(tilted_beds):
     assert len(got["angle_series"]["t_s"]) == 5
     # t_max cuts the window: the second half of what is left
     assert tilted_beds["cut"]["window_s"] == [0.05, 0.1]
+    # the fixed bed at the wall below the axis turns with the tumbler
+    assert tilted_beds["wall_rotation"] == pytest.approx(1.0, abs=1e-9)
 
 
 def test_circulation_stats_recover_known_drifts_and_cut_at_t_max(cv, tmp_path):
@@ -210,8 +213,9 @@ def test_table_rows_judge_each_quantity_against_its_tolerance(cv, tilted_beds):
               "liggghts_s": 20.0, "liggghts_M_steps_s": 2.5, "liggghts_procs": 1,
               "liggghts_stopped_early": False}
     same = {"tumblerlab": tilted_beds["a"], "liggghts": tilted_beds["b"], "circulations": {},
-            "wall_s": wall_s, "rotation_compared_s": 0.2}
+            "wall_s": wall_s, "rotation_compared_s": 0.2, "wall_rotation": [0.82, 0.79]}
     rows = cv.table_rows("smooth", same)
+    assert "| 0.820 | 0.790 | +0.030 |" in next(r for r in rows if "bed rotation" in r)
     assert next(r for r in rows if "free-surface angle [deg]" in r).endswith("| agrees |")
     steeper = dict(same, liggghts=tilted_beds["steep"])
     rows = cv.table_rows("smooth", steeper)
