@@ -2,7 +2,7 @@
 
     python bench/crossval_liggghts.py -o bench/out/crossval [--wall smooth rough]
         [--bed-diameter-m 0.004] [--radius-m 0.07] [--settle-s 0.5] [--duration-s 4.0]
-        [--np 2] [--threads 2]
+        [--np 2] [--threads 2] [--import-partial] [--yardstick WALL=RUN.h5 ...]
 
 For each wall, one scene (the paper's law, 14 cm sphere, 30 % fill, 15 rpm; a rough wall of
 particles of the bed's size) is written once; tumblerlab runs it (``sim.tumbler.run_scene``)
@@ -28,7 +28,10 @@ per-circulation standard deviation): "agrees" when within it, "within statistics
 larger but inside the 95 % interval of the difference, "differs" otherwise. Standard
 errors of the angle and layer come from 0.25 s block means (consecutive snapshots are
 correlated); the bootstrap treats circulations as independent (neighbouring beads'
-circulations are not), so its intervals are somewhat optimistic.
+circulations are not), so its intervals are somewhat optimistic. ``--yardstick`` names a
+second tumblerlab run of a wall's scene from another seed: the same statistics between the
+two initial beds, over the same window, show how far two realisations of one engine differ
+(the engines start from one bed but diverge within the first avalanche).
 
 It prints a Markdown table and writes it with the raw numbers to OUT/crossval.md,
 OUT/crossval.json and the angle against time to OUT/crossval_angle.png (``crossval_<wall>``
@@ -384,6 +387,56 @@ def _verdict(diff, low, high, tolerance):
     return "differs"
 
 
+def _parse_yardsticks(items, walls, ap) -> dict:
+    """``WALL=RUN.h5`` items as ``{wall: Path}``; a malformed item is a usage error."""
+    out = {}
+    for item in items:
+        wall, sep, path = item.partition("=")
+        if not sep or wall not in walls or not path:
+            ap.error(f"--yardstick {item!r}: expected WALL=RUN.h5 with WALL one of "
+                     f"{', '.join(walls)}")
+        if not Path(path).is_file():
+            ap.error(f"--yardstick {item!r}: {path} is not a file")
+        out[wall] = Path(path)
+    return out
+
+
+def yardstick(ours, other, radius_m, omega, d_bed, t_max) -> dict:
+    """The statistics of the engine comparison between two tumblerlab runs of one scene
+    from two initial beds, over the same window: how far two realisations differ.
+
+    The engines start from the same bed, but a chaotic granular flow forgets its initial
+    state within the first avalanche, so over a short window the engines differ like two
+    realisations; the bootstrap intervals, which treat circulations as independent, do
+    not show that scatter, and this does.
+    """
+    if _last_time(other) < t_max - 1e-6:
+        raise SystemExit(f"crossval: yardstick {other} reaches {_last_time(other):.2f} s of "
+                         f"rotation, short of the {t_max:.2f} s compared")
+    return {"file": str(other),
+            "surface": [surface_and_layer(p, radius_m, omega, d_bed, t_max)
+                        for p in (ours, other)],
+            "circulations": circulation_stats([ours, other], t_max)}
+
+
+def yardstick_rows(wall: str, y: dict) -> list[str]:
+    """Markdown rows of :func:`yardstick`: first run minus second, with 95 % intervals."""
+    a, b = y["surface"]
+    d = a["angle_deg"] - b["angle_deg"]
+    half = 1.96 * math.hypot(a["angle_sem_deg"], b["angle_sem_deg"])
+    rows = [f"| {wall} | yardstick, two initial beds of tumblerlab: free-surface angle [deg] "
+            f"| {a['angle_deg']:.2f} | {b['angle_deg']:.2f} | {d:+.2f} ({d - half:+.2f}, "
+            f"{d + half:+.2f}) | | |"]
+    for q, c in y["circulations"].items():
+        unit, scale = ("s", 1.0) if q == "period_s" else ("mm", 1e3)
+        rows.append(f"| {wall} | yardstick, two initial beds of tumblerlab: "
+                    f"{q.rsplit('_', 1)[0]} [{unit}] (n = {c['n'][0]}, {c['n'][1]}) | "
+                    f"{scale * c['tumblerlab']:.3f} | {scale * c['liggghts']:.3f} | "
+                    f"{scale * c['difference']:+.3f} ({scale * c['ci_low']:+.3f}, "
+                    f"{scale * c['ci_high']:+.3f}) | | |")
+    return rows
+
+
 def table_rows(wall: str, r: dict) -> list[str]:
     """Markdown rows: value per engine, difference with its 95 % interval, verdict."""
     a, b = r["tumblerlab"], r["liggghts"]
@@ -429,6 +482,8 @@ def table_rows(wall: str, r: dict) -> list[str]:
                 f"{'; stopped early' if w['liggghts_stopped_early'] else ''}) | | | |")
     rows.insert(0, f"| {wall} | rotation compared [s] | {r['rotation_compared_s']:.2f} | "
                    f"{r['rotation_compared_s']:.2f} | | | |")
+    if "yardstick" in r:
+        rows += yardstick_rows(wall, r["yardstick"])
     return rows
 
 
@@ -466,7 +521,12 @@ def main():
     ap.add_argument("--import-partial", action="store_true",
                     help="a LIGGGHTS run was stopped early: import its dump so far and "
                          "compare both engines over the time both reached")
+    ap.add_argument("--yardstick", nargs="+", default=[], metavar="WALL=RUN.h5",
+                    help="a second tumblerlab run of the wall's scene from another initial "
+                         "bed (another seed): the same statistics between the two beds "
+                         "measure how far two realisations differ over the same window")
     args = ap.parse_args()
+    yardsticks = _parse_yardsticks(args.yardstick, args.wall, ap)
     if shutil.which("liggghts") is None:
         raise SystemExit("crossval: LIGGGHTS is not installed (apt-get install liggghts)")
     from sim.scene import parse_scene
@@ -491,6 +551,8 @@ def main():
                          "circulations": circulation_stats([ours, peer], t_max),
                          "wall_rotation": [wall_rotation(p, R, om, d, t_max)
                                            for p in (ours, peer)]}
+        if wall in yardsticks:
+            results[wall]["yardstick"] = yardstick(ours, yardsticks[wall], R, om, d, t_max)
     lines = ["| wall | quantity | tumblerlab | LIGGGHTS | difference (95 % CI) | tolerance "
              "| verdict |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for wall, r in results.items():

@@ -223,6 +223,28 @@ def test_table_rows_judge_each_quantity_against_its_tolerance(cv, tilted_beds):
     assert next(r for r in rows if "RMS difference" in r).endswith("| differs |")
 
 
+def test_yardstick_compares_two_runs_of_one_engine(cv, tmp_path, tilted_beds):
+    from compare.kinematic import kinematic_metadata, kinematic_track
+
+    paths = []
+    for name, drift in (("a", 1e-3), ("b", 3e-3)):
+        tr = kinematic_track(6, drift_m=drift, meta=kinematic_metadata(wall_kind="smooth"))
+        tr.write(tmp_path / f"{name}.h5", "tracer0")
+        paths.append(tmp_path / f"{name}.h5")
+    with pytest.raises(SystemExit, match="short of"):
+        cv.yardstick(paths[0], paths[1], R_M, OMEGA, D_BED_M, t_max=1e3)
+    # the statistics themselves: circulation_stats and surface_and_layer, tested above
+    y = {"surface": [tilted_beds["a"], tilted_beds["steep"]],
+         "circulations": cv.circulation_stats(paths)}
+    rows = cv.yardstick_rows("smooth", y)
+    assert len(rows) == 4 and all("yardstick, two initial beds" in r for r in rows)
+    diff = y["circulations"]["drift_m"]["difference"]
+    assert diff == pytest.approx(-2e-3, abs=3e-4)
+    assert f"| {1e3 * diff:+.3f} (" in next(r for r in rows if "drift [mm] (n = 6, 6)" in r)
+    angle = tilted_beds["a"]["angle_deg"] - tilted_beds["steep"]["angle_deg"]
+    assert angle == pytest.approx(-3.0, abs=1.0) and f"| {angle:+.2f} (" in rows[0]
+
+
 def test_snapshots_leave_out_a_track_that_lacks_later_times(cv, tmp_path):
     from compare.kinematic import kinematic_metadata
     from tumblerlab.trackfile import TrackWriter
