@@ -401,21 +401,22 @@ def _parse_yardsticks(items, walls, ap) -> dict:
     return out
 
 
-def yardstick(ours, other, radius_m, omega, d_bed, t_max) -> dict:
+def yardstick(ours, other, radius_m, omega, d_bed, t_max, ours_surface=None) -> dict:
     """The statistics of the engine comparison between two tumblerlab runs of one scene
     from two initial beds, over the same window: how far two realisations differ.
 
     The engines start from the same bed, but a chaotic granular flow forgets its initial
     state within the first avalanche, so over a short window the engines differ like two
     realisations; the bootstrap intervals, which treat circulations as independent, do
-    not show that scatter, and this does.
+    not show that scatter, and this does. ``ours_surface``: the first run's
+    :func:`surface_and_layer`, if already measured.
     """
     if _last_time(other) < t_max - 1e-6:
         raise SystemExit(f"crossval: yardstick {other} reaches {_last_time(other):.2f} s of "
                          f"rotation, short of the {t_max:.2f} s compared")
     return {"file": str(other),
-            "surface": [surface_and_layer(p, radius_m, omega, d_bed, t_max)
-                        for p in (ours, other)],
+            "surface": [ours_surface or surface_and_layer(ours, radius_m, omega, d_bed, t_max),
+                        surface_and_layer(other, radius_m, omega, d_bed, t_max)],
             "circulations": circulation_stats([ours, other], t_max)}
 
 
@@ -552,7 +553,8 @@ def main():
                          "wall_rotation": [wall_rotation(p, R, om, d, t_max)
                                            for p in (ours, peer)]}
         if wall in yardsticks:
-            results[wall]["yardstick"] = yardstick(ours, yardsticks[wall], R, om, d, t_max)
+            results[wall]["yardstick"] = yardstick(ours, yardsticks[wall], R, om, d, t_max,
+                                                   results[wall]["tumblerlab"])
     lines = ["| wall | quantity | tumblerlab | LIGGGHTS | difference (95 % CI) | tolerance "
              "| verdict |", "| --- | --- | --- | --- | --- | --- | --- |"]
     for wall, r in results.items():
