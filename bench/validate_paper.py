@@ -1020,6 +1020,49 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
     return pd.DataFrame(rows)
 
 
+def tracer_depths(circ, names, selection: Selection, d_bed_m: float, d_tracer_m=None):
+    """Where tracers and beds circulate: the distance of their starts from the wall.
+
+    A tracer larger than the beds may segregate (in a rotating drum large beads gather
+    at the periphery or at the surface), and then a single-tracer experiment samples
+    depths unlike a bed's. Per case and kind of particle, over all complete
+    circulations: the quartiles of the start's distance from the wall ``R - |r|`` in bed
+    diameters, the share starting within ``selection.wall_layers`` bed diameters of it
+    (for tracers wider by their extra radius, as in :func:`separation_counts`), and the
+    median in the first and the second half of the circulations' start times (a trend
+    is segregation still developing).
+
+    Returns
+    -------
+    pandas.DataFrame
+        ``case, particles, circulations, wall_distance_q25_d, wall_distance_median_d,
+        wall_distance_q75_d, near_wall_share, median_first_half_d, median_second_half_d``.
+    """
+    import pandas as pd
+
+    tracer = _is_tracer(circ)
+    extra_m = 0.5 * ((d_tracer_m or d_bed_m) - d_bed_m)
+    rows = []
+    for n in names:
+        for who, kind, band_m in (("tracers", tracer, selection.wall_layers * d_bed_m + extra_m),
+                                  ("beds", ~tracer, selection.wall_layers * d_bed_m)):
+            g = circ[kind & (circ["wall"] == n).to_numpy()]
+            if g.empty:
+                continue
+            w = g["start_wall_distance_m"].to_numpy(float)
+            t = g["start_time_s"].to_numpy(float)
+            early = t <= np.median(t)
+            q25, q50, q75 = np.nanquantile(w, [0.25, 0.5, 0.75]) / d_bed_m
+            rows.append({"case": n, "particles": who, "circulations": len(g),
+                         "wall_distance_q25_d": q25, "wall_distance_median_d": q50,
+                         "wall_distance_q75_d": q75,
+                         "near_wall_share": float(np.mean(w <= band_m)),
+                         "median_first_half_d": float(np.nanmedian(w[early])) / d_bed_m,
+                         "median_second_half_d": float(np.nanmedian(w[~early])) / d_bed_m
+                         if (~early).any() else np.nan})
+    return pd.DataFrame(rows)
+
+
 def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=2000,
                       counts=(5, 7, 10, 20, 50, 100, 200, 500), d_bed_m=None,
                       d_tracer_m=None):
@@ -1040,7 +1083,7 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
         counts and hours of X-ray tracking for 80 % power, with and without the serial
         correlation of a tracer's successive circulations) and, given ``d_bed_m`` (the
         beds' diameter [m]) and optionally ``d_tracer_m``, ``tracer_separation``
-        (:func:`separation_counts`).
+        (:func:`separation_counts`) and ``tracer_depths`` (:func:`tracer_depths`).
     """
     import pandas as pd
     from compare import describe_sample, two_sample
@@ -1090,6 +1133,7 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
     out = {"tracer_samples": pd.DataFrame(rows), "tracer_differences": pd.DataFrame(diffs),
            "tracer_power": power}
     if d_bed_m is not None:
+        out["tracer_depths"] = tracer_depths(circ, names, selection, d_bed_m, d_tracer_m)
         out["tracer_separation"] = separation_counts(circ, names, selection, d_bed_m, rng,
                                                      d_tracer_m=d_tracer_m,
                                                      n_resamples=n_resamples)
@@ -1194,6 +1238,9 @@ def summary_markdown(tables, names) -> str:
                 if len(tables["tracer_power"])
                 else f"(none: fewer than {MIN_POOL} tracer circulations per wall start in "
                      "the range)"]
+        if "tracer_depths" in tables:
+            out += ["", "### Where tracers and beds circulate (start's distance from the "
+                    "wall, in bed diameters)", "", _md(tables["tracer_depths"], 3)]
         if "tracer_separation" in tables:
             out += ["", "### Circulations per wall for 80 % power, by kind of start", "",
                     _md(tables["tracer_separation"], 3)]

@@ -189,8 +189,32 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp, tmp_pa
     beds = sep.loc[("beds", "abs(x) ~ 0.03 m, any depth", "displacement_m")]
     assert beds["n_a"] == 50 and beds["difference"] == 0.0   # same beds: never separated
     assert not np.isfinite(beds["n_for_80pct"])
+    # where they circulate: the synthetic tracers start at 6.5 mm from the wall every
+    # fourth circulation (inside the band of 1.5 d + 1 mm), else at 20 mm; beds at 4 mm
+    depth = t["tracer_depths"].set_index(["case", "particles"])
+    tr = depth.loc[("smooth", "tracers")]
+    assert tr["circulations"] == 24 * 40 and tr["near_wall_share"] == pytest.approx(0.25)
+    assert tr["wall_distance_median_d"] == pytest.approx(5.0)        # 20 mm / 4 mm
+    assert tr["median_first_half_d"] == tr["median_second_half_d"] == pytest.approx(5.0)
+    assert depth.loc[("rough4", "beds"), "near_wall_share"] == 1.0
+    assert depth.loc[("rough4", "beds"), "wall_distance_median_d"] == pytest.approx(1.0)
     vp.separation_figure(t["tracer_separation"], tmp_path / "separation.png")
     assert (tmp_path / "separation.png").stat().st_size > 10_000
+
+
+def test_tracer_depths_show_a_tracer_drifting_to_the_wall(vp):
+    """Segregation still developing: starts at 5 d from the wall early, 1 d late."""
+    import numpy as np
+    import pandas as pd
+
+    t = np.arange(40) * 4.0
+    circ = pd.DataFrame({"wall": "smooth", "track": "tracer00", "start_time_s": t,
+                         "start_wall_distance_m": np.where(t < 80.0, 0.02, 0.004),
+                         "start_abs_x_m": 0.03, "drift_m": 0.0, "displacement_m": 0.0,
+                         "period_s": 4.0})
+    got = vp.tracer_depths(circ, ["smooth"], vp.Selection(), 0.004, 0.006).iloc[0]
+    assert (got["median_first_half_d"], got["median_second_half_d"]) == (5.0, 1.0)
+    assert got["near_wall_share"] == 0.5 and got["particles"] == "tracers"
 
 
 def test_too_few_tracer_circulations_give_no_power_and_no_counts(vp):
