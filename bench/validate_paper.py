@@ -1028,15 +1028,17 @@ def tracer_depths(circ, names, selection: Selection, d_bed_m: float, d_tracer_m=
     depths unlike a bed's. Per case and kind of particle, over all complete
     circulations: the quartiles of the start's distance from the wall ``R - |r|`` in bed
     diameters, the share starting within ``selection.wall_layers`` bed diameters of it
-    (for tracers wider by their extra radius, as in :func:`separation_counts`), and the
+    (for tracers wider by their extra radius, as in :func:`separation_counts`), the
     median in the first and the second half of the circulations' start times (a trend
-    is segregation still developing).
+    is segregation still developing), and the quartiles of the start's ``|x|`` (axial
+    segregation) with the share in ``selection.abs_x_m``.
 
     Returns
     -------
     pandas.DataFrame
         ``case, particles, circulations, wall_distance_q25_d, wall_distance_median_d,
-        wall_distance_q75_d, near_wall_share, median_first_half_d, median_second_half_d``.
+        wall_distance_q75_d, near_wall_share, median_first_half_d, median_second_half_d,
+        abs_x_q25_m, abs_x_median_m, abs_x_q75_m, abs_x_share_in_range``.
     """
     import pandas as pd
 
@@ -1051,6 +1053,7 @@ def tracer_depths(circ, names, selection: Selection, d_bed_m: float, d_tracer_m=
                 continue
             w = g["start_wall_distance_m"].to_numpy(float)
             t = g["start_time_s"].to_numpy(float)
+            ax = g["start_abs_x_m"].to_numpy(float)
             early = t <= np.median(t)
             q25, q50, q75 = np.nanquantile(w, [0.25, 0.5, 0.75]) / d_bed_m
             rows.append({"case": n, "particles": who, "circulations": len(g),
@@ -1059,7 +1062,11 @@ def tracer_depths(circ, names, selection: Selection, d_bed_m: float, d_tracer_m=
                          "near_wall_share": float(np.mean(w <= band_m)),
                          "median_first_half_d": float(np.nanmedian(w[early])) / d_bed_m,
                          "median_second_half_d": float(np.nanmedian(w[~early])) / d_bed_m
-                         if (~early).any() else np.nan})
+                         if (~early).any() else np.nan,
+                         **dict(zip(("abs_x_q25_m", "abs_x_median_m", "abs_x_q75_m"),
+                                    np.quantile(ax, [0.25, 0.5, 0.75]))),
+                         "abs_x_share_in_range": float(np.mean(
+                             (ax >= selection.abs_x_m[0]) & (ax <= selection.abs_x_m[1])))})
     return pd.DataFrame(rows)
 
 

@@ -196,6 +196,7 @@ def test_tracer_experiment_separates_tracers_and_counts_tracking_time(vp, tmp_pa
     assert tr["circulations"] == 24 * 40 and tr["near_wall_share"] == pytest.approx(0.25)
     assert tr["wall_distance_median_d"] == pytest.approx(5.0)        # 20 mm / 4 mm
     assert tr["median_first_half_d"] == tr["median_second_half_d"] == pytest.approx(5.0)
+    assert tr["abs_x_share_in_range"] == pytest.approx(0.5)         # |x| 3 cm or 1 cm
     assert depth.loc[("rough4", "beds"), "near_wall_share"] == 1.0
     assert depth.loc[("rough4", "beds"), "wall_distance_median_d"] == pytest.approx(1.0)
     vp.separation_figure(t["tracer_separation"], tmp_path / "separation.png")
@@ -215,6 +216,7 @@ def test_tracer_depths_show_a_tracer_drifting_to_the_wall(vp):
     got = vp.tracer_depths(circ, ["smooth"], vp.Selection(), 0.004, 0.006).iloc[0]
     assert (got["median_first_half_d"], got["median_second_half_d"]) == (5.0, 1.0)
     assert got["near_wall_share"] == 0.5 and got["particles"] == "tracers"
+    assert got["abs_x_median_m"] == 0.03 and got["abs_x_share_in_range"] == 1.0
 
 
 def test_too_few_tracer_circulations_give_no_power_and_no_counts(vp):
