@@ -950,6 +950,21 @@ def serial_correlation(circ, quantity="drift_m") -> dict:
     return {"pairs": len(a), "rho": rho, "inflation": float(infl)}
 
 
+def _in_x_range(circ, selection: Selection) -> np.ndarray:
+    """Circulations whose start's ``|x|`` lies in ``selection.abs_x_m``."""
+    ax = circ["start_abs_x_m"].to_numpy(float)
+    return (ax >= selection.abs_x_m[0]) & (ax <= selection.abs_x_m[1])
+
+
+def _near_wall(circ, selection: Selection, d_bed_m: float, d_tracer_m=None) -> np.ndarray:
+    """Circulations starting within ``selection.wall_layers`` bed diameters of the wall;
+    for tracers of ``d_tracer_m`` the band is wider by their extra radius,
+    ``(d_tracer - d_bed) / 2``, so that it holds the same contact layer."""
+    band_m = selection.wall_layers * d_bed_m + np.where(
+        _is_tracer(circ), 0.5 * ((d_tracer_m or d_bed_m) - d_bed_m), 0.0)
+    return circ["start_wall_distance_m"].to_numpy(float) <= band_m
+
+
 def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
                       d_tracer_m=None, n_resamples=2000):
     """How many circulations per wall separate smooth from rough, per kind of start.
@@ -977,11 +992,8 @@ def separation_counts(circ, names, selection: Selection, d_bed_m: float, rng, *,
     from compare import two_sample
 
     tracer = _is_tracer(circ)
-    in_x = ((circ["start_abs_x_m"] >= selection.abs_x_m[0])
-            & (circ["start_abs_x_m"] <= selection.abs_x_m[1])).to_numpy()
-    band_m = selection.wall_layers * d_bed_m + np.where(
-        tracer, 0.5 * ((d_tracer_m or d_bed_m) - d_bed_m), 0.0)
-    near = circ["start_wall_distance_m"].to_numpy(float) <= band_m
+    in_x = _in_x_range(circ, selection)
+    near = _near_wall(circ, selection, d_bed_m, d_tracer_m)
     rows = []
     for who, kind in (("tracers", tracer), ("beds", ~tracer)):
         wall = {n: kind & (circ["wall"] == n).to_numpy() for n in names}
@@ -1043,31 +1055,33 @@ def tracer_depths(circ, names, selection: Selection, d_bed_m: float, d_tracer_m=
     import pandas as pd
 
     tracer = _is_tracer(circ)
-    extra_m = 0.5 * ((d_tracer_m or d_bed_m) - d_bed_m)
+    near, in_x = _near_wall(circ, selection, d_bed_m, d_tracer_m), _in_x_range(circ, selection)
+    wall_d = circ["start_wall_distance_m"].to_numpy(float) / d_bed_m
+    abs_x = circ["start_abs_x_m"].to_numpy(float)
+    start = circ["start_time_s"].to_numpy(float)
     rows = []
     for n in names:
-        for who, kind, band_m in (("tracers", tracer, selection.wall_layers * d_bed_m + extra_m),
-                                  ("beds", ~tracer, selection.wall_layers * d_bed_m)):
-            g = circ[kind & (circ["wall"] == n).to_numpy()]
-            if g.empty:
+        for who, kind in (("tracers", tracer), ("beds", ~tracer)):
+            g = kind & (circ["wall"] == n).to_numpy()
+            if not g.any():
                 continue
-            w = g["start_wall_distance_m"].to_numpy(float)
-            t = g["start_time_s"].to_numpy(float)
-            ax = g["start_abs_x_m"].to_numpy(float)
-            early = t <= np.median(t)
-            q25, q50, q75 = np.nanquantile(w, [0.25, 0.5, 0.75]) / d_bed_m
-            rows.append({"case": n, "particles": who, "circulations": len(g),
-                         "wall_distance_q25_d": q25, "wall_distance_median_d": q50,
-                         "wall_distance_q75_d": q75,
-                         "near_wall_share": float(np.mean(w <= band_m)),
-                         "median_first_half_d": float(np.nanmedian(w[early])) / d_bed_m,
-                         "median_second_half_d": float(np.nanmedian(w[~early])) / d_bed_m
+            w, ax = wall_d[g], abs_x[g]
+            early = start[g] <= np.median(start[g])
+            rows.append({"case": n, "particles": who, "circulations": int(g.sum()),
+                         **_quartiles("wall_distance", "d", w),
+                         "near_wall_share": float(near[g].mean()),
+                         "median_first_half_d": float(np.nanmedian(w[early])),
+                         "median_second_half_d": float(np.nanmedian(w[~early]))
                          if (~early).any() else np.nan,
-                         **dict(zip(("abs_x_q25_m", "abs_x_median_m", "abs_x_q75_m"),
-                                    np.quantile(ax, [0.25, 0.5, 0.75]))),
-                         "abs_x_share_in_range": float(np.mean(
-                             (ax >= selection.abs_x_m[0]) & (ax <= selection.abs_x_m[1])))})
+                         **_quartiles("abs_x", "m", ax),
+                         "abs_x_share_in_range": float(in_x[g].mean())})
     return pd.DataFrame(rows)
+
+
+def _quartiles(name: str, unit: str, values) -> dict:
+    """``{name_q25_unit, name_median_unit, name_q75_unit}`` of the finite values."""
+    q = np.nanquantile(values, [0.25, 0.5, 0.75])
+    return {f"{name}_{k}_{unit}": float(v) for k, v in zip(("q25", "median", "q75"), q)}
 
 
 def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=2000,
@@ -1096,8 +1110,7 @@ def tracer_experiment(circ, names, selection: Selection, rng, *, n_resamples=200
     from compare import describe_sample, two_sample
 
     tracer = _is_tracer(circ)
-    lo, hi = selection.abs_x_m
-    in_x = ((circ["start_abs_x_m"] >= lo) & (circ["start_abs_x_m"] <= hi)).to_numpy()
+    in_x = _in_x_range(circ, selection)
     rows, diffs, pools = [], [], {}
     for who, mask in (("tracers", tracer), ("beds", ~tracer)):
         for n in names:
