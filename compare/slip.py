@@ -53,7 +53,7 @@ def wall_slip(tracks, radius_m: float, omega_rad_s: float, bed_diameter_m: float
     """
     if not omega_rad_s > 0 or not radius_m > 0 or not bed_diameter_m > 0:
         raise TumblerError("wall slip: radius_m, omega_rad_s and bed_diameter_m must be > 0 "
-                         f"(got {radius_m}, {omega_rad_s}, {bed_diameter_m})")
+                           f"(got {radius_m}, {omega_rad_s}, {bed_diameter_m})")
     d = bed_diameter_m
     ratios = {name: [] for name, _, _ in layers_d}
     for tr in tracks:

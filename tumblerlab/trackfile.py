@@ -616,9 +616,10 @@ def read_tracks(path) -> dict[str, Track]:
 def time_spans(path) -> dict[str, tuple[float, float, int]]:
     """First and last time [s] and sample count of every track, without reading the tracks.
 
-    Reads two values per track, so it answers "how far did this run get" for a file of
-    thousands of tracks in milliseconds; the samples themselves are not validated (use
-    :func:`read_track` for that).
+    Reads two values per track, so it answers "how far did this run get" without reading
+    the samples (4.5 s for a file of 7,698 tracks of 81 samples, where reading them all
+    takes about 40 s); the samples themselves are not validated (use :func:`read_track`
+    for that).
 
     Returns
     -------
