@@ -411,8 +411,9 @@ def yardstick(ours, other, radius_m, omega, d_bed, t_max, ours_surface=None) -> 
     not show that scatter, and this does. ``ours_surface``: the first run's
     :func:`surface_and_layer`, if already measured.
     """
-    if _last_time(other) < t_max - 1e-6:
-        raise SystemExit(f"crossval: yardstick {other} reaches {_last_time(other):.2f} s of "
+    reached_s = _last_time(other)
+    if reached_s < t_max - 1e-6:
+        raise SystemExit(f"crossval: yardstick {other} reaches {reached_s:.2f} s of "
                          f"rotation, short of the {t_max:.2f} s compared")
     return {"file": str(other),
             "surface": [ours_surface or surface_and_layer(ours, radius_m, omega, d_bed, t_max),
