@@ -30,19 +30,17 @@ from __future__ import annotations
 import argparse
 import copy
 import json
-import os
 import statistics
 import sys
 import tempfile
 import time
 from pathlib import Path
 
-os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE.parent))
 
 from sim.scene import parse_scene  # noqa: E402
-from tumblerlab.workflows.study import study_scene_text  # noqa: E402
+from tumblerlab.app.pipelines.timestep_study import study_scene_text  # noqa: E402
 
 
 def variants(base):

@@ -70,7 +70,7 @@ def scene_for(wall, d=4e-3):
 def dense_bed(scene, rng):
     """Bed particles on a jittered FCC lattice below the fill level (settles in ~0.1 s)."""
     from sim.fill import bed_particle_count, draw_diameters
-    from tumblerlab.geometry import fill_level_z
+    from tumblerlab.sphere import fill_level_z
 
     b, t = scene.bed, scene.tumbler
     n = bed_particle_count(t.radius_m, t.fill_fraction, b.diameter_m, b.diameter_spread,

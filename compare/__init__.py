@@ -13,31 +13,21 @@ on first use, so that ``import compare`` (and ``tumbler --help``) stays fast.
   ``empty_field``, ``accumulate_field``, ``track_velocities`` (the paper's mean trajectories)
 - :mod:`compare.slip`: ``wall_slip`` (the fixed bed's rotation at the wall)
 - :mod:`compare.report`: ``ReportOptions``, ``build_report``
-- :mod:`compare.batch`: ``load_batch``, ``run_jobs``
 """
 
-from importlib import import_module
+from tumblerlab.lazy import attach
 
 _EXPORTS = {
-    "kinematic": ("kinematic_track", "kinematic_metadata", "KinematicTrack"),
-    "circulations": ("CirculationOptions", "CirculationResult", "track_circulations",
-                     "split_circulations", "classify_fixed_bed"),
-    "tracks": ("load_circulations", "CaseData", "case_label", "CASE_FIELDS"),
-    "stats": ("bootstrap_ci", "describe_sample", "two_sample", "case_statistics",
-              "pair_cases", "compare_pairs", "fold_check"),
-    "meanfield": ("VelocityField", "field_from_tracks", "mean_circulation", "empty_field",
-                  "accumulate_field", "track_velocities"),
-    "slip": ("wall_slip", "WALL_LAYERS_D"),
-    "report": ("ReportOptions", "build_report"),
-    "batch": ("load_batch", "run_jobs"),
+    "kinematic": ["kinematic_track", "kinematic_metadata", "KinematicTrack"],
+    "circulations": ["CirculationOptions", "CirculationResult", "track_circulations",
+                     "split_circulations", "classify_fixed_bed"],
+    "tracks": ["load_circulations", "CaseData", "case_label", "CASE_FIELDS"],
+    "stats": ["bootstrap_ci", "describe_sample", "two_sample", "case_statistics",
+              "pair_cases", "compare_pairs", "fold_check"],
+    "meanfield": ["VelocityField", "field_from_tracks", "mean_circulation", "empty_field",
+                  "accumulate_field", "track_velocities"],
+    "slip": ["wall_slip", "WALL_LAYERS_D"],
+    "report": ["ReportOptions", "build_report"],
 }
-_WHERE = {name: module for module, names in _EXPORTS.items() for name in names}
 
-__all__ = sorted(_WHERE)
-
-
-def __getattr__(name):
-    module = _WHERE.get(name)
-    if module is None:
-        raise AttributeError(f"module 'compare' has no attribute {name!r}")
-    return getattr(import_module(f".{module}", __name__), name)
+__getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)

@@ -28,7 +28,7 @@ circulation
 start position
     ``start_x_m``; ``start_depth_m``, the depth below the free surface measured
     vertically at ``y = 0`` from the flat surface at the fill level
-    (:func:`tumblerlab.geometry.fill_level_z`), i.e. ``z_fill + rho``; and
+    (:func:`tumblerlab.sphere.fill_level_z`), i.e. ``z_fill + rho``; and
     ``start_wall_distance_m = R - |r|``.
 drift
     Net axial displacement from a start to the next start, positive poleward
@@ -63,7 +63,7 @@ import pandas as pd
 from tumblerlab.errors import TumblerError
 from tumblerlab.frame import (angle_from_below_axis, poleward_component, solid_body_velocity,
                               to_rotating_frame)
-from tumblerlab.geometry import fill_level_z
+from tumblerlab.sphere import fill_level_z
 from tumblerlab.trackfile import FLAG_LOST, Track
 
 __all__ = ["CirculationOptions", "CirculationResult", "classify_fixed_bed",

@@ -40,7 +40,7 @@ import numpy as np
 import pandas as pd
 
 from tumblerlab.frame import poleward_sign
-from tumblerlab.geometry import fill_level_z
+from tumblerlab.sphere import fill_level_z
 from tumblerlab.trackfile import FLAG_LOST, Track, TrackMetadata, write_track
 
 __all__ = ["KinematicTrack", "kinematic_track", "kinematic_metadata", "curve_extremum"]

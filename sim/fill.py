@@ -22,7 +22,7 @@ import numpy as np
 from numba import njit
 
 from tumblerlab.errors import ConfigError
-from tumblerlab.geometry import cap_volume, fill_fraction_from_level, sphere_volume
+from tumblerlab.sphere import cap_volume, fill_fraction_from_level, sphere_volume
 
 __all__ = [
     "mean_particle_volume",

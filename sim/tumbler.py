@@ -488,7 +488,7 @@ class _Runner:
 
     def _error_estimate(self):
         """Collision probe at this dt, largest overlap recorded, wall time, steps/s."""
-        from tumblerlab.workflows.study_collision import run_error_estimate
+        from .collision_probe import run_error_estimate
 
         sc = self.scene
         steps = int(self.loop["step"]) + int(round(self.results["settle"]["duration_s"]

@@ -9,11 +9,11 @@ import pandas as pd
 import pytest
 
 from tumblerlab import __version__, trackfile as tf
-from tumblerlab.cli import main
+from tumblerlab.app.cli import main
 
 
 def run_cli(*args):
-    return subprocess.run([sys.executable, "-m", "tumblerlab.cli", *args],
+    return subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", *args],
                           capture_output=True, text=True)
 
 

@@ -12,7 +12,7 @@ import tomllib
 import pandas as pd
 import pytest
 
-from compare.batch import job_argv, load_batch, run_jobs, sim_can_resume, toml_dumps
+from tumblerlab.app.pipelines.batch import job_argv, load_batch, run_jobs, sim_can_resume, toml_dumps
 from tumblerlab.errors import ConfigError
 
 PY = sys.executable
@@ -92,7 +92,7 @@ def test_failed_job_is_reported_and_does_not_stop_others(tmp_path):
     assert "broken" in summary.loc["needs-broken", "reason"]
     assert summary.loc["walls", "status"] == "done"
     # the command line reports the failure with its reason and a non-zero status
-    proc = subprocess.run([PY, "-m", "tumblerlab.cli", "batch", str(tmp_path / "batch.toml"),
+    proc = subprocess.run([PY, "-m", "tumblerlab.app.cli", "batch", str(tmp_path / "batch.toml"),
                            "-o", str(tmp_path / "out")], capture_output=True, text=True)
     assert proc.returncode == 1 and "failed broken" in proc.stdout
 
@@ -114,7 +114,7 @@ def test_resume_after_interruption(tmp_path):
     out = tmp_path / "out"
     # a runner started in the background (``cmd &``) ignores SIGINT and its children
     # inherit that; give the batch the default disposition, as an interactive shell does
-    proc = subprocess.Popen([PY, "-m", "tumblerlab.cli", "batch", str(batch), "-o", str(out),
+    proc = subprocess.Popen([PY, "-m", "tumblerlab.app.cli", "batch", str(batch), "-o", str(out),
                              "--workers", "2"], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             start_new_session=True,
                             preexec_fn=lambda: signal.signal(signal.SIGINT, signal.SIG_DFL))
@@ -185,7 +185,7 @@ def test_sim_variants_and_track_globs(tmp_path):
     assert {v["tumbler"]["fill_fraction"] for v in
             (tomllib.loads(open(j.params["scene"]).read()) for j in sims)} == {0.2, 0.3, 0.5}
     argv = job_argv(sims[0], "x.h5")
-    assert argv[1:4] == ["-m", "tumblerlab.cli", "sim"] and argv[-4:] == [
+    assert argv[1:4] == ["-m", "tumblerlab.app.cli", "sim"] and argv[-4:] == [
         "--duration", "2.5", "--threads", "1"]
     track = next(j for j in spec.jobs if j.kind == "track")
     assert job_argv(track, "t.h5")[3:] == ["track", track.params["stack"], "--geometry",
@@ -225,7 +225,7 @@ def test_sim_resume_only_for_the_same_specification(tmp_path):
 @pytest.mark.slow
 def test_real_sim_job_then_report(tmp_path):
     """A tiny scene through `tumbler sim` (the sim package's command line) and a report."""
-    example = subprocess.run([PY, "-m", "tumblerlab.cli", "sim", "--example"],
+    example = subprocess.run([PY, "-m", "tumblerlab.app.cli", "sim", "--example"],
                              capture_output=True, text=True)
     if example.returncode != 0:
         pytest.fail(f"tumbler sim --example failed: {example.stderr.strip()[-300:]}")

@@ -10,7 +10,7 @@ import pytest
 from compare.kinematic import kinematic_metadata, kinematic_track
 from compare.report import ReportOptions, build_report, markdown_table
 from compare.tracks import load_circulations
-from tumblerlab.cli import main
+from tumblerlab.app.cli import main
 
 
 def write_cases(folder, n=8):

@@ -13,7 +13,7 @@ import pandas as pd
 import pytest
 
 from tumblerlab.trackfile import read_track
-from tumblerlab.workflows.demo import DemoSettings, find_samples, run_demo, tracking_error
+from tumblerlab.app.pipelines.demo import DemoSettings, find_samples, run_demo, tracking_error
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 

@@ -17,7 +17,7 @@ from sim.scene import parse_scene
 from sim.walls import PlaneWall, SphereWall
 from tumblerlab.errors import ConfigError
 from tumblerlab.frame import rpm_to_rad_s
-from tumblerlab.workflows.study_collision import probe_binary_collision
+from sim.collision_probe import probe_binary_collision
 
 G = 9.81
 

@@ -3,7 +3,7 @@
 import numpy as np
 import pytest
 
-from tumblerlab import frame, geometry
+from tumblerlab import frame, sphere
 
 
 def test_rotation_sense_matches_solid_body_velocity():
@@ -83,12 +83,12 @@ def test_bad_points_shape_is_named():
 @pytest.mark.parametrize("fill", [0.0, 0.2, 0.3, 0.5, 0.9, 1.0])
 def test_fill_level_inverts_cap_volume(fill):
     r = 0.07
-    z = geometry.fill_level_z(fill, r)
-    assert geometry.fill_fraction_from_level(z, r) == pytest.approx(fill, abs=1e-12)
+    z = sphere.fill_level_z(fill, r)
+    assert sphere.fill_fraction_from_level(z, r) == pytest.approx(fill, abs=1e-12)
     if fill == 0.5:
         assert z == pytest.approx(0.0, abs=1e-12)
 
 
 def test_fill_level_rejects_out_of_range():
     with pytest.raises(ValueError, match="fill_fraction"):
-        geometry.fill_level_z(1.2, 0.07)
+        sphere.fill_level_z(1.2, 0.07)

@@ -208,7 +208,7 @@ def test_cli_import(tmp_path):
     case = tmp_path / "case.toml"
     case.write_text(META_TOML)
     out = tmp_path / "cli.h5"
-    proc = subprocess.run([sys.executable, "-m", "tumblerlab.cli", "import", str(dump), "-o",
+    proc = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "import", str(dump), "-o",
                            str(out), "--metadata", str(case), "--timestep-s", "2e-6",
                            "--types", "1"], capture_output=True, text=True)
     assert proc.returncode == 0, proc.stderr
@@ -216,7 +216,7 @@ def test_cli_import(tmp_path):
     tr = read_track(out, "p1")
     assert tr.meta.label == "LIGGGHTS test" and tr.meta.config_text == META_TOML
     case.write_text(META_TOML.replace("fill_fraction = 0.3", "fill_fraction = 3"))
-    proc = subprocess.run([sys.executable, "-m", "tumblerlab.cli", "import", str(dump), "-o",
+    proc = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "import", str(dump), "-o",
                            str(out), "--metadata", str(case), "--timestep-s", "2e-6"],
                           capture_output=True, text=True)
     assert proc.returncode == 2 and "fill_fraction" in proc.stderr

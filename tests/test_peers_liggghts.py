@@ -210,7 +210,7 @@ def test_cli_export_run_import(tmp_path):
     scene.write_text(SMALL_SCENE.replace("duration_s = 0.01", "duration_s = 0.004")
                      .replace("max_duration_s = 0.01", "max_duration_s = 0.002"))
     deck = tmp_path / "deck"
-    tumbler = [sys.executable, "-m", "tumblerlab.cli"]
+    tumbler = [sys.executable, "-m", "tumblerlab.app.cli"]
     out = subprocess.run(tumbler + ["sim", str(scene), "--to-liggghts", str(deck)],
                          capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
@@ -232,7 +232,7 @@ def test_cli_stl_resolution_option(tmp_path):
     """--stl-max-sag trades the backing shell's (or smooth wall's) facets for speed."""
     scene = tmp_path / "small.toml"
     scene.write_text(SMALL_SCENE)
-    tumbler = [sys.executable, "-m", "tumblerlab.cli", "sim", str(scene), "--to-liggghts"]
+    tumbler = [sys.executable, "-m", "tumblerlab.app.cli", "sim", str(scene), "--to-liggghts"]
     facets = {}
     for sag in ("0.02", "0.08"):
         out = subprocess.run(tumbler + [str(tmp_path / sag), "--stl-max-sag", sag],

@@ -9,7 +9,7 @@ import pytest
 
 from sim.scene import (default_scene, example_scene_text, load_scene, parse_scene,
                        scene_to_toml)
-from tumblerlab.cli import main
+from tumblerlab.app.cli import main
 from tumblerlab.errors import ConfigError
 
 

@@ -13,7 +13,7 @@ from sim.fill import (bed_particle_count, draw_diameters, is_settled, mean_parti
 from sim.observables import SteadyDetector, surface_angle_com, surface_angle_fit
 from tumblerlab.errors import ConfigError
 from tumblerlab.frame import rotate_about_x
-from tumblerlab.geometry import fill_fraction_from_level, fill_level_z, sphere_volume
+from tumblerlab.sphere import fill_fraction_from_level, fill_level_z, sphere_volume
 
 
 def test_count_of_the_standard_case():
@@ -67,7 +67,7 @@ def test_measure_fill_finds_the_level_of_a_lattice_bed():
     # slabs include the particle-free rim at the wall, so the bulk value is a little
     # below pi/6, and equal to the bed's mean solid fraction
     solid = np.sum(4 / 3 * np.pi * r ** 3)
-    from tumblerlab.geometry import cap_volume
+    from tumblerlab.sphere import cap_volume
     mean_fraction = solid / cap_volume(level + R, R)
     assert rep.bulk_packing_fraction == pytest.approx(mean_fraction, rel=0.05)
     assert rep.packing_fraction == pytest.approx(mean_fraction, rel=0.05)

@@ -174,7 +174,7 @@ def test_cli_sigint_then_resume_is_bit_identical(tmp_path):
                      .replace("[checkpoint]", "") + "\n[checkpoint]\ninterval_wall_s = 0.5\n")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     full = tmp_path / "full.h5"
-    cmd = [sys.executable, "-m", "tumblerlab.cli", "sim", str(scene), "--threads", "1",
+    cmd = [sys.executable, "-m", "tumblerlab.app.cli", "sim", str(scene), "--threads", "1",
            "--no-progress"]
     subprocess.run(cmd + ["-o", str(full)], check=True, env=env, capture_output=True)
     cut = tmp_path / "cut.h5"

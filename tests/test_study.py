@@ -6,10 +6,10 @@ import numpy as np
 import pytest
 
 from sim.scene import parse_scene
-from tumblerlab.cli import main
+from tumblerlab.app.cli import main
 from tumblerlab.errors import TumblerError
-from tumblerlab.workflows.study import StudySettings, plan_study, run_study, study_scene_text
-from tumblerlab.workflows.study_collision import (predicted_overlap_ratio,
+from tumblerlab.app.pipelines.timestep_study import StudySettings, plan_study, run_study, study_scene_text
+from sim.collision_probe import (predicted_overlap_ratio,
                                                  probe_binary_collision)
 
 TINY_SCENE = """
@@ -115,7 +115,7 @@ def test_cli_example_and_missing_output(capsys):
 
 
 def test_run_error_estimate_reports_second_order_and_rate():
-    from tumblerlab.workflows.study_collision import run_error_estimate
+    from sim.collision_probe import run_error_estimate
 
     est = run_error_estimate(1e-4, 0.87, 2e-6, radius_m=1e-3, density_kg_m3=1308.0,
                              max_overlap_ratio=0.02, wall_s=4.0, steps=1000)

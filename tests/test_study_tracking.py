@@ -4,8 +4,8 @@ import numpy as np
 import pytest
 
 from tracking import paper_like_geometry
-from tumblerlab.cli import main
-from tumblerlab.workflows.study_tracking import TrackingStudySettings, run_tracking_study
+from tumblerlab.app.cli import main
+from tracking.study import TrackingStudySettings, run_tracking_study
 
 
 @pytest.fixture(scope="module")

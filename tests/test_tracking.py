@@ -409,7 +409,7 @@ def test_cli_track_and_bad_geometry(main_run, tmp_path):
     g, rs, res, d = main_run
     geom = tmp_path / "g.toml"
     geom.write_text(g.to_toml())
-    out = subprocess.run([sys.executable, "-m", "tumblerlab.cli", "track", str(d / "stack.tif"),
+    out = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "track", str(d / "stack.tif"),
                           "--geometry", str(geom), "-o", str(tmp_path / "t.h5"), "--flat",
                           str(rs.flat_path), "--dark", str(rs.dark_path), "--qa",
                           str(tmp_path / "qa"), "--quiet"], capture_output=True, text=True)
@@ -418,7 +418,7 @@ def test_cli_track_and_bad_geometry(main_run, tmp_path):
     assert (tmp_path / "qa" / "tracking_qa.png").stat().st_size > 10000
     bad = tmp_path / "bad.toml"
     bad.write_text(g.to_toml().replace("source_to_axis_m = 0.5", "source_to_axis_m = 0.01"))
-    out = subprocess.run([sys.executable, "-m", "tumblerlab.cli", "track", str(d / "stack.tif"),
+    out = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "track", str(d / "stack.tif"),
                           "--geometry", str(bad), "-o", str(tmp_path / "t2.h5")],
                          capture_output=True, text=True)
     assert out.returncode == 2

@@ -16,34 +16,20 @@ Modules: :mod:`~tracking.geometry` (TOML geometry, cone-beam projection),
 the recording), :mod:`~tracking.qa` (QA figure), :mod:`~tracking.pipeline`.
 """
 
-from __future__ import annotations
+from tumblerlab.lazy import attach
 
-import importlib
-
+#: submodule -> the public names it provides (imported on first use)
 _EXPORTS = {
-    "Geometry": "geometry", "paper_like_geometry": "geometry", "TOP_VIEW": "geometry",
-    "SIDE_VIEW": "geometry",
-    "RenderSettings": "forward", "Renderer": "forward", "RenderedStack": "forward",
-    "render_stack": "forward", "circulation_path": "forward", "cramer_rao_bound": "forward",
-    "open_stack": "io", "FrameSource": "io",
-    "SphereFitter": "refine", "refine_trackpy": "refine",
-    "refine_solid_body": "correct",
-    "estimate_outline": "calibrate", "estimate_polarity": "calibrate",
-    "track": "pipeline", "TrackOptions": "pipeline", "TrackResult": "pipeline",
-    "qa_figure": "qa",
+    "geometry": ["Geometry", "paper_like_geometry", "TOP_VIEW", "SIDE_VIEW"],
+    "forward": ["RenderSettings", "Renderer", "RenderedStack", "render_stack",
+                "circulation_path", "cramer_rao_bound"],
+    "io": ["open_stack", "FrameSource"],
+    "refine": ["SphereFitter", "refine_trackpy"],
+    "correct": ["refine_solid_body"],
+    "calibrate": ["estimate_outline", "estimate_polarity"],
+    "pipeline": ["track", "TrackOptions", "TrackResult"],
+    "qa": ["qa_figure"],
+    "study": ["TrackingStudySettings", "run_tracking_study", "plot_tracking_study"],
 }
 
-__all__ = sorted(_EXPORTS)
-
-
-def __getattr__(name):
-    module = _EXPORTS.get(name)
-    if module is None:
-        raise AttributeError(f"module 'tracking' has no attribute {name!r}")
-    value = getattr(importlib.import_module(f".{module}", __name__), name)
-    globals()[name] = value
-    return value
-
-
-def __dir__():
-    return __all__
+__getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)

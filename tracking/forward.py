@@ -31,7 +31,7 @@ from pathlib import Path
 import numpy as np
 
 from tumblerlab.errors import TumblerError
-from tumblerlab.geometry import fill_level_z
+from tumblerlab.sphere import fill_level_z
 
 from . import _forward_kernels as fk
 from .geometry import Geometry

@@ -21,8 +21,8 @@ def register(sub):
 
 
 def run(args):
-    from ..errors import TumblerError
-    from ..workflows.demo import DemoSettings, find_samples, run_demo
+    from tumblerlab.errors import TumblerError
+    from tumblerlab.app.pipelines.demo import DemoSettings, find_samples, run_demo
 
     if args.sim_duration_s is not None and not args.sim_duration_s > 0:
         raise TumblerError(f"--sim-duration-s must be > 0; got {args.sim_duration_s}")

@@ -15,7 +15,7 @@ def register(sub):
 def run(args):
     import numpy as np
 
-    from ..trackfile import FLAG_LOST, iter_tracks, list_tracks
+    from tumblerlab.trackfile import FLAG_LOST, iter_tracks, list_tracks
 
     names = list_tracks(args.file)
     print(f"{args.file}: {len(names)} track(s)")

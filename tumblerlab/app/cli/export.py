@@ -14,7 +14,7 @@ def register(sub):
 
 
 def run(args):
-    from ..trackfile import iter_tracks, metadata_to_json
+    from tumblerlab.trackfile import iter_tracks, metadata_to_json
 
     out = Path(args.csv)
     out.mkdir(parents=True, exist_ok=True)

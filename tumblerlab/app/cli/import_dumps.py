@@ -37,8 +37,8 @@ def register(sub):
 def run(args):
     import warnings
 
-    from .dump import AxisMap, DumpWarning, import_dumps
-    from .metadata import load_metadata
+    from sim.peers.dump import AxisMap, DumpWarning, import_dumps
+    from sim.peers.metadata import load_metadata
 
     meta = load_metadata(args.metadata, producer="tumbler import")
     axis_map = AxisMap(axes=args.axes, origin=tuple(args.origin), scale_m=args.length_scale_m)

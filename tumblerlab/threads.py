@@ -8,7 +8,8 @@ at the first parallel launch in the process, so they are chosen here, when
 
 - the OpenMP layer is preferred (then workqueue, then TBB), because the cost of
   a TBB parallel region called from compiled code grows with every call
-  (see ``sim/_kernels_threading.py``);
+  (measured here: 11 us per region after 2,000 calls, 330 us after 12,000, which
+  made long 2-thread engine runs unusable; OpenMP stays at about 1.6 us);
 - OpenMP threads sleep when idle (``OMP_WAIT_POLICY=passive``): with the
   default spinning, the idle pool of one user (the tracker's) takes the cores
   the other (the engine's) needs; measured here, the demo's simulation ran at
@@ -23,6 +24,10 @@ import sys
 
 
 def configure() -> None:
+    """Prefer the OpenMP layer and the passive wait policy, unless the user chose.
+
+    Idempotent; it takes effect only before the process's first parallel launch.
+    """
     if not os.environ.get("NUMBA_THREADING_LAYER"):
         os.environ.setdefault("NUMBA_THREADING_LAYER_PRIORITY", "omp workqueue tbb")
         numba = sys.modules.get("numba")

@@ -42,7 +42,7 @@ Batch file
 Outputs go under ``OUT/``: ``track/<name>/<stack>.h5``, ``sim/<name>/<variant>.h5`` (with
 the variant's scene ``<variant>.toml``), ``compare/<name>/`` (a report), and the commands'
 declared paths. Track and sim jobs call the other packages only through their command
-line, ``python -m tumblerlab.cli track|sim ...``.
+line, ``python -m tumblerlab.app.cli track|sim ...``.
 
 Execution
 ---------
@@ -432,7 +432,7 @@ def job_argv(job: Job, output, *, resume: bool = False) -> list[str]:
     ``resume`` adds ``--resume`` to a sim job (continue from ``output.checkpoint``).
     """
     p = job.params
-    cli = [sys.executable, "-m", "tumblerlab.cli"]
+    cli = [sys.executable, "-m", "tumblerlab.app.cli"]
     if job.kind == "track":
         argv = cli + ["track", p["stack"], "--geometry", p["geometry"], "-o", str(output)]
     elif job.kind == "sim":
@@ -493,9 +493,9 @@ def _execute(job: Job):
 
 
 def _execute_compare(job: Job):
-    from .circulations import CirculationOptions
-    from .report import ReportOptions, build_report
-    from .tracks import load_circulations
+    from compare.circulations import CirculationOptions
+    from compare.report import ReportOptions, build_report
+    from compare.tracks import load_circulations
 
     o = dict(job.params.get("options", {}))
     common = dict(bed_tolerance_m_s=o.pop("bed_tolerance_m_s", None),
@@ -708,7 +708,7 @@ def write_summary(spec: BatchSpec, records: dict):
 
     import pandas as pd
 
-    from .report import markdown_table
+    from compare.report import markdown_table
 
     rows = []
     for job in spec.jobs:

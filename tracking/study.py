@@ -159,7 +159,7 @@ def run_tracking_study(geometry, settings: TrackingStudySettings | None = None):
     """
     import pandas as pd
 
-    from tracking import RenderSettings, Renderer, SphereFitter, refine_trackpy
+    from . import RenderSettings, Renderer, SphereFitter, refine_trackpy
 
     s = settings or TrackingStudySettings()
     rng = np.random.default_rng(s.seed)

@@ -7,7 +7,7 @@ the physics, not only the numerics). Each run reports
 
 * the binary-collision restitution and contact time at its ``t_c`` and ``dt``,
   and the energy balance of an elastic binary collision
-  (:mod:`tumblerlab.workflows.study_collision`; exact values ``e``, ``t_c``, 0);
+  (:mod:`sim.collision_probe`; exact values ``e``, ``t_c``, 0);
 * the mean free-surface angle of the rotating phase (after the first
   ``discard_s``), with the standard error of the mean of its block averages;
 * the tracers' mean circulation period, drift and displacement over all
@@ -35,7 +35,7 @@ import numpy as np
 
 from tumblerlab.errors import TumblerError
 
-from .study_collision import probe_binary_collision
+from sim.collision_probe import probe_binary_collision
 
 __all__ = ["DT_DIVISORS", "TC_FACTORS", "StudySettings", "StudyCase", "study_scene_text",
            "plan_study", "run_study", "OBSERVABLES"]

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 
 def _numbers(text, what, cast=float):
-    from ..errors import TumblerError
+    from tumblerlab.errors import TumblerError
 
     try:
         return tuple(cast(v) for v in text.split(",") if v.strip())
@@ -49,8 +49,8 @@ def register(sub):
 
 
 def run(args):
-    from ..errors import TumblerError
-    from ..workflows.study import StudySettings, run_study, study_scene_text
+    from tumblerlab.errors import TumblerError
+    from tumblerlab.app.pipelines.timestep_study import StudySettings, run_study, study_scene_text
 
     if args.example:
         print(study_scene_text(), end="")
@@ -79,8 +79,8 @@ def _tracking(args):
 
     from tracking import Geometry
 
-    from ..errors import TumblerError
-    from ..workflows.study_tracking import (TrackingStudySettings, plot_tracking_study,
+    from tumblerlab.errors import TumblerError
+    from tracking.study import (TrackingStudySettings, plot_tracking_study,
                                             run_tracking_study)
 
     if not args.speed >= 0:

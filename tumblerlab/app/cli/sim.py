@@ -39,16 +39,11 @@ def register(sub):
 
 
 def run(args):
-    import os
     from pathlib import Path
-
-    # idle threads wait passively between the engine's parallel regions: with the default
-    # active wait, 2 threads ran 5-30x slower than 1 on a shared, oversubscribed machine
-    os.environ.setdefault("OMP_WAIT_POLICY", "PASSIVE")
 
     from tumblerlab.errors import TumblerError
 
-    from .scene import example_scene_text, load_scene
+    from sim.scene import example_scene_text, load_scene
 
     if args.example:
         print(example_scene_text(), end="")
@@ -67,13 +62,13 @@ def run(args):
     if not out.parent.is_dir():
         raise TumblerError(f"-o {out}: the folder {out.parent} does not exist")
     if out.exists() and not args.resume:
-        from .checkpoint import checkpoint_path
+        from sim.checkpoint import checkpoint_path
 
         if checkpoint_path(out).exists():
             raise TumblerError(f"{out}: exists with a checkpoint; continue it with --resume, "
                                f"or remove it to start afresh")
     scene = load_scene(args.scene)
-    from .tumbler import run_scene
+    from sim.tumbler import run_scene
 
     result = run_scene(scene, out, duration_s=args.duration, threads=args.threads,
                        resume=args.resume, progress=not args.no_progress)
@@ -106,7 +101,7 @@ def _export_liggghts(args, scene):
     """``--to-liggghts DIR``: write the deck, print what was written and how to run it."""
     from tumblerlab.errors import TumblerError
 
-    from .peers.export import export_to_liggghts
+    from sim.peers.export import export_to_liggghts
 
     if not 0.0 < args.stl_max_sag <= 0.1:
         raise TumblerError(f"--stl-max-sag {args.stl_max_sag:g}: expected a fraction of the "

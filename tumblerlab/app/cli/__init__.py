@@ -17,19 +17,21 @@ import argparse
 import importlib
 import sys
 
-from ._version import __version__
-from .errors import TumblerError
+from tumblerlab._version import __version__
+from tumblerlab.errors import TumblerError
 
 #: Modules that each register one subcommand, in the order ``--help`` lists them.
 COMMAND_MODULES = [
-    "tumblerlab.commands.info",
-    "tumblerlab.commands.export",
-    "sim.peers.cli",
-    "sim.cli",
-    "compare.cli",
-    "tracking.cli",
-    "tumblerlab.commands.demo",
-    "tumblerlab.commands.study",
+    "tumblerlab.app.cli.info",
+    "tumblerlab.app.cli.export",
+    "tumblerlab.app.cli.import_dumps",
+    "tumblerlab.app.cli.sim",
+    "tumblerlab.app.cli.circulations",
+    "tumblerlab.app.cli.compare",
+    "tumblerlab.app.cli.batch",
+    "tumblerlab.app.cli.track",
+    "tumblerlab.app.cli.demo",
+    "tumblerlab.app.cli.study",
 ]
 
 

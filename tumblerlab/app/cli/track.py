@@ -39,7 +39,7 @@ def register(subparsers):
 def run(args):
     from tumblerlab.errors import TumblerError
 
-    from .pipeline import TrackOptions, track
+    from tracking.pipeline import TrackOptions, track
 
     if args.frame_rate is not None and not (math.isfinite(args.frame_rate) and args.frame_rate > 0):
         raise TumblerError(f"--frame-rate must be > 0; got {args.frame_rate}")

@@ -94,7 +94,7 @@ def _collide(law, dt_s, radius_m, density_kg_m3, threads, phase):
 
     The contact begins ``phase`` (in [0, 1)) of a step after the third step.
     """
-    from sim.engine import Engine
+    from .engine import Engine
 
     speed = PROBE_OVERLAP_RATIO / predicted_overlap_ratio(law.t_c_s, law.restitution, 1.0,
                                                           2.0 * radius_m)
@@ -155,7 +155,7 @@ def probe_binary_collision(t_c_s, restitution, dt_s, *, radius_m=1e-3,
     -------
     CollisionProbe
     """
-    from sim.contact import ContactLaw
+    from .contact import ContactLaw
 
     law = ContactLaw(t_c_s=t_c_s, restitution=restitution, mu_particle=0.0, mu_wall=0.0)
     elastic = ContactLaw(t_c_s=t_c_s, restitution=1.0, mu_particle=0.0, mu_wall=0.0)

@@ -1,1 +1,0 @@
-"""Subcommands of ``tumbler`` that belong to no single package (track-file tools)."""
