@@ -495,6 +495,34 @@ class Engine:
                                     math.sin(angle), law.stiffness_per_mass, law.ks_over_kn,
                                     self._hist, self._sw_hist, self._whist, self._fric))
 
+    def frozen_forces(self):
+        """Forces [N] and torques [N m] at the current state, without changing it.
+
+        Recomputed from the positions, velocities, spins and contact histories
+        (the damping uses the current velocities; no spring is advanced), on
+        copies of the histories. Returns ``(forces, torques)``, each of shape
+        (N, 3) in the original particle order. A neighbour-list rebuild must not
+        change them beyond round-off.
+        """
+        from ._kernels import compute_forces
+
+        law = self.law
+        gx, gy, gz = (float(v) for v in self.gravity_m_s2)
+        sw_kind, sw_par, sw_hist, wrow, widx, wpos, wrad, wom, c, s, whist = \
+            self._kernel_walls(self._angle(self._step))
+        n = self._pos.shape[0]
+        force = np.zeros((n, 3))
+        torque = np.zeros((n, 3))
+        compute_forces(self._pos, self._vel.copy(), self._angv.copy(), force, torque,
+                       np.zeros((n, 3)), np.zeros((n, 3)), self._rad,
+                       self._mass, self._inv_m, self._inv_i, self._row_ptr, self._pair_j,
+                       self._col_ptr, self._col_slot, np.zeros_like(self._pout),
+                       np.zeros_like(self._touch), self._hist.copy(),
+                       gx, gy, gz, sw_kind, sw_par, sw_hist.copy(), wrow, widx, wpos, wrad, wom,
+                       c, s, whist.copy(), law.stiffness_per_mass, law.damping_per_mass,
+                       law.ks_over_kn, law.mu_particle, law.mu_wall, self._fric)
+        return self._original(force), self._original(torque)
+
     def potential_energy_j(self):
         """Gravitational potential energy ``-sum m g . x`` [J]."""
         return float(-np.sum(self._mass * (self._pos @ self.gravity_m_s2)))

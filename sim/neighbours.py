@@ -20,7 +20,10 @@ the 27 cells around its rotating-frame position. The result is a CSR by bed
 particle with wall indices ascending.
 
 Tangential history is carried across rebuilds by matching pair keys in the old
-and new lists (binary search in the sorted rows).
+and new lists (binary search in the sorted rows). A bed pair's history is the
+displacement of its lower-index particle relative to the other, so it is negated
+when the re-sort swaps the two; a (bed, wall) pair keeps its order (wall
+indices never change after the wall grid is built).
 """
 
 from __future__ import annotations
@@ -261,6 +264,14 @@ def carry_pair_history(old_row_ptr, old_pair_j, old_hist, new_index, new_row_ptr
     new_hist : ndarray of shape (P_new, 3)
         Zeroed on entry; receives the history of the pairs present in both lists.
         Each old pair maps to a distinct new slot, so the parallel writes never collide.
+
+    Notes
+    -----
+    The history of pair ``(i, j)``, ``i < j``, is the tangential displacement of
+    ``i``'s contact point relative to ``j``'s (the force kernel integrates
+    ``v_i - v_j``; the force on ``i`` is ``-k_s zeta``). When the new indices
+    swap the order, the pair is stored as ``(j, i)`` and its displacement is
+    ``-zeta`` (as LAMMPS's ``fix neigh/history`` does).
     """
     n = old_row_ptr.shape[0] - 1
     for i in prange(n):
@@ -272,6 +283,7 @@ def carry_pair_history(old_row_ptr, old_pair_j, old_hist, new_index, new_row_ptr
             b = new_index[old_pair_j[p]]
             if a > b:
                 a, b = b, a
+                hx, hy, hz = -hx, -hy, -hz
             q = _find_in_row(new_pair_j, new_row_ptr[a], new_row_ptr[a + 1], b)
             if q >= 0:
                 new_hist[q, 0] = hx

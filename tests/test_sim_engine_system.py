@@ -253,10 +253,19 @@ def test_bad_input_raises_config_error_naming_the_field(kwargs, field):
 
 
 def _history_by_ids(eng):
+    """Each history-carrying pair's displacement, keyed by (lower id, higher id).
+
+    The engine stores the displacement of the pair's first particle (internal order)
+    relative to the second; it is turned to the id order here (negated where the
+    internal order is the reverse of the id order), so that a re-sort that swaps a
+    pair shows up as a changed sign unless the engine negated it too.
+    """
     rows = np.repeat(np.arange(eng.n_particles), np.diff(eng._row_ptr))
-    ids = np.sort(np.stack([eng._perm[rows], eng._perm[eng._pair_j]], 1), axis=1)
+    a, b = eng._perm[rows], eng._perm[eng._pair_j]
+    ids = np.stack([np.minimum(a, b), np.maximum(a, b)], 1)
+    hist = np.where((a < b)[:, None], eng._hist, -eng._hist)
     nz = np.any(eng._hist != 0, axis=1)
-    return {tuple(k): tuple(h) for k, h in zip(ids[nz], eng._hist[nz])}
+    return {tuple(k): tuple(h) for k, h in zip(ids[nz], hist[nz])}
 
 
 def test_tangential_history_survives_rebuilds_and_reordering():
@@ -268,8 +277,11 @@ def test_tangential_history_survives_rebuilds_and_reordering():
     eng.run(20000)  # a settled heap with persistent contacts
     before = _history_by_ids(eng)
     assert len(before) > 10
-    eng._pos += rng.normal(0, 1e-9, eng._pos.shape)  # a new cell order, same contacts
+    perm = eng._perm.copy()
+    eng._pos += rng.normal(0, 1e-9, eng._pos.shape)  # same contacts
+    eng.skin_m *= 0.5  # a new cell width: a new cell order
     eng._rebuild()
+    assert not np.array_equal(perm, eng._perm)
     assert _history_by_ids(eng) == before
 
 
