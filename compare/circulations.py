@@ -368,6 +368,17 @@ def track_circulations(track: Track, options: CirculationOptions | None = None,
     Returns
     -------
     CirculationResult
+
+    Examples
+    --------
+    A kinematic track of six circulations, each drifting 2 mm poleward, plus a partial one:
+
+    >>> from compare import kinematic_track
+    >>> table = track_circulations(kinematic_track(6, drift_m=2e-3).to_track()).table
+    >>> table["status"].value_counts().to_dict()
+    {'complete': 6, 'partial': 1}
+    >>> (table["drift_m"].dropna() * 1e3).round(3).tolist()
+    [2.0, 2.0, 2.0, 2.0, 2.0, 2.0]
     """
     opts = (options or CirculationOptions()).validate()
     where = where or f"track '{track.name}'"

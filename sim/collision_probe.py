@@ -154,6 +154,15 @@ def probe_binary_collision(t_c_s, restitution, dt_s, *, radius_m=1e-3,
     Returns
     -------
     CollisionProbe
+
+    Examples
+    --------
+    The paper's law (``t_c = 1e-4 s``, ``e = 0.87``) at ``dt = t_c/50``: restitution and
+    contact time within 0.1 % of the law's (the exact values of the continuous law):
+
+    >>> probe = probe_binary_collision(1e-4, 0.87, 2e-6, n_phases=2)
+    >>> abs(probe.restitution_rel_error) < 1e-3, abs(probe.contact_time_rel_error) < 1e-3
+    (True, True)
     """
     from .contact import ContactLaw
 

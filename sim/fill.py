@@ -60,6 +60,18 @@ def bed_particle_count(radius_m: float, fill_fraction: float, diameter_m: float,
         Solid fraction assumed for the settled bed.
     tracer_volume_m3 : float
         Solid volume [m^3] of the tracers, which take the place of bed particles.
+
+    Returns
+    -------
+    int
+        At least 1.
+
+    Examples
+    --------
+    2 mm beads filling a 14 cm sphere to 30 % at a packing fraction of 0.6:
+
+    >>> bed_particle_count(0.07, 0.3, 2e-3, 0.0, 0.6)
+    61740
     """
     solid = fill_fraction * packing_fraction * sphere_volume(radius_m) - tracer_volume_m3
     return max(int(round(solid / mean_particle_volume(diameter_m, spread))), 1)

@@ -147,6 +147,14 @@ def solid_body_velocity(points, omega_rad_s):
     -------
     ndarray of shape (..., 3)
         ``(0, -omega z, omega y)``.
+
+    Examples
+    --------
+    Below the axis the bed moves towards ``+y``, where it rises:
+
+    >>> import numpy as np
+    >>> solid_body_velocity([[0.0, 0.0, -0.05]], np.pi / 2).round(4).tolist()
+    [[0.0, 0.0785, 0.0]]
     """
     p = _points(points)
     v = np.zeros_like(p)
@@ -201,12 +209,26 @@ def poleward_component(dx_m, x_ref_m):
     Positive when the displacement points away from the equator. A
     displacement starting exactly on the equator has no poleward direction and
     gives 0.
+
+    Examples
+    --------
+    A 1 mm step towards ``+x`` is poleward in the ``+x`` half and equatorward in the other:
+
+    >>> poleward_component([1e-3, 1e-3], [0.02, -0.02]).tolist()
+    [0.001, -0.001]
     """
     return np.asarray(dx_m, dtype=float) * poleward_sign(x_ref_m)
 
 
 def rpm_to_rad_s(rpm):
-    """Convert revolutions per minute to rad/s."""
+    """Convert revolutions per minute to rad/s.
+
+    Examples
+    --------
+    >>> import math
+    >>> rpm_to_rad_s(15.0) == math.pi / 2
+    True
+    """
     return np.asarray(rpm, dtype=float) * (2 * np.pi / 60.0) if np.ndim(rpm) else float(rpm) * (2 * np.pi / 60.0)
 
 
@@ -217,5 +239,13 @@ def rad_s_to_rpm(omega_rad_s):
 
 
 def froude_number(omega_rad_s, radius_m, g_m_s2=9.81):
-    """Rotational Froude number ``omega**2 R / g``; 1 is the onset of centrifuging."""
+    """Rotational Froude number ``omega**2 R / g``; 1 is the onset of centrifuging.
+
+    Examples
+    --------
+    The paper's 14 cm tumbler at 15 rpm:
+
+    >>> round(froude_number(rpm_to_rad_s(15.0), 0.07), 4)
+    0.0176
+    """
     return omega_rad_s ** 2 * radius_m / g_m_s2

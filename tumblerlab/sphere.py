@@ -37,6 +37,15 @@ def fill_level_z(fill_fraction, radius_m):
     -------
     float
         ``z`` of the surface in the tumbler frame (``-R`` empty, ``+R`` full).
+
+    Examples
+    --------
+    A 14 cm sphere 30 % full has its flat surface 19.1 mm below the centre:
+
+    >>> round(fill_level_z(0.3, 0.07) * 1e3, 1)
+    -19.1
+    >>> round(float(fill_fraction_from_level(fill_level_z(0.3, 0.07), 0.07)), 12)
+    0.3
     """
     f = float(fill_fraction)
     if not 0.0 <= f <= 1.0:
