@@ -22,11 +22,13 @@ from __future__ import annotations
 
 import dataclasses
 import math
-import tomllib
 from dataclasses import dataclass, field
 from importlib import resources
 from pathlib import Path
 
+from tumblerlab import config
+from tumblerlab.config import (build, check_value, choice, dumps_toml, flag, integer, number,
+                               text, vector)
 from tumblerlab.errors import ConfigError
 from tumblerlab.frame import froude_number, rad_s_to_rpm, rpm_to_rad_s
 
@@ -56,22 +58,16 @@ __all__ = [
 WALL_PARTICLE_DIAMETER_RANGE_M = (0.25e-3, 6e-3)
 
 
-def _num(lo=None, hi=None, lo_open=False, hi_open=False, integer=False, doc="", unit=""):
-    """Field metadata: the allowed range and a one-line description."""
-    return {"lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open,
-            "integer": integer, "doc": doc, "unit": unit}
-
-
 @dataclass
 class TumblerSpec:
     """``[tumbler]``: the spherical container and its rotation."""
 
-    radius_m: float = field(default=0.07, metadata=_num(1e-3, 10.0, doc="inner radius R", unit="m"))
-    fill_fraction: float = field(default=0.30, metadata=_num(0.02, 0.8, doc="volume fill"))
+    radius_m: float = field(default=0.07, metadata=number(1e-3, 10.0, doc="inner radius R", unit="m"))
+    fill_fraction: float = field(default=0.30, metadata=number(0.02, 0.8, doc="volume fill"))
     omega_rad_s: float = field(default=float(rpm_to_rad_s(15.0)),
-                               metadata=_num(0.0, 100.0, lo_open=True, doc="rotation rate about +x",
+                               metadata=number(0.0, 100.0, lo_open=True, doc="rotation rate about +x",
                                              unit="rad/s"))
-    gravity_m_s2: float = field(default=9.81, metadata=_num(0.0, 1000.0, lo_open=True,
+    gravity_m_s2: float = field(default=9.81, metadata=number(0.0, 1000.0, lo_open=True,
                                                             doc="gravity, along -z", unit="m/s^2"))
 
 
@@ -79,26 +75,26 @@ class TumblerSpec:
 class WallSpec:
     """``[wall]``: a smooth sphere, or a monolayer of fixed particles (rough)."""
 
-    kind: str = field(default="smooth", metadata={"choices": ("smooth", "rough"),
-                                                  "doc": "wall model"})
-    particle_diameter_m: float = field(default=0.0, metadata=_num(
+    kind: str = field(default="smooth", metadata=choice("smooth", "rough",
+                                                                doc="wall model"))
+    particle_diameter_m: float = field(default=0.0, metadata=number(
         0.0, WALL_PARTICLE_DIAMETER_RANGE_M[1], doc="rough-wall particle diameter d_w "
         "(0 for smooth)", unit="m"))
-    backing_shell: bool = field(default=True, metadata={
-        "doc": "rough wall: a smooth shell at R + d_w behind the monolayer"})
+    backing_shell: bool = field(default=True, metadata=flag(
+        doc="rough wall: a smooth shell at R + d_w behind the monolayer"))
 
 
 @dataclass
 class BedSpec:
     """``[bed]``: the flowing particles."""
 
-    diameter_m: float = field(default=2e-3, metadata=_num(1e-5, 1.0, lo_open=True,
+    diameter_m: float = field(default=2e-3, metadata=number(1e-5, 1.0, lo_open=True,
                                                           doc="mean diameter d", unit="m"))
-    diameter_spread: float = field(default=0.05, metadata=_num(
+    diameter_spread: float = field(default=0.05, metadata=number(
         0.0, 0.5, hi_open=True, doc="diameters uniform in [(1-s) d, (1+s) d]"))
-    density_kg_m3: float = field(default=1308.0, metadata=_num(1.0, 1e5, doc="density",
+    density_kg_m3: float = field(default=1308.0, metadata=number(1.0, 1e5, doc="density",
                                                                unit="kg/m^3"))
-    packing_fraction: float = field(default=0.60, metadata=_num(
+    packing_fraction: float = field(default=0.60, metadata=number(
         0.3, 0.74, doc="solid fraction assumed to turn the fill into a particle count"))
 
 
@@ -106,12 +102,12 @@ class BedSpec:
 class ContactSpec:
     """``[contact]``: the linear spring-dashpot model with Coulomb friction."""
 
-    collision_time_s: float = field(default=1e-4, metadata=_num(1e-8, 1.0, lo_open=True,
+    collision_time_s: float = field(default=1e-4, metadata=number(1e-8, 1.0, lo_open=True,
                                                                 doc="collision time t_c", unit="s"))
-    restitution: float = field(default=0.87, metadata=_num(0.01, 1.0, doc="restitution e"))
-    mu_particle: float = field(default=0.7, metadata=_num(0.0, 10.0, doc="particle friction"))
-    mu_wall: float = field(default=0.7, metadata=_num(0.0, 10.0, doc="wall friction"))
-    ks_over_kn: float = field(default=2.0 / 7.0, metadata=_num(
+    restitution: float = field(default=0.87, metadata=number(0.01, 1.0, doc="restitution e"))
+    mu_particle: float = field(default=0.7, metadata=number(0.0, 10.0, doc="particle friction"))
+    mu_wall: float = field(default=0.7, metadata=number(0.0, 10.0, doc="wall friction"))
+    ks_over_kn: float = field(default=2.0 / 7.0, metadata=number(
         0.0, 1.0, lo_open=True, doc="tangential over normal stiffness"))
 
 
@@ -119,13 +115,13 @@ class ContactSpec:
 class TimeSpec:
     """``[time]``: integration step and the length of the rotating phase."""
 
-    time_step_s: float = field(default=0.0, metadata=_num(
+    time_step_s: float = field(default=0.0, metadata=number(
         0.0, 1.0, doc="integration step dt (0: collision_time_s / 50)", unit="s"))
-    duration_s: float = field(default=10.0, metadata=_num(
+    duration_s: float = field(default=10.0, metadata=number(
         0.0, 1e7, lo_open=True, doc="simulated time of rotation after settling", unit="s"))
-    allow_large_time_step: bool = field(default=False, metadata={
-        "doc": "accept dt above the stability limit, up to the engine's collision_time_s / 5 "
-               "(the run's error estimate shows what it costs)"})
+    allow_large_time_step: bool = field(default=False, metadata=flag(
+        doc="accept dt above the stability limit, up to the engine's collision_time_s / 5 "
+            "(the run's error estimate shows what it costs)"))
 
 
 @dataclass
@@ -137,11 +133,11 @@ class SettleSpec:
     ``rms_speed_m_s``; settling stops at ``max_duration_s`` regardless.
     """
 
-    rms_speed_m_s: float = field(default=0.005, metadata=_num(
+    rms_speed_m_s: float = field(default=0.005, metadata=number(
         0.0, 10.0, lo_open=True, doc="rms bed speed below which the bed is settled", unit="m/s"))
-    check_interval_s: float = field(default=0.01, metadata=_num(
+    check_interval_s: float = field(default=0.01, metadata=number(
         0.0, 10.0, lo_open=True, doc="how often the criterion is checked", unit="s"))
-    max_duration_s: float = field(default=3.0, metadata=_num(
+    max_duration_s: float = field(default=3.0, metadata=number(
         0.0, 1e4, lo_open=True, doc="longest settling", unit="s"))
 
 
@@ -155,11 +151,11 @@ class SteadySpec:
     ``ke_rel_tol`` (relative) and ``angle_tol_rad``.
     """
 
-    window_s: float = field(default=0.5, metadata=_num(0.0, 1e4, lo_open=True,
+    window_s: float = field(default=0.5, metadata=number(0.0, 1e4, lo_open=True,
                                                        doc="averaging window", unit="s"))
-    ke_rel_tol: float = field(default=0.05, metadata=_num(0.0, 1.0, lo_open=True,
+    ke_rel_tol: float = field(default=0.05, metadata=number(0.0, 1.0, lo_open=True,
                                                           doc="relative drift of kinetic energy"))
-    angle_tol_rad: float = field(default=0.00873, metadata=_num(
+    angle_tol_rad: float = field(default=0.00873, metadata=number(
         0.0, 1.0, lo_open=True, doc="drift of the free-surface angle", unit="rad"))
 
 
@@ -167,38 +163,39 @@ class SteadySpec:
 class TracerSpec:
     """``[[tracer]]``: one tracked particle with its own size and density."""
 
-    name: str = field(default="tracer0", metadata={"doc": "track name"})
-    diameter_m: float = field(default=3e-3, metadata=_num(1e-5, 1.0, lo_open=True,
+    name: str = field(default="tracer0", metadata=config.name(doc="track name"))
+    diameter_m: float = field(default=3e-3, metadata=number(1e-5, 1.0, lo_open=True,
                                                           doc="tracer diameter", unit="m"))
-    density_kg_m3: float = field(default=0.0, metadata=_num(
+    density_kg_m3: float = field(default=0.0, metadata=number(
         0.0, 1e5, doc="tracer density (0: the bed's, density-matched)", unit="kg/m^3"))
-    start_position_m: list | None = field(default=None, metadata={
-        "doc": "[x, y, z] where the tracer starts when rotation begins (absent: random)"})
+    start_position_m: list | None = field(default=None, metadata=vector(
+        3, labels="x, y, z", unit="m",
+        doc="where the tracer starts when rotation begins (absent: random)"))
 
 
 @dataclass
 class OutputSpec:
     """``[output]``: what the run writes, and how often (simulated seconds)."""
 
-    tracer_interval_s: float = field(default=0.01, metadata=_num(
+    tracer_interval_s: float = field(default=0.01, metadata=number(
         0.0, 1e4, lo_open=True, doc="tracer sample interval", unit="s"))
-    bed_track_fraction: float = field(default=0.0, metadata=_num(
+    bed_track_fraction: float = field(default=0.0, metadata=number(
         0.0, 1.0, doc="share of bed particles whose paths are written"))
-    bed_track_interval_s: float = field(default=0.05, metadata=_num(
+    bed_track_interval_s: float = field(default=0.05, metadata=number(
         0.0, 1e4, lo_open=True, doc="bed-path sample interval", unit="s"))
-    snapshot_interval_s: float = field(default=0.0, metadata=_num(
+    snapshot_interval_s: float = field(default=0.0, metadata=number(
         0.0, 1e6, doc="interval of snapshots of all particles (0: none)", unit="s"))
-    diagnostics_interval_s: float = field(default=0.01, metadata=_num(
+    diagnostics_interval_s: float = field(default=0.01, metadata=number(
         0.0, 1e4, lo_open=True, doc="interval of the diagnostics", unit="s"))
-    record_settling: bool = field(default=False, metadata={
-        "doc": "also write diagnostics while the bed settles"})
+    record_settling: bool = field(default=False, metadata=flag(
+        doc="also write diagnostics while the bed settles"))
 
 
 @dataclass
 class CheckpointSpec:
     """``[checkpoint]``: periodic checkpoints, in wall-clock seconds."""
 
-    interval_wall_s: float = field(default=300.0, metadata=_num(
+    interval_wall_s: float = field(default=300.0, metadata=number(
         0.0, 1e6, lo_open=True, doc="wall-clock time between checkpoints", unit="s"))
 
 
@@ -206,8 +203,9 @@ class CheckpointSpec:
 class Scene:
     """A fully resolved scene: every field explicit, SI units."""
 
-    seed: int = 1
-    title: str = "standard case"
+    seed: int = field(default=1, metadata=integer(0, 2 ** 63, hi_open=True,
+                                                  doc="seed of every random choice"))
+    title: str = field(default="standard case", metadata=text(doc="a name for the run"))
     tumbler: TumblerSpec = field(default_factory=TumblerSpec)
     wall: WallSpec = field(default_factory=WallSpec)
     bed: BedSpec = field(default_factory=BedSpec)
@@ -260,22 +258,19 @@ def load_scene(path) -> Scene:
         wrong type or a value out of range.
     """
     path = Path(path)
-    try:
-        text = path.read_text()
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such scene file") from None
-    except (OSError, UnicodeDecodeError) as exc:
-        raise ConfigError(f"{path}: cannot read the scene file ({exc})") from None
-    return parse_scene(text, str(path))
+    text, data = config.read_toml(path, "scene file")
+    if not data:
+        raise ConfigError(f"{path}: the scene file is empty (no table or key); write the scene "
+                          f"into it (tumbler sim --example > {path.name} gives the standard "
+                          f"case to edit)")
+    scene = resolve_scene(data, str(path))
+    scene.source = str(path)
+    return scene
 
 
 def parse_scene(text: str, where: str = "<scene>") -> Scene:
     """Parse scene TOML text (``where`` names it in messages); see :func:`load_scene`."""
-    try:
-        data = tomllib.loads(text)
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{where}: not valid TOML ({exc})") from None
-    scene = resolve_scene(data, where)
+    scene = resolve_scene(config.parse_toml(text, where), where)
     scene.source = where
     return scene
 
@@ -303,15 +298,10 @@ def resolve_scene(data: dict, where: str = "<scene>") -> Scene:
             raise ConfigError(f"{where}: unknown key '{key}' (allowed at the top level: "
                               f"{', '.join(sorted(known))})")
     scene = Scene()
-    if "seed" in data:
-        seed = data["seed"]
-        if not isinstance(seed, int) or isinstance(seed, bool) or not 0 <= seed < 2 ** 63:
-            raise ConfigError(f"{where}: seed = {seed!r}: expected an integer in [0, 2^63)")
-        scene.seed = seed
-    if "title" in data:
-        if not isinstance(data["title"], str):
-            raise ConfigError(f"{where}: title = {data['title']!r}: expected a string")
-        scene.title = data["title"]
+    top = {f.name: f.metadata for f in dataclasses.fields(Scene)}
+    for key in _TOP_KEYS:
+        if key in data:
+            setattr(scene, key, check_value(top[key], data[key], f"{where}:", key))
     for name, cls in _SECTIONS.items():
         table = data.get(name, {})
         if not isinstance(table, dict):
@@ -319,15 +309,20 @@ def resolve_scene(data: dict, where: str = "<scene>") -> Scene:
         table = dict(table)
         if name == "tumbler":
             table = _tumbler_rate(table, where)
-        setattr(scene, name, _build(cls, table, f"{where}: [{name}]"))
+        setattr(scene, name, build(cls, table, f"{where}: [{name}]",
+                                   extra_keys=("rpm",) if cls is TumblerSpec else ()))
     if "tracer" in data:
         tracers = data["tracer"]
         if not isinstance(tracers, list) or not all(isinstance(t, dict) for t in tracers):
             raise ConfigError(f"{where}: 'tracer' must be an array of tables [[tracer]]")
-        scene.tracers = [_build(TracerSpec, t, f"{where}: [[tracer]] #{i + 1}")
+        scene.tracers = [build(TracerSpec, t, f"{where}: [[tracer]] #{i + 1}")
                          for i, t in enumerate(tracers)]
     _check_scene(scene, where)
     return scene
+
+
+#: ``[tumbler] rpm``, the rotation rate at the edge (it becomes ``omega_rad_s``).
+_RPM = number(0.0, 1000.0, lo_open=True, unit="rpm", doc="rotation rate")
 
 
 def _tumbler_rate(table, where):
@@ -336,69 +331,9 @@ def _tumbler_rate(table, where):
         if "omega_rad_s" in table:
             raise ConfigError(f"{where}: [tumbler] give the rotation rate once: either "
                               f"omega_rad_s or rpm, not both")
-        rpm = table.pop("rpm")
-        if not _is_number(rpm) or not 0 < rpm <= 1000:
-            raise ConfigError(f"{where}: [tumbler] rpm = {rpm!r}: expected a number in "
-                              f"(0, 1000]")
-        table["omega_rad_s"] = float(rpm_to_rad_s(float(rpm)))
+        rpm = check_value(_RPM, table.pop("rpm"), f"{where}: [tumbler]", "rpm")
+        table["omega_rad_s"] = float(rpm_to_rad_s(rpm))
     return table
-
-
-def _is_number(value):
-    return isinstance(value, (int, float)) and not isinstance(value, bool) and \
-        math.isfinite(value)
-
-
-def _build(cls, table, where):
-    fields = {f.name: f for f in dataclasses.fields(cls)}
-    for key in table:
-        if key not in fields:
-            allowed = list(fields) + (["rpm"] if cls is TumblerSpec else [])
-            raise ConfigError(f"{where}: unknown key '{key}' (allowed: {', '.join(allowed)})")
-    kwargs = {}
-    for key, value in table.items():
-        kwargs[key] = _check_value(fields[key], value, where)
-    return cls(**kwargs)
-
-
-def _describe_range(meta):
-    lo, hi = meta.get("lo"), meta.get("hi")
-    left = "(" if meta.get("lo_open") else "["
-    right = ")" if meta.get("hi_open") else "]"
-    unit = f" {meta['unit']}" if meta.get("unit") else ""
-    return f"a number in {left}{lo:g}, {hi:g}{right}{unit}"
-
-
-def _check_value(f, value, where):
-    meta = f.metadata
-    key = f.name
-    if "choices" in meta:
-        if value not in meta["choices"]:
-            raise ConfigError(f"{where} {key} = {value!r}: expected one of "
-                              f"{', '.join(repr(c) for c in meta['choices'])}")
-        return value
-    if f.type in ("bool", bool):
-        if not isinstance(value, bool):
-            raise ConfigError(f"{where} {key} = {value!r}: expected true or false")
-        return value
-    if key == "name":
-        if not isinstance(value, str) or not value or \
-                not all(c.isalnum() or c in "_.-" for c in value):
-            raise ConfigError(f"{where} {key} = {value!r}: expected a track name of letters, "
-                              f"digits, '_', '.', '-'")
-        return value
-    if key == "start_position_m":
-        if not isinstance(value, list) or len(value) != 3 or not all(_is_number(v) for v in value):
-            raise ConfigError(f"{where} {key} = {value!r}: expected [x, y, z] in metres")
-        return [float(v) for v in value]
-    if not _is_number(value):
-        raise ConfigError(f"{where} {key} = {value!r}: expected {_describe_range(meta)}")
-    lo, hi = meta["lo"], meta["hi"]
-    bad = (value < lo or value > hi or (meta["lo_open"] and value == lo)
-           or (meta["hi_open"] and value == hi))
-    if bad:
-        raise ConfigError(f"{where} {key} = {value!r}: expected {_describe_range(meta)}")
-    return float(value)
 
 
 def time_step_limit_s(collision_time_s: float, restitution: float):
@@ -492,40 +427,16 @@ def _check_scene(scene: Scene, where: str):
 
 # ------------------------------------------------------------------ writing
 
-def _fmt(value):
-    if isinstance(value, bool):
-        return "true" if value else "false"
-    if isinstance(value, int):
-        return str(value)
-    if isinstance(value, float):
-        return repr(value)
-    if isinstance(value, str):
-        return '"' + value.replace("\\", "\\\\").replace('"', '\\"') + '"'
-    if isinstance(value, list):
-        return "[" + ", ".join(_fmt(v) for v in value) + "]"
-    raise TypeError(f"cannot write {value!r} as TOML")
-
-
 def scene_to_toml(scene: Scene) -> str:
     """The fully resolved scene as TOML text (parses back to an equal scene).
 
-    Floats are written with ``repr``, so they round-trip exactly.
+    Written by :func:`tumblerlab.config.dumps_toml`: floats round-trip exactly and
+    every string (the title) is escaped.
     """
-    lines = ["# tumblerlab scene, fully resolved (SI units)",
-             f"seed = {_fmt(scene.seed)}", f"title = {_fmt(scene.title)}", ""]
-    for name in _SECTIONS:
-        lines.append(f"[{name}]")
-        for f in dataclasses.fields(getattr(scene, name)):
-            lines.append(f"{f.name} = {_fmt(getattr(getattr(scene, name), f.name))}")
-        lines.append("")
-    for tr in scene.tracers:
-        lines.append("[[tracer]]")
-        for f in dataclasses.fields(tr):
-            value = getattr(tr, f.name)
-            if value is not None:
-                lines.append(f"{f.name} = {_fmt(value)}")
-        lines.append("")
-    return "\n".join(lines)
+    doc = scene_to_dict(scene)
+    doc["tracer"] = doc.pop("tracers")
+    return dumps_toml(doc, scene.source or "<scene>",
+                      header="tumblerlab scene, fully resolved (SI units)")
 
 
 def scene_to_dict(scene: Scene) -> dict:

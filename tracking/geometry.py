@@ -29,12 +29,13 @@ Conventions
 from __future__ import annotations
 
 import math
-import tomllib
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
 
 import numpy as np
 
+from tumblerlab.config import (check_table, check_value, choice, dumps_toml, flag, number,
+                               parse_toml, text, vector)
 from tumblerlab.errors import ConfigError
 from tumblerlab.frame import rpm_to_rad_s
 
@@ -53,6 +54,17 @@ _CASE_DEFAULTS = {
     "bed_particle_density_kg_m3": 2500.0,
     "tracer_density_kg_m3": 2500.0,
     "label": "",
+}
+#: The ``[case]`` table's keys, declared with their ranges and units.
+_CASE_FIELDS = {
+    "wall_kind": choice("smooth", "rough", doc="tumbler wall"),
+    "wall_particle_diameter_m": number(0.0, None, doc="rough-wall particle diameter "
+                                       "(0 for smooth)", unit="m"),
+    "fill_fraction": number(0.0, 1.0, lo_open=True, hi_open=True, doc="volume fill"),
+    "bed_particle_diameter_m": number(0.0, None, lo_open=True, unit="m"),
+    "bed_particle_density_kg_m3": number(0.0, None, lo_open=True, unit="kg/m^3"),
+    "tracer_density_kg_m3": number(0.0, None, lo_open=True, unit="kg/m^3"),
+    "label": text(doc="the case's name in reports"),
 }
 
 
@@ -168,10 +180,7 @@ class Geometry:
     @classmethod
     def from_toml_text(cls, text: str, where: str = "<geometry>") -> "Geometry":
         """Parse geometry TOML text (see :meth:`from_toml`)."""
-        try:
-            doc = tomllib.loads(text)
-        except tomllib.TOMLDecodeError as exc:
-            raise ConfigError(f"{where}: not valid TOML ({exc})") from None
+        doc = parse_toml(text, where)
         known_tables = {"geometry", "tumbler", "tracer", "recording", "case"}
         for key in doc:
             if key not in known_tables:
@@ -217,17 +226,7 @@ class Geometry:
         _take(rec, kw, where, "recording", {"frame_rate_hz": float})
         _no_leftovers(rec, where, "recording")
         case = dict(_CASE_DEFAULTS)
-        for key, value in doc.get("case", {}).items():
-            if key not in _CASE_DEFAULTS:
-                raise ConfigError(f"{where}: [case] unknown key '{key}' (expected one of "
-                                  f"{sorted(_CASE_DEFAULTS)})")
-            expected = type(_CASE_DEFAULTS[key])
-            if expected is float and isinstance(value, int) and not isinstance(value, bool):
-                value = float(value)
-            if not isinstance(value, expected):
-                raise ConfigError(f"{where}: [case] '{key}' must be a {expected.__name__}; "
-                                  f"got {value!r}")
-            case[key] = value
+        case.update(check_table(doc.get("case", {}), _CASE_FIELDS, f"{where}: [case]"))
         kw["case"] = case
         unspecified = tuple(k for k in ("centre_px", "axis_angle_rad") if k not in kw)
         if "centre_px" not in kw and "image_shape_px" in kw:
@@ -465,40 +464,32 @@ class Geometry:
 
     def to_toml(self) -> str:
         """TOML text that :meth:`from_toml_text` reads back to this geometry."""
-        def num(v):
-            return repr(float(v))
-
-        def pair(v):
-            return "[" + ", ".join(num(c) for c in v) + "]"
-        lines = ["[geometry]",
-                 f"source_to_detector_m = {num(self.source_to_detector_m)}",
-                 f"source_to_axis_m = {num(self.source_to_axis_m)}",
-                 f"pixel_size_m = {num(self.pixel_size_m)}",
-                 f"image_shape_px = [{int(self.image_shape_px[0])}, {int(self.image_shape_px[1])}]",
-                 f"centre_px = {pair(self.centre_px)}"]
-        if self.principal_point_px is not None:
-            lines.append(f"principal_point_px = {pair(self.principal_point_px)}")
-        lines += [f"beam_direction = {pair(self.beam_direction)}",
-                  f"axis_angle_rad = {num(self.axis_angle_rad)}",
-                  f"image_mirrored = {'true' if self.image_mirrored else 'false'}",
-                  f"focal_spot_sigma_m = {num(self.focal_spot_sigma_m)}",
-                  f"detector_blur_px = {num(self.detector_blur_px)}",
-                  "", "[tumbler]", f"radius_m = {num(self.tumbler_radius_m)}",
-                  f"wall_thickness_m = {num(self.wall_thickness_m)}"]
-        if self.omega_rad_s is not None:
-            lines.append(f"omega_rad_s = {num(self.omega_rad_s)}")
-        lines += ["", "[tracer]", f"diameter_m = {num(self.tracer_diameter_m)}",
-                  f"opaque_diameter_m = {num(self.opaque_diameter_m)}",
-                  f"core_attenuation_1_m = {num(self.core_attenuation_1_m)}"]
-        if self.frame_rate_hz is not None:
-            lines += ["", "[recording]", f"frame_rate_hz = {num(self.frame_rate_hz)}"]
-        lines += ["", "[case]"]
-        for key, value in self.case.items():
-            if isinstance(value, str):
-                lines.append(f'{key} = "{value}"')
-            else:
-                lines.append(f"{key} = {num(value)}")
-        return "\n".join(lines) + "\n"
+        def nums(v):
+            return None if v is None else [float(c) for c in v]
+        geometry = {
+            "source_to_detector_m": float(self.source_to_detector_m),
+            "source_to_axis_m": float(self.source_to_axis_m),
+            "pixel_size_m": float(self.pixel_size_m),
+            "image_shape_px": [int(self.image_shape_px[0]), int(self.image_shape_px[1])],
+            "centre_px": nums(self.centre_px),
+            "principal_point_px": nums(self.principal_point_px),
+            "beam_direction": nums(self.beam_direction),
+            "axis_angle_rad": float(self.axis_angle_rad),
+            "image_mirrored": bool(self.image_mirrored),
+            "focal_spot_sigma_m": float(self.focal_spot_sigma_m),
+            "detector_blur_px": float(self.detector_blur_px)}
+        tumbler = {"radius_m": float(self.tumbler_radius_m),
+                   "wall_thickness_m": float(self.wall_thickness_m),
+                   "omega_rad_s": self.omega_rad_s}
+        tracer = {"diameter_m": float(self.tracer_diameter_m),
+                  "opaque_diameter_m": float(self.opaque_diameter_m),
+                  "core_attenuation_1_m": float(self.core_attenuation_1_m)}
+        recording = {"frame_rate_hz": self.frame_rate_hz}
+        doc = {"geometry": geometry, "tumbler": tumbler, "tracer": tracer}
+        if any(v is not None for v in recording.values()):
+            doc["recording"] = recording
+        doc["case"] = {k: (v if isinstance(v, str) else float(v)) for k, v in self.case.items()}
+        return dumps_toml(doc, self.path)
 
 
 def paper_like_geometry(image_shape_px=(1024, 1024), **changes) -> Geometry:
@@ -528,25 +519,20 @@ def _take(table, kw, where, name, spec):
         kw[key] = _convert(value, kind, where, name, key)
 
 
+#: How each typed key of a geometry file is declared (ranges are checked by
+#: :meth:`Geometry.validate`, which sees the whole geometry).
+_KINDS = {float: number(), bool: flag(), "pair": vector(2, labels="u, v"),
+          "pair_int": vector(2, labels="rows, cols"), "triple": vector(3)}
+
+
 def _convert(value, kind, where, table, key):
-    label = f"{where}: [{table}] '{key}'"
-    if kind is float:
-        if isinstance(value, bool) or not isinstance(value, (int, float)):
-            raise ConfigError(f"{label} must be a number; got {value!r}")
-        return float(value)
-    if kind is bool:
-        if not isinstance(value, bool):
-            raise ConfigError(f"{label} must be true or false; got {value!r}")
-        return value
-    n = {"pair": 2, "pair_int": 2, "triple": 3}[kind]
-    if not isinstance(value, list) or len(value) != n or \
-            not all(isinstance(c, (int, float)) and not isinstance(c, bool) for c in value):
-        raise ConfigError(f"{label} must be a list of {n} numbers; got {value!r}")
+    value = check_value(_KINDS[kind], value, f"{where}: [{table}]", key)
     if kind == "pair_int":
         if not all(float(c).is_integer() for c in value):
-            raise ConfigError(f"{label} must be whole numbers [rows, cols]; got {value!r}")
+            raise ConfigError(f"{where}: [{table}] {key} = {value!r}: expected whole numbers "
+                              f"[rows, cols]")
         return tuple(int(c) for c in value)
-    return tuple(float(c) for c in value)
+    return tuple(value) if isinstance(value, list) else value
 
 
 def _no_leftovers(table, where, name):

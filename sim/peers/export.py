@@ -9,6 +9,7 @@ same particles.
 
 from __future__ import annotations
 
+import dataclasses
 from pathlib import Path
 
 import numpy as np
@@ -84,8 +85,8 @@ def export_to_liggghts(scene, out_dir, *, from_run=None, duration_s=None,
     record = write_liggghts_deck(Path(out_dir), lig)
     from ..scene import scene_to_toml
 
-    (Path(out_dir) / "scene.toml").write_text(scene_to_toml(scene))
-    (Path(out_dir) / "case.toml").write_text(case_toml(scene))
+    (Path(out_dir) / "scene.toml").write_text(scene_to_toml(scene), encoding="utf-8")
+    (Path(out_dir) / "case.toml").write_text(case_toml(scene), encoding="utf-8")
     return record
 
 
@@ -93,17 +94,15 @@ def case_toml(scene) -> str:
     """The ``--metadata`` file for ``tumbler import`` of this deck's dumps."""
     from ..tumbler import track_metadata
 
-    meta = track_metadata(scene, "")
-    fields = ["source", "wall_kind", "wall_particle_diameter_m", "tumbler_radius_m",
-              "fill_fraction", "omega_rad_s", "bed_particle_diameter_m",
-              "bed_particle_density_kg_m3", "tracer_diameter_m", "tracer_density_kg_m3"]
-    lines = ["# case metadata of the LIGGGHTS run, for: tumbler import DUMP -o T.h5 "
-             "--metadata case.toml --timestep-s DT"]
-    for name in fields:
-        value = getattr(meta, name)
-        lines.append(f"{name} = " + (f'"{value}"' if isinstance(value, str) else repr(float(value))))
-    lines.append(f'label = "LIGGGHTS, {scene.wall.kind} wall ({scene.title})"')
-    return "\n".join(lines) + "\n"
+    from .metadata import case_metadata_toml
+
+    meta = dataclasses.asdict(track_metadata(scene, ""))
+    meta["label"] = f"LIGGGHTS, {scene.wall.kind} wall ({scene.title})"
+    for key in ("producer", "package_version"):     # `tumbler import` sets its own
+        meta.pop(key)
+    return case_metadata_toml(meta, header="case metadata of the LIGGGHTS run, for: tumbler "
+                                            "import DUMP -o T.h5 --metadata case.toml "
+                                            "--timestep-s DT")
 
 
 def _settled_bed(run_path):
