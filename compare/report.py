@@ -3,8 +3,13 @@
 :func:`build_report` takes the circulations of every case (:class:`compare.tracks.CaseData`)
 and writes, into one directory::
 
-    report.html                self-contained: figures embedded as base64 PNG
+    report.html                self-contained (Jinja2 template compare/templates/
+                               report.html.j2): summary table, definitions, caveats,
+                               details; figures embedded as base64 PNG
     report.md                  the same tables, figures linked
+    summary.csv                per case: n, mean drift, displacement, period, intervals
+    summary_comparisons.csv    smooth - rough, experiment - simulation: differences,
+                               intervals, verdicts in words, other conditions that differ
     circulations.csv           every circulation of every track (status column)
     statistics.csv             per case, overall and binned by |x| and depth
     reference.csv              per case, starts near x = +-3 cm by the wall (paper's Fig. 11)
@@ -19,6 +24,12 @@ and writes, into one directory::
     fig_classification.png     side view of one track per case: fixed bed, flowing layer, starts
     fig_drift_vs_conditions.png  mean drift, displacement against the conditions that vary
                                between cases (roughness, rpm, fill: Figs. 11, 20), if any
+    fig_definitions.png        one model circulation: what drift and displacement measure
+
+The summary (:mod:`compare.summary`) gives no interval and no verdict from fewer than
+``min_circulations`` circulations; its intervals are BCa bootstrap from 30 circulations on,
+Student t below. Figures use matplotlib's constrained layout and short case labels
+(``exp-smooth``, ``sim-rough``; the legend table maps them to the cases).
 
 Figures are drawn on matplotlib's Agg canvas without pyplot (no display, no global
 state, so reports can be built in threads, e.g. on a Dask worker).
@@ -27,7 +38,6 @@ state, so reports can be built in threads, e.g. on a Dask worker).
 from __future__ import annotations
 
 import base64
-import html
 import math
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -38,6 +48,8 @@ import pandas as pd
 from tumblerlab._version import __version__
 
 from . import stats
+from .summary import (MIN_CIRCULATIONS, SUMMARY_QUANTITIES, Summary, fmt_quantity,
+                      summarize)
 from .tracks import CaseData
 
 __all__ = ["ReportOptions", "ReportResult", "build_report", "markdown_table"]
@@ -67,6 +79,13 @@ class ReportOptions:
         The *reference starts* [m]: the paper's single-trajectory values (Figs. 11, 20,
         22) start at ``x = -0.03 m`` a few millimetres above the wall; the report
         tabulates the circulations starting in these ranges separately.
+    min_circulations : int
+        Fewest circulations a mean or a difference gets an interval and a verdict from
+        (:data:`compare.summary.MIN_CIRCULATIONS`); fewer are shown as "too few".
+    caveats : tuple of str
+        Caveats of the caller (e.g. the demo's scale-down), put first among the report's.
+    appendix : tuple of (title, text, pandas.DataFrame or None)
+        Further sections, appended to the details.
     """
 
     title: str = "Per-circulation drift and displacement"
@@ -81,17 +100,22 @@ class ReportOptions:
     seed: int = 0
     reference_abs_x_range_m: tuple = (0.025, 0.035)
     reference_wall_distance_range_m: tuple = (0.0, 0.004)
+    min_circulations: int = MIN_CIRCULATIONS
+    caveats: tuple = ()
+    appendix: tuple = ()
 
 
 @dataclass
 class ReportResult:
-    """Paths written and the tables computed."""
+    """Paths written and the tables computed (``summary``: the report's summary table, the
+    one draw that the console shows too)."""
 
     directory: Path
     files: list = field(default_factory=list)
     statistics: pd.DataFrame = field(default_factory=pd.DataFrame)
     comparisons: pd.DataFrame = field(default_factory=pd.DataFrame)
     fold: pd.DataFrame = field(default_factory=pd.DataFrame)
+    summary: Summary | None = None
 
 
 # ------------------------------------------------------------------ tables
@@ -115,11 +139,6 @@ def markdown_table(df: pd.DataFrame) -> str:
     return "\n".join(lines)
 
 
-def _html_table(df: pd.DataFrame) -> str:
-    head = "".join(f"<th>{html.escape(str(c))}</th>" for c in df.columns)
-    body = "".join("<tr>" + "".join(f"<td>{html.escape(_fmt(v))}</td>" for v in row) + "</tr>"
-                   for row in df.itertuples(index=False))
-    return f"<table><thead><tr>{head}</tr></thead><tbody>{body}</tbody></table>"
 
 
 def _with_ci(mean, lo, hi, scale):
@@ -130,48 +149,8 @@ def _with_ci(mean, lo, hi, scale):
     return f"{mean * scale:.3g} [{lo * scale:.3g}, {hi * scale:.3g}]"
 
 
-def _overview(table: pd.DataFrame, data: CaseData, confidence) -> pd.DataFrame:
-    """One row per case: counts and the overall statistics with intervals."""
-    rows = []
-    overall = table[table["binning"] == "all"] if len(table) else table
-    counts = data.circulations.groupby(["case", "status"]).size().unstack(fill_value=0) \
-        if len(data.circulations) else pd.DataFrame()
-    for case, meta in data.metadata.items():
-        row = {"case": case, "source": meta.source,
-               "wall": meta.wall_kind if meta.wall_kind == "smooth"
-               else f"rough {meta.wall_particle_diameter_m * 1e3:g} mm",
-               "fill": f"{meta.fill_fraction:.0%}", "rpm": f"{meta.omega_rpm:.3g}"}
-        c = counts.loc[case] if case in counts.index else {}
-        row["complete"] = int(c.get("complete", 0)) if len(c) else 0
-        row["left out"] = int(sum(v for k, v in dict(c).items() if k != "complete")) \
-            if len(c) else 0
-        for q, (name, unit, scale) in stats.QUANTITIES.items():
-            sel = overall[(overall["case"] == case) & (overall["quantity"] == q)] \
-                if len(overall) else overall
-            if len(sel):
-                r = sel.iloc[0]
-                row["n used"] = int(r["count"])
-                row[f"{name} mean [{confidence:.0%} CI] ({unit})"] = _with_ci(
-                    r["mean"], r["mean_ci_low"], r["mean_ci_high"], scale)
-                row[f"{name} median ({unit})"] = _fmt(r["median"] * scale)
-                row[f"{name} std ({unit})"] = _fmt(r["std"] * scale)
-        rows.append(row)
-    return pd.DataFrame(rows)
 
 
-def _comparison_display(comp: pd.DataFrame) -> pd.DataFrame:
-    if comp.empty:
-        return comp
-    rows = []
-    for r in comp.to_dict("records"):
-        name, unit, scale = stats.QUANTITIES[r["quantity"]]
-        rows.append({"comparison": r["kind"], "a": r["a"], "b": r["b"], "quantity": name,
-                     "a - b [CI]": _with_ci(r["difference"], r["ci_low"], r["ci_high"],
-                                            scale) + f" {unit}",
-                     "n a / n b": f"{r['n_a']} / {r['n_b']}",
-                     "Welch p": _fmt(r["welch_p"], 2), "Mann-Whitney p": _fmt(r["mannwhitney_p"], 2),
-                     "verdict": r["verdict"] + (f" ({r['note']})" if r.get("note") else "")})
-    return pd.DataFrame(rows)
 
 
 def _reference_text(o):
@@ -181,33 +160,8 @@ def _reference_text(o):
             "trajectories (Figs. 11, 20, 22: x = -0.03 m, 2-4 mm above the wall).")
 
 
-def _reference_display(reference: pd.DataFrame, confidence) -> pd.DataFrame:
-    rows = []
-    if reference.empty:
-        return pd.DataFrame(rows)
-    for case, group in reference.groupby("case", sort=False):
-        row = {"case": case}
-        for r in group.to_dict("records"):
-            name, unit, scale = stats.QUANTITIES[r["quantity"]]
-            row["n"] = r["count"]
-            row[f"{name} mean [{confidence:.0%} CI]"] = _with_ci(
-                r["mean"], r["mean_ci_low"], r["mean_ci_high"], scale) + f" {unit}"
-        rows.append(row)
-    return pd.DataFrame(rows)
 
 
-def _fold_display(fold: pd.DataFrame) -> pd.DataFrame:
-    rows = []
-    for r in fold.to_dict("records"):
-        name, unit, scale = stats.QUANTITIES[r["quantity"]]
-        consistent = ("–" if not math.isfinite(r["welch_p"]) else
-                      "consistent" if r["ci_low"] <= 0 <= r["ci_high"] else "asymmetric")
-        rows.append({"case": r["case"], "quantity": name,
-                     "x<0 minus x>0 [CI]": _with_ci(r["difference"], r["ci_low"],
-                                                    r["ci_high"], scale) + f" {unit}",
-                     "n x<0 / n x>0": f"{r['n_a']} / {r['n_b']}",
-                     "Welch p": _fmt(r["welch_p"], 2), "folding": consistent})
-    return pd.DataFrame(rows)
 
 
 # ------------------------------------------------------------------ figures
@@ -217,7 +171,7 @@ def _figure(size):
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from matplotlib.figure import Figure
 
-    fig = Figure(figsize=size)
+    fig = Figure(figsize=size, layout="constrained")
     FigureCanvasAgg(fig)
     return fig
 
@@ -229,7 +183,8 @@ def _colours(labels):
     return {lab: cmap(i % 10) for i, lab in enumerate(labels)}
 
 
-def _fig_trajectories(data: CaseData, path: Path):
+def _fig_trajectories(data: CaseData, path: Path, names=None):
+    names = names or {}
     labels = list(data.segments) or list(data.metadata)
     n = max(len(labels), 1)
     cols = min(n, 4)
@@ -245,17 +200,20 @@ def _fig_trajectories(data: CaseData, path: Path):
             ax.plot(off_mm[0], p[0, 1] * 1e2, "*", color=line.get_color(), ms=8)
             ax.plot(off_mm[-1], p[-1, 1] * 1e2, "s", mfc="none", color=line.get_color(), ms=6)
         ax.axvline(0, color="0.7", lw=0.6)
-        ax.set_title(label, fontsize=8)
-        ax.set_xlabel("poleward offset from start (mm)")
+        ax.set_title(names.get(label, label), fontsize=9)
+        ax.set_xlabel("poleward offset (mm)")
         ax.set_ylabel("y (cm)")
     fig.suptitle("Top view of single circulations, aligned at their start (star); "
                  "end = square", fontsize=9)
-    fig.tight_layout()
+    if not any(data.segments.get(label) for label in labels):
+        axes.ravel()[0].text(0.5, 0.5, "no complete circulation", ha="center",
+                             transform=axes.ravel()[0].transAxes)
     fig.savefig(path, dpi=110)
 
 
 def _fig_against(circ: pd.DataFrame, table: pd.DataFrame, binning: str, column: str,
-                 xlabel: str, path: Path, colours):
+                 xlabel: str, path: Path, colours, names=None):
+    names = names or {}
     fig = _figure((10, 4))
     axes = fig.subplots(1, 2)
     for ax, q in zip(axes, ("drift_m", "displacement_m")):
@@ -275,19 +233,20 @@ def _fig_against(circ: pd.DataFrame, table: pd.DataFrame, binning: str, column: 
                 err = np.vstack([(b["mean"] - b["mean_ci_low"]) * scale,
                                  (b["mean_ci_high"] - b["mean"]) * scale])
                 err = np.where(np.isfinite(err), err, 0.0)
-                ax.errorbar(mid, m, yerr=err, fmt="o-", ms=4, capsize=3, color=c, label=case)
+                ax.errorbar(mid, m, yerr=err, fmt="o-", ms=4, capsize=3, color=c,
+                            label=names.get(case, case))
         ax.axhline(0, color="0.6", lw=0.6)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(f"{name} per circulation ({unit}, poleward +)")
-        ax.set_title(f"{name}: bin means with bootstrap CI", fontsize=9)
+        ax.set_title(f"{name}: bin means with percentile bootstrap CI", fontsize=9)
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
         axes[0].legend(fontsize=7)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
-def _fig_periods(circ: pd.DataFrame, path: Path, colours):
+def _fig_periods(circ: pd.DataFrame, path: Path, colours, names=None):
+    names = names or {}
     fig = _figure((6, 4))
     ax = fig.subplots()
     values = circ["period_s"].to_numpy(float)
@@ -299,15 +258,15 @@ def _fig_periods(circ: pd.DataFrame, path: Path, colours):
         for case, group in circ.groupby("case", sort=False):
             ax.hist(group["period_s"], bins=bins, histtype="step", density=True, lw=1.4,
                     color=colours.get(case),
-                    label=f"{case} (median {group['period_s'].median():.3g} s)")
+                    label=f"{names.get(case, case)} (median {group['period_s'].median():.3g} s)")
         ax.legend(fontsize=7)
     ax.set_xlabel("circulation period (s)")
     ax.set_ylabel("probability density (1/s)")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
-def _fig_classification(data: CaseData, path: Path):
+def _fig_classification(data: CaseData, path: Path, names=None):
+    names = names or {}
     labels = list(data.examples)
     n = len(labels)
     cols = min(n, 4)
@@ -329,9 +288,9 @@ def _fig_classification(data: CaseData, path: Path):
                 label="starts")
         th = np.linspace(0, 2 * np.pi, 200)
         ax.plot(radius * 1e2 * np.cos(th), radius * 1e2 * np.sin(th), color="0.7", lw=0.6)
-        ax.set_aspect("equal")
-        ax.set_title(f"{label}\n{name}, tolerance {res.bed_tolerance_m_s * 1e3:.3g} mm/s",
-                     fontsize=7)
+        ax.set_aspect("equal", adjustable="datalim")
+        ax.set_title(f"{names.get(label, label)}: track '{name}'\n"
+                     f"bed tolerance {res.bed_tolerance_m_s * 1e3:.3g} mm/s", fontsize=8)
         ax.set_xlabel("y (cm)")
         ax.set_ylabel("z (cm)")
     from matplotlib.lines import Line2D
@@ -341,7 +300,6 @@ def _fig_classification(data: CaseData, path: Path):
                       label="flowing layer"),
                Line2D([], [], ls="", marker="*", ms=6, color="k", label="starts")]
     axes.ravel()[0].legend(handles=handles, fontsize=6, loc="upper left")
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
@@ -406,7 +364,6 @@ def _fig_conditions(summary: pd.DataFrame, metadata: dict, varying: list, path: 
         handles, _ = row[0].get_legend_handles_labels()
         if handles:
             row[0].legend(fontsize=7)
-    fig.tight_layout()
     fig.savefig(path, dpi=110)
 
 
@@ -459,6 +416,9 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
     fold = stats.fold_check(selected, n_resamples=o.n_resamples, confidence=o.confidence,
                             rng=rng) if len(selected) else pd.DataFrame()
     res.statistics, res.comparisons, res.fold = table, comp, fold
+    summ = summarize(selected, data.metadata, pairs, confidence=o.confidence,
+                     n_resamples=o.n_resamples, seed=o.seed, minimum=o.min_circulations)
+    res.summary = summ
 
     ref_sel = stats.select_starts(data.circulations, abs_x_range_m=o.reference_abs_x_range_m,
                                   wall_distance_range_m=o.reference_wall_distance_range_m) \
@@ -473,23 +433,27 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
     save_csv(agreement, "agreement.csv")
     save_csv(fold, "fold_check.csv")
     save_csv(data.tracks, "tracks.csv")
+    save_csv(summ.cases, "summary.csv")
+    save_csv(summ.comparisons, "summary_comparisons.csv")
 
     complete = data.complete if len(data.circulations) else data.circulations
     colours = _colours(list(data.metadata))
+    short = summ.labels
     figures = [
         ("fig_trajectories.png", "Single circulations, top view (x along the axis, y "
          "horizontal across it), shifted to a common start; like the paper's Fig. 8.",
-         lambda p: _fig_trajectories(data, p)),
+         lambda p: _fig_trajectories(data, p, short)),
         ("fig_drift_vs_x.png", "Drift and displacement per circulation against start |x| "
          "(points: circulations; markers: bin means with bootstrap CI).",
          lambda p: _fig_against(complete, table, "abs_x", "start_abs_x_m",
-                                "start |x| (cm)", p, colours)),
+                                "start |x| (cm)", p, colours, short)),
         ("fig_drift_vs_depth.png", "Drift and displacement against start depth below the "
          "free surface.",
          lambda p: _fig_against(complete, table, "depth", "start_depth_m",
-                                "start depth below the free surface (cm)", p, colours)),
+                                "start depth below the free surface (cm)", p, colours,
+                                short)),
         ("fig_periods.png", "Distributions of the circulation period.",
-         lambda p: _fig_periods(complete, p, colours)),
+         lambda p: _fig_periods(complete, p, colours, short)),
     ]
     if data.examples:
         figures.append((
@@ -497,7 +461,7 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
             "Side view (along the axis) of one track per case: samples classed fixed bed "
             "(moving as the solid body within the tolerance) and flowing layer, and the "
             "starts directly below the axis.",
-            lambda p: _fig_classification(data, p)))
+            lambda p: _fig_classification(data, p, short)))
     varying = _varying_conditions(data.metadata)
     if varying:
         use_ref = len(reference) > 0
@@ -513,88 +477,334 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
         draw(out / name)
         res.files.append(out / name)
 
-    overview = _overview(table, data, o.confidence)
-    agree_disp = _comparison_display(agreement)
-    comp_disp = _comparison_display(comp[comp["kind"] == "smooth - rough"] if len(comp) else comp)
-    fold_disp = _fold_display(fold) if len(fold) else pd.DataFrame()
-    ref_disp = _reference_display(reference, o.confidence)
-    sections = _sections(data, o, overview, agree_disp, comp_disp, fold_disp, ref_disp)
-    md = _markdown(o, sections, figures)
+    defs = out / "fig_definitions.png"
+    _fig_definitions(defs)
+    res.files.append(defs)
+
+    sections = _detail_sections(data, o, summ, table, reference, fold)
+    caveats = _caveats(data, o, summ)
+    md = _markdown(o, summ, caveats, sections, figures, data)
     (out / "report.md").write_text(md)
     res.files.append(out / "report.md")
-    (out / "report.html").write_text(_html(o, sections, figures, out))
+    (out / "report.html").write_text(_html(o, summ, caveats, sections, figures, out, data))
     res.files.append(out / "report.html")
     return res
 
 
-def _sections(data, o, overview, agree, comp, fold, reference):
-    sel = _selection_text(o)
-    fold_note = ("Statistics are folded about the equator: drift and displacement are "
-                 "positive poleward (away from x = 0) and starts are binned by |x|, which "
-                 "pools the two halves of the tumbler assuming mirror symmetry. The fold "
-                 "check below compares the halves.")
-    method = ("A sample is in the fixed bed when its speed relative to the solid body "
-              "(omega x r) is below the tolerance listed per track in tracks.csv "
-              "(default 0.2 omega R); a circulation runs from one passage directly below "
-              "the rotation axis in the fixed bed to the next. Depth is measured vertically "
-              "at y = 0 from the flat free surface at the fill level; distance from the wall "
-              "is R - |r|. Partial circulations and those with gaps are listed in "
-              "circulations.csv with their status and left out of the statistics. "
-              f"Intervals: percentile bootstrap, {o.n_resamples} resamples, seed {o.seed}; "
+# ------------------------------------------------------------------ summary and sections
+
+def _summary_display(summ: Summary) -> tuple[pd.DataFrame, pd.DataFrame]:
+    """The summary's two tables for display: cases, then the compared pairs."""
+    rows = []
+    for r in summ.cases.to_dict("records"):
+        row = {"case": r["short"], "n": r["n"]}
+        methods = set()
+        for q, (name, unit, scale) in SUMMARY_QUANTITIES.items():
+            row[f"{name} ({unit})"] = fmt_quantity(q, r[q], r[f"{q}_low"], r[f"{q}_high"],
+                                                   r[f"{q}_method"])
+            methods.add(r[f"{q}_method"])
+        row["interval"] = "BCa bootstrap" if methods == {"BCa"} else \
+            "Student t" if methods == {"t"} else "–" if all(m.startswith("too few")
+                                                           for m in methods) else "mixed"
+        rows.append(row)
+    cases = pd.DataFrame(rows)
+    rows = []
+    comp = summ.comparisons
+    for kind in ("smooth - rough", "experiment - simulation"):
+        part = comp[comp["kind"] == kind] if len(comp) else comp
+        for (a, b), group in part.groupby(["short_a", "short_b"], sort=False):
+            row = {"comparison": f"{a} minus {b}",
+                   "kind": "smooth against rough" if kind == "smooth - rough"
+                   else "experiment against simulation",
+                   "n": f"{group['n_a'].iat[0]} / {group['n_b'].iat[0]}"}
+            for r in group.to_dict("records"):
+                name, unit, scale = SUMMARY_QUANTITIES[r["quantity"]]
+                cell = r["verdict"] if r["method"].startswith("too few") else \
+                    f"{fmt_quantity(r['quantity'], r['difference'], r['low'], r['high'], difference=True)}: " \
+                    f"{r['verdict']}"
+                row[f"{name} ({unit})"] = cell
+            row["other conditions that differ"] = group["conditions"].iat[0] or "none"
+            rows.append(row)
+    return cases, pd.DataFrame(rows)
+
+
+def _legend(data: CaseData, summ: Summary) -> pd.DataFrame:
+    rows = []
+    for label, meta in data.metadata.items():
+        wall = "smooth wall" if meta.wall_kind == "smooth" else \
+            f"rough wall of {meta.wall_particle_diameter_m * 1e3:.1f} mm beads"
+        rows.append({"label": summ.labels[label], "case": label,
+                     "conditions": f"{meta.source}, {wall}, tumbler radius "
+                                   f"{meta.tumbler_radius_m * 1e3:.1f} mm, fill "
+                                   f"{meta.fill_fraction:.0%}, {meta.omega_rpm:.3g} rpm "
+                                   f"({meta.omega_rad_s:.3g} rad/s), bed beads "
+                                   f"{meta.bed_particle_diameter_m * 1e3:.1f} mm "
+                                   f"({meta.bed_particle_density_kg_m3:.0f} kg/m³), tracer "
+                                   f"{meta.tracer_diameter_m * 1e3:.1f} mm "
+                                   f"({meta.tracer_density_kg_m3:.0f} kg/m³)"})
+    return pd.DataFrame(rows)
+
+
+#: The definitions at the top of the report (d'Ortona et al. 2015, Sec. III).
+DEFINITIONS = (
+    ("circulation", "The tracer's path from one passage directly below the rotation axis "
+     "in the fixed bed (the start, where it turns with the tumbler as a solid body) up to "
+     "the free surface, down the flowing layer and back into the bed, to the next passage "
+     "below the axis."),
+    ("drift", "The axial distance between the start of a circulation and the start of the "
+     "next: x at the next start minus x at this start, positive poleward (away from the "
+     "equator x = 0). The paper's measure of the net axial transport per circulation."),
+    ("displacement", "The largest axial offset from the start during the circulation, "
+     "signed (positive poleward): how far the path curves in the flowing layer, even when "
+     "it returns to the same |x| (zero drift)."),
+    ("period", "Time between two starts."),
+    ("fixed bed, flowing layer", "A sample is in the fixed bed when its speed relative to "
+     "the solid-body rotation omega x r is below the tolerance (default 0.2 omega R); every "
+     "other sample is in the flowing layer."),
+)
+
+
+def _caveats(data: CaseData, o: ReportOptions, summ: Summary) -> list[str]:
+    """What the numbers do not say, most important first."""
+    out = list(o.caveats)
+    comp = summ.comparisons
+    exp_sim = comp[comp["kind"] == "experiment - simulation"] if len(comp) else comp
+    if not len(exp_sim):
+        out.append("This is not a validation: no experiment case has a matching simulation "
+                   "case, so the report only describes and compares cases.")
+    else:
+        for (a, b), g in exp_sim.groupby(["short_a", "short_b"], sort=False):
+            if g["conditions"].iat[0]:
+                out.append(f"{a} against {b} is not a validation: other conditions differ "
+                           f"({g['conditions'].iat[0]}), so a difference mixes the tool's "
+                           f"error with the change of conditions.")
+    out.append("\"agree\" means that the difference's interval holds 0: the data cannot tell "
+               "the cases apart at this number of circulations, not that they are equal.")
+    few = [f"{r['short']} (n = {r['n']})" for r in summ.cases.to_dict("records")
+           if r["n"] < summ.minimum]
+    if few:
+        out.append(f"Too few circulations for an interval or a verdict (fewer than "
+                   f"{summ.minimum}): " + ", ".join(few) + ".")
+    out.append("Circulations are treated as independent. Successive circulations of one "
+               "tracer are correlated, and the tagged particles of one simulation share one "
+               "realisation of the flow, so the intervals are narrower than the scatter "
+               "between repeated experiments or seeds.")
+    out.append("Drift and displacement are folded about the equator (poleward positive, "
+               "starts binned by |x|), which assumes mirror symmetry; the fold check in the "
+               "details tests it.")
+    return out
+
+
+def _too_few_or(n, minimum, text):
+    return f"too few (n = {n} < {minimum})" if n < minimum else text
+
+
+def _detail_sections(data, o, summ, table, reference, fold):
+    """(title, text, table) of the details, in order."""
+    names = summ.labels
+    minimum = summ.minimum
+    rows = []
+    overall = table[table["binning"] == "all"] if len(table) else table
+    counts = data.circulations.groupby(["case", "status"]).size().unstack(fill_value=0) \
+        if len(data.circulations) else pd.DataFrame()
+    for case in data.metadata:
+        c = dict(counts.loc[case]) if case in counts.index else {}
+        row = {"case": names[case], "complete": int(c.get("complete", 0)),
+               "left out": int(sum(v for k, v in c.items() if k != "complete"))}
+        for q, (name, unit, scale) in SUMMARY_QUANTITIES.items():
+            sel = overall[(overall["case"] == case) & (overall["quantity"] == q)] \
+                if len(overall) else overall
+            if len(sel):
+                r = sel.iloc[0]
+                row[f"{name} median ({unit})"] = _fmt(r["median"] * scale)
+                row[f"{name} std ({unit})"] = _fmt(r["std"] * scale)
+        rows.append(row)
+    overview = pd.DataFrame(rows)
+
+    ref_rows = []
+    if len(reference):
+        for case, group in reference.groupby("case", sort=False):
+            row = {"case": names.get(case, case)}
+            for r in group.to_dict("records"):
+                name, unit, scale = SUMMARY_QUANTITIES[r["quantity"]]
+                row["n"] = int(r["count"])
+                row[f"{name} mean ({unit})"] = _too_few_or(
+                    int(r["count"]), minimum, _with_ci(r["mean"], r["mean_ci_low"],
+                                                       r["mean_ci_high"], scale))
+            ref_rows.append(row)
+    ref_disp = pd.DataFrame(ref_rows)
+
+    def pairs_display(kind):
+        comp = summ.comparisons
+        part = comp[comp["kind"] == kind] if len(comp) else comp
+        out = []
+        for r in part.to_dict("records"):
+            name, unit, scale = SUMMARY_QUANTITIES[r["quantity"]]
+            few = r["method"].startswith("too few")
+            out.append({"a": r["short_a"], "b": r["short_b"], "quantity": name,
+                        "a minus b": "–" if few else
+                        fmt_quantity(r["quantity"], r["difference"], r["low"], r["high"],
+                                     difference=True) + f" {unit}",
+                        "interval": r["method"], "n a / n b": f"{r['n_a']} / {r['n_b']}",
+                        "Welch p": _fmt(r["welch_p"], 2),
+                        "Mann-Whitney p": _fmt(r["mannwhitney_p"], 2),
+                        "verdict": r["verdict"]})
+        return pd.DataFrame(out)
+
+    fold_rows = []
+    for r in (fold.to_dict("records") if len(fold) else []):
+        name, unit, scale = SUMMARY_QUANTITIES[r["quantity"]]
+        few = min(r["n_a"], r["n_b"]) < minimum
+        consistent = (f"too few (n = {min(r['n_a'], r['n_b'])} < {minimum})" if few else
+                      "–" if not math.isfinite(r["welch_p"]) else
+                      "consistent" if r["ci_low"] <= 0 <= r["ci_high"] else "asymmetric")
+        fold_rows.append({"case": names.get(r["case"], r["case"]), "quantity": name,
+                          "x<0 minus x>0": "–" if few else _with_ci(
+                              r["difference"], r["ci_low"], r["ci_high"], scale) + f" {unit}",
+                          "n x<0 / n x>0": f"{r['n_a']} / {r['n_b']}",
+                          "Welch p": _fmt(r["welch_p"], 2), "folding": consistent})
+    method = ("A circulation runs from one passage directly below the rotation axis in the "
+              "fixed bed to the next. Depth is measured vertically at y = 0 from the flat "
+              "free surface at the fill level; distance from the wall is R - |r|. Partial "
+              "circulations and those with gaps are listed in circulations.csv with their "
+              "status and left out of the statistics. " + summ.method_text() +
+              f" Binned values (statistics.csv, figures) and the reference starts use "
+              f"percentile bootstrap intervals ({o.n_resamples} resamples, seed {o.seed}); "
               "tests: Welch t and Mann-Whitney U (two-sided).")
-    cases = [f"{label}: {meta.describe()}" for label, meta in data.metadata.items()]
-    warn = [("Warnings", "\n".join(data.warnings), None)] if data.warnings else []
-    summary = []
-    if len(agree):
-        lines = [f"{r['a']} vs {r['b']}, {r['quantity']}: {r['verdict']}"
-                 for r in agree.to_dict("records")]
-        summary = [("Summary: experiment against simulation", "\n".join(lines), None)]
-    return summary + warn + [
-        ("Cases", "\n".join(cases), None),
-        ("Method", method + " " + fold_note + f" Statistics use {sel}.", None),
-        ("Per-case statistics", f"Means with {o.confidence:.0%} bootstrap CI; binned "
-         "values in statistics.csv.", overview),
-        ("Reference starts", _reference_text(o) if len(reference) else
-         _reference_text(o) + " No circulation starts there.", reference),
-        ("Experiment against simulation", "Difference experiment minus simulation per "
-         "quantity, with a plain verdict." if len(agree) else
-         "No experiment case has a matching simulation case.", agree),
-        ("Smooth against rough", "Difference smooth wall minus rough wall." if len(comp)
-         else "No smooth/rough pair with otherwise equal conditions.", comp),
-        ("Folding about the equator", fold_note, fold),
+    exp_sim, smooth_rough = pairs_display("experiment - simulation"), \
+        pairs_display("smooth - rough")
+    return [
+        ("Method", method + f" Statistics use {_selection_text(o)}.", None),
+        ("Per-case counts and spread", "Complete circulations used and left out; medians "
+         "and standard deviations (means with intervals: the summary).", overview),
+        ("Reference starts", _reference_text(o) if len(ref_disp) else
+         _reference_text(o) + " No circulation starts there.", ref_disp),
+        ("Experiment against simulation", "Difference experiment minus simulation."
+         if len(exp_sim) else "No experiment case has a matching simulation case.", exp_sim),
+        ("Smooth against rough", "Difference smooth wall minus rough wall." if
+         len(smooth_rough) else "No smooth/rough pair with otherwise equal conditions.",
+         smooth_rough),
+        ("Folding about the equator", "Starts at x < 0 against starts at x > 0 per case.",
+         pd.DataFrame(fold_rows)),
+        *o.appendix,
     ]
 
 
-def _markdown(o, sections, figures):
-    lines = [f"# {o.title}", "", f"tumblerlab {__version__}", ""]
+def _summary_intro(o, summ):
+    return (f"Per-circulation means with {o.confidence:.0%} intervals, per case and for the "
+            f"compared pairs (a minus b); each difference's verdict in words. Lengths in mm, "
+            f"periods in s; no interval or verdict from fewer than {summ.minimum} "
+            f"circulations.")
+
+
+def _markdown(o, summ, caveats, sections, figures, data):
+    cases, pairs = _summary_display(summ)
+    lines = [f"# {o.title}", "", f"tumblerlab {__version__}", "", "## Summary", "",
+             _summary_intro(o, summ), "", markdown_table(cases), ""]
+    if len(pairs):
+        lines += [markdown_table(pairs), ""]
+    lines += [summ.method_text(), "", "Case labels:", "", markdown_table(_legend(data, summ)),
+              "", "## Definitions", ""]
+    lines += [f"- **{term}**: {text}" for term, text in DEFINITIONS]
+    lines += ["", "![definitions](fig_definitions.png)", "", _DEFINITIONS_CAPTION, "",
+              "## Caveats", ""]
+    lines += [f"- {c}" for c in caveats]
+    if data.warnings:
+        lines += ["", "Tracks that look wrong:", ""] + [f"- {w}" for w in data.warnings]
+    lines += ["", "## Details", ""]
     for title, text, table in sections:
-        lines += [f"## {title}", "", text, ""]
+        lines += [f"### {title}", "", text, ""]
         if table is not None and len(table):
             lines += [markdown_table(table), ""]
-    lines += ["## Figures", ""]
+    lines += ["### Figures", ""]
     for name, caption, _ in figures:
         lines += [f"![{caption}]({name})", "", caption, ""]
     return "\n".join(lines)
 
 
-_CSS = ("body{font-family:sans-serif;max-width:1200px;margin:2em auto;color:#222}"
-        "table{border-collapse:collapse;font-size:12px;margin:0.5em 0}"
-        "td,th{border:1px solid #bbb;padding:3px 6px;text-align:left}"
-        "th{background:#eee}img{max-width:100%}pre{white-space:pre-wrap}")
+def _df_html(df, cls=""):
+    if df is None or not len(df):
+        return ""
+    return df.to_html(index=False, border=0, classes=cls or None, na_rep="–", escape=True)
 
 
-def _html(o, sections, figures, out):
-    parts = [f"<!DOCTYPE html><html><head><meta charset='utf-8'><title>"
-             f"{html.escape(o.title)}</title><style>{_CSS}</style></head><body>",
-             f"<h1>{html.escape(o.title)}</h1><p>tumblerlab {__version__}</p>"]
-    for title, text, table in sections:
-        parts.append(f"<h2>{html.escape(title)}</h2><pre>{html.escape(text)}</pre>")
-        if table is not None and len(table):
-            parts.append(_html_table(table))
-    parts.append("<h2>Figures</h2>")
-    for name, caption, _ in figures:
-        data = base64.b64encode((out / name).read_bytes()).decode()
-        parts.append(f"<figure><img alt='{html.escape(name)}' src='data:image/png;base64,"
-                     f"{data}'><figcaption>{html.escape(caption)}</figcaption></figure>")
-    parts.append("</body></html>")
-    return "\n".join(parts)
+def _template():
+    import jinja2
+
+    env = jinja2.Environment(loader=jinja2.PackageLoader("compare", "templates"),
+                             autoescape=jinja2.select_autoescape(["html", "j2"]),
+                             undefined=jinja2.StrictUndefined, keep_trailing_newline=True)
+    return env.get_template("report.html.j2")
+
+
+def _png64(path):
+    return base64.b64encode(Path(path).read_bytes()).decode()
+
+
+def _html(o, summ, caveats, sections, figures, out, data):
+    cases, pairs = _summary_display(summ)
+    return _template().render(
+        title=o.title, version=__version__, selection=_selection_text(o),
+        summary_intro=_summary_intro(o, summ),
+        summary_cases_html=_df_html(cases, "summary"),
+        summary_comparisons_html=_df_html(pairs, "summary"),
+        method_text=summ.method_text(), legend_html=_df_html(_legend(data, summ)),
+        definitions=DEFINITIONS, definitions_png=_png64(out / "fig_definitions.png"),
+        definitions_caption=_DEFINITIONS_CAPTION, caveats=caveats, warnings=data.warnings,
+        sections=[{"title": t, "text": x, "table_html": _df_html(tb)} for t, x, tb in sections],
+        figures=[{"name": n, "caption": c, "png": _png64(out / n)} for n, c, _ in figures])
+
+
+_DEFINITIONS_CAPTION = (
+    "One circulation of a model tracer (kinematic model, compare.kinematic). Left: side view "
+    "along the axis, fixed bed (blue) and flowing layer (orange); the star is the start, "
+    "directly below the axis. Right: the axial offset from the start against time; drift is "
+    "the offset at the next start, displacement the largest offset on the way.")
+
+
+def _fig_definitions(path: Path):
+    """The definitions figure: one kinematic circulation, side view and axial offset."""
+    from .circulations import CirculationOptions, track_circulations
+    from .kinematic import kinematic_track
+
+    k = kinematic_track(1, drift_m=3e-3, curvature_m=7e-3, sample_rate_hz=200.0,
+                        trailing_fraction=0.05, lead_in_rad=0.05)
+    res = track_circulations(k.to_track(), CirculationOptions())
+    row = res.table[res.table["status"] == "complete"].iloc[0]
+    p, bed, t = res.positions_m, res.is_bed, res.t_s
+    radius = k.to_track().meta.tumbler_radius_m
+    fig = _figure((8.0, 3.2))
+    ax1, ax2 = fig.subplots(1, 2, width_ratios=(1, 1.4))
+    th = np.linspace(0, 2 * np.pi, 200)
+    ax1.plot(radius * 1e3 * np.cos(th), radius * 1e3 * np.sin(th), color="0.6", lw=0.8)
+    ax1.plot(p[bed, 1] * 1e3, p[bed, 2] * 1e3, ".", ms=1.5, color="tab:blue")
+    ax1.plot(p[~bed, 1] * 1e3, p[~bed, 2] * 1e3, ".", ms=1.5, color="tab:orange")
+    ax1.plot(row["start_y_m"] * 1e3, row["start_z_m"] * 1e3, "k*", ms=9)
+    ax1.plot([0], [0], "k+", ms=8)
+    ax1.set_aspect("equal")
+    ax1.set_xlabel("y (mm)")
+    ax1.set_ylabel("z (mm)")
+    ax1.set_title("side view: circulation", fontsize=9)
+    sign = np.sign(row["start_x_m"]) or 1.0
+    inside = (t >= row["start_time_s"]) & (t <= row["start_time_s"] + row["period_s"])
+    off = (p[inside, 0] - row["start_x_m"]) * sign * 1e3
+    tt = t[inside] - row["start_time_s"]
+    layer = ~bed[inside]
+    ax2.plot(tt, off, color="0.3", lw=1.0)
+    ax2.plot(tt[layer], off[layer], ".", ms=2, color="tab:orange")
+    ax2.axhline(0, color="0.7", lw=0.6)
+    drift, disp = row["drift_m"] * 1e3, row["displacement_m"] * 1e3
+    t_end = row["period_s"]
+    ax2.annotate("", xy=(t_end, drift), xytext=(t_end, 0),
+                 arrowprops=dict(arrowstyle="<->", color="tab:green"))
+    ax2.text(t_end * 0.98, drift / 2, f"drift {drift:.1f} mm", color="tab:green",
+             ha="right", va="center", fontsize=8)
+    t_disp = tt[int(np.argmax(np.abs(off)))]
+    ax2.annotate("", xy=(t_disp, disp), xytext=(t_disp, 0),
+                 arrowprops=dict(arrowstyle="<->", color="tab:red"))
+    ax2.text(t_disp * 0.97, disp * 0.5, f"displacement\n{disp:.1f} mm", color="tab:red",
+             ha="right", va="center", fontsize=8)
+    ax2.set_xlabel("time since the start (s)")
+    ax2.set_ylabel("poleward offset from start (mm)")
+    ax2.set_title("axial offset during the circulation", fontsize=9)
+    fig.savefig(path, dpi=110)

@@ -40,14 +40,17 @@ def test_report_files_tables_and_verdicts(tmp_path):
             "comparisons.csv", "agreement.csv", "fold_check.csv", "tracks.csv",
             "fig_trajectories.png", "fig_drift_vs_x.png", "fig_drift_vs_depth.png",
             "fig_periods.png", "fig_drift_vs_conditions.png",               # roughness varies
-            "fig_classification.png"} <= names
+            "fig_classification.png", "fig_definitions.png", "summary.csv",
+            "summary_comparisons.csv"} <= names
     html = (tmp_path / "rep" / "report.html").read_text()
     # self-contained: every figure embedded, nothing linked
-    imgs = re.findall(r"src='data:image/png;base64,([^']+)'", html)
-    assert len(imgs) == 6 and all(base64.b64decode(i)[:4] == b"\x89PNG" for i in imgs)
-    assert "src='fig_" not in html
-    for label in data.metadata:
+    imgs = re.findall(r'src="data:image/png;base64,([^"]+)"', html)
+    assert len(imgs) == 7 and all(base64.b64decode(i)[:4] == b"\x89PNG" for i in imgs)
+    assert 'src="fig_' not in html
+    for label in data.metadata:                          # the legend names every case
         assert label in html
+    for short in ("exp-smooth", "exp-rough", "sim-smooth", "sim-rough"):
+        assert short in html
     agreement = pd.read_csv(tmp_path / "rep" / "agreement.csv")
     assert len(agreement) == 2 * 3                      # 2 walls x 3 quantities
     assert set(agreement["kind"]) == {"experiment - simulation"}
@@ -58,7 +61,9 @@ def test_report_files_tables_and_verdicts(tmp_path):
     assert all(v.startswith("differs") for v in sr["verdict"])
     md = (tmp_path / "rep" / "report.md").read_text()
     assert "Folding about the equator" in md
-    assert md.index("Summary: experiment against simulation") < md.index("## Cases")
+    # summary first, then definitions, caveats, details
+    heads = [md.index(h) for h in ("## Summary", "## Definitions", "## Caveats", "## Details")]
+    assert heads == sorted(heads)
     st = pd.read_csv(tmp_path / "rep" / "statistics.csv")
     assert set(st["binning"]) == {"all", "abs_x", "depth"}
 

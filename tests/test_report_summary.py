@@ -1,0 +1,120 @@
+"""The report's summary: its place, the minimum count, one draw shared with the console,
+conditions in words, and the kind of interval."""
+
+import re
+
+import numpy as np
+import pandas as pd
+import pytest
+
+from compare.kinematic import kinematic_metadata, kinematic_track
+from compare.report import ReportOptions, build_report
+from compare.summary import (BOOTSTRAP_MIN_N, condition_differences, difference_interval,
+                             mean_interval, short_labels)
+from compare.tracks import CASE_FIELDS, load_circulations
+
+from test_compare_report import write_cases
+
+
+def _strip(html):
+    return re.sub(r"<[^>]+>", " ", html)
+
+
+@pytest.fixture(scope="module")
+def report(tmp_path_factory):
+    folder = tmp_path_factory.mktemp("summary")
+    paths = write_cases(folder, n=6)                      # 12 complete circulations a case
+    # a fifth case with only 2 complete circulations, and bigger beads (a scale-down)
+    meta = kinematic_metadata(source="simulation", wall_kind="rough")
+    meta.bed_particle_diameter_m = 8e-3
+    meta.tracer_diameter_m = 12e-3
+    few = folder / "few.h5"
+    kinematic_track(2, meta=meta, drift_m=5e-3).write(few, "tracer0")
+    data = load_circulations(paths + [few], segments_per_case=2, rng=0)
+    res = build_report(data, folder / "rep", ReportOptions(n_resamples=500))
+    return data, res, folder / "rep"
+
+
+def test_summary_table_comes_first(report):
+    _, res, rep = report
+    html = (rep / "report.html").read_text()
+    order = [html.index(f'id="{k}"') for k in ("summary", "definitions", "caveats", "details")]
+    assert order == sorted(order)
+    first_table = html.index("<table")
+    assert order[0] < first_table < order[1]          # the summary's table before definitions
+    head = _strip(html[order[0]:order[1]])
+    for column in ("case", "n", "drift (mm)", "displacement (mm)", "period (s)"):
+        assert column in head
+    assert "smooth against rough" in head and "experiment against simulation" in head
+    assert "is not a validation" in _strip(html[order[2]:order[3]])   # caveats at the top
+
+
+def test_too_few_below_the_minimum(report):
+    _, res, rep = report
+    cases = res.summary.cases.set_index("short")
+    few = [s for s, n in cases["n"].items() if n == 2]
+    assert len(few) == 1
+    row = cases.loc[few[0]]
+    assert np.isnan(row["drift_m_low"]) and row["drift_m_method"] == "too few (n = 2 < 10)"
+    md = (rep / "report.md").read_text()
+    summary = md[md.index("## Summary"):md.index("## Definitions")]
+    line = next(x for x in summary.splitlines() if x.startswith(f"| {few[0]} "))
+    assert "too few (n = 2 < 10)" in line and "[" not in line
+    comp = res.summary.comparisons
+    with_few = comp[(comp["short_b"] == few[0]) | (comp["short_a"] == few[0])]
+    assert len(with_few) and all(v.startswith("too few") for v in with_few["verdict"])
+    assert with_few["low"].isna().all()
+    # cases with 12 circulations do get intervals and verdicts (t intervals below 30)
+    full = cases[cases["n"] >= 10]
+    assert (full["drift_m_method"] == "t").all() and full["drift_m_low"].notna().all()
+
+
+def test_console_and_report_show_the_same_interval(report):
+    _, res, rep = report
+    lines = res.summary.console_lines()
+    md = (rep / "report.md").read_text()
+    for r in res.summary.cases.to_dict("records"):
+        if r["n"] < 10:
+            continue
+        text = f"{1e3 * r['drift_m']:+.2f} [{1e3 * r['drift_m_low']:+.2f}, " \
+               f"{1e3 * r['drift_m_high']:+.2f}]"
+        assert any(r["short"] in x and text in x for x in lines)
+        assert any(x.startswith(f"| {r['short']} ") and text in x for x in md.splitlines())
+
+
+def test_conditions_in_words_not_field_names(report):
+    data, res, rep = report
+    html = _strip((rep / "report.html").read_text())
+    md = (rep / "report.md").read_text()
+    for name in CASE_FIELDS[2:] + ("bed_particle_density_kg_m3", "tracer_density_kg_m3"):
+        assert name not in html and name not in md.split("## Details")[0]
+    conds = set(res.summary.comparisons["conditions"])
+    assert "bed bead diameter: 2.0 mm vs 8.0 mm; tracer diameter: 3.0 mm vs 12.0 mm" in conds
+
+
+def test_short_labels_and_differences():
+    a = kinematic_metadata(source="experiment", wall_kind="rough")
+    b = kinematic_metadata(source="simulation", wall_kind="rough")
+    c = kinematic_metadata(source="simulation", wall_kind="rough")
+    c.wall_particle_diameter_m = 6e-3
+    assert short_labels({"A": a, "B": b, "C": c}) == {"A": "exp-rough", "B": "sim-rough-2mm",
+                                                     "C": "sim-rough-6mm"}
+    c.omega_rad_s = b.omega_rad_s * 2
+    assert condition_differences(b, c) == ["wall bead diameter: 2.0 mm vs 6.0 mm",
+                                           "rotation rate: 15 rpm vs 30 rpm"]
+
+
+def test_interval_kinds_cover():
+    """t below 30 values, BCa from 30 on; both cover a normal mean about 95 % of the time."""
+    rng = np.random.default_rng(3)
+    for n, method in ((12, "t"), (BOOTSTRAP_MIN_N, "BCa")):
+        hits = 0
+        for i in range(200):
+            r = mean_interval(rng.normal(1.0, 2.0, n), n_resamples=500, seed=i)
+            assert r["method"] == method
+            hits += r["low"] <= 1.0 <= r["high"]
+        assert 0.88 <= hits / 200 <= 0.99
+    d = difference_interval(rng.normal(1, 1, 40), rng.normal(0, 1, 40), seed=1)
+    assert d["method"] == "BCa" and d["low"] > 0 and d["welch_p"] < 0.01
+    assert difference_interval([1.0, 2.0], rng.normal(0, 1, 40))["method"] == \
+        "too few (n = 2 < 10)"
