@@ -13,6 +13,18 @@ on first use, so that ``import compare`` (and ``tumbler --help``) stays fast.
   ``empty_field``, ``accumulate_field``, ``track_velocities`` (the paper's mean trajectories)
 - :mod:`compare.slip`: ``wall_slip`` (the fixed bed's rotation at the wall)
 - :mod:`compare.report`: ``ReportOptions``, ``build_report``
+- :mod:`compare.selection`: ``StartSelection`` (which starts count), ``wall_distance_m``,
+  ``is_tracer_track``, ``tracer_rows``
+- :mod:`compare.nearwall`: ``near_wall_statistics``, ``near_wall_differences``,
+  ``statistics_by_start_x``, ``statistics_by_start_depth`` (the validation's near-wall tables)
+- :mod:`compare.surface`: ``surface_profile``, ``block_means``, ``angle_of_repose``,
+  ``layer_topography``, ``layer_thickness_summary``
+- :mod:`compare.power`: ``serial_correlation``, ``single_tracer_power``, ``separation_counts``
+- :mod:`compare.tracers`: ``tracer_depths``, ``tracer_experiment``
+- :mod:`compare.meanpaths`: ``block_fields``, ``mean_trajectories``,
+  ``mean_trajectory_differences``, ``MEAN_FIELD``
+- :mod:`compare.validation_figures`, :mod:`compare.validation_summary`: their figures and
+  Markdown
 """
 
 from tumblerlab.lazy import attach
@@ -28,6 +40,17 @@ _EXPORTS = {
                   "accumulate_field", "track_velocities"],
     "slip": ["wall_slip", "WALL_LAYERS_D"],
     "report": ["ReportOptions", "build_report"],
+    "selection": ["StartSelection", "wall_distance_m", "is_tracer_track", "tracer_rows"],
+    "nearwall": ["near_wall_statistics", "near_wall_differences", "statistics_by_start_x",
+                 "statistics_by_start_depth"],
+    "surface": ["surface_profile", "block_means", "angle_of_repose", "layer_topography",
+                "layer_thickness_summary"],
+    "power": ["serial_correlation", "single_tracer_power", "separation_counts", "MIN_POOL"],
+    "tracers": ["tracer_depths", "tracer_experiment"],
+    "meanpaths": ["block_fields", "mean_trajectories", "mean_trajectory_differences",
+                  "MEAN_FIELD"],
+    "validation_figures": ["make_figures", "separation_figure"],
+    "validation_summary": ["summary_markdown"],
 }
 
 __getattr__, __dir__, __all__ = attach(__name__, _EXPORTS)

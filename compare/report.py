@@ -48,6 +48,7 @@ import pandas as pd
 from tumblerlab._version import __version__
 
 from . import stats
+from .selection import StartSelection
 from .summary import (MIN_CIRCULATIONS, SUMMARY_QUANTITIES, Summary, fmt_quantity,
                       summarize)
 from .tracks import CaseData
@@ -64,7 +65,8 @@ class ReportOptions:
     title : str
     abs_x_range_m, depth_range_m, wall_distance_range_m : (float, float), optional
         Only complete circulations starting within these ranges [m] enter the statistics
-        and comparisons (figures against position show all).
+        and comparisons (figures against position show all): the fields of
+        :class:`compare.StartSelection` (:attr:`start_selection`).
     x_bin_m, depth_bin_m : float
         Bin widths [m] of start ``|x|`` and start depth.
     n_resamples : int
@@ -78,7 +80,8 @@ class ReportOptions:
     reference_abs_x_range_m, reference_wall_distance_range_m : (float, float)
         The *reference starts* [m]: the paper's single-trajectory values (Figs. 11, 20,
         22) start at ``x = -0.03 m`` a few millimetres above the wall; the report
-        tabulates the circulations starting in these ranges separately.
+        tabulates the circulations starting in these ranges separately
+        (:attr:`reference_selection`).
     min_circulations : int
         Fewest circulations a mean or a difference gets an interval and a verdict from
         (:data:`compare.summary.MIN_CIRCULATIONS`); fewer are shown as "too few".
@@ -103,6 +106,20 @@ class ReportOptions:
     min_circulations: int = MIN_CIRCULATIONS
     caveats: tuple = ()
     appendix: tuple = ()
+
+    @property
+    def start_selection(self) -> StartSelection:
+        """The starts that enter the statistics (``abs_x_range_m``, ``depth_range_m``,
+        ``wall_distance_range_m``), as a :class:`compare.StartSelection`."""
+        return StartSelection(abs_x_range_m=self.abs_x_range_m,
+                              depth_range_m=self.depth_range_m,
+                              wall_distance_range_m=self.wall_distance_range_m)
+
+    @property
+    def reference_selection(self) -> StartSelection:
+        """The reference starts, as a :class:`compare.StartSelection`."""
+        return StartSelection(abs_x_range_m=self.reference_abs_x_range_m,
+                              wall_distance_range_m=self.reference_wall_distance_range_m)
 
 
 @dataclass
@@ -370,13 +387,12 @@ def _fig_conditions(summary: pd.DataFrame, metadata: dict, varying: list, path: 
 # ------------------------------------------------------------------ the report
 
 def _selection_text(o: ReportOptions) -> str:
-    parts = []
-    for name, r in (("|x|", o.abs_x_range_m), ("depth", o.depth_range_m),
-                    ("distance from the wall", o.wall_distance_range_m)):
-        if r is not None:
-            parts.append(f"{r[0] * 1e2:g} cm <= start {name} <= {r[1] * 1e2:g} cm")
-    return ("complete circulations with " + " and ".join(parts)) if parts \
-        else "all complete circulations"
+    return o.start_selection.describe()
+
+
+def _complete_in(circ: pd.DataFrame, selection: StartSelection) -> pd.DataFrame:
+    """Complete circulations of ``circ`` whose start ``selection`` keeps."""
+    return selection.select(circ[circ["status"] == "complete"])
 
 
 def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) -> ReportResult:
@@ -403,9 +419,7 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
         df.to_csv(out / name, index=False)
         res.files.append(out / name)
 
-    selected = stats.select_starts(data.circulations, abs_x_range_m=o.abs_x_range_m,
-                                   depth_range_m=o.depth_range_m,
-                                   wall_distance_range_m=o.wall_distance_range_m) \
+    selected = _complete_in(data.circulations, o.start_selection) \
         if len(data.circulations) else data.circulations
     table = stats.case_statistics(selected, x_bin_m=o.x_bin_m, depth_bin_m=o.depth_bin_m,
                                   n_resamples=o.n_resamples, confidence=o.confidence, rng=rng)
@@ -420,8 +434,7 @@ def build_report(data: CaseData, out_dir, options: ReportOptions | None = None) 
                      n_resamples=o.n_resamples, seed=o.seed, minimum=o.min_circulations)
     res.summary = summ
 
-    ref_sel = stats.select_starts(data.circulations, abs_x_range_m=o.reference_abs_x_range_m,
-                                  wall_distance_range_m=o.reference_wall_distance_range_m) \
+    ref_sel = _complete_in(data.circulations, o.reference_selection) \
         if len(data.circulations) else data.circulations
     reference = stats.case_statistics(ref_sel, binned=False, n_resamples=o.n_resamples,
                                       confidence=o.confidence, rng=rng)

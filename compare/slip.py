@@ -3,7 +3,9 @@
 A smooth wall lets the bed slip (the paper's Sec. IV: "the beads slide on the smooth
 wall"), a rough one drags it along. The measure is the ratio of the bed's azimuthal
 velocity to the solid body's, ``v_theta / (omega rho)``, in the fixed bed directly below
-the rotation axis (``|y| < d``, ``z < 0``), in layers of distance from the wall. 1 is
+the rotation axis (``|y| < d``, ``z < 0``), in layers of distance from the wall
+(``R - |r|``, :func:`compare.selection.wall_distance_m`, the distance a
+:class:`compare.StartSelection` selects starts by). 1 is
 solid-body rotation; a smooth wall's layer touching it turns slower.
 
 All lengths in m, times in s, angular velocity in rad/s, in the tumbler frame
@@ -20,6 +22,7 @@ import pandas as pd
 from tumblerlab.errors import TumblerError
 
 from .meanfield import track_velocities
+from .selection import wall_distance_m
 
 __all__ = ["WALL_LAYERS_D", "wall_slip"]
 
@@ -66,7 +69,7 @@ def wall_slip(tracks, radius_m: float, omega_rad_s: float, bed_diameter_m: float
         yk, zk = y[keep], z[keep]
         rho2 = yk ** 2 + zk ** 2
         ratio = (yk * v[:, 2] - zk * v[:, 1]) / (omega_rad_s * rho2)
-        wall_m = radius_m - np.sqrt(x[keep] ** 2 + rho2)
+        wall_m = wall_distance_m(x[keep], yk, zk, radius_m)
         for name, lo, hi in layers_d:
             in_layer = (wall_m >= lo * d) & (wall_m < hi * d) & np.isfinite(ratio)
             ratios[name].append(ratio[in_layer])

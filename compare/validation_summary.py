@@ -1,0 +1,122 @@
+"""The validation study's tables as Markdown (``summary.md``).
+
+:func:`summary_markdown` renders the tables of the study (:mod:`compare.nearwall`,
+:mod:`compare.surface`, :mod:`compare.power`, :mod:`compare.tracers`,
+:mod:`compare.meanpaths`, the slip and the runs) in the order of docs/validation.md;
+:func:`markdown` renders any table.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+
+from .power import MIN_POOL
+
+__all__ = ["summary_markdown", "markdown"]
+
+
+def _ci_text(row, scale=1.0) -> str:
+    """A sample row's interval of the mean as ``[low, high]``, scaled."""
+    return f"[{_fmt(row['mean_ci_low'], scale)}, {_fmt(row['mean_ci_high'], scale)}]"
+
+
+def _fmt(v, scale=1.0, digits=3):
+    return "nan" if v is None or not np.isfinite(v) else f"{v * scale:.{digits}g}"
+
+
+def markdown(df, digits=4, index=False) -> str:
+    """A DataFrame as a Markdown table (numbers to ``digits`` significant digits)."""
+    if index:
+        df = df.reset_index()
+    if df.empty:
+        return "(none)"
+
+    def cell(v):
+        if isinstance(v, (float, np.floating)):
+            return _fmt(float(v), 1.0, digits)
+        return str(v)
+
+    head = "| " + " | ".join(str(c) for c in df.columns) + " |"
+    rule = "|" + "---|" * len(df.columns)
+    body = ["| " + " | ".join(cell(v) for v in row) + " |" for row in df.itertuples(index=False)]
+    return "\n".join([head, rule, *body])
+
+
+def summary_markdown(tables, names) -> str:
+    """The tables of docs/validation.md as Markdown."""
+    units = {"drift_m": ("mm", 1e3), "displacement_m": ("mm", 1e3), "period_s": ("s", 1.0)}
+    out = ["# Validation study: tables", "", "## Runs", "",
+           markdown(tables["runs"]), "",
+           "## Per case (mean [95 % CI], n)", "",
+           "| case | starts | quantity | n | mean | 95 % CI | median | std |",
+           "|---|---|---|---|---|---|---|---|"]
+    for _, r in tables["near_wall"].iterrows():
+        u, s = units[r["quantity"]]
+        out.append(f"| {r['case']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
+                   f"{int(r['count'])} | {_fmt(r['mean'], s)} | {_ci_text(r, s)} | "
+                   f"{_fmt(r['median'], s)} | {_fmt(r['std'], s)} |")
+    out += ["", "## Smooth minus rough (bootstrap 95 % CI, Welch p)", "",
+            "| a - b | starts | quantity | difference | 95 % CI | Welch p | ratio a / b |",
+            "|---|---|---|---|---|---|---|"]
+    for _, r in tables["differences"].iterrows():
+        u, s = units[r["quantity"]]
+        ratio = r["mean_a"] / r["mean_b"] if r["mean_b"] else np.nan
+        out.append(f"| {r['a']} - {r['b']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
+                   f"{_fmt(r['difference'], s)} | [{_fmt(r['ci_low'], s)}, "
+                   f"{_fmt(r['ci_high'], s)}] | {_fmt(r['welch_p'], 1, 2)} | "
+                   f"{_fmt(ratio, 1, 3)} |")
+    out += ["", "## Bed rotation below the axis, v_theta / (omega rho) (1 = solid body)", "",
+            markdown(tables["bed_slip"]), "", "## Dynamic angle of repose", "",
+            markdown(tables["angle_of_repose"]), "",
+            "## Near-wall drift and displacement by start |x|", ""]
+    depth = tables.get("by_start_depth")
+    bx = tables["by_start_x"]
+    if len(bx):
+        bx = bx[bx["quantity"] != "period_s"]
+        cols = ["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean",
+                "mean_ci_low", "mean_ci_high"]
+        out.append(markdown(bx[cols]))
+    if depth is not None and len(depth):
+        dd = depth[depth["quantity"] != "period_s"]
+        out += ["", "## Drift and displacement by start depth (starts at |x| ~ 0.03 m)", "",
+                markdown(dd[["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean",
+                        "mean_ci_low", "mean_ci_high"]])]
+    out += ["", "## Single-tracer power (resampled drift, starts at |x| ~ 0.03 m)", "",
+            markdown(tables["single_tracer"], 3), "",
+            "## Folding check (x < 0 minus x > 0, near-wall starts)", ""]
+    if len(tables["fold_check"]):
+        fc = tables["fold_check"][["case", "quantity", "n_a", "n_b", "difference", "ci_low",
+                                   "ci_high", "welch_p"]]
+        out.append(markdown(fc, 3))
+    if "mean_trajectories" in tables:
+        mt = tables["mean_trajectories"][["case", "series", "start_abs_x_m",
+                                           "start_wall_distance_m", "drift_m", "drift_se_m",
+                                           "displacement_m", "displacement_se_m", "period_s",
+                                           "blocks_complete"]]
+        out += ["", "## Mean trajectories through the mean velocity field (the paper's "
+                "measure; starts below the axis, folded; s.e. over time blocks)", "",
+                markdown(mt, 3), "", markdown(tables["mean_trajectory_differences"], 3), "",
+                "## Flowing-layer thickness (v_y = 0 to the 0.3 solid-fraction surface, "
+                "vertical; the paper's Fig. 13)", "", markdown(tables["layer_thickness"], 4)]
+    if "tracer_samples" in tables:
+        out += ["", "## Single tracers of 1.5 d, starts at |x| ~ 0.03 m at any depth", ""]
+        for _, r in tables["tracer_samples"].iterrows():
+            u, sc = units[r["quantity"]]
+            out.append(f"- {r['case']}, {r['particles']}: {r['quantity'][:-2]} "
+                       f"{_fmt(r['mean'], sc)} {_ci_text(r, sc)} {u}, std {_fmt(r['std'], sc)}, "
+                       f"n = {int(r['count'])} from {r['distinct_tracks']} tracks")
+        out += ["", "### Smooth minus rough", "", markdown(tables["tracer_differences"], 3), "",
+                "### Power and tracking time of a single-tracer experiment", "",
+                markdown(tables["tracer_power"], 3)
+                if len(tables["tracer_power"])
+                else f"(none: fewer than {MIN_POOL} tracer circulations per wall start in "
+                     "the range)"]
+        if "tracer_depths" in tables:
+            out += ["", "### Where tracers and beds circulate (start's distance from the "
+                    "wall, in bed diameters)", "", markdown(tables["tracer_depths"], 3)]
+        if "tracer_separation" in tables:
+            out += ["", "### Circulations per wall for 80 % power, by kind of start", "",
+                    markdown(tables["tracer_separation"], 3)]
+    out += ["", "## The paper's k_n and gamma_n from its own formulas", "",
+            markdown(tables["paper_consistency"].T.rename(columns={0: "value"}), index=True), ""]
+    return "\n".join(out)
