@@ -294,6 +294,10 @@ class Engine:
         for name in ("_pos", "_vel", "_angv", "_force", "_torque", "_rad", "_rho", "_mass",
                      "_inv_m", "_inv_i", "_perm"):
             setattr(self, name, np.ascontiguousarray(getattr(self, name)[order]))
+        if getattr(self, "_vpred", None) is not None and self._vpred.shape[0] == n:
+            # A rebuild in the middle of a step comes after the drift, which predicted the
+            # end-of-step velocities that the force pass still needs (normal damping).
+            self._vpred = np.ascontiguousarray(self._vpred[order])
         if self._fric and self._sw_hist.shape[0]:
             self._sw_hist = np.ascontiguousarray(self._sw_hist[:, order])
         row_ptr, pair_j = build_pairs(self._pos, self._rad, self.skin_m, grid, cell_start)
@@ -576,6 +580,11 @@ class Engine:
     def forces_n(self):
         """Copy of the total forces [N] at the current step (gravity included), original order."""
         return self._original(self._force)
+
+    @property
+    def torques_n_m(self):
+        """Copy of the contact torques [N m] at the current step, original order."""
+        return self._original(self._torque)
 
     # ---------------------------------------------------------------- state
     _STATE_ARRAYS = ("_pos", "_vel", "_angv", "_force", "_torque", "_rad", "_rho", "_perm",

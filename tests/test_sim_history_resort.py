@@ -164,3 +164,71 @@ def test_wall_history_follows_its_bed_particle_through_a_resort():
     eng._rebuild()
     assert not np.array_equal(perm_before, eng._perm)  # the particles were re-sorted
     assert by_ids(eng) == before
+
+
+def _step_with_forced_rebuild(eng):
+    """One step in which the displacement check triggers a rebuild (with a re-sort) after
+    the drift."""
+    eng._ref_pos += 1.0  # every particle looks as if it had moved 1.7 m since the last rebuild
+    eng.skin_m *= 0.6  # a new cell width: a new order
+    rebuilds, perm = eng.n_rebuilds, eng._perm.copy()
+    eng.run(1)
+    assert eng.n_rebuilds == rebuilds + 1
+    assert not np.array_equal(perm, eng._perm)
+
+
+@pytest.mark.parametrize("make", [lambda: _box_pile(4, 0.3 * R_BED),
+                                  lambda: _rough_drum(4, 0.3 * R_BED, steps=3000)],
+                         ids=["box-pile", "rough-drum"])
+def test_a_rebuild_in_the_middle_of_a_step_leaves_the_step_unchanged(make):
+    """The rebuild comes after the drift, which predicted the end-of-step velocities used by
+    the normal damping; the re-sort must carry them with the particles (it once left them in
+    the old order, so that each particle was damped with another particle's velocity)."""
+    eng = make()
+    law, walls = eng.law, eng.walls
+    twin = Engine.from_state(eng.get_state(), law, walls, threads=1)
+    _step_with_forced_rebuild(eng)
+    twin.run(1)
+    assert twin.n_rebuilds == eng.n_rebuilds - 1  # the twin kept its lists
+    np.testing.assert_array_equal(eng.positions_m, twin.positions_m)  # the drift is the same
+    f, f_twin = eng.forces_n, twin.forces_n
+    t, t_twin = eng.torques_n_m, twin.torques_n_m
+    assert np.abs(f - f_twin).max() < ROUND_OFF * np.abs(f_twin).max()
+    assert np.abs(t - t_twin).max() < ROUND_OFF * np.abs(t_twin).max()
+
+
+def test_rebuilds_do_not_kick_a_rotating_pile():
+    """A turning rough drum with a small pile (the wall's turn forces a rebuild every ~60
+    steps, each re-sorting the particles): a rebuild is not a physical event, so the change
+    of the contact forces and torques from one step to the next must have the same
+    distribution at steps with a rebuild as at the other steps.
+
+    Statistic, pooled over 3 piles of ~160 beads and 1,000 steps each (~55 rebuild steps):
+    per step, the largest change of a particle's contact force (torque) over the largest
+    contact force (torque). Measured with the fixed engine: ratio of the rebuild steps' to the
+    other steps' median 0.8-1.1 (force) and 0.8-1.3 (torque), of the 90th percentiles
+    0.7-1.1 (torque). With the history not negated on a swap: torque medians 1.3-3.7 times,
+    90th percentiles 1.8-5.5 times; with the end-of-step velocities left in the old order:
+    force medians 5-11 times. Tolerance: 1.6 on the median ratios, 2.5 on the 90th
+    percentiles' (the rebuild steps are ~55 samples).
+    """
+    at_rebuild, other = [], []
+    for seed in (1, 2, 3):
+        eng = _rough_drum(seed, 0.1 * R_BED, steps=4000)
+        weight = eng.masses_kg[:, None] * eng.gravity_m_s2
+        f_prev, t_prev = eng.forces_n - weight, eng.torques_n_m
+        for _ in range(1000):
+            rebuilds = eng.n_rebuilds
+            eng.run(1)
+            f, t = eng.forces_n - weight, eng.torques_n_m
+            jump = (np.abs(f - f_prev).max() / np.abs(f).max(),
+                    np.abs(t - t_prev).max() / np.abs(t).max())
+            (at_rebuild if eng.n_rebuilds > rebuilds else other).append(jump)
+            f_prev, t_prev = f, t
+    at_rebuild, other = np.array(at_rebuild), np.array(other)
+    assert len(at_rebuild) >= 30
+    median_ratio = np.median(at_rebuild, axis=0) / np.median(other, axis=0)
+    p90_ratio = np.percentile(at_rebuild, 90, axis=0) / np.percentile(other, 90, axis=0)
+    assert median_ratio[0] < 1.6, f"force jumps at rebuilds: {median_ratio[0]:.2f} x the others"
+    assert median_ratio[1] < 1.6, f"torque jumps at rebuilds: {median_ratio[1]:.2f} x the others"
+    assert p90_ratio[1] < 2.0, f"torque jumps at rebuilds (p90): {p90_ratio[1]:.2f} x the others"
