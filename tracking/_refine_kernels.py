@@ -17,6 +17,12 @@ direction (from the principal point) compressed by ``cos(gamma)``: an off-axis
 sphere casts an ellipse whose width across the radial direction is ``2 r``.
 The integral is taken with ``s = r sin(theta)``, which makes the integrand
 smooth, on Gauss-Legendre nodes in ``theta``.
+
+Exposure: the detector integrates intensity while the tracer moves, so a
+frame's model is ``B (1 - <H>) + c_s`` with ``<H>`` the mean of ``H`` over
+the centre's image path during the exposure, a straight segment
+``(uc, vc) + s (sx, sy)``, ``s`` in ``[-1/2, 1/2]`` (one sub-position per
+0.4 px); ``(uc, vc)`` is then the centre at mid-exposure.
 """
 
 from __future__ import annotations
@@ -162,21 +168,37 @@ def _interp(table, n, h, rho):
     return val, der
 
 
+@njit(cache=True, inline="always")
+def n_smear_samples(sx, sy):
+    """Sub-positions along the exposure's image path: one per 0.4 px, 1 to 64."""
+    return max(1, min(64, int(math.ceil(math.hypot(sx, sy) / 0.4))))
+
+
 @njit(cache=True)
 def model_window(rows, cols, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
-                 out, tab_h, tab_dh, tab_ds):
-    """Evaluate the model (rows, cols) with parameters ``p`` into ``out``."""
+                 out, tab_h, tab_dh, tab_ds, sx=0.0, sy=0.0):
+    """Evaluate the model (rows, cols) with parameters ``p`` into ``out``.
+
+    ``(sx, sy)`` [px] is the image path of the centre during the exposure
+    (centred on ``p[0:2]``): the absorbed fraction is averaged over it.
+    """
     sigma = blur_of_radius(p[2], bc)
     n_rho = min(tab_h.shape[0], int((p[2] + 8.0 * sigma) / h) + 4)
     sphere_profile(p[2], sigma, tau, h, n_rho, nodes, weights, tab_h, tab_dh, tab_ds)
     uref, vref = u0 + 0.5 * (cols - 1), v0 + 0.5 * (rows - 1)
+    ns = n_smear_samples(sx, sy)
     for i in range(rows):
         for j in range(cols):
-            du, dv = u0 + j - p[0], v0 + i - p[1]
-            a = du * eru + dv * erv
-            q = -du * erv + dv * eru
-            rho = math.sqrt(q * q + cg * cg * a * a)
-            hv, _ = _interp(tab_h, n_rho, h, rho)
+            hv = 0.0
+            for kk in range(ns):
+                sk = (kk + 0.5) / ns - 0.5
+                du, dv = u0 + j - p[0] - sk * sx, v0 + i - p[1] - sk * sy
+                a = du * eru + dv * erv
+                q = -du * erv + dv * eru
+                rho = math.sqrt(q * q + cg * cg * a * a)
+                hk, _ = _interp(tab_h, n_rho, h, rho)
+                hv += hk
+            hv /= ns
             x, y = u0 + j - uref, v0 + i - vref
             bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
             out[i, j] = bg * (1.0 - hv) + p[9]
@@ -220,7 +242,8 @@ def _far_sums(data, wbase, v0, u0, near, floor, af, bf):
 
 @njit(cache=True)
 def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
-                      tab_h, tab_dh, tab_ds, a_mat, g_vec, floor, near_i, near_j, af, bf, cf):
+                      tab_h, tab_dh, tab_ds, a_mat, g_vec, floor, near_i, near_j, af, bf, cf,
+                      sx, sy):
     """Build ``J^T W J`` and ``J^T W (data - m)``; return the weighted chi-square.
 
     Only the pixels listed in ``near_i, near_j`` are evaluated; the others
@@ -258,31 +281,37 @@ def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weig
             bc_ = c if c < 6 else 0
             a_mat[pa, 3 + c] = af[ba, bc_]
     jac = np.empty(N_PARAMS)
+    ns = n_smear_samples(sx, sy)
+    inv_ns = 1.0 / ns
     for k in range(near_i.shape[0]):
         i, j = near_i[k], near_j[k]
         x, y = u0 + j - uref, v0 + i - vref
-        du, dv = u0 + j - p[0], v0 + i - p[1]
-        ar = du * eru + dv * erv
-        q = -du * erv + dv * eru
-        rho = math.sqrt(q * q + cg * cg * ar * ar)
-        if rho < rho_max:
-            hv, dhdrho = _interp(tab_h, n_rho, h, rho)
-            dhdr, _ = _interp(tab_dh, n_rho, h, rho)
-            dhds, _ = _interp(tab_ds, n_rho, h, rho)
-            dhdr += dhds * dsdr          # the blur follows the depth that r implies
-        else:
-            hv, dhdrho, dhdr = tab_h[n_rho - 1], 0.0, 0.0
+        # the exposure: the absorbed fraction averaged over the centre's image path
+        hv, ju, jv, jr = 0.0, 0.0, 0.0, 0.0
+        for kk in range(ns):
+            sk = (kk + 0.5) / ns - 0.5
+            du, dv = u0 + j - p[0] - sk * sx, v0 + i - p[1] - sk * sy
+            ar = du * eru + dv * erv
+            q = -du * erv + dv * eru
+            rho = math.sqrt(q * q + cg * cg * ar * ar)
+            if rho < rho_max:
+                hk, dhdrho = _interp(tab_h, n_rho, h, rho)
+                dhdr, _ = _interp(tab_dh, n_rho, h, rho)
+                dhds, _ = _interp(tab_ds, n_rho, h, rho)
+                jr += dhdr + dhds * dsdr          # the blur follows the depth that r implies
+                if rho > 1e-9:
+                    ju += dhdrho * (q * (-erv) + cg * cg * ar * eru) / rho
+                    jv += dhdrho * (q * eru + cg * cg * ar * erv) / rho
+            else:
+                hk = tab_h[n_rho - 1]
+            hv += hk
+        hv *= inv_ns
         s = 1.0 - hv
         bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
         m = bg * s + p[9]
-        if rho > 1e-9:
-            drho_du = (q * (-erv) + cg * cg * ar * eru) / rho
-            drho_dv = (q * eru + cg * cg * ar * erv) / rho
-        else:
-            drho_du, drho_dv = 0.0, 0.0
-        jac[0] = bg * dhdrho * drho_du   # d m / d uc = -bg dS/drho * (-drho/du)
-        jac[1] = bg * dhdrho * drho_dv
-        jac[2] = -bg * dhdr
+        jac[0] = bg * ju * inv_ns   # d m / d uc = -bg dS/drho * (-drho/du)
+        jac[1] = bg * jv * inv_ns
+        jac[2] = -bg * jr * inv_ns
         jac[3] = s
         jac[4] = s * x
         jac[5] = s * y
@@ -353,7 +382,7 @@ def _invert_diag(a_mat, out_diag):
 
 @njit(cache=True)
 def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
-            r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, out_err):
+            r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, out_err, sx=0.0, sy=0.0):
     """Levenberg-Marquardt fit of the model to one window; updates ``p`` in place.
 
     Returns ``(status, reduced chi-square, iterations)``; ``out_err`` gets
@@ -372,9 +401,13 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
     r_near = 1.3 * p[2] + 8.0 * blur_of_radius(0.8 * p[2], bc) + 2.5
     near = np.zeros((rows, cols), np.bool_)
     n_near = 0
+    s2 = sx * sx + sy * sy
     for i in range(rows):
         for j in range(cols):
             du, dv = u0 + j - p[0], v0 + i - p[1]
+            if s2 > 0.0:   # distance to the exposure's image path
+                f = max(-0.5, min(0.5, (du * sx + dv * sy) / s2))
+                du, dv = du - f * sx, dv - f * sy
             if du * du + dv * dv < (r_near / cg) ** 2:
                 near[i, j] = True
                 n_near += 1
@@ -392,7 +425,7 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
     p_start0, p_start1 = p[0], p[1]
     chi2 = _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights,
                              h, tab_h, tab_dh, tab_ds, a_mat, g_vec, floor, near_i, near_j,
-                             af, bf, cf)
+                             af, bf, cf, sx, sy)
     lam = 1e-3
     status = FIT_NOT_CONVERGED
     it = 0
@@ -406,7 +439,7 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
             trial[2] = 0.3 * r_min
         chi2_try = _normal_equations(data, wbase, v0, u0, trial, bc, tau, eru, erv, cg, nodes,
                                      weights, h, tab_h, tab_dh, tab_ds, a_try, g_try, floor,
-                                     near_i, near_j, af, bf, cf)
+                                     near_i, near_j, af, bf, cf, sx, sy)
         if chi2_try <= chi2:
             for k in range(N_PARAMS):
                 p[k] = trial[k]
@@ -449,7 +482,7 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
 
 @njit(cache=True, parallel=True, nogil=True)
 def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
-              r_min, r_max, max_iter, n_tab, out_err, out_chi2, out_status, out_iter):
+              r_min, r_max, max_iter, n_tab, out_err, out_chi2, out_status, out_iter, smear):
     """Fit every window of a batch in parallel (one window per thread at a time).
 
     Parameters
@@ -469,6 +502,9 @@ def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
         Central optical depth of the core, ``mu D``.
     er : ndarray (n, 2)
         Unit radial direction ``(du, dv)`` from the principal point.
+    smear : ndarray (n, 2)
+        Image path ``(du, dv)`` [px] of the centre during each exposure (the
+        fitted centre is its middle); zeros for a sharp frame.
     """
     n = data.shape[0]
     for b in prange(n):
@@ -479,7 +515,8 @@ def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
         p = params[b].copy()
         st, red, it = fit_one(data[b], wbase[b], float(origins[b, 0]), float(origins[b, 1]), p,
                               bc[b], tau, er[b, 0], er[b, 1], cg[b], nodes, weights, h,
-                              r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, err)
+                              r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, err,
+                              smear[b, 0], smear[b, 1])
         for k in range(N_PARAMS):
             params[b, k] = p[k]
             out_err[b, k] = err[k]

@@ -30,7 +30,7 @@ import numpy as np
 from .geometry import Geometry
 
 __all__ = ["positions_and_sigmas", "classify_solid_body", "SolidBodyResult",
-           "refine_solid_body", "depth_sigma_from_radius"]
+           "refine_solid_body", "solid_body_depth", "depth_sigma_from_radius"]
 
 
 def depth_sigma_from_radius(geometry: Geometry, radius_px, sigma_radius_px, uv_px):
@@ -154,6 +154,11 @@ class SolidBodyResult:
         its error: the calibration check (NaN without segments).
     omega_fit_rad_s, omega_fit_err_rad_s : float
         Rotation rate fitted from the segments (NaN when not estimated).
+    in_layer : ndarray of bool (n,) or None
+        Frames between two segments whose depth was carried from the exit and
+        entry points (:func:`solid_body_depth`).
+    calibration : dict
+        Estimates from the fixed bed (:func:`solid_body_depth`).
     """
 
     depth_m: np.ndarray
@@ -165,6 +170,8 @@ class SolidBodyResult:
     depth_bias_err_m: float = math.nan
     omega_fit_rad_s: float = math.nan
     omega_fit_err_rad_s: float = math.nan
+    in_layer: np.ndarray | None = None
+    calibration: dict = field(default_factory=dict)
 
 
 def _runs(mask):
@@ -272,8 +279,12 @@ def refine_solid_body(geometry: Geometry, t_s, uv_px, depth_m, sigma_uv_px, sigm
         omega_rad_s = estimate_omega_from_positions(t, geometry.deproject(uv, w), valid)
         if not np.isfinite(omega_rad_s):
             return res
-    pos = geometry.deproject(uv, w)
-    solid = classify_solid_body(geometry, t, pos, valid, omega_rad_s)
+    from .motion import solid_body_frames
+
+    # the fixed bed from the image path alone (the size depth only as a weak prior)
+    solid, _ = solid_body_frames(geometry, t, np.where(valid[:, None], uv, np.nan), s_uv, w,
+                                 np.maximum(10 * s_w, 5e-3), valid & np.isfinite(w),
+                                 omega_rad_s)
     dt = float(np.median(np.diff(t))) if n > 1 else 1.0
     min_frames = max(8, int(math.ceil(min_angle_rad / max(abs(omega_rad_s) * dt, 1e-12))))
     biases, bias_w, omegas, omega_w = [], [], [], []
@@ -347,3 +358,167 @@ def estimate_omega_from_positions(t_s, positions_m, valid):
     mode = 0.5 * (edges[j] + edges[j + 1])
     near = rates[np.abs(rates - mode) < 0.15 * mode]
     return float(np.median(near)) if len(near) else float(mode)
+
+
+def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma_depth_m,
+                     valid, omega_rad_s=None, *, min_angle_rad=0.25, trim_frames=1,
+                     where="<recording>") -> SolidBodyResult:
+    """Depth of the whole path: fixed bed from its image path, flowing layer carried across.
+
+    1. Solid-body frames from the image motion (:func:`tracking.motion.solid_body_frames`;
+       the size depth only as a weak prior). Without ``omega_rad_s``, the rate is
+       the one (on a grid of 0.05 to 15 rad/s) that puts most frames in
+       solid-body motion; a given rate under which few frames move rigidly is
+       checked against ``60/2pi``, ``2pi`` and 2 times larger and smaller ones
+       (:func:`tracking.motion.check_omega`: an error naming both values).
+    2. Each run of at least ``min_angle_rad`` is a segment, fitted with
+       ``omega`` free when it spans 1 rad (the bed may slip behind the wall:
+       its own rate is reported and used), the size depth as a weak prior.
+    3. Across the beam (a top view) the segments' depths do not depend on
+       size: their ratio to the size depths calibrates the size (the core's
+       diameter, ``opaque_diameter_estimate_m``, with its error), and the
+       scatter of the calibrated size depths about them scales the size errors.
+    4. The segments are fitted again with the calibrated size depth as prior;
+       the flowing layer between two segments gets the depth of
+       :func:`tracking.motion.layer_depth`; frames before the first or after the
+       last segment keep the calibrated size depth.
+    5. The image residuals about the segments scale the lateral errors
+       (``sigma_uv_scale`` >= 1, for the columns' ``sigma_x, sigma_y``).
+
+    Parameters
+    ----------
+    t_s : ndarray (n,)
+        Mid-exposure times [s].
+    uv_px, sigma_uv_px : ndarray (n, 2)
+    depth_m, sigma_depth_m : ndarray (n,)
+        Depth from size and its error.
+    valid : ndarray of bool (n,)
+    omega_rad_s : float or None
+        The wall's rate (from the geometry file), or None to estimate it.
+    where : str
+        Named in an error.
+    """
+    from .motion import check_omega, fit_arc, layer_depth, scan_omega, solid_body_frames
+
+    g = geometry
+    t = np.asarray(t_s, float)
+    n = len(t)
+    valid = np.asarray(valid, bool) & np.isfinite(np.asarray(depth_m, float))
+    uv = np.where(valid[:, None], np.asarray(uv_px, float), np.nan)
+    s_uv = np.where(valid[:, None], np.maximum(np.nan_to_num(np.asarray(sigma_uv_px, float),
+                                                             nan=1.0), 1e-3), 1.0)
+    w = np.where(valid, np.asarray(depth_m, float), np.nan)
+    s_w = np.where(valid, np.maximum(np.nan_to_num(np.asarray(sigma_depth_m, float), nan=1.0),
+                                     1e-6), 1.0)
+    res = SolidBodyResult(depth_m=w.copy(), sigma_depth_m=s_w.copy(),
+                          in_fixed_bed=np.zeros(n, bool), segment=np.full(n, -1),
+                          in_layer=np.zeros(n, bool))
+    cal = res.calibration
+    prior = np.maximum(10 * s_w, 5e-3)
+    om = omega_rad_s
+    if om is None:
+        cands = np.geomspace(0.05, 15.0, 41)
+        frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
+        if frac.max() < 0.1:
+            return res
+        om = float(cands[int(np.argmax(frac))])
+    else:
+        _, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
+        if info["fraction"] < 0.2:
+            c = 60 / (2 * math.pi)
+            cands = om * np.array([1 / c, c, 1 / (2 * math.pi), 2 * math.pi, 0.5, 2.0])
+            frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
+            j = int(np.argmax(frac))
+            if frac[j] > max(0.3, 2 * info["fraction"]):
+                check_omega(om, float(cands[j]), where)
+    solid, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
+    cal.update(solid_fraction=info["fraction"], solid_window_frames=info["window_frames"],
+               solid_chi2_reference=info["chi2_reference"])
+    dt = float(np.median(np.diff(t))) if n > 1 else 1.0
+    min_frames = max(6, int(math.ceil(min_angle_rad / max(abs(om) * dt, 1e-12))))
+    r_lim = g.tumbler_radius_m + 2e-3
+    segs = []
+    for start, stop in _runs(solid):
+        a, b = start + trim_frames, stop - trim_frames
+        if b - a < min_frames:
+            continue
+        f = fit_arc(g, t[a:b], uv[a:b], s_uv[a:b], w[a:b], prior[a:b], om,
+                    fit_omega=om * (t[b - 1] - t[a]) >= 1.0)
+        if f is None or np.max(np.linalg.norm(f["points"], axis=1)) > r_lim:
+            continue
+        segs.append((a, b, f))
+    if not segs:
+        return res
+    fitted = [(f["omega_rad_s"], f["omega_err_rad_s"]) for _, _, f in segs
+              if np.isfinite(f["omega_err_rad_s"]) and f["omega_err_rad_s"] > 0]
+    om_bed, om_err = om, math.nan
+    if fitted:
+        vals = np.array([v for v, _ in fitted])
+        wts = 1 / np.array([e for _, e in fitted]) ** 2
+        om_bed = float(np.sum(wts * vals) / np.sum(wts))
+        spread = float(np.std(vals) / math.sqrt(len(vals))) if len(vals) > 1 else 0.0
+        om_err = float(max(1 / math.sqrt(np.sum(wts)), spread))
+        check_omega(omega_rad_s, om_bed, where)
+        cal.update(omega_estimate_rad_s=om_bed, omega_estimate_err_rad_s=om_err)
+        res.omega_fit_rad_s, res.omega_fit_err_rad_s = om_bed, om_err
+    # size calibration where the arc's depth is seen from the image path (across the beam)
+    seg_idx = np.concatenate([np.arange(a, b) for a, b, _ in segs])
+    w_arc = np.concatenate([f["depth_fit"] for _, _, f in segs])
+    across = abs(g.beam[0]) < 0.5
+    k, k_err = 1.0, math.nan
+    if across and len(seg_idx) >= 10:
+        ratio = w_arc / w[seg_idx]
+        k = float(np.median(ratio))
+        mad = 1.4826 * float(np.median(np.abs(ratio - k)))
+        per_seg = [float(np.median(f["depth_fit"] / w[a:b])) for a, b, f in segs]
+        spread = float(np.std(per_seg) / math.sqrt(len(per_seg))) if len(per_seg) > 1 else 0.0
+        k_err = float(math.hypot(mad / math.sqrt(len(ratio)), spread))
+        cal.update(size_depth_scale=k, size_depth_scale_err=k_err,
+                   opaque_diameter_estimate_m=g.opaque_diameter_m * k,
+                   opaque_diameter_estimate_err_m=g.opaque_diameter_m * k_err)
+    wt = 1 / s_w[seg_idx] ** 2
+    bias = w[seg_idx] - w_arc
+    cal.update(depth_bias_m=float(np.sum(wt * bias) / np.sum(wt)),
+               depth_bias_err_m=float(np.std(bias) / math.sqrt(len(bias))))
+    res.depth_bias_m, res.depth_bias_err_m = cal["depth_bias_m"], cal["depth_bias_err_m"]
+    w_cal = w * k
+    s_scale = float(max(1.0, np.sqrt(np.mean(((w_cal[seg_idx] - w_arc) / (k * s_w[seg_idx]))
+                                             ** 2)))) if across else 1.0
+    s_cal = s_w * k * s_scale
+    cal["sigma_size_scale"] = s_scale
+    res.depth_m = np.where(valid, w_cal, np.nan)
+    res.sigma_depth_m = np.where(valid, s_cal, np.nan)
+    seg_points = {}
+    r_img, s_img = [], []
+    for a, b, f0 in segs:
+        span = om_bed * (t[b - 1] - t[a])
+        f = fit_arc(g, t[a:b], uv[a:b], s_uv[a:b], w_cal[a:b], s_cal[a:b], om_bed,
+                    fit_omega=span >= 1.0) if across else fit_arc(
+            g, t[a:b], uv[a:b], s_uv[a:b], w_cal[a:b], s_cal[a:b], om_bed, fit_omega=False)
+        if f is None:
+            f = f0
+        sid = len(res.segments)
+        res.depth_m[a:b] = f["depth_fit"]
+        res.sigma_depth_m[a:b] = f["sigma_depth_fit"]
+        res.in_fixed_bed[a:b] = True
+        res.segment[a:b] = sid
+        seg_points[sid] = (f["points"][0], f["points"][-1], a, b - 1)
+        r_img.append(f["image_residual_px"] / s_uv[a:b])
+        d = w[a:b] - f["depth_fit"]
+        wt = 1 / s_w[a:b] ** 2
+        res.segments.append(dict(first_frame=int(a), last_frame=int(b - 1), x0_m=f["x0_m"],
+                                 rho_m=f["rho_m"], phi0_rad=f["phi0_rad"], t_ref_s=f["t_ref_s"],
+                                 omega_rad_s=f["omega_rad_s"], rms_uv_px=f["rms_uv_px"],
+                                 reduced_chi2=f["reduced_chi2"],
+                                 depth_bias_m=float(np.sum(wt * d) / np.sum(wt))))
+    r_img = np.concatenate(r_img)
+    dof_frac = max(1 - 4 * len(segs) / max(r_img.size, 1), 0.5)
+    cal["sigma_uv_scale"] = float(max(1.0, np.sqrt(np.mean(r_img ** 2) / dof_frac)))
+    ld, ls, linfo = layer_depth(g, t, uv, w_cal, s_cal, res.segment, seg_points)
+    use = np.isfinite(ld) & ~res.in_fixed_bed & valid
+    res.depth_m[use] = ld[use]
+    res.sigma_depth_m[use] = ls[use]
+    res.in_layer = use
+    cal.update(dip_scale_m=linfo["dip_scale_m"], n_layer_runs=linfo["n_runs"],
+               omega_used_rad_s=om_bed)
+    return res

@@ -316,6 +316,10 @@ def render_stack(path_t_xyz, geometry: Geometry, out_path=None, *, settings=None
                  compression=None, progress=False) -> RenderedStack:
     """Render a recording of a tracer moving along a known path.
 
+    Each frame is an instantaneous exposure at its time (the TIFF says
+    ``exposure_s = 0``): no motion blur. ``tests/xray_truth.py`` renders
+    frame-long exposures independently of this model.
+
     Parameters
     ----------
     path_t_xyz : array_like of shape (n, 4)
@@ -373,7 +377,7 @@ def render_stack(path_t_xyz, geometry: Geometry, out_path=None, *, settings=None
         with tifffile.TiffWriter(out_path, bigtiff=len(t) * flat.size * 2 > 3.5e9) as tw:
             tw.write(frames_iter(), shape=(len(t), rows, cols), dtype=dtype,
                      photometric="minisblack", compression=compression,
-                     metadata={"frame_rate_hz": rate})
+                     metadata={"frame_rate_hz": rate, "exposure_s": 0.0})
     return RenderedStack(path=out_path, frames=frames, flat_path=flat_path, dark_path=dark_path,
                          flat=flat, dark=dark, t_s=t, positions_m=pos, uv_px=uv, depth_m=depth,
                          frame_rate_hz=rate)

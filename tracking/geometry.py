@@ -115,6 +115,14 @@ class Geometry:
         Gaussian blur of the detector (one sigma) [px].
     frame_rate_hz : float or None
         Frame rate [Hz] when the recording does not carry it.
+    exposure_s : float or None
+        Exposure of one frame [s]: how long the detector integrates while the
+        tracer moves (a pulsed source: the pulse length). ``None``: the
+        recording's value, else one frame period.
+    row_readout_s : float
+        Rolling shutter: the delay [s] between the exposures of two successive
+        rows (0 for a global shutter); row ``v`` of frame ``i`` is exposed from
+        ``i / rate + v * row_readout_s``.
     case : dict
         Track-file metadata not knowable from images (wall kind, fill, bed
         particle diameter and density, tracer density, label).
@@ -124,7 +132,10 @@ class Geometry:
         Where it was read from (for messages).
     unspecified : tuple of str
         Fields the file left out that the recording can tell
-        (``"centre_px"``, ``"axis_angle_rad"``): the pipeline estimates them.
+        (``"centre_px"``, ``"axis_angle_rad"``, ``"opaque_diameter_m"``): the
+        pipeline estimates them. A file without ``opaque_diameter_m`` gets a
+        provisional half the tracer's diameter, which the pipeline replaces by
+        the estimate from the fixed bed (never used silently).
     """
 
     source_to_detector_m: float = 1.0
@@ -145,6 +156,8 @@ class Geometry:
     focal_spot_sigma_m: float = 5e-5
     detector_blur_px: float = 0.5
     frame_rate_hz: float | None = None
+    exposure_s: float | None = None
+    row_readout_s: float = 0.0
     case: dict = field(default_factory=lambda: dict(_CASE_DEFAULTS))
     source_text: str = ""
     path: str = "<geometry>"
@@ -221,14 +234,22 @@ class Geometry:
                                         "core_attenuation_1_m": float})
         if "diameter_m" in kw:
             kw["tracer_diameter_m"] = kw.pop("diameter_m")
+        core_given = "opaque_diameter_m" in kw
+        if not core_given:
+            # provisional; the pipeline estimates the core from the fixed bed
+            kw["opaque_diameter_m"] = 0.5 * kw.get("tracer_diameter_m",
+                                                   cls.tracer_diameter_m)
         _no_leftovers(tr, where, "tracer")
         rec = dict(doc.get("recording", {}))
-        _take(rec, kw, where, "recording", {"frame_rate_hz": float})
+        _take(rec, kw, where, "recording", {"frame_rate_hz": float, "exposure_s": float,
+                                            "row_readout_s": float})
         _no_leftovers(rec, where, "recording")
         case = dict(_CASE_DEFAULTS)
         case.update(check_table(doc.get("case", {}), _CASE_FIELDS, f"{where}: [case]"))
         kw["case"] = case
         unspecified = tuple(k for k in ("centre_px", "axis_angle_rad") if k not in kw)
+        if not core_given:
+            unspecified += ("opaque_diameter_m",)
         if "centre_px" not in kw and "image_shape_px" in kw:
             rows, cols = kw["image_shape_px"]
             kw["centre_px"] = ((cols - 1) / 2.0, (rows - 1) / 2.0)
@@ -247,7 +268,7 @@ class Geometry:
                           "centre_px", "principal_point_px", "beam_direction", "unspecified"):
                 continue
             value = getattr(self, f.name)
-            if value is None and f.name in ("omega_rad_s", "frame_rate_hz"):
+            if value is None and f.name in ("omega_rad_s", "frame_rate_hz", "exposure_s"):
                 continue
             if not isinstance(value, (int, float)) or isinstance(value, bool) \
                     or not math.isfinite(value):
@@ -265,6 +286,11 @@ class Geometry:
             raise ConfigError(f"{w}: the tracer core barely attenuates (core_attenuation_1_m * "
                               f"opaque_diameter_m = {tau:.3g}"
                               f" < 1); give the core's attenuation in 1/m")
+        if self.exposure_s is not None and self.exposure_s < 0:
+            raise ConfigError(f"{w}: [recording] 'exposure_s' must be >= 0; got {self.exposure_s}")
+        if self.row_readout_s < 0:
+            raise ConfigError(f"{w}: [recording] 'row_readout_s' must be >= 0; got "
+                              f"{self.row_readout_s}")
         if self.frame_rate_hz is not None and self.frame_rate_hz <= 0:
             raise ConfigError(f"{w}: 'frame_rate_hz' must be > 0; got {self.frame_rate_hz}")
         r_outer = self.tumbler_radius_m + self.wall_thickness_m
@@ -482,9 +508,11 @@ class Geometry:
                    "wall_thickness_m": float(self.wall_thickness_m),
                    "omega_rad_s": self.omega_rad_s}
         tracer = {"diameter_m": float(self.tracer_diameter_m),
-                  "opaque_diameter_m": float(self.opaque_diameter_m),
+                  "opaque_diameter_m": (None if "opaque_diameter_m" in self.unspecified
+                                        else float(self.opaque_diameter_m)),
                   "core_attenuation_1_m": float(self.core_attenuation_1_m)}
-        recording = {"frame_rate_hz": self.frame_rate_hz}
+        recording = {"frame_rate_hz": self.frame_rate_hz, "exposure_s": self.exposure_s,
+                     "row_readout_s": self.row_readout_s or None}
         doc = {"geometry": geometry, "tumbler": tumbler, "tracer": tracer}
         if any(v is not None for v in recording.values()):
             doc["recording"] = recording

@@ -47,12 +47,16 @@ class FrameSource:
     dtype : numpy.dtype
     frame_rate_hz : float or None
         From the file when it says.
+    exposure_s : float or None
+        Exposure per frame [s] when the file says (TIFF description
+        ``exposure_s``).
     """
 
     path: Path
     shape: tuple
     dtype: np.dtype
     frame_rate_hz: float | None = None
+    exposure_s: float | None = None
     #: set when the file ends early (truncated): what is wrong, else None
     damaged: str | None = None
 
@@ -68,14 +72,21 @@ class FrameSource:
             raise IndexError(f"{self.path}: frame {i} out of range (0..{len(self) - 1})")
         try:
             img = self._read(i)
-        except FrameReadError:
+        except FrameReadError as exc:
+            self.unreadable_frames[i] = str(exc)
             raise
         except TumblerError:
             raise
         except Exception as exc:  # a decoder's error on a damaged frame
-            raise FrameReadError(f"{self.path}: frame {i} cannot be read "
-                                 f"({type(exc).__name__}: {exc})") from None
+            msg = f"{self.path}: frame {i} cannot be read ({type(exc).__name__}: {exc})"
+            self.unreadable_frames[i] = msg
+            raise FrameReadError(msg) from None
         return self._check(i, img)
+
+    @property
+    def unreadable_frames(self) -> dict:
+        """Frame index -> why it could not be read (naming the file), for every failed read."""
+        return self.__dict__.setdefault("_unreadable_frames", {})
 
     _cached_index = -1
     _cached_frame = None
@@ -159,6 +170,7 @@ class TiffStack(FrameSource):
         self.damaged = (f"the TIFF is damaged after page {self._n - 1} ({problems[0]})"
                         if problems else None)
         self.frame_rate_hz = _tiff_frame_rate(self._tif)
+        self.exposure_s = _tiff_field(self._tif, "exposure_s")
         self._memmap = None
         try:
             if first.is_contiguous and first.compression == 1:
@@ -186,6 +198,25 @@ class TiffStack(FrameSource):
     def close(self):
         self._memmap = None
         self._tif.close()
+
+
+def _tiff_field(tif, key):
+    """A number ``key`` of the TIFF's JSON description (tifffile's shaped metadata)."""
+    import json
+
+    try:
+        meta = tif.shaped_metadata
+        if meta and key in meta[0]:
+            return float(meta[0][key])
+    except Exception:
+        pass
+    try:
+        d = json.loads(tif.pages.first.description)
+        if key in d:
+            return float(d[key])
+    except Exception:
+        pass
+    return None
 
 
 def _tiff_frame_rate(tif):

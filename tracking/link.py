@@ -39,6 +39,16 @@ class Predictor:
         """Record a detection of ``frame`` at ``uv_px`` (u, v) [px]."""
         self._hist.append((int(frame), np.asarray(uv_px, float).copy()))
 
+    def velocity(self, frame: int):
+        """Image velocity ``(du, dv)`` [px/frame] at ``frame`` from the last two detections;
+        ``None`` when unknown or older than ``max_gap_frames``."""
+        if len(self._hist) < 2:
+            return None
+        (f0, p0), (f1, p1) = self._hist[0], self._hist[-1]
+        if not 0 < frame - f1 <= self.max_gap:
+            return None
+        return (p1 - p0) / max(f1 - f0, 1)
+
     def predict(self, frame: int):
         """Predicted ``(u, v)`` [px] at ``frame`` and its uncertainty [px]; ``None`` if unknown."""
         if not self._hist:

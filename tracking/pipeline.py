@@ -26,6 +26,7 @@ from __future__ import annotations
 
 import dataclasses
 import math
+import sys
 import time
 from dataclasses import dataclass, field
 from pathlib import Path
@@ -36,8 +37,7 @@ from tumblerlab.errors import ConfigError, TumblerError
 from tumblerlab.trackfile import (FLAG_LOST, FLAG_LOW_CONFIDENCE, TrackMetadata, TrackWriter)
 
 from .calibrate import estimate_axis_angle, estimate_outline, estimate_polarity
-from .correct import (SolidBodyResult, depth_sigma_from_radius, positions_and_sigmas,
-                      refine_solid_body)
+from .correct import SolidBodyResult, depth_sigma_from_radius, positions_and_sigmas
 from .detect import MatchedFilter
 from .geometry import Geometry
 from .io import FrameReadError, FrameSource, open_stack
@@ -68,7 +68,14 @@ class TrackOptions:
     window_factor : float
         Fit window side in apparent diameters (the nearest, largest one).
     min_snr : float
-        Matched-filter signal-to-noise ratio a detection needs.
+        Matched-filter signal-to-noise ratio a detection in a whole-frame search
+        needs.
+    min_snr_window : float
+        The same in a window around a prediction (a few hundred pixels: few
+        chances of a false peak; the noise floor there is about 3.5).
+    min_snr_predicted : float
+        The same within a few pixels of a position predicted by the fixed bed's
+        rotation (the noise floor there is about 2.6).
     chi2_factor : float
         A fit is rejected above this many times the running median chi-square
         (a structured background raises it a few times; a false detection by
@@ -81,6 +88,11 @@ class TrackOptions:
         Replace ``axis_angle_rad`` by the estimate from the fixed bed.
     polarity : {None, 1, -1}
         ``None`` estimates it from the first frame.
+    exposure_s : float or None
+        Exposure per frame [s]; overrides the recording's and the geometry's
+        (default: one frame period).
+    max_speed_m_s : float
+        A sample implying a faster motion is flagged (low confidence).
     track_name : str
     """
 
@@ -88,11 +100,15 @@ class TrackOptions:
     write_every_frames: int = 256
     window_factor: float = 4.0
     min_snr: float = 8.0
+    min_snr_window: float = 5.0
+    min_snr_predicted: float = 4.5
     chi2_factor: float = 25.0
     solid_body: bool = True
     estimate_centre: bool = False
     estimate_axis: bool = False
     polarity: int | None = None
+    exposure_s: float | None = None
+    max_speed_m_s: float = 1.5
     track_name: str = "tracer"
 
 
@@ -114,6 +130,9 @@ class TrackResult:
     columns : dict of ndarray
         The written columns of the final track.
     elapsed_s : float
+    warnings : list of str
+        Loud lines (no fixed bed, most positions flagged, a core size that
+        looks wrong), also printed and drawn in the QA figure.
     """
 
     path: Path
@@ -127,6 +146,9 @@ class TrackResult:
     calibration: dict = field(default_factory=dict)
     columns: dict = field(default_factory=dict)
     elapsed_s: float = 0.0
+    #: frame index -> why it could not be read (naming the file)
+    unreadable_frames: dict = field(default_factory=dict)
+    warnings: list = field(default_factory=list)
 
     @property
     def frames_per_s(self) -> float:
@@ -144,9 +166,11 @@ def _full_scale(src: FrameSource, frame0) -> float:
 class _Run:
     """State of one tracking run (kept small: per-frame arrays of a few floats)."""
 
-    def __init__(self, src, geometry, corrector, options, rate, writer, progress):
+    def __init__(self, src, geometry, corrector, options, rate, writer, progress,
+                 exposure_s=0.0):
         self.src, self.g, self.corr, self.opt = src, geometry, corrector, options
         self.rate, self.writer = rate, writer
+        self.exposure_frames = float(exposure_s) * rate
         n = len(src)
         self.n = n
         self.uv = np.full((n, 2), np.nan)
@@ -156,11 +180,20 @@ class _Run:
         self.snr = np.full(n, np.nan)
         self.edge = np.zeros(n, bool)
         self.unreadable = np.zeros(n, bool)
-        self.fitter = SphereFitter(geometry)
+        self.smear = np.zeros((n, 2))
+        self.low = np.zeros(n, bool)
+        self.chi2_ref = None
+        self.fitter = self._make_fitter(geometry)
         d_min, d_max = geometry.diameter_range_px()
+        if "opaque_diameter_m" in geometry.unspecified:
+            d_max *= 2.0
         self.d_mid = float(geometry.apparent_diameter_px(geometry.source_to_axis_m))
         self.filter = MatchedFilter(self.d_mid)
-        side = int(math.ceil(options.window_factor * d_max))
+        # room for the smear of a frame-long exposure (up to 0.3 m/s, at most 8 diameters)
+        m_max = geometry.source_to_detector_m / (geometry.source_to_axis_m -
+                                                 geometry.tumbler_radius_m)
+        smear_max = 0.3 * self.exposure_frames / rate * m_max / geometry.pixel_size_m
+        side = int(math.ceil(options.window_factor * d_max + min(smear_max, 8 * d_max)))
         self.win = side + (side % 2)
         rows, cols = geometry.image_shape_px
         self.rows, self.cols = rows, cols
@@ -187,6 +220,20 @@ class _Run:
         self.pool = ThreadPoolExecutor(max_workers=1)
         self._inflight = None
 
+    @staticmethod
+    def _make_fitter(geometry):
+        fitter = SphereFitter(geometry)
+        if "opaque_diameter_m" in geometry.unspecified:
+            # the core's size is to be estimated: allow 0.5 to 2 times the provisional one
+            fitter.r_min *= 0.5
+            fitter.r_max *= 2.0
+        return fitter
+
+    def predicted_smear(self, frame):
+        """Exposure smear [px] at ``frame`` from the predictor's velocity (zeros when unknown)."""
+        vel = self.predictor.velocity(frame)
+        return np.zeros(2) if vel is None else vel * self.exposure_frames
+
     # --------------------------------------------------------------- windows
     def _corner(self, uv, side):
         r0 = int(round(uv[1])) - side // 2
@@ -198,20 +245,29 @@ class _Run:
     def _inside(self, uv):
         return -0.5 <= uv[0] <= self.cols - 0.5 and -0.5 <= uv[1] <= self.rows - 0.5
 
-    def _window_search(self, i, pred, unc):
-        """Matched-filter search around a prediction; the candidate and its window."""
-        side = max(self.win + 8, 2 * int(math.ceil(unc)) + 2 * self.filter.half + 16)
+    def _window_search(self, i, pred, unc, min_snr=None, radius_px=None):
+        """Matched-filter search around a prediction; the candidate and its window.
+
+        The SNR needed is ``min_snr_window`` (a small window around a prediction
+        holds few chances of a false peak), or ``min_snr`` when given."""
+        min_snr = self.opt.min_snr_window if min_snr is None else min_snr
+        filt = self.filter
+        side = max(self.win + 8, 2 * int(math.ceil(unc)) + 2 * filt.half + 16)
         side = min(side + side % 2, self.rows, self.cols)
         r0, c0, _ = self._corner(pred, side)
         raw = self.src.read_window(i, r0, r0 + side, c0, c0 + side)
         t, wbase = self.corr.transmission(raw, r0, c0)
         att = -np.log(np.clip(t, 1e-4, None))
-        cands = self.filter.search(att, max_candidates=1, origin=(r0, c0))
-        if not cands or cands[0].snr < self.opt.min_snr:
+        mask = None
+        if radius_px is not None:   # only peaks near the prediction
+            vv, uu = np.mgrid[r0:r0 + att.shape[0], c0:c0 + att.shape[1]]
+            mask = np.hypot(uu - pred[0], vv - pred[1]) <= radius_px
+        cands = filt.search(att, mask=mask, max_candidates=1, origin=(r0, c0))
+        if not cands or cands[0].snr < min_snr:
             return None, None
         c = cands[0]
         # a tracer cut by the window's edge is not a detection: search the frame whole
-        edge = self.filter.half + 0.5 * self.d_mid
+        edge = filt.half + 0.5 * self.d_mid
         at_edge = ((c.u - c0 < edge and c0 > 0)
                    or (c0 + side - 1 - c.u < edge and c0 + side < self.cols)
                    or (c.v - r0 < edge and r0 > 0)
@@ -252,14 +308,17 @@ class _Run:
             if cand.snr < self.opt.min_snr:
                 break
             uv = np.array([cand.u * b + 0.5 * (b - 1), cand.v * b + 0.5 * (b - 1)])
-            fine, search = self._window_search(i, uv, float(b))
+            fine, search = self._window_search(i, uv, float(b), min_snr=self.opt.min_snr)
             if fine is None:
                 continue
             uv = np.array([fine.u, fine.v])
             r0, c0, t, wbase, clipped = self._fit_window(i, uv, search)
+            smear = self.predicted_smear(i)
             res = self.fitter.fit(t[None], wbase[None], np.array([[r0, c0]]), uv[None],
-                                  np.array([0.5 * self.d_mid]), np.array([self._background0(t)]))
+                                  np.array([0.5 * self.d_mid]), np.array([self._background0(t)]),
+                                  smear[None])
             if self._accept(res, 0):
+                self.smear[i] = smear
                 self._store(i, res, 0, fine.snr, clipped, predict=predict)
                 return True
         return False
@@ -297,7 +356,8 @@ class _Run:
                 return
             uv = np.array([cand.u, cand.v])
             r0, c0, t, wbase, clipped = self._fit_window(i, uv, search)
-            self.pending.append((i, r0, c0, t, wbase, uv, cand.snr, clipped))
+            self.pending.append((i, r0, c0, t, wbase, uv, cand.snr, clipped,
+                                 self.predicted_smear(i)))
             self.predictor.update(i, uv)
         except FrameReadError:
             self.unreadable[i] = True
@@ -313,7 +373,9 @@ class _Run:
             uv0 = np.stack([p[5] for p in self.pending])
             bg0 = np.array([self._background0(p[3]) for p in self.pending])
             r0 = np.full(len(frames), self.last_radius)
-            fut = self.pool.submit(self.fitter.fit, data, wbase, origins, uv0, r0, bg0)
+            smear = np.stack([p[8] for p in self.pending])
+            self.smear[frames] = smear
+            fut = self.pool.submit(self.fitter.fit, data, wbase, origins, uv0, r0, bg0, smear)
             self._collect()
             self._inflight = (fut, frames, [p[6] for p in self.pending],
                               [p[7] for p in self.pending])
@@ -347,8 +409,190 @@ class _Run:
             out = min(out, self._inflight[1][0])
         return out
 
+    # ------------------------------------------------ exposure-integrated refit
+    def refit_exposure(self):
+        """Refit every frame with the smear of the velocity of its neighbours.
+
+        The first pass knew only the velocity predicted from the frames before;
+        here it is the local linear fit over +-2 frames. A frame lost in the
+        first pass (a smeared shadow the static model did not hold) with found
+        frames at most 4 apart around it is tried at the interpolated position;
+        it is accepted only with a matched-filter SNR of ``min_snr_window``. Returns
+        the number of frames recovered.
+        """
+        from .motion import local_velocity
+
+        found = np.isfinite(self.uv[:, 0])
+        if found.sum() < 3:
+            return 0
+        idx = np.flatnonzero(found)
+        vel = local_velocity(self.uv, found, half=2)
+        uv0 = self.uv.copy()
+        cand = found.copy()
+        lost = np.flatnonzero(~found & ~self.unreadable)
+        if len(lost):
+            k = np.searchsorted(idx, lost)
+            prev_f = idx[np.clip(k - 1, 0, len(idx) - 1)]
+            next_f = idx[np.clip(k, 0, len(idx) - 1)]
+            ok = (k > 0) & (k < len(idx)) & (next_f - prev_f <= 4)
+            lo, pf, nf = lost[ok], prev_f[ok], next_f[ok]
+            for c in range(2):
+                uv0[lo, c] = np.interp(lo, idx, self.uv[idx, c])
+            vel[lo] = (self.uv[nf] - self.uv[pf]) / (nf - pf)[:, None]
+            cand[lo] = True
+        smear = np.nan_to_num(vel) * self.exposure_frames
+        frames = np.flatnonzero(cand)
+        r_start = float(np.median(self.radius[found]))
+        ref = float(np.median(self.chi2[found]))
+        recovered = 0
+        new_chi2 = []
+        for b0 in range(0, len(frames), self.opt.batch_frames):
+            fr, wins = [], []
+            for i in frames[b0:b0 + self.opt.batch_frames]:
+                try:
+                    wins.append(self._fit_window(int(i), uv0[i]))
+                    fr.append(int(i))
+                except FrameReadError:
+                    self.unreadable[i] = True
+            if not fr:
+                continue
+            data = np.stack([w[2] for w in wins])
+            wbase = np.stack([w[3] for w in wins])
+            origins = np.array([[w[0], w[1]] for w in wins])
+            bg0 = np.array([self._background0(w[2]) for w in wins])
+            res = self.fitter.fit(data, wbase, origins, uv0[fr], np.full(len(fr), r_start), bg0,
+                                  smear[fr])
+            for k, i in enumerate(fr):
+                good = (res.status[k] == FIT_OK and self._inside(res.uv_px[k])
+                        and np.isfinite(res.chi2[k])
+                        and np.hypot(*(res.uv_px[k] - uv0[i])) < 3.0 + 0.5 * np.hypot(*smear[i]))
+                was = found[i]
+                if good and not was:
+                    att = -np.log(np.clip(wins[k][2], 1e-4, None))
+                    c = self.filter.search(att, max_candidates=1, origin=(wins[k][0], wins[k][1]))
+                    snr = c[0].snr if c and np.hypot(c[0].u - res.uv_px[k][0],
+                                                     c[0].v - res.uv_px[k][1]) < self.d_mid else 0
+                    good = (snr >= self.opt.min_snr_window
+                            and res.chi2[k] < self.opt.chi2_factor * ref)
+                    if good:
+                        self.snr[i] = snr
+                        recovered += 1
+                if good:
+                    self.uv[i] = res.uv_px[k]
+                    self.radius[i] = res.radius_px[k]
+                    self.err[i] = res.err[k]
+                    self.chi2[i] = res.chi2[k]
+                    self.edge[i] = wins[k][4]
+                    self.smear[i] = smear[i]
+                    new_chi2.append(res.chi2[k])
+                elif was:
+                    self.low[i] = True      # the exposure model did not hold: not confident
+        if new_chi2:
+            self.chi2_ref = float(np.median(new_chi2))
+        return recovered
+
+    def recover_predicted(self, frames, uv_pred, smear, radius_px, min_snr):
+        """Look for the tracer in lost frames at positions predicted by a motion model.
+
+        For each frame the matched filter's peak within ``radius_px`` of
+        ``uv_pred`` (SNR >= ``min_snr``; over so few pixels the noise floor is
+        about 2.6) is fitted with the exposure model of the predicted smear and
+        kept when the fit holds and stays within ``radius_px``.
+        Returns the number of frames recovered.
+        """
+        ref = self.chi2_ref if self.chi2_ref is not None else float(
+            np.nanmedian(self.chi2)) if np.isfinite(self.chi2).any() else np.inf
+        todo = []
+        for i, uv, sm in zip(frames, uv_pred, smear):
+            i = int(i)
+            if np.isfinite(self.uv[i, 0]) or self.unreadable[i] or not self._inside(uv):
+                continue
+            try:
+                cand, search = self._window_search(i, uv, radius_px, min_snr=min_snr,
+                                                   radius_px=radius_px)
+            except FrameReadError:
+                self.unreadable[i] = True
+                continue
+            if cand is None or math.hypot(cand.u - uv[0], cand.v - uv[1]) > radius_px:
+                continue
+            cuv = np.array([cand.u, cand.v])
+            win = self._fit_window(i, cuv, search)
+            todo.append((i, cuv, np.asarray(sm, float), cand.snr, win, uv))
+        if not todo:
+            return 0
+        data = np.stack([w[4][2] for w in todo])
+        wbase = np.stack([w[4][3] for w in todo])
+        origins = np.array([[w[4][0], w[4][1]] for w in todo])
+        bg0 = np.array([self._background0(w[4][2]) for w in todo])
+        r0 = np.full(len(todo), float(np.nanmedian(self.radius)))
+        res = self.fitter.fit(data, wbase, origins, np.stack([w[1] for w in todo]), r0, bg0,
+                              np.stack([w[2] for w in todo]))
+        n_rec = 0
+        for k, (i, cuv, sm, snr, win, uv) in enumerate(todo):
+            if (res.status[k] == FIT_OK and self._inside(res.uv_px[k])
+                    and res.chi2[k] < self.opt.chi2_factor * ref
+                    and math.hypot(*(res.uv_px[k] - uv)) <= radius_px):
+                self.uv[i] = res.uv_px[k]
+                self.radius[i] = res.radius_px[k]
+                self.err[i] = res.err[k]
+                self.chi2[i] = res.chi2[k]
+                self.snr[i] = snr
+                self.edge[i] = win[4]
+                self.smear[i] = sm
+                n_rec += 1
+        return n_rec
+
+    def fill_gaps(self, max_misses=2):
+        """Close runs of lost frames from both sides by constant-velocity prediction.
+
+        The first pass tracks forward only and, after a few frames without a
+        detection, waits for a whole-frame search (SNR >= ``min_snr``). Here
+        each gap is entered from the frame before it (forwards) and from the
+        frame after it (backwards), predicting at the velocity of the two
+        nearest found frames, and searched within a radius growing with the
+        frames since the last detection (SNR >= ``min_snr_window``); up to
+        ``max_misses`` frames in a row may be missed. Returns the frames found.
+        """
+        total = 0
+        for direction in (1, -1):
+            found = np.isfinite(self.uv[:, 0])
+            lost = ~found & ~self.unreadable
+            i = 0
+            order = range(self.n) if direction == 1 else range(self.n - 1, -1, -1)
+            last, prev, misses = None, None, 0
+            for i in order:
+                if found[i]:
+                    prev, last, misses = last, i, 0
+                    continue
+                if not lost[i] or last is None or misses > max_misses:
+                    continue
+                if prev is not None and abs(last - prev) <= 3:
+                    vel = (self.uv[last] - self.uv[prev]) / (last - prev)
+                else:
+                    vel = np.zeros(2)
+                gap = i - last
+                uv = self.uv[last] + vel * gap
+                radius = 2.0 + 0.3 * abs(gap) * max(float(np.hypot(*vel)), 1.0)
+                got = self.recover_predicted([i], uv[None], (vel * self.exposure_frames)[None],
+                                             radius, self.opt.min_snr_window)
+                if got:
+                    found[i] = True
+                    prev, last, misses = last, i, 0
+                    total += 1
+                else:
+                    misses += 1
+        return total
+
+    def times(self, upto=None):
+        """Mid-exposure time [s] of each frame's measurement (rolling shutter: of its row)."""
+        n = self.n if upto is None else upto
+        v = np.nan_to_num(self.uv[:n, 1])
+        return (np.arange(n) / self.rate + 0.5 * self.exposure_frames / self.rate
+                + v * self.g.row_readout_s)
+
     # -------------------------------------------------------------- output
-    def columns(self, upto, depth=None, sigma_depth=None, fixed_bed=None):
+    def columns(self, upto, depth=None, sigma_depth=None, fixed_bed=None, flagged=None,
+                sigma_uv_scale=1.0):
         """Track columns of frames ``[0, upto)``."""
         sl = slice(0, upto)
         uv = self.uv[sl]
@@ -362,17 +606,20 @@ class _Run:
         w = w_size if depth is None else depth[sl]
         s_w = s_w_size if sigma_depth is None else sigma_depth[sl]
         pos, sig = positions_and_sigmas(self.g, np.where(found[:, None], uv, 0.0),
-                                        np.where(found, w, 1.0), self.err[sl, :2],
+                                        np.where(found, w, 1.0),
+                                        self.err[sl, :2] * sigma_uv_scale,
                                         np.where(found, s_w, 0.0))
         pos[~found] = np.nan
         sig[~found] = np.nan
         flags = np.zeros(upto, np.uint8)
         flags[~found] |= FLAG_LOST
-        ref = self.gate.reference
-        low = found & ((self.chi2[sl] > 2.5 * ref) | self.edge[sl])
+        ref = self.gate.reference if self.chi2_ref is None else self.chi2_ref
+        low = found & ((self.chi2[sl] > 2.5 * ref) | self.edge[sl] | self.low[sl])
+        if flagged is not None:
+            low |= found & flagged[sl]
         flags[low] |= FLAG_LOW_CONFIDENCE
         frame = np.arange(upto)
-        cols = dict(t=frame / self.rate, x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], frame=frame,
+        cols = dict(t=self.times(upto), x=pos[:, 0], y=pos[:, 1], z=pos[:, 2], frame=frame,
                     sigma_x=sig[:, 0], sigma_y=sig[:, 1], sigma_z=sig[:, 2], flags=flags,
                     u_px=uv[:, 0], v_px=uv[:, 1], apparent_diameter_px=2 * r,
                     depth_m=np.where(found, w, np.nan), sigma_depth_m=np.where(found, s_w, np.nan),
@@ -438,11 +685,12 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                                f"--frame-rate or [recording] frame_rate_hz in {g.path}")
         if len(src) < 1:
             raise TumblerError(f"{src.path}: the recording has no frames")
+        exposure, exposure_from = _exposure(options, src, g, float(rate))
         flat_a = _reference(flat, src.shape, "flat")
         dark_a = _reference(dark, src.shape, "dark")
         frame0 = src.read(0)
         full_scale = _full_scale(src, frame0)
-        calib = {}
+        calib = {"exposure_s": exposure, "exposure_from": exposure_from}
         polarity = options.polarity
         if polarity is None:
             polarity, contrast = estimate_polarity(frame0 if flat_a is None else
@@ -478,7 +726,7 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                              config_text=g.source_text or g.to_toml(),
                              extra={"stack": str(src.path), "depth_method": "size"})
         writer = TrackWriter(out_path, "w", file_metadata=meta)
-        run = _Run(src, g, corr, options, float(rate), writer, progress)
+        run = _Run(src, g, corr, options, float(rate), writer, progress, exposure)
         writer.create_track(run.name, columns=_COLUMNS, column_units=_EXTRA_COLUMNS)
         bar = tqdm(total=len(src), desc="track", unit="frame", disable=not progress)
         i = 0
@@ -503,13 +751,19 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
         run.write_through(len(src))
         bar.update(len(src) - bar.n)
         bar.close()
-        result = _finish(run, g, options, calib, writer, out_path, meta)
-        writer.close()
+        try:
+            result = _finish(run, g, options, calib, writer, out_path, meta)
+        finally:
+            writer.close()
+        for line in result.warnings:
+            print(f"WARNING: {line}", file=sys.stderr)
         if qa_dir is not None:
-            from .qa import qa_figure
+            from .qa import qa_figure, qa_movie
 
             calib["qa_figure"] = str(qa_figure(result, src, corr, qa_dir))
+            calib["qa_movie"] = str(qa_movie(result, src, corr, qa_dir))
         result.elapsed_s = time.perf_counter() - start
+        result.unreadable_frames = dict(src.unreadable_frames)
         if src.damaged:
             raise TumblerError(f"{src.path}: {src.damaged}; the {len(src)} readable frames were "
                                f"tracked and written to {out_path}")
@@ -527,6 +781,21 @@ def _save_partial(run, upto, writer, bar):
     bar.close()
 
 
+def _exposure(options, src, g, rate):
+    """Exposure per frame [s] and where it came from (option, file, geometry, default)."""
+    for value, where in ((options.exposure_s, "option"), (getattr(src, "exposure_s", None),
+                                                          "recording"),
+                         (g.exposure_s, "geometry")):
+        if value is not None:
+            if not np.isfinite(value) or value < 0:
+                raise ConfigError(f"{g.path}: exposure_s must be >= 0 s; got {value} ({where})")
+            if value > 1.0 / rate * (1 + 1e-6):
+                raise ConfigError(f"{g.path}: exposure_s = {value} s is longer than the frame "
+                                  f"period 1/{rate:g} Hz = {1 / rate:.4g} s ({where})")
+            return float(value), where
+    return 1.0 / rate, "default: one frame period"
+
+
 def _reference(value, shape, what):
     if value is None:
         return None
@@ -539,58 +808,194 @@ def _reference(value, shape, what):
 
 
 def _finish(run, g, options, calib, writer, out_path, meta):
-    """Solid-body refinement, axis estimate, the final track."""
+    """Exposure refit, solid-body segments, depth, flags, the final track."""
+    from .motion import physical_flags
+
     n = run.n
-    cols, w_size, s_w_size = run.columns(n)
+    warnings = []
+    calib["recovered_by_gap_filling"] = run.fill_gaps()
+    if run.exposure_frames > 0:
+        calib["recovered_by_exposure_refit"] = run.refit_exposure()
+    solid, sig_scale = None, 1.0
     found = np.isfinite(run.uv[:, 0])
-    t = np.arange(n) / run.rate
-    solid = None
+    cols, w_size, s_w_size = run.columns(n)
     depth, s_depth, fixed = w_size, s_w_size, np.zeros(n, bool)
     if options.solid_body and found.sum() >= 10:
-        uv0 = np.where(found[:, None], run.uv, 0.0)
-        args = (uv0, np.where(found, w_size, 1.0), np.where(found[:, None], run.err[:, :2], 1.0),
-                np.where(found, s_w_size, 1.0), found)
-        solid = refine_solid_body(g, t, *args[:4], args[4], g.omega_rad_s)
-        # the axis direction: first from the depths from size (independent of the angle),
-        # then, when it is to be used, iterated with the refined depths
-        depth_for_axis = np.where(found, w_size, 1.0)
-        for rounds in range(3 if options.estimate_axis else 1):
-            angle, angle_err = estimate_axis_angle(g, uv0, depth_for_axis, solid.segment)
-            if not np.isfinite(angle):
-                break
-            # the axis' sense is not in the images: take the one nearer the geometry's
-            alt = angle + math.pi if angle <= 0 else angle - math.pi
-            if abs(math.remainder(alt - g.axis_angle_rad, 2 * math.pi)) < \
-                    abs(math.remainder(angle - g.axis_angle_rad, 2 * math.pi)):
-                angle = alt
-            calib.update(axis_angle_estimate_rad=angle, axis_angle_err_rad=angle_err)
-            if not options.estimate_axis:
-                break
-            g = g.replace(axis_angle_rad=angle)
-            run.g = g
-            solid = refine_solid_body(g, t, *args[:4], args[4], g.omega_rad_s)
-            depth_for_axis = np.where(solid.in_fixed_bed, solid.depth_m, depth_for_axis)
-        depth, s_depth, fixed = solid.depth_m, solid.sigma_depth_m, solid.in_fixed_bed
-        calib.update(depth_bias_m=solid.depth_bias_m, depth_bias_err_m=solid.depth_bias_err_m,
-                     n_fixed_bed_segments=len(solid.segments))
-        if np.isfinite(solid.omega_fit_rad_s):
-            calib.update(omega_estimate_rad_s=solid.omega_fit_rad_s,
-                         omega_estimate_err_rad_s=solid.omega_fit_err_rad_s)
-    cols, _, _ = run.columns(n, depth, s_depth, fixed)
+        solid, g = _solid_body(run, g, options, calib, warnings)
+        if solid is not None:
+            depth, s_depth, fixed = solid.depth_m, solid.sigma_depth_m, solid.in_fixed_bed
+            sig_scale = calib.get("sigma_uv_scale", 1.0)
+    elif "opaque_diameter_m" in g.unspecified:
+        raise TumblerError(f"{g.path}: [tracer] opaque_diameter_m is not given and the solid-body "
+                           f"fit that would estimate it is off; give the core's diameter")
+    cols, _, _ = run.columns(n, depth, s_depth, fixed, sigma_uv_scale=sig_scale)
+    pos = np.column_stack([cols["x"], cols["y"], cols["z"]])
+    sig = np.column_stack([cols["sigma_x"], cols["sigma_y"], cols["sigma_z"]])
+    bad, counts = physical_flags(g, cols["t"], pos, sig, fixed,
+                                 max_speed_m_s=options.max_speed_m_s)
+    calib.update({f"flagged_{k}": v for k, v in counts.items()})
+    cols, _, _ = run.columns(n, depth, s_depth, fixed, flagged=bad, sigma_uv_scale=sig_scale)
+    n_found = int(found.sum())
+    n_low = int(np.sum((cols["flags"] & FLAG_LOW_CONFIDENCE) > 0))
+    calib["n_low_confidence"] = n_low
+    if options.solid_body and (solid is None or not solid.segments):
+        warnings.append("no fixed-bed (solid-body) segment was found: depth is from the "
+                        "apparent size alone, with its large error; check omega, the axis and "
+                        "the exposure")
+    if n_found and n_low > 0.5 * n_found:
+        warnings.append(f"{n_low} of {n_found} positions are flagged low-confidence")
+    if n_found < 0.5 * n:
+        warnings.append(f"the tracer was found in only {n_found} of {n} frames")
     omega = g.omega_rad_s if g.omega_rad_s is not None else calib.get("omega_estimate_rad_s", 0.0)
     extra = {"stack": meta.extra["stack"], "depth_method": "size+solid_body" if solid else "size",
-             "n_frames": n, "n_found": int(found.sum()), "n_unreadable": int(run.unreadable.sum()),
+             "n_frames": n, "n_found": n_found, "n_unreadable": int(run.unreadable.sum()),
              "full_frame_searches": run.full_searches}
     extra.update({k: (float(v) if isinstance(v, (float, np.floating)) else v)
                   for k, v in calib.items() if v is not None and not (isinstance(v, float) and
                                                                       not math.isfinite(v))})
+    if warnings:
+        extra["warnings"] = " | ".join(warnings)
     final_meta = TrackMetadata(source="experiment", **g.case_metadata(omega),
-                               producer="tumblerlab.tracking", config_text=meta.config_text,
-                               extra=extra)
+                               producer="tumblerlab.tracking",
+                               config_text=meta.config_text, extra=extra)
     writer.create_track(options.track_name, final_meta, columns=_COLUMNS,
                         column_units=_EXTRA_COLUMNS)
     writer.append(options.track_name, **cols)
-    return TrackResult(path=out_path, n_frames=n, n_found=int(found.sum()),
-                       n_lost=int(n - found.sum()), n_unreadable=int(run.unreadable.sum()),
+    return TrackResult(path=out_path, n_frames=n, n_found=n_found,
+                       n_lost=int(n - n_found), n_unreadable=int(run.unreadable.sum()),
                        frame_rate_hz=run.rate, geometry=g, solid=solid, calibration=calib,
-                       columns=cols)
+                       columns=cols, warnings=warnings)
+
+
+def _solid_body(run, g, options, calib, warnings):
+    """Solid-body segments from the image motion, depth, self-calibration (see correct).
+
+    Returns the :class:`SolidBodyResult` (or None) and the geometry (the core's
+    diameter and the axis angle replaced by their estimates when asked).
+    """
+    from .correct import solid_body_depth
+
+    found = np.isfinite(run.uv[:, 0])
+    sol = None
+    for rounds in range(3 if options.estimate_axis else 1):
+        cols, w_size, s_w_size = run.columns(run.n)
+        t = run.times()
+        sol = solid_body_depth(g, t, run.uv, run.err[:, :2], w_size, s_w_size, found,
+                               g.omega_rad_s, where=f"{run.src.path}")
+        if rounds == 0 and sol.segments:
+            n_rec = _recover_along_motion(run, g, sol)
+            calib["recovered_along_motion"] = n_rec
+            if n_rec:
+                found = np.isfinite(run.uv[:, 0])
+                cols, w_size, s_w_size = run.columns(run.n)
+                t = run.times()
+                sol = solid_body_depth(g, t, run.uv, run.err[:, :2], w_size, s_w_size, found,
+                                       g.omega_rad_s, where=f"{run.src.path}")
+        _record_solid(sol, calib)
+        if not sol.segments:
+            break
+        angle, angle_err = estimate_axis_angle(g, np.where(found[:, None], run.uv, 0.0),
+                                               np.where(found, sol.depth_m, 1.0), sol.segment)
+        if not np.isfinite(angle):
+            break
+        alt = angle + math.pi if angle <= 0 else angle - math.pi
+        if abs(math.remainder(alt - g.axis_angle_rad, 2 * math.pi)) < \
+                abs(math.remainder(angle - g.axis_angle_rad, 2 * math.pi)):
+            angle = alt
+        calib.update(axis_angle_estimate_rad=angle, axis_angle_err_rad=angle_err)
+        if not options.estimate_axis:
+            break
+        g = g.replace(axis_angle_rad=angle)
+        run.g = g
+    if "opaque_diameter_m" in g.unspecified:
+        d_est = calib.get("opaque_diameter_estimate_m", math.nan)
+        if not np.isfinite(d_est):
+            raise TumblerError(f"{g.path}: [tracer] opaque_diameter_m is not given and it "
+                               f"cannot be estimated from this recording (no fixed-bed segment "
+                               f"seen across the beam); give the core's diameter")
+        g = g.replace(opaque_diameter_m=float(d_est),
+                      unspecified=tuple(k for k in g.unspecified if k != "opaque_diameter_m"))
+        run.g = g
+        run.fitter = run._make_fitter(g)
+        run.refit_exposure()
+        found = np.isfinite(run.uv[:, 0])
+        cols, w_size, s_w_size = run.columns(run.n)
+        sol = solid_body_depth(g, run.times(), run.uv, run.err[:, :2], w_size, s_w_size, found,
+                               g.omega_rad_s, where=f"{run.src.path}")
+        _record_solid(sol, calib)
+        calib["opaque_diameter_m_used"] = float(d_est)
+    else:
+        d_est = calib.get("opaque_diameter_estimate_m", math.nan)
+        d_err = calib.get("opaque_diameter_estimate_err_m", math.nan)
+        if np.isfinite(d_est) and abs(d_est - g.opaque_diameter_m) > max(
+                3 * d_err, 0.05 * g.opaque_diameter_m):
+            warnings.append(f"the core size looks wrong: opaque_diameter_m = "
+                            f"{g.opaque_diameter_m * 1e3:.3f} mm in {g.path} but the fixed bed "
+                            f"says {d_est * 1e3:.3f} +- {d_err * 1e3:.3f} mm (depth from size is "
+                            f"rescaled by the fixed bed's calibration)")
+    return sol, g
+
+
+def _recover_along_motion(run, g, sol, rounds=4):
+    """Recover lost frames next to the fixed-bed segments and across the flowing layer.
+
+    Beyond each segment's ends the prediction is its rigid rotation (position
+    and smear); between two segments the straight run from one's exit to the
+    next one's entry (a wider search: the tracer dips below it). Repeated while
+    frames are recovered (each found frame lengthens the segment's reach).
+    """
+    from .correct import _circle
+
+    n = run.n
+    t = run.times()
+    dt = 1.0 / run.rate
+    rad_pred = 2.0 + 0.1 * run.d_mid
+    total = 0
+    segs = sol.segments
+    for _ in range(rounds):
+        frames, uvs, smears = [], [], []
+        for s in segs:
+            om = s["omega_rad_s"]
+            reach = int(max(3, math.ceil(0.4 / max(om * dt, 1e-9))))
+            cand = [i for i in range(max(0, s["first_frame"] - reach), s["first_frame"])] + \
+                [i for i in range(s["last_frame"] + 1, min(n, s["last_frame"] + 1 + reach))]
+            cand = [i for i in cand if not np.isfinite(run.uv[i, 0])]
+            if not cand:
+                continue
+            tt = np.arange(n)[cand] / run.rate + 0.5 * run.exposure_frames / run.rate
+            p = (s["x0_m"], s["rho_m"], s["phi0_rad"], om)
+            uv, _ = g.project(_circle(p, tt, s["t_ref_s"], om))
+            uv1, _ = g.project(_circle(p, tt + 1e-3, s["t_ref_s"], om))
+            frames += cand
+            uvs.append(uv)
+            smears.append((uv1 - uv) / 1e-3 * run.exposure_frames / run.rate)
+        if not frames:
+            break
+        got = run.recover_predicted(frames, np.concatenate(uvs), np.concatenate(smears),
+                                    rad_pred, run.opt.min_snr_predicted)
+        total += got
+        if not got:
+            break
+    # across the flowing layer: the chord from one segment's exit to the next one's entry
+    for a, b in zip(segs[:-1], segs[1:]):
+        la, fb = a["last_frame"], b["first_frame"]
+        if fb - la < 2:
+            continue
+        ends = []
+        for s, i in ((a, la), (b, fb)):
+            ends.append(_circle((s["x0_m"], s["rho_m"], s["phi0_rad"], s["omega_rad_s"]),
+                                np.array([t[i]]), s["t_ref_s"], s["omega_rad_s"])[0])
+        fr = np.arange(la + 1, fb)
+        f = (t[fr] - t[la]) / (t[fb] - t[la])
+        pts = ends[0] + f[:, None] * (ends[1] - ends[0])
+        uv, _ = g.project(pts)
+        vel = (ends[1] - ends[0]) / (t[fb] - t[la])
+        uv1, _ = g.project(pts + vel[None, :] * 1e-3)
+        smear = (uv1 - uv) / 1e-3 * run.exposure_frames / run.rate
+        dip = 0.012 * g.source_to_detector_m / g.source_to_axis_m / g.pixel_size_m
+        total += run.recover_predicted(fr, uv, smear, rad_pred + dip, run.opt.min_snr_window)
+    return total
+
+
+def _record_solid(sol, calib):
+    calib.update(n_fixed_bed_segments=len(sol.segments), **sol.calibration)

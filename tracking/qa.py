@@ -1,4 +1,5 @@
-"""QA figure of a tracking run: a detection, the path before and after correction."""
+"""QA of a tracking run: a figure (a detection, the path before and after correction) and a
+short movie of the tracked path drawn over the recording, the fixed bed marked."""
 
 from __future__ import annotations
 
@@ -6,7 +7,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["qa_figure"]
+__all__ = ["qa_figure", "qa_movie"]
 
 
 def qa_figure(result, source, corrector, out_dir, frame=None) -> Path:
@@ -85,9 +86,12 @@ def qa_figure(result, source, corrector, out_dir, frame=None) -> Path:
     ax.set_title("path in the tumbler frame")
     ax = axes[2]
     t = c["t"]
-    ax.plot(t, g.depth_from_apparent_diameter(np.where(found, c["apparent_diameter_px"], 1.0),
-                                              np.where(found[:, None], uv, 0.0)) * 1e3
-            - g.source_to_axis_m * 1e3, ".", ms=2, color="0.5", label="from size")
+    # lost frames have no size: NaN, never a placeholder (a 1 px size is a depth of metres)
+    w_size = g.depth_from_apparent_diameter(np.where(found, c["apparent_diameter_px"], 1.0),
+                                            np.where(found[:, None], uv, 0.0))
+    w_size = np.where(found, w_size, np.nan)
+    ax.plot(t, w_size * 1e3 - g.source_to_axis_m * 1e3, ".", ms=2, color="0.5",
+            label="from size (calibrated by the fixed bed where possible)")
     ax.plot(t, c["depth_m"] * 1e3 - g.source_to_axis_m * 1e3, "-", lw=0.8, color="C0",
             label="final (solid-body fit in the fixed bed)")
     lost = ~found
@@ -97,8 +101,73 @@ def qa_figure(result, source, corrector, out_dir, frame=None) -> Path:
     ax.set_ylabel("depth - source_to_axis [mm]")
     ax.legend(fontsize=8)
     ax.set_title(f"{result.n_found}/{result.n_frames} frames found")
-    fig.tight_layout()
+    r = g.tumbler_radius_m * 1e3
+    ax.set_ylim(-1.2 * r, 1.2 * r)
+    for k, line in enumerate(getattr(result, "warnings", [])):
+        fig.text(0.01, 0.99 - 0.04 * k, "WARNING: " + line, color="C3", fontsize=10,
+                 fontweight="bold", va="top")
+    fig.tight_layout(rect=(0, 0, 1, 0.94 if getattr(result, "warnings", []) else 1))
     out = out_dir / "tracking_qa.png"
     fig.savefig(out, dpi=110)
+    plt.close(fig)
+    return out
+
+
+def qa_movie(result, source, corrector, out_dir, *, max_frames=60, fps=10) -> Path:
+    """Write ``<out_dir>/tracking_qa.gif``: the recording with the tracked path over it.
+
+    Up to ``max_frames`` frames spread over the recording; each shows the
+    attenuation, the path so far (fixed-bed samples orange, others blue,
+    low-confidence red) and the current fit; the warnings are written on it.
+
+    Returns
+    -------
+    Path
+    """
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+    from matplotlib.animation import FuncAnimation, PillowWriter
+
+    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE
+
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    c = result.columns
+    n = result.n_frames
+    frames = np.unique(np.linspace(0, n - 1, min(max_frames, n)).astype(int))
+    u, v = c["u_px"], c["v_px"]
+    fixed = c["fixed_bed"] > 0
+    low = (np.asarray(c["flags"]) & FLAG_LOW_CONFIDENCE) > 0
+    fig, ax = plt.subplots(figsize=(5.5, 5.5))
+    img = ax.imshow(corrector.attenuation(source.read(int(frames[0]))), cmap="gray")
+    path_b, = ax.plot([], [], ".", ms=1.5, color="C0")
+    path_f, = ax.plot([], [], ".", ms=1.5, color="C1")
+    path_l, = ax.plot([], [], ".", ms=2.5, color="C3")
+    cur, = ax.plot([], [], "o", mfc="none", mec="C2", ms=10)
+    title = ax.set_title("")
+    warn = getattr(result, "warnings", [])
+    if warn:
+        ax.text(0.01, 0.01, "\n".join("WARNING: " + w[:70] for w in warn), color="C3",
+                fontsize=7, transform=ax.transAxes, va="bottom")
+    ax.set_xticks([])
+    ax.set_yticks([])
+
+    def draw(k):
+        i = int(frames[k])
+        img.set_data(corrector.attenuation(source.read(i)))
+        sl = slice(0, i + 1)
+        f, lo = fixed[sl], low[sl]
+        path_b.set_data(u[sl][~f & ~lo], v[sl][~f & ~lo])
+        path_f.set_data(u[sl][f & ~lo], v[sl][f & ~lo])
+        path_l.set_data(u[sl][lo], v[sl][lo])
+        cur.set_data([u[i]] if np.isfinite(u[i]) else [], [v[i]] if np.isfinite(v[i]) else [])
+        title.set_text(f"frame {i}  t = {c['t'][i]:.2f} s" + ("  (fixed bed)" if fixed[i] else ""))
+        return img, path_b, path_f, path_l, cur, title
+
+    anim = FuncAnimation(fig, draw, frames=len(frames), blit=False)
+    out = out_dir / "tracking_qa.gif"
+    anim.save(out, writer=PillowWriter(fps=fps), dpi=70)
     plt.close(fig)
     return out

@@ -114,7 +114,8 @@ class SphereFitter:
         bc[:, 5] = g.detector_blur_px ** 2 + 1.0 / 12.0
         return bc, np.ascontiguousarray(er), cg
 
-    def fit(self, data, wbase, origins, uv0_px, radius0_px, background0) -> FitResult:
+    def fit(self, data, wbase, origins, uv0_px, radius0_px, background0,
+            smear_px=None) -> FitResult:
         """Fit a batch of windows.
 
         Parameters
@@ -131,6 +132,10 @@ class SphereFitter:
             Initial apparent radii [px].
         background0 : ndarray (n,)
             Initial background transmission.
+        smear_px : ndarray (n, 2), optional
+            Image displacement ``(du, dv)`` [px] of the tracer during each
+            window's exposure (the fitted centre is its middle); the model
+            averages the shadow over it. Zeros (a sharp frame) by default.
         """
         n = len(data)
         params = np.zeros((n, rk.N_PARAMS))
@@ -145,15 +150,17 @@ class SphereFitter:
         data = np.ascontiguousarray(data, dtype=np.float64)
         wbase = np.ascontiguousarray(wbase, dtype=np.float64)
         origins = np.ascontiguousarray(origins, dtype=np.int64)
+        smear = (np.zeros((n, 2)) if smear_px is None else
+                 np.ascontiguousarray(np.nan_to_num(np.asarray(smear_px, float)).reshape(n, 2)))
         rk.fit_batch(data, wbase, origins, params, bc, self.tau, er, cg, self.nodes, self.weights,
                      _H_PX, self.r_min, self.r_max, self.max_iter, self.n_tab, err, chi2, status,
-                     iters)
+                     iters, smear)
         return FitResult(uv_px=params[:, :2].copy(), radius_px=params[:, 2].copy(),
                          background=params[:, 3:9].copy(), offset=params[:, 9].copy(),
                          err=err, chi2=chi2, status=status,
                          iterations=iters)
 
-    def model(self, shape, origin, uv_px, radius_px, background, offset=0.0):
+    def model(self, shape, origin, uv_px, radius_px, background, offset=0.0, smear_px=(0, 0)):
         """The model window (rows, cols) for given parameters (for QA and tests)."""
         bc, er, cg = self.window_parameters(uv_px)
         out = np.empty(shape)
@@ -166,7 +173,7 @@ class SphereFitter:
         p[9] = offset
         rk.model_window(shape[0], shape[1], float(origin[0]), float(origin[1]), p, bc[0],
                         self.tau, er[0, 0], er[0, 1], cg[0], self.nodes, self.weights, _H_PX, out,
-                        tab, tab2, tab3)
+                        tab, tab2, tab3, float(smear_px[0]), float(smear_px[1]))
         return out
 
 

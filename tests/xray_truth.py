@@ -1,0 +1,496 @@
+"""Independent X-ray recordings with known truth, for tests and benchmarks of ``tracking``.
+
+Nothing here imports ``tracking``: the camera, the ray casting, the tracer's
+path and the detector are written again from the physics, so a fit is never
+checked only against its own forward model. What it renders, per frame:
+
+* a point-like source sampled over a Gaussian focal spot (one source point
+  per exposure sub-sample), a flat detector at ``sdd_m`` with its principal
+  point off the image centre (the source is shifted laterally);
+* Beer-Lambert attenuation along every ray through every bead of a bed of
+  glass beads (exact chords through each sphere; bead positions from
+  :func:`sim.fill.place_random` -- the simulator's own filling code -- cut by a
+  tilted free surface), through the container's shell and through the
+  tracer (a plastic shell and an opaque core, both exact chords);
+* the exposure integrated in *intensity*: the tracer's transmission is the
+  mean over ``n_sub >= 10`` sub-samples of the exposure, the tracer moving
+  along its path between them (frame-long exposures blur it);
+* scattered X-rays (a fraction of the broadly smoothed primary, not blocked
+  by the tracer), a flat-field gain gradient and pixel gain scatter (in the
+  flat too), detector blur, Poisson noise, a dark offset, 16 bit.
+
+The tracer's path is kinematic but not the tracking package's: arcs turning
+rigidly at ``omega_bed`` (the wall's rate times a slip factor) about the
+axis, joined by runs down the free surface (a straight chord dipping below
+the surface), each circulation on a new radius and with a random axial step.
+
+Geometry conventions are those of ``docs/conventions.md`` and
+``docs/tracking.md`` (top view: ``+x`` along ``+u``, ``+y`` along ``-v``,
+depth from a source above; side view: ``+y`` along ``+u``, ``+z`` along
+``-v``, looking along ``-x``), restated here, not imported.
+"""
+
+from __future__ import annotations
+
+import json
+import math
+from dataclasses import dataclass, field
+from pathlib import Path
+
+import numpy as np
+
+__all__ = ["Camera", "TruthScene", "kinematic_path", "render_recording", "Recording",
+           "geometry_toml"]
+
+
+@dataclass(frozen=True)
+class Camera:
+    """A cone-beam camera: point source, flat detector, square pixels (SI units).
+
+    Parameters
+    ----------
+    view : {"top", "side"}
+    sod_m : float
+        Source to the plane through the tumbler centre, along the beam [m].
+    sdd_m : float
+        Source to detector along the beam [m].
+    pixel_m : float
+    shape : (rows, cols)
+    source_shift_m : (float, float)
+        Lateral shift of the source along the detector's ``(+u, +v)``
+        directions [m]: it moves the tumbler's image off the principal point.
+    principal_px : (float, float) or None
+        ``(u, v)`` of the foot of the source's normal; default the image centre
+        plus 7.3 and -4.1 px.
+    focal_spot_m : float
+        One-sigma Gaussian focal spot [m].
+    detector_blur_px : float
+    """
+
+    view: str = "top"
+    sod_m: float = 0.55
+    sdd_m: float = 1.10
+    pixel_m: float = 6.0e-4
+    shape: tuple = (512, 512)
+    source_shift_m: tuple = (1.5e-3, -1.0e-3)
+    principal_px: tuple | None = None
+    focal_spot_m: float = 5e-5
+    detector_blur_px: float = 0.5
+
+    @property
+    def beam(self):
+        return np.array([0.0, 0.0, -1.0]) if self.view == "top" else np.array([-1.0, 0.0, 0.0])
+
+    @property
+    def eu_ev(self):
+        if self.view == "top":
+            return np.array([1.0, 0.0, 0.0]), np.array([0.0, -1.0, 0.0])
+        return np.array([0.0, 1.0, 0.0]), np.array([0.0, 0.0, -1.0])
+
+    @property
+    def principal(self):
+        if self.principal_px is not None:
+            return np.asarray(self.principal_px, float)
+        rows, cols = self.shape
+        return np.array([(cols - 1) / 2 + 7.3, (rows - 1) / 2 - 4.1])
+
+    @property
+    def source(self):
+        eu, ev = self.eu_ev
+        return -self.sod_m * self.beam + self.source_shift_m[0] * eu + self.source_shift_m[1] * ev
+
+    def project(self, p):
+        """Image ``(u, v)`` [px] and depth [m] of points ``p`` (..., 3)."""
+        p = np.asarray(p, float)
+        eu, ev = self.eu_ev
+        d = p - self.source
+        w = d @ self.beam
+        k = self.sdd_m / (w * self.pixel_m)
+        pp = self.principal
+        return np.stack([pp[0] + (d @ eu) * k, pp[1] + (d @ ev) * k], axis=-1), w
+
+    def pixel_points(self, u, v):
+        """Detector points (..., 3) of image coordinates ``u, v``."""
+        eu, ev = self.eu_ev
+        pp = self.principal
+        u = np.asarray(u, float)[..., None]
+        v = np.asarray(v, float)[..., None]
+        return (self.source + self.sdd_m * self.beam + (u - pp[0]) * self.pixel_m * eu
+                + (v - pp[1]) * self.pixel_m * ev)
+
+
+@dataclass(frozen=True)
+class TruthScene:
+    """The tumbler, its bed, the tracer and the detector's photon budget (SI units).
+
+    ``omega_rad_s`` is the wall's rate; the fixed bed turns at
+    ``omega_rad_s * bed_slip``.
+    """
+
+    radius_m: float = 0.07
+    wall_m: float = 3e-3
+    wall_mu_1_m: float = 20.0
+    fill: float = 0.3
+    repose_rad: float = math.radians(30.0)
+    bead_d_m: float = 4e-3
+    bead_mu_1_m: float = 25.0
+    tracer_d_m: float = 3e-3
+    core_d_m: float = 1.5e-3
+    core_mu_1_m: float = 3000.0
+    shell_mu_1_m: float = 18.0
+    omega_rad_s: float = 6.5 * 2 * math.pi / 60
+    bed_slip: float = 1.0
+    photons: float = 2.0e4
+    scatter_fraction: float = 0.1
+    gain_gradient_per_px: tuple = (6e-4, -4e-4)
+    pixel_gain_scatter: float = 0.01
+    dark_adu: float = 100.0
+    bead_seed: int = 7
+
+
+def _fill_level(fill, radius):
+    """Height ``h`` of a flat free surface that fills ``fill`` of a sphere (bisection)."""
+    lo, hi = -radius, radius
+    for _ in range(80):
+        h = 0.5 * (lo + hi)
+        cap = math.pi * (radius - h) ** 2 * (2 * radius + h) / 3   # volume above h
+        frac = 1 - cap / (4 / 3 * math.pi * radius ** 3)
+        lo, hi = (h, hi) if frac < fill else (lo, h)
+    return 0.5 * (lo + hi)
+
+
+def _surface_height(scene, y):
+    """Free surface ``z(y)``: through the fill level, rising towards ``+y``."""
+    return _fill_level(scene.fill, scene.radius_m) + np.asarray(y) * math.tan(scene.repose_rad)
+
+
+def bead_bed(scene: TruthScene):
+    """Bead centres (n, 3) [m] of the bed: the simulator's random filling, cut at the surface."""
+    from sim.fill import place_random
+
+    r = scene.radius_m
+    a = 0.5 * scene.bead_d_m
+    n = int(0.30 * (r / a) ** 3)      # random sequential addition: packing 0.30
+    pts = place_random(np.full(n, a), r, scene.bead_seed)
+    below = pts[:, 2] + a < _surface_height(scene, pts[:, 1])
+    return pts[below]
+
+
+def kinematic_path(scene: TruthScene, duration_s, *, radii_m=(0.04, 0.056), x0_m=-0.025,
+                   layer_speed_m_s=0.2, dip_m=4e-3, axial_step_m=2e-3, start_fraction=0.2,
+                   rng=0):
+    """A tracer path as a function of time: fixed-bed arcs and runs down the free surface.
+
+    Returns
+    -------
+    position : callable
+        ``position(t)`` -> (len(t), 3) [m].
+    circulations : list of dict
+        Per passage of the fixed bed: ``t_below_axis_s`` (the upward crossing
+        below the axis, where a circulation starts), ``x_m``, ``rho_m``.
+    """
+    rng = np.random.default_rng(rng)
+    om = scene.omega_rad_s * scene.bed_slip
+    h = _fill_level(scene.fill, scene.radius_m)
+    beta = scene.repose_rad
+    nrm = np.array([0.0, -math.sin(beta), math.cos(beta)])  # free-surface normal (up)
+
+    def limits(rho):
+        # where the circle of radius rho meets the tilted surface (z - y tan b = h)
+        c = h * math.cos(beta) / rho
+        c = max(-1.0, min(1.0, c))
+        a = math.asin(c)
+        return math.pi - a + beta, 2 * math.pi + a + beta
+
+    segs = []
+    t, x, k = 0.0, x0_m, 0
+    rho = radii_m[0]
+    p_in, p_out = limits(rho)
+    phi = p_in + start_fraction * (p_out - p_in)
+    while t <= duration_s + 1.0:
+        dur = (p_out - phi) / om
+        segs.append(("bed", t, t + dur, (x, rho, phi)))
+        t += dur
+        a = np.array([x, rho * math.cos(p_out), rho * math.sin(p_out)])
+        k += 1
+        rho = float(rng.uniform(*radii_m)) if len(radii_m) == 2 else radii_m[k % len(radii_m)]
+        p_in, p_out = limits(rho)
+        x = x + axial_step_m * rng.standard_normal()
+        b = np.array([x, rho * math.cos(p_in), rho * math.sin(p_in)])
+        dur = float(np.linalg.norm(b - a)) / layer_speed_m_s
+        segs.append(("layer", t, t + dur, (a, b)))
+        t += dur
+        phi = p_in
+    circ = []
+    for kind, s0, s1, d in segs:
+        if kind == "bed":
+            xb, rb, pb = d
+            # below the axis: phi = -pi/2 (mod 2 pi) with the angle growing
+            target = 3 * math.pi / 2
+            n_turn = math.ceil((pb - target) / (2 * math.pi))
+            tb = s0 + (target + 2 * math.pi * n_turn - pb) / om
+            if s0 <= tb < s1:
+                circ.append(dict(t_below_axis_s=tb, x_m=xb, rho_m=rb))
+
+    def position(tt):
+        tt = np.atleast_1d(np.asarray(tt, float))
+        out = np.empty((len(tt), 3))
+        for kind, s0, s1, d in segs:
+            sel = (tt >= s0) & (tt < s1)
+            if not sel.any():
+                continue
+            q = tt[sel] - s0
+            if kind == "bed":
+                xb, rb, pb = d
+                out[sel] = np.column_stack([np.full(q.size, xb), rb * np.cos(pb + om * q),
+                                            rb * np.sin(pb + om * q)])
+            else:
+                a, b = d
+                f = (q / (s1 - s0))[:, None]
+                out[sel] = a + f * (b - a) - dip_m * np.sin(np.pi * f) * nrm
+        return out
+
+    return position, circ
+
+
+def _chords(src, dirs, centres, radius):
+    """Chord lengths [m] of rays (src, unit dirs (..., 3)) through spheres (..., 3)."""
+    oc = centres - src
+    tc = np.sum(oc * dirs, axis=-1)
+    d2 = np.sum(oc * oc, axis=-1) - tc * tc
+    return 2 * np.sqrt(np.clip(radius * radius - d2, 0.0, None))
+
+
+def _shell_tau(cam, scene, src, pts):
+    dirs = pts - src
+    dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+    zero = np.zeros(3)
+    outer = _chords(src, dirs, zero, scene.radius_m + scene.wall_m)
+    inner = _chords(src, dirs, zero, scene.radius_m)
+    return scene.wall_mu_1_m * (outer - inner)
+
+
+def static_optical_depth(cam: Camera, scene: TruthScene, beads, supersample=2):
+    """Optical depth (rows, cols) of the wall and every bead, averaged in transmission."""
+    rows, cols = cam.shape
+    s = supersample
+    off = (np.arange(s) + 0.5) / s - 0.5
+    trans = np.zeros((rows, cols))
+    vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
+    a = 0.5 * scene.bead_d_m
+    uvb, wb = cam.project(beads)
+    rad_px = a * cam.sdd_m / (wb * cam.pixel_m)
+    half = int(math.ceil(rad_px.max() * 1.15)) + 1
+    du, dv = np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1))
+    du, dv = du.ravel(), dv.ravel()
+    src = cam.source
+    for ou in off:
+        for ov in off:
+            pts = cam.pixel_points(uu + ou, vv + ov)
+            tau = _shell_tau(cam, scene, src, pts)
+            # every bead over the pixels of its stencil
+            pu = np.rint(uvb[:, 0])[:, None] + du[None, :]
+            pv = np.rint(uvb[:, 1])[:, None] + dv[None, :]
+            ok = (pu >= 0) & (pu < cols) & (pv >= 0) & (pv < rows)
+            bi, si = np.nonzero(ok)
+            iu, iv = pu[bi, si].astype(int), pv[bi, si].astype(int)
+            ppts = cam.pixel_points(iu + ou, iv + ov)
+            dirs = ppts - src
+            dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+            ch = _chords(src, dirs, beads[bi], a)
+            np.add.at(tau, (iv, iu), scene.bead_mu_1_m * ch)
+            trans += np.exp(-tau)
+    return -np.log(trans / s ** 2)
+
+
+def _tracer_transmission(cam, scene, positions, sources, patch, supersample=3):
+    """Mean transmission of the tracer over the sub-samples on a pixel patch.
+
+    ``positions`` (k, 3) and ``sources`` (k, 3) pair each exposure sub-sample
+    with its source point; ``patch = (r0, r1, c0, c1)``.
+    """
+    r0, r1, c0, c1 = patch
+    s = supersample
+    off = (np.arange(s) + 0.5) / s - 0.5
+    vv, uu = np.mgrid[r0:r1, c0:c1].astype(float)
+    acc = np.zeros(vv.shape)
+    for ou in off:
+        for ov in off:
+            pts = cam.pixel_points(uu + ou, vv + ov)
+            for p, src in zip(positions, sources):
+                dirs = pts - src
+                dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+                core = _chords(src, dirs, p, 0.5 * scene.core_d_m)
+                shell = _chords(src, dirs, p, 0.5 * scene.tracer_d_m) - core
+                # the shell displaces beads (their attenuation is left as is: a small
+                # extra contrast the fitter does not model)
+                acc += np.exp(-scene.core_mu_1_m * core - scene.shell_mu_1_m * shell)
+    return acc / (s * s * len(positions))
+
+
+def _gauss_blur(img, sigma):
+    from scipy.ndimage import gaussian_filter
+
+    return gaussian_filter(img, sigma) if sigma > 0 else img
+
+
+@dataclass
+class Recording:
+    """A rendered recording and its truth.
+
+    Attributes
+    ----------
+    stack, flat, dark : Path
+    t_s : ndarray (n,)
+        Frame start times (frame ``i`` at ``i / rate``).
+    mid_positions_m : ndarray (n, 3)
+        The tracer at mid-exposure (what an exposure-integrated fit recovers).
+    circulations : list of dict
+    camera : Camera
+    scene : TruthScene
+    rate_hz, exposure_s : float
+    """
+
+    stack: Path
+    flat: Path
+    dark: Path
+    t_s: np.ndarray
+    mid_positions_m: np.ndarray
+    circulations: list
+    camera: Camera
+    scene: TruthScene
+    rate_hz: float
+    exposure_s: float
+    extra: dict = field(default_factory=dict)
+
+
+def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames=120,
+                     exposure_s=None, n_sub=12, path_kw=None, rng=0, supersample=3,
+                     write_metadata=True):
+    """Render an independent recording into ``out_dir`` (stack, flat, dark TIFFs).
+
+    Parameters
+    ----------
+    exposure_s : float, optional
+        Exposure per frame [s]; default the whole frame period.
+    n_sub : int
+        Exposure sub-samples (>= 10), the tracer moving between them.
+    write_metadata : bool
+        Write ``frame_rate_hz`` in the TIFF description (else the reader needs
+        it from elsewhere).
+
+    Returns
+    -------
+    Recording
+    """
+    import tifffile
+
+    camera = camera or Camera()
+    scene = scene or TruthScene()
+    if n_sub < 10:
+        raise ValueError("n_sub must be >= 10")
+    exposure = 1.0 / rate_hz if exposure_s is None else float(exposure_s)
+    gen = np.random.default_rng(rng)
+    out_dir = Path(out_dir)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    beads = bead_bed(scene)
+    tau0 = static_optical_depth(camera, scene, beads)
+    rows, cols = camera.shape
+    vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
+    pp = camera.principal
+    gain = (1 + scene.gain_gradient_per_px[0] * (uu - pp[0])
+            + scene.gain_gradient_per_px[1] * (vv - pp[1]))
+    gain *= 1 + scene.pixel_gain_scatter * gen.standard_normal(gain.shape)
+    adu_per_photon = 0.8 * 65535 / (scene.photons * gain.max() * 1.05)
+    primary = np.exp(-tau0)
+    scatter = scene.scatter_fraction * _gauss_blur(primary, 0.08 * min(rows, cols))
+
+    def to_adu(expected_photons):
+        counts = gen.poisson(np.clip(expected_photons, 0, None))
+        return np.clip(np.rint(counts * adu_per_photon + scene.dark_adu), 0, 65535).astype(
+            np.uint16)
+
+    flat = np.mean([to_adu(scene.photons * gain) for _ in range(16)], axis=0)
+    dark = np.full((rows, cols), scene.dark_adu) + gen.normal(0, 1.0, (rows, cols))
+    position, circ = kinematic_path(scene, n_frames / rate_hz, rng=gen.integers(1 << 30),
+                                    **(path_kw or {}))
+    t = np.arange(n_frames) / rate_hz
+    mids = position(t + 0.5 * exposure)
+    sub_t = (np.arange(n_sub) + 0.5) / n_sub * exposure
+    stack = out_dir / "stack.tif"
+    frames_written = []
+
+    def frames():
+        for i in range(n_frames):
+            ps = position(t[i] + sub_t)
+            eu, ev = camera.eu_ev
+            jit = gen.normal(0, camera.focal_spot_m, (n_sub, 2))
+            srcs = camera.source + jit[:, :1] * eu + jit[:, 1:] * ev
+            uv, w = camera.project(ps)
+            rad = 0.5 * scene.tracer_d_m * camera.sdd_m / (w.min() * camera.pixel_m) + 3
+            r0 = int(max(0, math.floor(uv[:, 1].min() - rad)))
+            r1 = int(min(rows, math.ceil(uv[:, 1].max() + rad) + 1))
+            c0 = int(max(0, math.floor(uv[:, 0].min() - rad)))
+            c1 = int(min(cols, math.ceil(uv[:, 0].max() + rad) + 1))
+            img = primary.copy()
+            if r1 > r0 and c1 > c0:
+                img[r0:r1, c0:c1] *= _tracer_transmission(camera, scene, ps, srcs,
+                                                          (r0, r1, c0, c1), supersample)
+            img = _gauss_blur(img, camera.detector_blur_px) + scatter
+            frames_written.append(i)
+            yield to_adu(scene.photons * gain * img)
+
+    meta = {"frame_rate_hz": rate_hz} if write_metadata else {}
+    with tifffile.TiffWriter(stack) as tw:
+        tw.write(frames(), shape=(n_frames, rows, cols), dtype=np.uint16,
+                 photometric="minisblack", metadata=meta or None,
+                 description=None if write_metadata else "independent render")
+    flat_p, dark_p = out_dir / "flat.tif", out_dir / "dark.tif"
+    tifffile.imwrite(flat_p, flat.astype(np.float32))
+    tifffile.imwrite(dark_p, dark.astype(np.float32))
+    return Recording(stack=stack, flat=flat_p, dark=dark_p, t_s=t, mid_positions_m=mids,
+                     circulations=[c for c in circ if c["t_below_axis_s"] <= t[-1]],
+                     camera=camera, scene=scene, rate_hz=rate_hz, exposure_s=exposure,
+                     extra=dict(n_beads=len(beads)))
+
+
+def geometry_toml(rec: Recording, *, opaque_diameter_m="given", omega_rad_s=None,
+                  exposure=True, wall_kind="smooth") -> str:
+    """A geometry file for ``tracking`` describing the camera and scene as a lab would.
+
+    ``opaque_diameter_m=None`` leaves the core diameter out (to be estimated);
+    ``omega_rad_s`` overrides the rate written (e.g. rpm written as rad/s);
+    ``exposure=False`` leaves ``exposure_s`` out (default one frame period).
+    """
+    cam, sc = rec.camera, rec.scene
+    centre, _ = cam.project(np.zeros(3))
+    pp = cam.principal
+    sod = float(-(cam.source @ cam.beam))
+    omega = sc.omega_rad_s if omega_rad_s is None else omega_rad_s
+    lines = ["[geometry]", f"source_to_detector_m = {cam.sdd_m!r}",
+             f"source_to_axis_m = {sod!r}", f"pixel_size_m = {cam.pixel_m!r}",
+             f"image_shape_px = [{cam.shape[0]}, {cam.shape[1]}]",
+             f"centre_px = [{float(centre[0])!r}, {float(centre[1])!r}]",
+             f"principal_point_px = [{float(pp[0])!r}, {float(pp[1])!r}]",
+             f'view = "{cam.view}"', "axis_angle_rad = 0.0",
+             f"focal_spot_sigma_m = {cam.focal_spot_m!r}",
+             f"detector_blur_px = {cam.detector_blur_px!r}",
+             "", "[tumbler]", f"radius_m = {sc.radius_m!r}", f"wall_thickness_m = {sc.wall_m!r}",
+             f"omega_rad_s = {float(omega)!r}",
+             "", "[tracer]", f"diameter_m = {sc.tracer_d_m!r}",
+             f"core_attenuation_1_m = {sc.core_mu_1_m!r}"]
+    if opaque_diameter_m is not None:
+        d = sc.core_d_m if opaque_diameter_m == "given" else float(opaque_diameter_m)
+        lines.append(f"opaque_diameter_m = {d!r}")
+    lines += ["", "[recording]", f"frame_rate_hz = {rec.rate_hz!r}"]
+    if exposure:
+        lines.append(f"exposure_s = {rec.exposure_s!r}")
+    lines += ["", "[case]", f'wall_kind = "{wall_kind}"', f"fill_fraction = {sc.fill!r}",
+              f"bed_particle_diameter_m = {sc.bead_d_m!r}"]
+    return "\n".join(lines) + "\n"
+
+
+def truth_json(rec: Recording) -> str:
+    """The truth as JSON (for a bench's record)."""
+    return json.dumps(dict(rate_hz=rec.rate_hz, exposure_s=rec.exposure_s,
+                           circulations=rec.circulations))

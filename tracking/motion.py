@@ -1,0 +1,474 @@
+"""The tracer's motion: exposure smear, solid-body segments from the image path, depth.
+
+Exposure smear
+    A detector integrates intensity over the exposure ``T``, during which the
+    tracer moves; its shadow is smeared along its image velocity. The smear
+    of frame ``i`` is ``v_i T`` with ``v_i`` [px/s] the image velocity from a
+    local linear fit to the neighbouring frames (:func:`exposure_smear`);
+    the fit then models the shadow averaged over that segment
+    (:mod:`tracking._refine_kernels`).
+
+Solid-body segments from the image motion
+    A point of the fixed bed turns rigidly about the known axis at the bed's
+    rate ``omega``: ``P(t) = (x0, rho cos(phi), rho sin(phi))``,
+    ``phi = phi_c + omega (t - t_c)``. Its image path is one of a known
+    family of curves, three parameters ``(x0, rho, phi_c)`` per point. Over
+    a short window (about 0.25 rad of rotation) every frame's image position
+    is fitted with that family (:func:`solid_body_windows`; the apparent size
+    enters only as a weak prior, ten times its error); a window is solid-body
+    when the image residuals are at the noise level of the track and the
+    fitted point lies inside the tumbler. This uses no depth from size: in a
+    top view the depth follows from the lateral speed (``dy/dt = -omega z``),
+    and a flowing tracer, running down the surface several times faster
+    than the bed, fits no point inside the tumbler.
+
+Segments and depth
+    Runs of solid-body frames are segments; each segment's ``(x0, rho,
+    phi0)`` -- and ``omega`` when it spans at least 1 rad -- is fitted to all
+    its image positions (:func:`fit_arc`), the size depth entering with its
+    own empirically scaled error. Between two segments (the flowing layer)
+    the depth prior is the straight run from the exit point of one to the
+    entry point of the next, with an uncertainty growing to the dip below the
+    surface seen in the data, combined with the size depth (inverse-variance;
+    :func:`layer_depth`).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+
+from tumblerlab.errors import TumblerError
+
+from .geometry import Geometry
+
+__all__ = ["local_velocity", "exposure_smear", "solid_body_windows", "solid_body_frames",
+           "fit_arc", "layer_depth", "scan_omega", "physical_flags"]
+
+
+def local_velocity(values, valid, half=2, min_points=3):
+    """Derivative per frame of ``values`` (n, k) by a local linear fit over +-``half`` frames.
+
+    NaN where fewer than ``min_points`` valid frames are in the window.
+    """
+    y = np.asarray(values, float)
+    if y.ndim == 1:
+        y = y[:, None]
+    n = len(y)
+    out = np.full(y.shape, np.nan)
+    w = np.asarray(valid, bool) & np.all(np.isfinite(y), axis=1)
+    yz = np.where(w[:, None], y, 0.0)
+    k = np.arange(-half, half + 1, dtype=float)
+    wf = w.astype(float)
+
+    def conv(a, kern):
+        return np.convolve(a, kern[::-1], mode="same")
+    s0, s1, s2 = conv(wf, np.ones_like(k)), conv(wf, k), conv(wf, k * k)
+    det = s0 * s2 - s1 * s1
+    ok = (s0 >= min_points) & (det > 1e-9)
+    for c in range(y.shape[1]):
+        y0, y1 = conv(yz[:, c], np.ones_like(k)), conv(yz[:, c], k)
+        out[ok, c] = (s0 * y1 - s1 * y0)[ok] / det[ok]
+    return out if n else out
+
+
+def exposure_smear(uv_px, valid, exposure_frames, half=2):
+    """Image path (n, 2) [px] of the tracer during each frame's exposure.
+
+    ``exposure_frames`` is the exposure in frame periods; the velocity is the
+    local linear fit over +-``half`` frames (0 where unknown).
+    """
+    vel = local_velocity(uv_px, valid, half)
+    return np.nan_to_num(vel * float(exposure_frames))
+
+
+def _circle(x0, rho, phi):
+    return np.stack([np.broadcast_to(x0, phi.shape), rho * np.cos(phi), rho * np.sin(phi)],
+                    axis=-1)
+
+
+def solid_body_windows(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m,
+                       sigma_prior_m, valid, omega_rad_s, window_frames, *, iterations=10,
+                       max_missing=None):
+    """Fit every window of ``window_frames`` frames with a rigid rotation about the axis.
+
+    Parameters
+    ----------
+    t_s : ndarray (n,)
+    uv_px, sigma_uv_px : ndarray (n, 2)
+    depth_prior_m, sigma_prior_m : ndarray (n,)
+        A weak prior on the depth (e.g. from size, its error inflated).
+    valid : ndarray of bool (n,)
+    omega_rad_s : float
+        Rate of the rotation tried.
+    window_frames : int
+    max_missing : int, optional
+        Invalid frames a window may hold (default a quarter), never its first
+        or last.
+
+    Returns
+    -------
+    starts : ndarray of int (m,)
+        First frame of each fitted window (all its frames valid).
+    red_chi2 : ndarray (m,)
+        Reduced chi-square of the image residuals.
+    points : ndarray (m, 3)
+        Fitted position at the window's centre time [m].
+    """
+    g = geometry
+    t = np.asarray(t_s, float)
+    uv = np.asarray(uv_px, float)
+    su = np.maximum(np.asarray(sigma_uv_px, float), 1e-3)
+    wp = np.asarray(depth_prior_m, float)
+    sw = np.maximum(np.asarray(sigma_prior_m, float), 1e-6)
+    valid = np.asarray(valid, bool) & np.all(np.isfinite(uv), axis=1) & np.isfinite(wp)
+    n, L = len(t), int(window_frames)
+    if max_missing is None:
+        max_missing = L // 4
+    if n < L or L < 3:
+        return np.zeros(0, int), np.zeros(0), np.zeros((0, 3))
+    # a window may miss a quarter of its frames (lost ones), not its first or last
+    cs = np.concatenate([[0], np.cumsum(~valid)])
+    missing = cs[L:] - cs[:-L]
+    starts = np.flatnonzero((missing <= max_missing) & valid[:n - L + 1] & valid[L - 1:])
+    if len(starts) == 0:
+        return starts, np.zeros(0), np.zeros((0, 3))
+    idx = starts[:, None] + np.arange(L)[None, :]            # (m, L)
+    V = valid[idx].astype(float)
+    nv = V.sum(axis=1)
+    tc = np.sum(t[idx] * V, axis=1) / nv
+    dt = t[idx] - tc[:, None]
+    U = np.nan_to_num(uv[idx])
+    S, W, SW = su[idx], np.nan_to_num(wp[idx]), sw[idx]
+    m = len(starts)
+    om = float(omega_rad_s)
+    # start: the depth along the centre ray whose rigid rotation best matches the image velocity
+    uvc = np.sum(U * V[:, :, None], axis=1) / nv[:, None]
+    vel = (np.sum((V * dt)[:, :, None] * (U - uvc[:, None, :]), axis=1)
+           / np.sum(V * dt ** 2, axis=1)[:, None])
+    depths = np.linspace(g.source_to_axis_m - g.tumbler_radius_m,
+                         g.source_to_axis_m + g.tumbler_radius_m, 29)
+    best = np.full(m, np.inf)
+    p_init = np.zeros((m, 3))
+    h = 1e-3
+    for d in depths:
+        P = g.deproject(uvc, np.full(m, d))
+        dP = np.zeros_like(P)
+        dP[:, 1], dP[:, 2] = -om * P[:, 2], om * P[:, 1]
+        up, _ = g.project(P + h * dP)
+        um, _ = g.project(P - h * dP)
+        vpred = (up - um) / (2 * h)
+        cost = np.sum(((vpred - vel) * np.sqrt(L)) ** 2 / np.mean(S, axis=1) ** 2, axis=1)
+        wprior = np.sum(W * V, axis=1) / nv
+        cost += ((d - wprior) / np.mean(SW, axis=1)) ** 2
+        better = cost < best
+        best[better] = cost[better]
+        p_init[better, 0] = P[better, 0]
+        p_init[better, 1] = np.hypot(P[better, 1], P[better, 2])
+        p_init[better, 2] = np.arctan2(P[better, 2], P[better, 1])
+
+    def resid(p):
+        pts = _circle(p[:, None, 0], p[:, None, 1], p[:, None, 2] + om * dt)
+        uvm, wm = g.project(pts)
+        r_img = ((uvm - U) / S * V[:, :, None]).reshape(m, 2 * L)
+        r_w = (wm - W) / SW * V
+        return np.concatenate([r_img, r_w], axis=1)
+
+    p = p_init.copy()
+    lam = np.full(m, 1e-3)
+    r = resid(p)
+    cost = np.sum(r * r, axis=1)
+    steps = np.array([1e-5, 1e-5, 1e-5])
+    for _ in range(iterations):
+        J = np.empty((m, r.shape[1], 3))
+        for k in range(3):
+            dp = np.zeros(3)
+            dp[k] = steps[k]
+            J[:, :, k] = (resid(p + dp) - r) / steps[k]
+        A = np.einsum("mik,mil->mkl", J, J)
+        gvec = -np.einsum("mik,mi->mk", J, r)
+        A_d = A + lam[:, None, None] * np.eye(3) * np.maximum(np.diagonal(A, axis1=1, axis2=2),
+                                                                1e-12)[:, :, None]
+        try:
+            step = np.linalg.solve(A_d, gvec[..., None])[..., 0]
+        except np.linalg.LinAlgError:
+            break
+        p_try = p + step
+        r_try = resid(p_try)
+        c_try = np.sum(r_try * r_try, axis=1)
+        ok = c_try < cost
+        p[ok], r[ok], cost[ok] = p_try[ok], r_try[ok], c_try[ok]
+        lam = np.where(ok, lam * 0.3, lam * 10)
+    red = np.sum(r[:, :2 * L] ** 2, axis=1) / np.maximum(2 * nv - 3, 1)
+    pts = _circle(p[:, 0], np.abs(p[:, 1]), p[:, 2])
+    return starts, red, pts
+
+
+def solid_body_frames(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m,
+                      sigma_prior_m, valid, omega_rad_s, *, window_rad=0.25, chi2_factor=10.0,
+                      floor_px=0.2, window_frames=None):
+    """Frames in solid-body motion, from the image path alone (see module notes).
+
+    Returns
+    -------
+    solid : ndarray of bool (n,)
+    info : dict
+        ``window_frames``, ``chi2_reference`` (median reduced chi-square of the
+        windows inside the tumbler: the track's noise level in units of its
+        errors), ``n_windows``, ``fraction`` (of valid frames that are solid).
+    """
+    t = np.asarray(t_s, float)
+    n = len(t)
+    dt = float(np.median(np.diff(t))) if n > 1 else 1.0
+    L = int(min(60, max(5, round(window_rad / max(abs(omega_rad_s) * dt, 1e-9))))) \
+        if window_frames is None else int(window_frames)
+    # a floor on the image errors: a textured bed moves fits by a few tenths of a pixel
+    s_uv = np.hypot(np.asarray(sigma_uv_px, float), floor_px)
+    starts, red, pts = solid_body_windows(geometry, t, uv_px, s_uv, depth_prior_m,
+                                          sigma_prior_m, valid, omega_rad_s, L)
+    solid = np.zeros(n, bool)
+    info = dict(window_frames=L, n_windows=int(len(starts)), chi2_reference=math.nan,
+                fraction=0.0)
+    if len(starts) == 0:
+        return solid, info
+    r_max = geometry.tumbler_radius_m - 0.5 * geometry.tracer_diameter_m
+    inside = np.linalg.norm(pts, axis=1) < r_max + 2e-3
+    if not inside.any():
+        return solid, info
+    ref = float(max(np.median(red[inside]), 1.0))
+    good = inside & (red < chi2_factor * ref)
+    for s in starts[good]:
+        solid[s:s + L] = True
+    solid &= np.asarray(valid, bool)
+    info.update(chi2_reference=ref,
+                fraction=float(solid.sum() / max(np.asarray(valid, bool).sum(), 1)))
+    return solid, info
+
+
+def scan_omega(geometry, t_s, uv_px, sigma_uv_px, depth_prior_m, sigma_prior_m, valid,
+               candidates_rad_s, max_frames=1500, window_s=0.8):
+    """Fraction of frames in solid-body motion for each candidate rate (first frames only).
+
+    Every candidate is tried on windows of the same duration ``window_s`` (a
+    short window fits any rate; over 0.8 s the path's curvature tells).
+
+    Returns
+    -------
+    ndarray (len(candidates),)
+    """
+    sl = slice(0, min(len(t_s), max_frames))
+    dt = float(np.median(np.diff(np.asarray(t_s)[sl]))) if len(t_s) > 1 else 1.0
+    L = int(min(60, max(5, round(window_s / dt))))
+    out = []
+    for om in candidates_rad_s:
+        solid, info = solid_body_frames(geometry, np.asarray(t_s)[sl], np.asarray(uv_px)[sl],
+                                        np.asarray(sigma_uv_px)[sl],
+                                        np.asarray(depth_prior_m)[sl],
+                                        np.asarray(sigma_prior_m)[sl], np.asarray(valid)[sl],
+                                        om, window_frames=L)
+        out.append(info["fraction"])
+    return np.asarray(out)
+
+
+def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False):
+    """Fit one segment's rigid rotation ``(x0, rho, phi0[, omega])`` to its image path.
+
+    The image residuals are weighted by ``s_uv`` raised to their own scatter
+    (the bed creeps, the tracer rattles); ``w, s_w`` enter as a prior on the
+    depth. Returns a dict (``x0_m, rho_m, phi0_rad, t_ref_s, omega_rad_s,
+    omega_err_rad_s, rms_uv_px, reduced_chi2, depth_fit, sigma_depth_fit,
+    points``) or ``None`` when the fit is singular.
+    """
+    from scipy.optimize import least_squares
+
+    g = geometry
+    t = np.asarray(t, float)
+    t_ref = float(t[0])
+    nf = len(t)
+    tc = float(np.mean(t))
+    # start from the windows' depth-by-velocity: the depth whose rotation matches the path
+    _, _, pts = solid_body_windows(g, t, uv, s_uv, w, s_w * 10, np.ones(nf, bool), omega,
+                                   min(nf, max(5, nf)))
+    if len(pts) == 0:
+        return None
+    p_c = pts[0]
+    rho0 = float(np.hypot(p_c[1], p_c[2]))
+    phi0 = float(np.arctan2(p_c[2], p_c[1]) - omega * (tc - t_ref))
+    p0 = [float(p_c[0]), rho0, phi0] + ([float(omega)] if fit_omega else [])
+
+    def model(p):
+        om = p[3] if fit_omega else omega
+        return _circle(p[0], p[1], p[2] + om * (t - t_ref))
+
+    def resid(p, s_img):
+        uvp, wp = g.project(model(p))
+        return np.concatenate([((uvp - uv) / s_img).ravel(), (wp - w) / s_w])
+
+    s_eff = np.maximum(s_uv, 1e-3)
+    sol = least_squares(resid, p0, args=(s_eff,), method="lm")
+    rms = np.sqrt(np.mean(((resid(sol.x, s_eff)[:2 * nf]).reshape(-1, 2) * s_eff) ** 2, axis=0))
+    s_eff = np.maximum(s_eff, rms[None, :])
+    sol = least_squares(resid, sol.x, args=(s_eff,), method="lm")
+    r = resid(sol.x, s_eff)
+    dof = max(len(r) - len(sol.x), 1)
+    red = float(np.sum(r ** 2) / dof)
+    try:
+        cov = np.linalg.inv(sol.jac.T @ sol.jac) * max(red, 1.0)
+    except np.linalg.LinAlgError:
+        return None
+    pts = model(sol.x)
+    uvp, wp = g.project(pts)
+    jw = np.empty((nf, len(sol.x)))
+    for k in range(len(sol.x)):
+        dp = np.zeros(len(sol.x))
+        dp[k] = 1e-6 * max(abs(sol.x[k]), 1e-3)
+        _, w1 = g.project(model(sol.x + dp))
+        _, w2 = g.project(model(sol.x - dp))
+        jw[:, k] = (w1 - w2) / (2 * dp[k])
+    s_wfit = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jw, cov, jw), 0))
+    # creep and rattle about the circle are seen laterally; taken as large along the depth
+    lateral_px = np.sqrt(np.maximum(np.mean((uvp - uv) ** 2) - np.mean(s_uv ** 2), 0.0))
+    s_dev = lateral_px * g.pixel_size_m * wp / g.source_to_detector_m
+    out = dict(x0_m=float(sol.x[0]), rho_m=float(abs(sol.x[1])), phi0_rad=float(sol.x[2]),
+               t_ref_s=t_ref, rms_uv_px=float(np.sqrt(np.mean((uvp - uv) ** 2))),
+               reduced_chi2=red, depth_fit=wp, sigma_depth_fit=np.sqrt(s_wfit ** 2 + s_dev ** 2),
+               points=pts, image_residual_px=uvp - uv,
+               omega_rad_s=float(sol.x[3]) if fit_omega else float(omega),
+               omega_err_rad_s=float(math.sqrt(cov[3, 3])) if fit_omega else math.nan)
+    return out
+
+
+def layer_depth(geometry: Geometry, t_s, uv_px, w_size, s_size, segment, seg_points, *,
+                max_chord_offset_m=8e-3):
+    """Depth through the flowing layer: entry/exit of the fixed bed and the apparent size.
+
+    Between two segments the prior is the straight run (uniform in time)
+    from the last point of one to the first point of the next, along each
+    frame's measured ray; its uncertainty ``c sin(pi f)`` (``f`` the fraction
+    of the run) is the dip below that chord, ``c`` measured from the size
+    depths' scatter about it beyond their own errors (at least 1 mm). The
+    result is the inverse-variance mean with the size depth.
+
+    Parameters
+    ----------
+    segment : ndarray of int (n,)
+        Segment index per frame, -1 outside.
+    seg_points : dict of int to (first_point (3,), last_point (3,), first, last)
+    max_chord_offset_m : float
+        A run whose measured rays pass farther than this from the chord is not
+        one passage of the layer and keeps the size depth.
+
+    Returns
+    -------
+    depth_m, sigma_depth_m : ndarray (n,)
+        Where a frame lies between two segments; NaN elsewhere.
+    info : dict
+        ``dip_scale_m`` (``c``) and ``n_runs``.
+    """
+    g = geometry
+    n = len(t_s)
+    t = np.asarray(t_s, float)
+    dep, sig = np.full(n, np.nan), np.full(n, np.nan)
+    ids = sorted(seg_points)
+    runs = []
+    for a, b in zip(ids[:-1], ids[1:]):
+        pa, la = seg_points[a][1], seg_points[a][3]
+        pb, fb = seg_points[b][0], seg_points[b][2]
+        if fb - la < 2:
+            continue
+        runs.append((la, fb, pa, pb))
+    interp = np.full(n, np.nan)
+    frac = np.full(n, np.nan)
+    dev = np.zeros(n)
+    n_used = 0
+    for la, fb, pa, pb in runs:
+        sl = slice(la + 1, fb)
+        f = (t[sl] - t[la]) / (t[fb] - t[la])
+        pts = pa + f[:, None] * (pb - pa)
+        uv_line, w_line = g.project(pts)
+        # how far the measured ray passes from the chord [m]: a run that is not one
+        # passage of the layer (a lost stretch of bed, a stop) leaves it far behind
+        d = np.hypot(*(np.asarray(uv_px)[sl] - uv_line).T) * g.pixel_size_m * w_line \
+            / g.source_to_detector_m
+        if np.nanmax(d, initial=0.0) > max_chord_offset_m:
+            continue
+        n_used += 1
+        interp[sl] = w_line
+        frac[sl] = f
+        dev[sl] = np.nan_to_num(d)
+    have = np.isfinite(interp) & np.isfinite(w_size) & np.isfinite(uv_px[:, 0])
+    shape = np.sin(np.pi * np.nan_to_num(frac))
+    c2 = 1e-6
+    if have.sum() >= 3:
+        ex = (w_size[have] - interp[have]) ** 2 - s_size[have] ** 2
+        c2 = max(float(np.sum(ex) / max(np.sum(shape[have] ** 2), 1e-9)), 1e-6)
+    c = math.sqrt(c2)
+    # a deviation seen across the beam is taken as large along it
+    s_int = np.sqrt((c * shape) ** 2 + dev ** 2 + (0.3e-3) ** 2)
+    use = np.isfinite(interp)
+    wi = 1.0 / s_int[use] ** 2
+    ws = np.where(np.isfinite(w_size[use]), 1.0 / np.maximum(s_size[use], 1e-6) ** 2, 0.0)
+    dep[use] = (wi * interp[use] + ws * np.nan_to_num(w_size[use])) / (wi + ws)
+    sig[use] = 1.0 / np.sqrt(wi + ws)
+    return dep, sig, dict(dip_scale_m=c, n_runs=n_used)
+
+
+def physical_flags(geometry: Geometry, t_s, positions_m, sigmas_m, fixed_bed, *,
+                   fill_fraction=None, max_speed_m_s=1.5):
+    """Samples that break the physics: outside the tumbler, above the surface, too fast.
+
+    Returns
+    -------
+    bad : ndarray of bool (n,)
+    counts : dict
+        ``outside``, ``above_surface``, ``too_fast``.
+    """
+    from tumblerlab.sphere import fill_level_z
+
+    p = np.asarray(positions_m, float)
+    s = np.nan_to_num(np.asarray(sigmas_m, float))
+    ok = np.all(np.isfinite(p), axis=1)
+    r_max = geometry.tumbler_radius_m - 0.5 * geometry.tracer_diameter_m
+    radius = np.linalg.norm(np.where(ok[:, None], p, 0.0), axis=1)
+    outside = ok & (radius > r_max + 2 * np.linalg.norm(s, axis=1) + 0.5e-3)
+    above = np.zeros(len(p), bool)
+    fill = geometry.case.get("fill_fraction") if fill_fraction is None else fill_fraction
+    if fill:
+        h = fill_level_z(float(fill), geometry.tumbler_radius_m)
+        # the free surface rises towards +y by at most ~50 degrees
+        limit = h + np.abs(np.nan_to_num(p[:, 1])) * math.tan(math.radians(50)) + 3 * s[:, 2] + 3e-3
+        above = ok & np.asarray(fixed_bed, bool) & (p[:, 2] > limit)
+    t = np.asarray(t_s, float)
+    fast = np.zeros(len(p), bool)
+    idx = np.flatnonzero(ok)
+    if len(idx) >= 3:
+        d = np.linalg.norm(np.diff(p[idx], axis=0), axis=1) / np.maximum(np.diff(t[idx]), 1e-12)
+        jump = d > max_speed_m_s
+        # a lone outlier breaks both its links: flag the sample that is off its neighbours
+        both = np.zeros(len(idx), bool)
+        both[1:-1] = jump[:-1] & jump[1:]
+        fast[idx[both]] = True
+        lone = jump & ~both[:-1] & ~both[1:]
+        fast[idx[:-1][lone]] = True
+    bad = outside | above | fast
+    return bad, dict(outside=int(outside.sum()), above_surface=int(above.sum()),
+                     too_fast=int(fast.sum()))
+
+
+def check_omega(given, estimate, where):
+    """A given rate far from the recording's own estimate is an error naming both."""
+    if given is None or not np.isfinite(estimate) or estimate <= 0:
+        return
+    ratio = given / estimate
+    if ratio > 1.6 or ratio < 1 / 1.6:
+        hint = ""
+        if abs(ratio - 60 / (2 * math.pi)) / (60 / (2 * math.pi)) < 0.15:
+            hint = " (rpm written as rad/s?)"
+        elif abs(ratio * 60 / (2 * math.pi) - 1) < 0.15:
+            hint = " (rad/s written as rpm?)"
+        elif abs(ratio - 2 * math.pi) / (2 * math.pi) < 0.15:
+            hint = " (rev/s written as rad/s?)"
+        raise TumblerError(f"{where}: omega_rad_s = {given:.4g} rad/s but the recording's fixed "
+                           f"bed turns at {estimate:.4g} rad/s ({estimate * 60 / (2 * math.pi):.3g}"
+                           f" rpm){hint}; fix [tumbler] omega_rad_s or rotation_rate_rpm")
