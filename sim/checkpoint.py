@@ -2,27 +2,35 @@
 
 A checkpoint is a small HDF5 file next to the run's output
 (``RUN.h5.checkpoint``) holding the engine's state (:meth:`Engine.get_state`:
-a flat dict of arrays and scalars) under ``/engine`` and the driver's own
-state (phase, schedule, steady-flow detector, committed output counts) as
-JSON in the ``loop`` dataset. It is written to a temporary file, flushed to
-disk and renamed over the previous one, so a crash at any moment leaves
-either the old or the new checkpoint, never a damaged one.
+a flat dict of arrays and scalars) under ``/engine`` and the run loop's state
+(:class:`sim.state.RunState`: phase, step, particle table, steady-flow detector,
+committed output counts, results) under ``/run``. It is written to a temporary
+file (``RUN.h5.checkpoint.tmp``), flushed to disk and renamed over the previous
+one, so a crash at any moment leaves either the old or the new checkpoint, never
+a damaged one; a write that fails (disk full) removes the temporary file and
+raises :class:`tumblerlab.outputs.OutputWriteError`, leaving the previous
+checkpoint as it was.
+
+Format version 2 (``/run`` with a ``state_version``); a version-1 checkpoint
+(its loop state a JSON ``loop`` dataset) is refused with a one-line message.
 """
 
 from __future__ import annotations
 
-import json
 import os
 from pathlib import Path
 
 import numpy as np
 
 from tumblerlab.errors import TumblerError
+from tumblerlab.outputs import write_error
+
+from .state import RunState
 
 __all__ = ["checkpoint_path", "save_checkpoint", "load_checkpoint"]
 
 FORMAT_NAME = "tumblerlab-sim-checkpoint"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
 
 
 def checkpoint_path(output_path) -> Path:
@@ -31,7 +39,7 @@ def checkpoint_path(output_path) -> Path:
     return p.with_name(p.name + ".checkpoint")
 
 
-def save_checkpoint(path, engine_state: dict, loop_state: dict) -> None:
+def save_checkpoint(path, engine_state: dict, run_state: RunState) -> None:
     """Write a checkpoint atomically.
 
     Parameters
@@ -40,27 +48,45 @@ def save_checkpoint(path, engine_state: dict, loop_state: dict) -> None:
         Checkpoint file.
     engine_state : dict
         The engine's state: values are numpy arrays, numpy or Python scalars,
-        strings, or None.
-    loop_state : dict
-        JSON-serialisable driver state (floats round-trip exactly).
+        strings, None, or dicts of these.
+    run_state : RunState
+        The run loop's state.
+
+    Raises
+    ------
+    OutputWriteError
+        If writing fails (disk full, read-only folder): the temporary file is
+        removed and the previous checkpoint, if any, is left as it was.
     """
     import h5py
 
     path = Path(path)
     tmp = path.with_name(path.name + ".tmp")
-    with h5py.File(tmp, "w") as f:
-        f.attrs["format"] = FORMAT_NAME
-        f.attrs["format_version"] = FORMAT_VERSION
-        # a dataset, not an attribute: attributes are limited to 64 kB and the loop state
-        # holds per-particle lists for large beds
-        f.create_dataset("loop", data=json.dumps(loop_state))
-        g = f.create_group("engine")
-        for key, value in engine_state.items():
-            _write_value(g, key, value)
-        f.flush()
-    with open(tmp, "rb+") as fh:
-        os.fsync(fh.fileno())
-    os.replace(tmp, path)
+    try:
+        with h5py.File(tmp, "w") as f:
+            f.attrs["format"] = FORMAT_NAME
+            f.attrs["format_version"] = FORMAT_VERSION
+            run_state.write(f.create_group("run"))
+            g = f.create_group("engine")
+            for key, value in engine_state.items():
+                _write_value(g, key, value)
+            f.flush()
+        with open(tmp, "rb+") as fh:
+            os.fsync(fh.fileno())
+        os.replace(tmp, path)
+    except OSError as exc:
+        _remove(tmp)
+        raise write_error(exc, path, "write the checkpoint") from None
+    except BaseException:
+        _remove(tmp)
+        raise
+
+
+def _remove(path):
+    try:
+        os.unlink(path)
+    except OSError:
+        pass
 
 
 def _write_value(group, key, value):
@@ -115,12 +141,13 @@ def load_checkpoint(path):
     Returns
     -------
     engine_state : dict
-    loop_state : dict
+    run_state : RunState
 
     Raises
     ------
     TumblerError
-        If the file is missing or is not a checkpoint.
+        If the file is missing, is not a checkpoint, or is a checkpoint of an
+        older format (one line saying to start the run again).
     """
     import h5py
 
@@ -132,11 +159,16 @@ def load_checkpoint(path):
         with h5py.File(path, "r") as f:
             fmt = f.attrs.get("format")
             fmt = fmt.decode() if isinstance(fmt, bytes) else fmt
-            if fmt != FORMAT_NAME or int(f.attrs.get("format_version", -1)) != FORMAT_VERSION:
+            if fmt != FORMAT_NAME:
                 raise TumblerError(f"{path}: not a tumblerlab checkpoint (format {fmt!r})")
-            raw = f["loop"][()]
-            loop = json.loads(raw.decode() if isinstance(raw, bytes) else raw)
+            version = int(f.attrs.get("format_version", -1))
+            if version != FORMAT_VERSION or "run" not in f:
+                raise TumblerError(
+                    f"{path}: a checkpoint of format {version} (this tumblerlab writes "
+                    f"{FORMAT_VERSION}, with a versioned run state); it cannot be resumed: "
+                    f"remove it and run the scene again without --resume")
+            state = RunState.read(f["run"], str(path))
             engine = {k: _read_value(f["engine"][k]) for k in f["engine"].keys()}
     except OSError as exc:
         raise TumblerError(f"{path}: unreadable checkpoint ({exc})") from None
-    return engine, loop
+    return engine, state

@@ -44,6 +44,7 @@ from pathlib import Path
 import numpy as np
 
 from tumblerlab._version import __version__
+from tumblerlab.outputs import atomic_output
 from tumblerlab.trackfile import TrackMetadata, TrackWriter
 
 __all__ = ["RunOutput", "DIAGNOSTIC_COLUMNS", "TRACK_COLUMNS", "provenance", "read_results",
@@ -104,23 +105,30 @@ class RunOutput:
     @classmethod
     def create(cls, path, file_metadata: TrackMetadata, scene_toml: str, title: str,
                prov: dict) -> "RunOutput":
-        """Create (truncating) the output file with its metadata and empty groups."""
+        """Create the output file with its metadata and empty groups.
+
+        The file is built under a temporary name and renamed over ``path`` when
+        complete (:func:`tumblerlab.outputs.atomic_output`), so an existing file is
+        replaced whole or not at all.
+        """
         import h5py
 
         out = cls(path)
-        with TrackWriter(out.path, "w", file_metadata=file_metadata):
-            pass
-        with h5py.File(out.path, "a") as f:
-            g = f.create_group("sim")
-            g.attrs["scene_toml"] = scene_toml
-            g.attrs["title"] = title
-            g.attrs["results"] = "{}"
-            p = g.create_group("provenance")
-            for k, v in prov.items():
-                p.attrs[k] = v
-            d = g.create_group("diagnostics")
-            for name, dtype in DIAGNOSTIC_COLUMNS.items():
-                d.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype, chunks=(1024,))
+        with atomic_output(out.path) as tmp:
+            with TrackWriter(tmp, "w", file_metadata=file_metadata):
+                pass
+            with h5py.File(tmp, "a") as f:
+                g = f.create_group("sim")
+                g.attrs["scene_toml"] = scene_toml
+                g.attrs["title"] = title
+                g.attrs["results"] = "{}"
+                p = g.create_group("provenance")
+                for k, v in prov.items():
+                    p.attrs[k] = v
+                d = g.create_group("diagnostics")
+                for name, dtype in DIAGNOSTIC_COLUMNS.items():
+                    d.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype,
+                                     chunks=(1024,))
         return out
 
     @classmethod

@@ -343,7 +343,7 @@ def test_blow_up_in_a_run_stops_with_message_and_checkpoint(tmp_path):
     assert "limit 10 %" in msg and "checkpoint" in msg and str(path) in msg
     assert "limit 10 %" in read_results(path)["stopped_by"]
     state, loop = load_checkpoint(str(path) + ".checkpoint")
-    assert loop["phase"] == "settle"
+    assert loop.phase == "settle"
     assert np.all(np.isfinite(state["pos"])) and np.all(np.isfinite(state["vel"]))
 
 

@@ -19,6 +19,7 @@ import pytest
 from sim.checkpoint import checkpoint_path, load_checkpoint
 from sim.output import read_diagnostics, read_results, read_snapshot
 from sim.scene import parse_scene
+from sim.state import RunState
 from sim.tumbler import run_scene
 from tumblerlab.errors import TumblerError
 from tumblerlab.trackfile import iter_tracks, list_tracks, read_track
@@ -246,8 +247,8 @@ def test_interrupted_run_resumes_bit_for_bit(tiny_run, tmp_path):
     scene.checkpoint.interval_wall_s = 1e-6   # checkpoint at every chunk
     first = run_scene(scene, path, api=FAKE, progress=False, stop_after_wall_s=0.0)
     assert first.status == "interrupted"
-    engine_state, loop = load_checkpoint(checkpoint_path(path))
-    assert loop["phase"] in ("settle", "rotate")
+    engine_state, state = load_checkpoint(checkpoint_path(path))
+    assert state.phase in ("settle", "rotate")
     n_resumes = 0
     for k in range(60):   # keep interrupting, a little later each time, until it finishes
         again = parse_scene(TINY, "tiny.toml")
@@ -283,58 +284,51 @@ def test_resume_refuses_another_scene_and_extends_duration(tiny_run, tmp_path):
     assert len(tr.data) == 126 and tr.data["t"].iloc[-1] == pytest.approx(0.25)
 
 
+def _rewrite_scene_key(ckpt, change):
+    """Replace the scene key stored in a checkpoint by ``change(key)``."""
+    with h5py.File(ckpt, "r+") as f:
+        state = RunState.read(f["run"], str(ckpt))
+        state.scene_key = change(state.scene_key)
+        del f["run"]
+        state.write(f.create_group("run"))
+
+
 def test_resume_accepts_a_checkpoint_from_before_a_new_scene_option(tiny_run, tmp_path):
     """A key written before an option existed means its default, not another scene."""
-    import json
     import shutil
-
-    import h5py
 
     path, _, _ = tiny_run
     copy = tmp_path / "old.h5"
     shutil.copy(path, copy)
     shutil.copy(checkpoint_path(path), checkpoint_path(copy))
-    with h5py.File(checkpoint_path(copy), "r+") as f:
-        loop = json.loads(f["loop"][()])
-        old_key = "\n".join(line for line in loop["scene_key"].splitlines()
-                            if not line.startswith("allow_large_time_step"))
-        assert old_key != loop["scene_key"]
-        loop["scene_key"] = old_key
-        del f["loop"]
-        f.create_dataset("loop", data=json.dumps(loop))
+    _, state = load_checkpoint(checkpoint_path(copy))
+    assert "allow_large_time_step" in state.scene_key
+    _rewrite_scene_key(checkpoint_path(copy), lambda key: "\n".join(
+        line for line in key.splitlines() if not line.startswith("allow_large_time_step")))
     longer = run_scene(parse_scene(TINY, "tiny.toml"), copy, api=FAKE, progress=False,
                        resume=True, duration_s=0.25)
     assert longer.status == "finished"
     # ... but an explicit non-default value of that option is another scene
     shutil.copy(path, copy)
     shutil.copy(checkpoint_path(path), checkpoint_path(copy))
-    with h5py.File(checkpoint_path(copy), "r+") as f:
-        loop = json.loads(f["loop"][()])
-        loop["scene_key"] = loop["scene_key"].replace("allow_large_time_step = false",
-                                                      "allow_large_time_step = true")
-        del f["loop"]
-        f.create_dataset("loop", data=json.dumps(loop))
+    _rewrite_scene_key(checkpoint_path(copy), lambda key: key.replace(
+        "allow_large_time_step = false", "allow_large_time_step = true"))
     with pytest.raises(TumblerError, match="different scene"):
         run_scene(parse_scene(TINY, "tiny.toml"), copy, api=FAKE, progress=False, resume=True)
 
 
 def test_resume_ignores_the_title_and_keys_written_with_one(tiny_run, tmp_path):
-    """A retitled scene is the same physics; a checkpoint keyed with its old title resumes."""
-    import json
+    """A retitled scene is the same physics; a checkpoint keyed with another title resumes."""
     import shutil
-
-    import h5py
 
     path, _, _ = tiny_run
     copy = tmp_path / "retitled.h5"
     shutil.copy(path, copy)
     shutil.copy(checkpoint_path(path), checkpoint_path(copy))
-    with h5py.File(checkpoint_path(copy), "r+") as f:   # keys once held the title
-        loop = json.loads(f["loop"][()])
-        assert 'title = ""' in loop["scene_key"]
-        loop["scene_key"] = loop["scene_key"].replace('title = ""', 'title = "an old title"')
-        del f["loop"]
-        f.create_dataset("loop", data=json.dumps(loop))
+    _, state = load_checkpoint(checkpoint_path(copy))
+    assert 'title = ""' in state.scene_key
+    _rewrite_scene_key(checkpoint_path(copy), lambda key: key.replace(
+        'title = ""', 'title = "an old title"'))
     retitled = parse_scene(TINY.replace('title = "tiny"', 'title = "a new title"'),
                            "retitled.toml")
     longer = run_scene(retitled, copy, api=FAKE, progress=False, resume=True,
@@ -375,12 +369,20 @@ def test_checkpoint_round_trips_large_states_exactly(tmp_path):
     engine = {"pos": rng.normal(size=(70_000, 3)), "perm": np.arange(70_000, dtype=np.int64),
               "step_count": 12, "time0_s": 0.1, "frictional": True, "name": "x", "none": None,
               "scalar": np.float64(2.5)}
-    loop = {"radii_m": rng.uniform(size=70_000).tolist(), "phase": "rotate"}
+    state = RunState(scene_key="seed = 1\n", phase="rotate", step=7, settle_steps=300,
+                     settled=True, radii_m=rng.uniform(size=70_000),
+                     densities_kg_m3=np.full(70_000, 1308.0),
+                     tracer_rows=np.array([0, 1]), bed_track_ids=np.array([5, 9]),
+                     steady={"windows": [[0.5, 1e-3, 0.4]]}, counts={"diagnostics": 3},
+                     results={"n_bed": 69_998, "x": 0.1 + 0.2}, threads=None)
     path = tmp_path / "c.h5"
-    save_checkpoint(path, engine, loop)
-    e2, l2 = load_checkpoint(path)
+    save_checkpoint(path, engine, state)
+    e2, s2 = load_checkpoint(path)
     assert np.array_equal(e2["pos"], engine["pos"]) and e2["perm"].dtype == np.int64
     assert e2["step_count"] == 12 and isinstance(e2["step_count"], int)
     assert e2["time0_s"] == 0.1 and e2["frictional"] is True and e2["name"] == "x"
     assert e2["none"] is None and e2["scalar"] == 2.5
-    assert l2 == loop
+    assert np.array_equal(s2.radii_m, state.radii_m) and s2.tracer_rows.dtype == np.int64
+    assert s2.results["x"] == 0.1 + 0.2 and s2.step == 7 and s2.settle_steps == 300
+    assert s2.steady == state.steady and s2.counts == state.counts and s2.threads is None
+    assert list(s2.bed_track_ids) == [5, 9] and s2.phase == "rotate" and s2.settled is True
