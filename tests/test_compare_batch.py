@@ -12,7 +12,8 @@ import tomllib
 import pandas as pd
 import pytest
 
-from tumblerlab.app.pipelines.batch import job_argv, load_batch, run_jobs, sim_can_resume, toml_dumps
+from tumblerlab.app.pipelines.batch import job_argv, load_batch, run_jobs, sim_can_resume
+from tumblerlab.config import dumps_toml as toml_dumps
 from tumblerlab.errors import ConfigError
 
 PY = sys.executable
@@ -195,7 +196,21 @@ def test_sim_variants_and_track_globs(tmp_path):
 
 
 @pytest.mark.parametrize("text, match", [
-    ("[[sim]]\nname = 'a'\n", "needs 'scene'"),
+    ("[[sim]]\nname = 'a'\n", r"b\.toml: \[\[sim\]\] scene is missing: expected a string"),
+    ("[[sim]]\nname = 'a b'\nscene = 's.toml'\n", r"\[\[sim\]\] name = 'a b': expected a name"),
+    ("[[sim]]\nname = 'a'\nscene = 's.toml'\nthreads = 0\n",
+     r"\[\[sim\]\] threads = 0: expected an integer >= 1"),
+    ("[[command]]\nname = 'x'\nargv = ['true']\noutputs = ['o']\n[[compare]]\nname = 'c'\n"
+     "inputs = ['x']\n[compare.options]\nconfidence = 1.5\n",
+     r"\[compare.options\] c: confidence = 1.5: expected a number in \(0, 1\)"),
+    ("[[command]]\nname = 'x'\nargv = ['true']\noutputs = ['o']\n[[compare]]\nname = 'c'\n"
+     "inputs = ['x']\n[compare.options]\nabs_x_range_m = [0.03, 0.02]\n",
+     r"abs_x_range_m = \[0.03, 0.02\]: expected \[low, high\] with low <= high"),
+    ("[[command]]\nname = 'x'\nargv = ['true']\noutputs = ['o']\n[[compare]]\nname = 'c'\n"
+     "inputs = ['x']\n[compare.options]\nn_resamples = 5\n",
+     r"n_resamples = 5: expected an integer >= 100"),
+    ("[[command]]\nname = 'x'\nargv = ['true']\noutputs = ['o']\n[[compare]]\nname = 'c'\n"
+     "inputs = ['x']\n[compare.options]\nsmoothing = 0.1\n", r"unknown key 'smoothing'"),
     ("[[compare]]\nname = 'c'\ninputs = ['nothing*.h5']\n", "matches no file"),
     ("[[command]]\nname = 'x'\nargv = ['true']\noutputs = ['o']\nspeed = 1\n", "unknown key"),
     ("[batch]\nworkers = 0\n[[command]]\nname = 'x'\nargv = ['true']\noutputs = ['o']\n",
@@ -257,3 +272,48 @@ def test_real_sim_job_then_report(tmp_path):
     assert (out / "sim" / "tiny" / "15.0.h5").exists()
     circ = pd.read_csv(out / "compare" / "tiny-report" / "tracks.csv")
     assert circ["samples"].iat[0] >= 3                  # 0.03 s at 100 Hz
+
+
+def test_variant_scene_keeps_a_nasty_title_and_track_options_become_flags(tmp_path):
+    """Every file the batch writes parses back; [track.options] are TrackOptions' flags."""
+    from sim.scene import load_scene
+
+    title = 'walls "A" \\ B\nsecond line é 漢'
+    (tmp_path / "scene.toml").write_text(toml_dumps({"title": title, "tumbler": {"rpm": 15.0}}),
+                                         encoding="utf-8")
+    (tmp_path / "s.tif").write_bytes(b"")
+    (tmp_path / "g.toml").write_text("")
+    (tmp_path / "b.toml").write_text(textwrap.dedent("""
+        [[sim]]
+        name = "std"
+        scene = "scene.toml"
+        [sim.vary]
+        title = ['a "quoted" title', "plain"]
+
+        [[track]]
+        name = "x"
+        stacks = "s.tif"
+        geometry = "g.toml"
+        [track.options]
+        min_snr = 6
+        solid_body = false
+        polarity = "inverted"
+        """), encoding="utf-8")
+    spec = load_batch(tmp_path / "b.toml", tmp_path / "out")
+    sims = [j for j in spec.jobs if j.kind == "sim"]
+    titles = {load_scene(j.params["scene"]).title for j in sims}
+    assert titles == {'a "quoted" title', "plain"}
+    (tmp_path / "b.toml").write_text("[[sim]]\nname = 'std'\nscene = 'scene.toml'\n")
+    base = load_batch(tmp_path / "b.toml", tmp_path / "out2").jobs[0]
+    assert load_scene(base.params["scene"]).title == title
+    track = next(j for j in spec.jobs if j.kind == "track")
+    argv = job_argv(track, "t.h5")
+    assert argv[argv.index("-o") + 2:] == ["--min-snr", "6.0", "--no-solid-body",
+                                           "--polarity", "inverted"]
+    from tumblerlab.app.cli import build_parser
+    from tumblerlab.app.cli.options import option_values
+    from tumblerlab.app.pipelines.options import TRACK, track_options
+
+    args = build_parser().parse_args(argv[3:])
+    assert track_options(option_values(args, TRACK)) == track_options(track.params["options"])
+    assert track_options(track.params["options"]).polarity == -1

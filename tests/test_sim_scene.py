@@ -103,7 +103,7 @@ def test_cli_example_and_one_line_errors(tmp_path, capsys):
     assert main(["sim", str(bad), "-o", str(tmp_path / "r.h5")]) == 2
     err = capsys.readouterr().err.strip()
     assert err.count("\n") == 0 and "density_kg_m3" in err and str(bad) in err
-    scene = tmp_path / "ok.toml"
-    scene.write_text("")
-    assert main(["sim", str(scene), "-o", str(tmp_path / "no" / "r.h5")]) == 2
-    assert "does not exist" in capsys.readouterr().err
+    # -o into a missing folder creates it (as every subcommand does), then the scene's
+    # mistake is reported
+    assert main(["sim", str(bad), "-o", str(tmp_path / "no" / "r.h5")]) == 2
+    assert (tmp_path / "no").is_dir() and "density_kg_m3" in capsys.readouterr().err

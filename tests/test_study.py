@@ -107,11 +107,14 @@ def test_reduced_study_writes_table_plot_and_reuses_runs(tmp_path):
 
 
 def test_cli_example_and_missing_output(capsys):
-    assert main(["study", "--example"]) == 0
+    assert main(["study", "sim", "--example"]) == 0
     scene = parse_scene(capsys.readouterr().out, "<printed>")
     assert scene.wall.kind == "rough"
-    assert main(["study"]) == 2
+    assert main(["study", "sim"]) == 2
     assert "-o DIR" in capsys.readouterr().err
+    assert main(["study"]) == 2
+    err = capsys.readouterr().err.strip()
+    assert "tumbler study sim" in err and "tumbler study tracking" in err and "\n" not in err
 
 
 def test_run_error_estimate_reports_second_order_and_rate():

@@ -48,10 +48,10 @@ def test_motion_blur_ruins_depth_at_low_frame_rate(geometry):
 def test_cli_tracking_study(tmp_path, capsys):
     geom = tmp_path / "g.toml"
     geom.write_text(paper_like_geometry((256, 256), pixel_size_m=1.2e-3).to_toml())
-    code = main(["study", "--tracking", str(geom), "-o", str(tmp_path / "out"),
+    code = main(["study", "tracking", str(geom), "-o", str(tmp_path / "out"),
                  "--frame-rates", "100", "--photons", "20000"])
     assert code == 0
     assert (tmp_path / "out" / "tracking_table.csv").stat().st_size > 0
     assert (tmp_path / "out" / "tracking_error.png").stat().st_size > 0
-    assert main(["study", "--tracking", str(geom), "-o", str(tmp_path / "o2"),
+    assert main(["study", "tracking", str(geom), "-o", str(tmp_path / "o2"),
                  "--frame-rates", "0"]) == 2

@@ -96,7 +96,8 @@ def test_toml_round_trip_and_rpm(tmp_path):
     (("diameter_m = 0.003", "diameter_m = 0.2"), "not smaller than the tumbler"),
     (("pixel_size_m = 0.0006", "pixel_size_m = -1.0"), "'pixel_size_m' must be > 0"),
     (("[tracer]", "[tracer]\ncolour = 1"), "unknown key"),
-    (("axis_angle_rad = 0.0", "axis_angle_rad = \"up\""), "'axis_angle_rad' must be a number"),
+    (("axis_angle_rad = 0.0", "axis_angle_rad = \"up\""),
+     "[geometry] axis_angle_rad = 'up': expected a number"),
 ])
 def test_impossible_geometry_is_a_clear_error(tmp_path, change, words):
     text = geometry().to_toml().replace(*change, 1)
@@ -412,7 +413,7 @@ def test_cli_track_and_bad_geometry(main_run, tmp_path):
     out = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "track", str(d / "stack.tif"),
                           "--geometry", str(geom), "-o", str(tmp_path / "t.h5"), "--flat",
                           str(rs.flat_path), "--dark", str(rs.dark_path), "--qa",
-                          str(tmp_path / "qa"), "--quiet"], capture_output=True, text=True)
+                          str(tmp_path / "qa"), "--no-progress"], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert "tracer found in 240" in out.stdout
     assert (tmp_path / "qa" / "tracking_qa.png").stat().st_size > 10000

@@ -9,7 +9,8 @@ goes through this module:
   written parses back to the same values. Every error names the file.
 - A field is *declared* once, next to the value it describes, by metadata built
   with :func:`number`, :func:`integer`, :func:`choice`, :func:`flag`, :func:`text`,
-  :func:`name`, :func:`vector`, :func:`interval` or :func:`strings` (the allowed
+  :func:`name`, :func:`vector`, :func:`interval`, :func:`strings` or :func:`table`
+  (the allowed
   values, the unit, a one-line description). On a dataclass field it goes into
   ``field(metadata=...)``; elsewhere into a plain ``{key: metadata}`` table.
   :func:`build` (a dataclass from a TOML table) and :func:`check_table` (a plain
@@ -48,7 +49,7 @@ from tumblerlab.errors import ConfigError
 
 __all__ = ["read_toml", "parse_toml", "dumps_toml", "write_toml",
            "number", "integer", "choice", "flag", "text", "name", "vector", "interval",
-           "strings", "describe", "convert", "check_value", "check_table", "build",
+           "strings", "table", "describe", "convert", "check_value", "check_table", "build",
            "NAME_CHARACTERS"]
 
 #: Characters allowed in names (tracks, jobs) besides letters and digits.
@@ -217,6 +218,11 @@ def strings(*, doc="", min_length=0) -> dict:
     return {"kind": "strings", "min_length": min_length, "doc": doc}
 
 
+def table(doc="") -> dict:
+    """A sub-table (its own keys are checked by whoever reads it)."""
+    return {"kind": "table", "doc": doc}
+
+
 def _fmt(v):
     return f"{v:g}" if isinstance(v, float) else str(v)
 
@@ -255,6 +261,8 @@ def describe(meta: dict) -> str:
     if kind == "strings":
         return "a string or a list of strings" + (" (not empty)" if meta.get("min_length")
                                                   else "")
+    if kind == "table":
+        return "a table"
     raise ValueError(f"unknown declaration kind {kind!r}")
 
 
@@ -312,6 +320,9 @@ def convert(meta: dict, value):
         if isinstance(items, list) and all(isinstance(v, str) for v in items) and \
                 len(items) >= meta.get("min_length", 0):
             return list(items)
+    elif kind == "table":
+        if isinstance(value, dict):
+            return value
     else:
         raise ValueError(f"unknown declaration kind {kind!r}")
     raise ValueError(describe(meta))

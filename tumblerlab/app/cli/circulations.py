@@ -4,18 +4,20 @@ from __future__ import annotations
 
 from pathlib import Path
 
-from .options import add_circulation_options, circulation_options, print_warnings
+from .options import (add_circulation_options, add_output, add_progress, circulation_options,
+                      output_path, print_warnings)
 
 
 def register(sub):
     p = sub.add_parser("circulations", help="split tracks into circulations and write one "
                                             "CSV row per circulation")
     p.add_argument("tracks", nargs="+", help="track files (.h5)")
-    p.add_argument("-o", "--output", required=True, help="CSV file to write")
-    p.add_argument("--samples", metavar="CSV", default=None,
+    add_output(p, "file", "CSV file to write", metavar="CSV")
+    p.add_argument("--samples", metavar="CSV", default=None, type=output_path("file"),
                    help="also write every sample's class (fixed bed or flowing layer) and "
-                        "circulation index")
+                        "circulation index (missing folders are created)")
     add_circulation_options(p)
+    add_progress(p)
     p.set_defaults(func=run_circulations)
 
 
@@ -25,11 +27,9 @@ def run_circulations(args):
     options, experiment_options = circulation_options(args)
     data = load_circulations(args.tracks, options, experiment_options=experiment_options,
                              include_alternatives=args.all_tracks,
-                             progress=len(args.tracks) > 1)
+                             progress=not args.no_progress and len(args.tracks) > 1)
     print_warnings(data)
     out = Path(args.output)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True)
     data.circulations.to_csv(out, index=False)
     if args.samples:
         _write_samples(args.tracks, options, experiment_options, Path(args.samples),
@@ -61,7 +61,6 @@ def _write_samples(paths, options, experiment_options, out: Path, all_tracks):
             s.insert(0, "track", track.name)
             s.insert(0, "file", str(path))
             frames.append(s)
-    if out.parent and not out.parent.exists():
-        out.parent.mkdir(parents=True)
     pd.concat(frames, ignore_index=True).to_csv(out, index=False)
     print(f"{out}: {sum(len(f) for f in frames)} sample(s)")
+

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from .options import add_output, add_progress
+
 
 def register(sub):
     p = sub.add_parser(
@@ -11,7 +13,7 @@ def register(sub):
                     "p<id> per particle, mapped into the tumbler frame: "
                     "r = scale * R (r_dump - origin), R from --axes.")
     p.add_argument("dumps", nargs="+", metavar="DUMP", help="dump files (.gz allowed), in time order")
-    p.add_argument("-o", "--output", required=True, metavar="TRACK.h5")
+    add_output(p, "file", "track file to write", metavar="TRACK.h5")
     p.add_argument("--metadata", required=True, metavar="CASE.toml",
                    help="case metadata (TrackMetadata fields in SI units)")
     p.add_argument("--timestep-s", type=float, help="integration time step [s] (time = step x dt) "
@@ -31,6 +33,7 @@ def register(sub):
                    help="comma-separated atom ids to keep")
     p.add_argument("--types", type=lambda s: [int(v) for v in s.split(",")],
                    help="comma-separated atom types to keep (e.g. the bed and tracer, not the wall)")
+    add_progress(p)
     p.set_defaults(func=run)
 
 
@@ -47,7 +50,8 @@ def run(args):
         warnings.simplefilter("always", DumpWarning)
         summary = import_dumps(args.dumps, args.output, meta, timestep_s=args.timestep_s,
                                time_scale_s=args.time_scale_s, axis_map=axis_map,
-                               rotating_frame=args.rotating_frame, ids=args.ids, types=args.types)
+                               rotating_frame=args.rotating_frame, ids=args.ids, types=args.types,
+                               progress=not args.no_progress)
     import sys
     for w in caught:
         print(f"tumbler import: warning: {w.message}", file=sys.stderr)

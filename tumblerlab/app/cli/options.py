@@ -1,45 +1,178 @@
 """Command-line options that several subcommands share, built in one place.
 
-The circulation options map one to one onto :class:`compare.CirculationOptions`, so
-``tumbler circulations``, ``tumbler compare`` and ``tumbler batch`` (through the same
-dataclass) split a track the same way.
+One vocabulary for every subcommand:
+
+- ``-o/--output`` through :func:`add_output`: a missing folder (the output folder, or
+  the folder a file goes into) is created, and ``--help`` says so;
+- ``--no-progress`` (:func:`add_progress`) on every long-running subcommand;
+- ``--threads`` where it computes and ``--duration`` where it simulates
+  (:func:`add_run_options`), declared once in
+  :data:`tumblerlab.app.pipelines.options.RUN`;
+- the circulation, report and tracking options, built from the option sets of
+  :mod:`tumblerlab.app.pipelines.options` (the same mapping checks a batch file), so
+  ``tumbler circulations``, ``compare``, ``track`` and ``batch`` set the option
+  dataclasses the same way.
+
+Nothing here imports numba, pandas or matplotlib: ``tumbler --help`` stays fast.
 """
 
 from __future__ import annotations
 
+import argparse
 import sys
+from pathlib import Path
+
+from tumblerlab.app.pipelines import options as _opts
+from tumblerlab.config import describe
+from tumblerlab.errors import TumblerError
+
+__all__ = ["add_output", "output_path", "add_progress", "add_run_options", "run_values",
+           "use_threads",
+           "add_option_set", "option_values", "add_circulation_options",
+           "circulation_options", "print_warnings"]
+
+#: What every ``-o`` help says about a missing folder.
+CREATES = "missing folders are created"
+
+
+def output_path(kind: str):
+    """An argparse ``type`` for an output path that creates its missing folder(s).
+
+    ``kind`` is ``"file"`` (the parent folder is created) or ``"folder"`` (the folder
+    itself). A path that exists as the other kind, or a folder that cannot be created,
+    is a user's mistake: one line, exit status 2.
+    """
+    if kind not in ("file", "folder"):
+        raise ValueError(f"kind must be 'file' or 'folder', not {kind!r}")
+
+    def convert(text: str) -> str:
+        path = Path(text)
+        folder = path if kind == "folder" else path.parent
+        if kind == "file" and path.is_dir():
+            raise argparse.ArgumentTypeError(f"{path} is a folder; expected a file name")
+        if kind == "folder" and path.exists() and not path.is_dir():
+            raise argparse.ArgumentTypeError(f"{path} is a file; expected a folder")
+        try:
+            folder.mkdir(parents=True, exist_ok=True)
+        except OSError as exc:
+            raise argparse.ArgumentTypeError(f"cannot create the folder {folder} "
+                                             f"({exc.strerror or exc})") from None
+        return text
+
+    convert.__name__ = f"output {kind}"       # argparse names the type in its messages
+    return convert
+
+
+def add_output(p, kind: str, what: str, *, metavar=None, required=True, default=None,
+               flags=("-o", "--output"), dest=None):
+    """``-o/--output``: an output ``"file"`` or ``"folder"``; missing folders are created."""
+    kw = {"dest": dest} if dest else {}
+    p.add_argument(*flags, type=output_path(kind), metavar=metavar, required=required,
+                   default=default, help=f"{what} ({CREATES})", **kw)
+
+
+def add_progress(p):
+    """``--no-progress``: hide progress bars (``args.no_progress``)."""
+    p.add_argument("--no-progress", action="store_true", help="hide progress bars")
+
+
+def _checked(option, cast):
+    """An argparse ``type`` that casts and checks a value against its declaration."""
+    def convert(text: str):
+        try:
+            return _opts.check_given(option, cast(text))
+        except (ValueError, TumblerError) as exc:
+            raise argparse.ArgumentTypeError(
+                f"{text!r}: expected {describe(option.meta)}") from exc
+    convert.__name__ = option.cli_flag
+    return convert
+
+
+def add_run_options(p, *, duration: str | None = None, threads: str | None = None):
+    """``--duration S`` (``args.duration``) and/or ``--threads N`` (``args.threads``) with
+    the given help (None: not added), checked against
+    :data:`tumblerlab.app.pipelines.options.RUN` when the command line is read."""
+    for key, dest, cast, help_ in (("duration_s", "duration", float, duration),
+                                   ("threads", "threads", int, threads)):
+        if help_ is not None:
+            o = _opts.RUN[key]
+            p.add_argument(o.cli_flag, dest=dest, metavar=o.metavar, default=None,
+                           type=_checked(o, cast), help=help_)
+
+
+def run_values(args) -> dict:
+    """``--duration`` and ``--threads`` as given, keyed as a batch file's sim job."""
+    given = {"duration_s": getattr(args, "duration", None),
+             "threads": getattr(args, "threads", None)}
+    return {k: v for k, v in given.items() if v is not None}
+
+
+def use_threads(threads: int | None):
+    """Run this process's numba parallel regions on ``threads`` threads (None: all)."""
+    if threads is None:
+        return
+    import numba
+
+    most = numba.config.NUMBA_NUM_THREADS
+    if not 1 <= threads <= most:
+        raise TumblerError(f"--threads {threads}: expected an integer in [1, {most}] "
+                           f"(this machine's threads)")
+    numba.set_num_threads(threads)
+
+
+def _help(o) -> str:
+    doc = o.meta.get("doc", "")
+    if o.meta["kind"] == "bool":
+        return doc
+    if o.default is None or "default" in doc:
+        return doc
+    return f"{doc} (default {o.default})"
+
+
+def add_option_set(p, option_set, *, title: str | None = None):
+    """Add the flags of an option set; each value is None unless given."""
+    g = p.add_argument_group(title or option_set.title)
+    for o in option_set.options:
+        kind = o.meta["kind"]
+        kw = {"dest": o.key, "default": None, "help": _help(o)}
+        if kind == "bool":
+            g.add_argument(o.cli_flag, action="store_const", const=not o.default, **kw)
+            continue
+        if o.metavar is not None:
+            kw["metavar"] = o.metavar
+        if kind == "interval":
+            kw.update(type=float, nargs=2)
+        elif kind == "number":
+            kw["type"] = float
+        elif kind == "integer":
+            kw["type"] = int
+        elif kind == "choice":
+            kw["choices"] = list(o.meta["choices"])
+        g.add_argument(o.cli_flag, **kw)
+    return g
+
+
+def option_values(args, option_set) -> dict:
+    """The given values of an option set's flags, checked (a wrong one: TumblerError)."""
+    out = {}
+    for o in option_set.options:
+        value = getattr(args, o.key, None)
+        if value is not None:
+            out[o.key] = _opts.check_given(o, value)
+    return out
+
 
 def add_circulation_options(p):
-    g = p.add_argument_group("circulation splitting")
-    g.add_argument("--smoothing-s", type=float, default=0.0, metavar="S",
-                   help="smoothing window [s] for noisy (X-ray) tracks; 0 (default) for DEM")
-    g.add_argument("--bed-tolerance-m-s", type=float, default=None, metavar="V",
-                   help="largest speed [m/s] relative to the solid body of a fixed-bed "
-                        "sample (default 0.2 omega R)")
-    g.add_argument("--experiment-smoothing-s", type=float, default=None, metavar="S",
-                   help="smoothing window [s] for tracks whose source is 'experiment' "
-                        "(default: --smoothing-s)")
+    """The circulation options and ``--all-tracks``."""
+    g = add_option_set(p, _opts.CIRCULATION)
     g.add_argument("--all-tracks", action="store_true",
                    help="also analyse alternative tracks such as 'tracer.size_depth' beside "
                         "'tracer' (default: skipped, not pooled)")
-    g.add_argument("--max-gap-s", type=float, default=None, metavar="S",
-                   help="a time step longer than this [s] is a gap (default 5 sample "
-                        "intervals)")
 
 
 def circulation_options(args):
     """Circulation options for all tracks and for experiment tracks (or None)."""
-    from compare.circulations import CirculationOptions
-
-    def make(smoothing_s):
-        return CirculationOptions(bed_tolerance_m_s=args.bed_tolerance_m_s,
-                                  smoothing_s=smoothing_s,
-                                  max_gap_s=args.max_gap_s).validate("options")
-
-    exp = args.experiment_smoothing_s
-    return make(args.smoothing_s), (make(exp) if exp is not None else None)
-
-
+    return _opts.circulation_options(option_values(args, _opts.CIRCULATION), "options")
 
 
 def print_warnings(data):

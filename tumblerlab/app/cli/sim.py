@@ -10,23 +10,25 @@ from __future__ import annotations
 
 
 def register(sub):
+    from .options import add_output, add_progress, add_run_options, output_path
+
     p = sub.add_parser("sim", help="simulate a rotating spherical tumbler (DEM) from a TOML "
                                    "scene; --example prints the default scene")
     p.add_argument("scene", nargs="?", help="scene file (.toml)")
-    p.add_argument("-o", "--output", help="output HDF5 file (tracks, snapshots, diagnostics)")
-    p.add_argument("--duration", type=float, default=None, metavar="S",
-                   help="simulated rotation time [s] (overrides [time] duration_s; with "
-                        "--resume, extends or shortens the run)")
-    p.add_argument("--threads", type=int, default=None, metavar="N",
-                   help="engine threads (a resumed run is bit-identical at the same count)")
+    add_output(p, "file", "output HDF5 file (tracks, snapshots, diagnostics)", metavar="RUN.h5",
+               required=False)
+    add_run_options(p, duration="simulated rotation time [s] (overrides [time] duration_s; "
+                                "with --resume, extends or shortens the run)",
+                    threads="engine threads (a resumed run is bit-identical at the same count)")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUTPUT.checkpoint")
     p.add_argument("--example", action="store_true",
                    help="print the commented default scene and exit")
-    p.add_argument("--no-progress", action="store_true", help="no progress bar")
-    p.add_argument("--to-liggghts", metavar="DIR",
+    add_progress(p)
+    p.add_argument("--to-liggghts", metavar="DIR", type=output_path("folder"),
                    help="write the same scene as a LIGGGHTS-PUBLIC input deck into DIR "
-                        "(run it with: mpirun -np N liggghts -in in.tumbler) instead of running")
+                        "(run it with: mpirun -np N liggghts -in in.tumbler) instead of running; "
+                        "missing folders are created")
     p.add_argument("--stl-max-sag", type=float, default=0.005, metavar="F",
                    help="with --to-liggghts: largest sag of the STL sphere's facets below the "
                         "true sphere, as a fraction of the smallest bead diameter (default "
@@ -39,7 +41,6 @@ def register(sub):
 
 
 def run(args):
-    import sys
     from pathlib import Path
 
     from tumblerlab.errors import TumblerError
@@ -62,9 +63,6 @@ def run(args):
     out = Path(args.output)
     if not out.parent.is_dir():
         raise TumblerError(f"-o {out}: the folder {out.parent} does not exist")
-    from tumblerlab.outputs import OutputLock
-
-    OutputLock(out).acquire().release()   # another run writing it: say so first
     if out.exists() and not args.resume:
         from sim.checkpoint import checkpoint_path
 
@@ -74,23 +72,8 @@ def run(args):
     scene = load_scene(args.scene)
     from sim.tumbler import run_scene
 
-    shown = []
-
-    def warn(text):
-        shown.append(text)
-        line = f"tumbler sim: warning: {text}"
-        if args.no_progress:
-            print(line, file=sys.stderr, flush=True)
-        else:
-            from tqdm import tqdm
-
-            tqdm.write(line, file=sys.stderr)
-
     result = run_scene(scene, out, duration_s=args.duration, threads=args.threads,
-                       resume=args.resume, progress=not args.no_progress, on_warning=warn)
-    for text in result.warnings:   # those of the run before a resume
-        if text not in shown:
-            warn(text)
+                       resume=args.resume, progress=not args.no_progress)
     res = result.results
     if result.status == "interrupted":
         print(f"tumbler sim: interrupted ({res.get('interrupted_by')}) at rotation time "
@@ -113,13 +96,6 @@ def run(args):
               f"{est['energy_balance_residual']:+.2g}; largest overlap "
               f"{100 * est['max_overlap_ratio']:.3g} % of d; {est['wall_s']:.4g} s wall, "
               f"{est['steps_per_s']:.4g} steps/s")
-    from tumblerlab.trackfile import list_tracks
-
-    if not list_tracks(out):
-        print(f"tumbler sim: {out} holds no track (no [[tracer]], [output] "
-              f"bed_track_fraction = {scene.output.bed_track_fraction:g}): nothing for "
-              f"circulations or compare", file=sys.stderr)
-        return 1
     return 0
 
 

@@ -4,8 +4,13 @@ from __future__ import annotations
 
 import math
 
+from .options import (add_option_set, add_output, add_progress, add_run_options, option_values,
+                      output_path, run_values, use_threads)
+
 
 def register(subparsers):
+    from tumblerlab.app.pipelines.options import TRACK
+
     p = subparsers.add_parser(
         "track", help="track the X-ray tracer through a recording into a track file",
         description="Track one X-ray-opaque tracer through a cone-beam recording (multi-page "
@@ -16,39 +21,33 @@ def register(subparsers):
     p.add_argument("stack", help="the recording")
     p.add_argument("--geometry", required=True, metavar="GEOM.toml",
                    help="geometry file (distances, pixel size, view, tumbler, tracer, [case])")
-    p.add_argument("-o", "--output", required=True, metavar="TRACK.h5", help="track file to write")
-    p.add_argument("--qa", metavar="DIR", help="write a QA figure into DIR")
+    add_output(p, "file", "track file to write", metavar="TRACK.h5")
+    p.add_argument("--qa", metavar="DIR", type=output_path("folder"),
+                   help="write a QA figure into DIR (missing folders are created)")
     p.add_argument("--flat", metavar="FILE", help="open-beam (flat) frame or stack")
     p.add_argument("--dark", metavar="FILE", help="dark frame or stack")
     p.add_argument("--frame-rate", type=float, metavar="HZ",
                    help="frame rate [Hz] when the recording does not tell it")
-    p.add_argument("--polarity", choices=["auto", "normal", "inverted"], default="auto",
-                   help="normal: attenuating objects dark (default: estimated)")
-    p.add_argument("--estimate-centre", action="store_true",
-                   help="use the container outline's centre instead of centre_px")
-    p.add_argument("--estimate-axis", action="store_true",
-                   help="use the axis direction estimated from the fixed bed")
-    p.add_argument("--no-solid-body", action="store_true",
-                   help="depth from size only (no fixed-bed refinement)")
-    p.add_argument("--min-snr", type=float, default=8.0,
-                   help="matched-filter SNR a detection needs (default 8)")
-    p.add_argument("--quiet", action="store_true", help="no progress bar")
+    add_option_set(p, TRACK)
+    add_run_options(p, threads="threads of the detection and the fits (default: all cores)")
+    add_progress(p)
     p.set_defaults(func=run)
 
 
 def run(args):
     from tumblerlab.errors import TumblerError
 
-    from tracking.pipeline import TrackOptions, track
+    from tumblerlab.app.pipelines.options import TRACK, track_options
+
+    from tracking.pipeline import track
 
     if args.frame_rate is not None and not (math.isfinite(args.frame_rate) and args.frame_rate > 0):
         raise TumblerError(f"--frame-rate must be > 0; got {args.frame_rate}")
-    options = TrackOptions(min_snr=args.min_snr, solid_body=not args.no_solid_body,
-                           estimate_centre=args.estimate_centre, estimate_axis=args.estimate_axis,
-                           polarity={"auto": None, "normal": 1, "inverted": -1}[args.polarity])
+    options = track_options(option_values(args, TRACK))
+    use_threads(run_values(args).get("threads"))
     res = track(args.stack, args.geometry, args.output, flat=args.flat, dark=args.dark,
                 frame_rate_hz=args.frame_rate, qa_dir=args.qa, options=options,
-                progress=not args.quiet)
+                progress=not args.no_progress)
     c = res.calibration
     print(f"{res.path}: {res.n_frames} frames at {res.frame_rate_hz:g} Hz, tracer found in "
           f"{res.n_found}, lost in {res.n_lost} ({res.n_unreadable} unreadable); "

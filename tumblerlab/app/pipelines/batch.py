@@ -14,6 +14,9 @@ Batch file
     geometry = "geometry.toml"
     args = ["--flat", "flat.tif"]   # extra arguments of `tumbler track` (run in this
                                     # file's folder, so relative paths work)
+    [track.options]                 # tracking.TrackOptions, as `tumbler track --help`
+    min_snr = 6.0
+    polarity = "normal"
 
     [[sim]]                         # one job per variant: the product of `vary`
     name = "std"
@@ -28,7 +31,8 @@ Batch file
     [[compare]]                     # a report over job outputs and/or track files
     name = "walls"
     inputs = ["std", "xray", "extra/*.h5"]   # job names, or globs relative to the batch file
-    [compare.options]               # see `tumbler compare --help`
+    [compare.options]               # compare.CirculationOptions and ReportOptions, keyed
+                                    # by field name (`tumbler compare --help`)
     abs_x_range_m = [0.025, 0.035]
     smoothing_s = 0.0
     experiment_smoothing_s = 0.15
@@ -43,6 +47,12 @@ Outputs go under ``OUT/``: ``track/<name>/<stack>.h5``, ``sim/<name>/<variant>.h
 the variant's scene ``<variant>.toml``), ``compare/<name>/`` (a report), and the commands'
 declared paths. Track and sim jobs call the other packages only through their command
 line, ``python -m tumblerlab.app.cli track|sim ...``.
+
+Every key is declared (:mod:`tumblerlab.config`); the option tables and the sim jobs'
+``duration_s`` and ``threads`` are the option sets of
+:mod:`tumblerlab.app.pipelines.options`, the same mapping that builds the command-line
+flags, so a batch file and a command line accept the same values. A wrong key or value
+is one line naming the file, the table, the key, the value and what was expected.
 
 Execution
 ---------
@@ -66,32 +76,41 @@ import glob
 import hashlib
 import itertools
 import json
-import math
 import os
 import re
 import shutil
 import subprocess
 import sys
 import time
-import tomllib
 from dataclasses import asdict, dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
 
+from tumblerlab import config
+from tumblerlab.config import check_table, integer, number, strings, text
 from tumblerlab.errors import ConfigError
 
-__all__ = ["Job", "BatchSpec", "load_batch", "run_jobs", "execute_job", "toml_dumps",
+from . import options as opts
+
+__all__ = ["Job", "BatchSpec", "load_batch", "run_jobs", "execute_job",
            "job_is_up_to_date", "job_argv", "sim_can_resume", "write_summary"]
 
 _KINDS = ("track", "sim", "compare", "command")
 _SAFE = re.compile(r"[^A-Za-z0-9_.\-]+")
-_COMPARE_OPTIONS = {
-    "smoothing_s": float, "experiment_smoothing_s": float, "bed_tolerance_m_s": float,
-    "max_gap_s": float,
-    "abs_x_range_m": list, "depth_range_m": list, "wall_distance_range_m": list,
-    "x_bin_m": float, "depth_bin_m": float, "n_resamples": int, "confidence": float,
-    "segments_per_case": int, "seed": int, "title": str,
-}
+
+_TABLE = config.table()
+_TIMEOUT = number(0.0, None, lo_open=True, unit="s", doc="longest run time of one job")
+#: The keys of each table of a batch file (``required`` first in messages).
+_SETTINGS = {"workers": integer(1, None, doc="parallel local jobs"),
+             "scheduler": text(doc="Dask scheduler address")}
+_TRACK_KEYS = {"name": config.name(), "stacks": strings(min_length=1), "geometry": text(),
+               "args": strings(), "timeout_s": _TIMEOUT, "options": _TABLE}
+_SIM_KEYS = {"name": config.name(), "scene": text(), "duration_s": opts.RUN["duration_s"].meta,
+             "threads": opts.RUN["threads"].meta, "vary": _TABLE, "args": strings(),
+             "timeout_s": _TIMEOUT}
+_COMMAND_KEYS = {"name": config.name(), "argv": strings(min_length=1),
+                 "outputs": strings(min_length=1), "inputs": strings(), "timeout_s": _TIMEOUT}
+_COMPARE_JOB_KEYS = {"name": config.name(), "inputs": strings(min_length=1), "options": _TABLE}
 
 
 @dataclass
@@ -137,91 +156,13 @@ class BatchSpec:
     scheduler: str | None = None
 
 
-# ------------------------------------------------------------------ TOML writing
-
-def _toml_value(v, where):
-    if isinstance(v, bool):
-        return "true" if v else "false"
-    if isinstance(v, int):
-        return str(v)
-    if isinstance(v, float):
-        if not math.isfinite(v):
-            raise ConfigError(f"{where}: cannot write {v!r} to TOML")
-        return repr(v)
-    if isinstance(v, str):
-        return json.dumps(v)
-    if isinstance(v, (list, tuple)):
-        return "[" + ", ".join(_toml_value(x, where) for x in v) + "]"
-    if isinstance(v, dict):
-        return "{" + ", ".join(f"{_toml_key(k)} = {_toml_value(x, where)}"
-                               for k, x in v.items()) + "}"
-    raise ConfigError(f"{where}: cannot write a {type(v).__name__} to TOML")
-
-
-def _toml_key(k):
-    return k if re.fullmatch(r"[A-Za-z0-9_\-]+", k) else json.dumps(k)
-
-
-def _is_table_array(v):
-    return isinstance(v, list) and v and all(isinstance(x, dict) for x in v)
-
-
-def toml_dumps(doc: dict, _prefix: str = "") -> str:
-    """Write a dict (as read by :mod:`tomllib`) back to TOML text."""
-    lines, tables = [], []
-    for k, v in doc.items():
-        if isinstance(v, dict):
-            tables.append((k, v, False))
-        elif _is_table_array(v):
-            tables.append((k, v, True))
-        else:
-            lines.append(f"{_toml_key(k)} = {_toml_value(v, _prefix + k)}")
-    out = "\n".join(lines) + ("\n" if lines else "")
-    for k, v, is_array in tables:
-        name = f"{_prefix}{_toml_key(k)}"
-        if is_array:
-            for item in v:
-                out += f"\n[[{name}]]\n" + toml_dumps(item, name + ".")
-        else:
-            out += f"\n[{name}]\n" + toml_dumps(v, name + ".")
-    return out
-
-
 # ------------------------------------------------------------------ loading
 
-def _read_toml(path: Path) -> dict:
-    try:
-        with open(path, "rb") as fh:
-            return tomllib.load(fh)
-    except FileNotFoundError:
-        raise ConfigError(f"{path}: no such batch file") from None
-    except tomllib.TOMLDecodeError as exc:
-        raise ConfigError(f"{path}: not valid TOML ({exc})") from None
-
-
-def _need(table, key, kind, where, types):
-    if key not in table:
-        raise ConfigError(f"{where}: [[{kind}]] needs '{key}'")
-    v = table[key]
-    if not isinstance(v, types):
-        raise ConfigError(f"{where}: [[{kind}]] '{key}' has the wrong type "
-                          f"({type(v).__name__})")
-    return v
-
-
-def _check_keys(table, allowed, where):
-    unknown = sorted(set(table) - set(allowed))
-    if unknown:
-        raise ConfigError(f"{where}: unknown key(s) {', '.join(unknown)}; expected "
-                          f"{', '.join(sorted(allowed))}")
-
-
-def _group_name(table, kind, where):
-    name = _need(table, "name", kind, where, str)
-    if not name or _SAFE.search(name):
-        raise ConfigError(f"{where}: [[{kind}]] name {name!r}: use letters, digits, "
-                          "'_', '.', '-'")
-    return name
+def _jobs(doc, kind, where):
+    tables = doc.get(kind, [])
+    if not isinstance(tables, list) or not all(isinstance(t, dict) for t in tables):
+        raise ConfigError(f"{where}: {kind} must be an array of tables [[{kind}]]")
+    return tables
 
 
 def _globs(patterns, base: Path, where):
@@ -283,12 +224,14 @@ def load_batch(path, out_dir) -> BatchSpec:
     """
     path = Path(path).resolve()
     out = Path(out_dir).resolve()
-    doc = _read_toml(path)
+    _, doc = config.read_toml(path, "batch file")
     base = path.parent
     where = str(path)
-    _check_keys(doc, ("batch",) + _KINDS, where)
-    settings = doc.get("batch", {})
-    _check_keys(settings, ("workers", "scheduler"), f"{where}: [batch]")
+    for key in doc:
+        if key not in ("batch",) + _KINDS:
+            raise ConfigError(f"{where}: unknown key '{key}' (allowed: "
+                              f"{', '.join(('batch',) + _KINDS)})")
+    settings = check_table(doc.get("batch", {}), _SETTINGS, f"{where}: [batch]")
     jobs: list[Job] = []
     groups: dict[str, list[Job]] = {}
 
@@ -298,30 +241,31 @@ def load_batch(path, out_dir) -> BatchSpec:
         groups[group] = new
         jobs.extend(new)
 
-    for t in doc.get("track", []):
-        _check_keys(t, ("name", "stacks", "geometry", "args", "timeout_s"), f"{where}: [[track]]")
-        g = _group_name(t, "track", where)
-        stacks = _globs(_need(t, "stacks", "track", where, (str, list)), base, f"{where}: [[track]] {g}")
-        geometry = _globs(_need(t, "geometry", "track", where, str), base, f"{where}: [[track]] {g}")[0]
-        args = [str(a) for a in t.get("args", [])]
+    for t in _jobs(doc, "track", where):
+        t = check_table(t, _TRACK_KEYS, f"{where}: [[track]]", required=("name", "stacks",
+                                                                     "geometry"))
+        g = t["name"]
+        w = f"{where}: [[track]] {g}"
+        stacks = _globs(t["stacks"], base, w)
+        geometry = _globs(t["geometry"], base, w)[0]
+        options = opts.TRACK.check(t.get("options", {}), f"{where}: [track.options] {g}:")
         new = []
         for stack in stacks:
             stem = _SAFE.sub("-", stack.stem if stack.is_file() else stack.name)
             output = out / "track" / g / f"{stem}.h5"
             new.append(Job(f"{g}/{stem}", "track", [str(stack), str(geometry)], [str(output)],
-                           {"stack": str(stack), "geometry": str(geometry), "args": args,
+                           {"stack": str(stack), "geometry": str(geometry),
+                            "options": options, "args": t.get("args", []),
                             "timeout_s": t.get("timeout_s"), "cwd": str(base)}))
         add(g, new)
 
-    for s in doc.get("sim", []):
-        _check_keys(s, ("name", "scene", "duration_s", "threads", "vary", "args", "timeout_s"),
-                    f"{where}: [[sim]]")
-        g = _group_name(s, "sim", where)
-        scene_path = _globs(_need(s, "scene", "sim", where, str), base, f"{where}: [[sim]] {g}")[0]
-        scene = _read_toml(scene_path)
+    for s in _jobs(doc, "sim", where):
+        s = check_table(s, _SIM_KEYS, f"{where}: [[sim]]", required=("name", "scene"))
+        g = s["name"]
+        scene_path = _globs(s["scene"], base, f"{where}: [[sim]] {g}")[0]
+        _, scene = config.read_toml(scene_path, "scene file")
         vary = s.get("vary", {})
-        if not isinstance(vary, dict) or any(not isinstance(v, list) or not v
-                                             for v in vary.values()):
+        if any(not isinstance(v, list) or not v for v in vary.values()):
             raise ConfigError(f"{where}: [[sim]] {g}: 'vary' must map scene keys to "
                               "non-empty lists of values")
         keys = list(vary)
@@ -332,41 +276,35 @@ def load_batch(path, out_dir) -> BatchSpec:
                 _set_dotted(variant, k, v)
             tag = _variant_tag(values) if keys else "base"
             variant_path = out / "sim" / g / f"{tag}.toml"
-            _write_if_changed(variant_path, toml_dumps(variant))
+            _write_if_changed(variant_path, config.dumps_toml(variant, str(variant_path)))
             output = out / "sim" / g / f"{tag}.h5"
             params = {"scene": str(variant_path), "duration_s": s.get("duration_s"),
-                      "threads": s.get("threads"), "args": [str(a) for a in s.get("args", [])],
+                      "threads": s.get("threads"), "args": s.get("args", []),
                       "overrides": dict(zip(keys, values)), "timeout_s": s.get("timeout_s"),
                       "cwd": str(base)}
             new.append(Job(f"{g}/{tag}", "sim", [str(variant_path)], [str(output)], params))
         add(g, new)
 
-    for c in doc.get("command", []):
-        _check_keys(c, ("name", "argv", "outputs", "inputs", "timeout_s"), f"{where}: [[command]]")
-        g = _group_name(c, "command", where)
-        argv = [str(a) for a in _need(c, "argv", "command", where, list)]
-        outputs = [str(out / o) for o in _need(c, "outputs", "command", where, list)]
-        if not argv or not outputs:
-            raise ConfigError(f"{where}: [[command]] {g}: 'argv' and 'outputs' must be non-empty")
+    for c in _jobs(doc, "command", where):
+        c = check_table(c, _COMMAND_KEYS, f"{where}: [[command]]", required=("name", "argv",
+                                                                         "outputs"))
+        g = c["name"]
+        outputs = [str(out / o) for o in c["outputs"]]
         inputs = [str(p) for p in _globs(c["inputs"], base, f"{where}: [[command]] {g}")] \
             if c.get("inputs") else []
-        add(g, [Job(g, "command", inputs, outputs, {"argv": argv, "cwd": str(base),
+        add(g, [Job(g, "command", inputs, outputs, {"argv": c["argv"], "cwd": str(base),
                                                      "timeout_s": c.get("timeout_s")})])
 
-    for c in doc.get("compare", []):
-        _check_keys(c, ("name", "inputs", "options"), f"{where}: [[compare]]")
-        g = _group_name(c, "compare", where)
-        entries = _need(c, "inputs", "compare", where, list)
-        options = c.get("options", {})
-        _check_keys(options, _COMPARE_OPTIONS, f"{where}: [[compare]] {g}: options")
-        for k, v in options.items():
-            typ = _COMPARE_OPTIONS[k]
-            ok = isinstance(v, typ) or (typ is float and isinstance(v, int))
-            if not ok or isinstance(v, bool):
-                raise ConfigError(f"{where}: [[compare]] {g}: option '{k}' must be a "
-                                  f"{typ.__name__}; got {v!r}")
+    for c in _jobs(doc, "compare", where):
+        c = check_table(c, _COMPARE_JOB_KEYS, f"{where}: [[compare]]",
+                        required=("name", "inputs"))
+        g = c["name"]
+        options = check_table(c.get("options", {}),
+                              {**opts.CIRCULATION.declared, **opts.REPORT.declared},
+                              f"{where}: [compare.options] {g}:")
+        options = {k: list(v) if isinstance(v, tuple) else v for k, v in options.items()}
         inputs, depends = [], []
-        for e in entries:
+        for e in c["inputs"]:
             if e in groups:
                 produced = [o for j in groups[e] for o in j.outputs if o.endswith(".h5")]
                 inputs.extend(produced)
@@ -380,10 +318,7 @@ def load_batch(path, out_dir) -> BatchSpec:
 
     if not jobs:
         raise ConfigError(f"{where}: no jobs ([[track]], [[sim]], [[compare]] or [[command]])")
-    workers = settings.get("workers")
-    if workers is not None and (not isinstance(workers, int) or workers < 1):
-        raise ConfigError(f"{where}: [batch] workers must be a positive integer; got {workers!r}")
-    return BatchSpec(path, out, jobs, workers, settings.get("scheduler") or None)
+    return BatchSpec(path, out, jobs, settings.get("workers"), settings.get("scheduler") or None)
 
 
 # ------------------------------------------------------------------ running one job
@@ -435,6 +370,7 @@ def job_argv(job: Job, output, *, resume: bool = False) -> list[str]:
     cli = [sys.executable, "-m", "tumblerlab.app.cli"]
     if job.kind == "track":
         argv = cli + ["track", p["stack"], "--geometry", p["geometry"], "-o", str(output)]
+        argv += opts.option_argv(opts.TRACK, p.get("options", {}))
     elif job.kind == "sim":
         argv = cli + ["sim", p["scene"], "-o", str(output)]
         if p.get("duration_s") is not None:
@@ -493,22 +429,13 @@ def _execute(job: Job):
 
 
 def _execute_compare(job: Job):
-    from compare.circulations import CirculationOptions
-    from compare.report import ReportOptions, build_report
+    from compare.report import build_report
     from compare.tracks import load_circulations
 
-    o = dict(job.params.get("options", {}))
-    common = dict(bed_tolerance_m_s=o.pop("bed_tolerance_m_s", None),
-                  max_gap_s=o.pop("max_gap_s", None))
-    copts = CirculationOptions(smoothing_s=float(o.pop("smoothing_s", 0.0)),
-                               **common).validate(f"job {job.name}")
-    exp = o.pop("experiment_smoothing_s", None)
-    eopts = CirculationOptions(smoothing_s=float(exp), **common).validate(f"job {job.name}") \
-        if exp is not None else None
-    for k in ("abs_x_range_m", "depth_range_m", "wall_distance_range_m"):
-        if k in o:
-            o[k] = tuple(o[k])
-    ropts = ReportOptions(**o)
+    values = {k: tuple(v) if isinstance(v, list) else v
+              for k, v in job.params.get("options", {}).items()}
+    copts, eopts = opts.circulation_options(values, f"job {job.name}")
+    ropts = opts.report_options(values)
     out = Path(job.outputs[0])
     tmp = out.with_name(out.name + ".partial")
     if tmp.exists():
