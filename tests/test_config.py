@@ -180,3 +180,20 @@ def test_geometry_label_round_trips_and_errors_name_the_table():
     with pytest.raises(ConfigError, match=r"^g\.toml: \[geometry\] image_mirrored = 0: "
                                           r"expected true or false$"):
         Geometry.from_toml_text(text, "g.toml")
+
+
+def test_liggghts_deck_files_round_trip_a_nasty_title(tmp_path):
+    """`tumbler sim --to-liggghts`: the deck's scene.toml and case.toml both parse back."""
+    from sim.peers.export import export_to_liggghts
+    from sim.peers.metadata import load_metadata
+    from sim.scene import load_scene, parse_scene
+
+    scene = parse_scene(config.dumps_toml({
+        "seed": 3, "title": NASTY, "tumbler": {"radius_m": 0.025, "fill_fraction": 0.1},
+        "bed": {"diameter_m": 0.004}, "contact": {"collision_time_s": 1e-3},
+        "time": {"duration_s": 0.01}, "settle": {"max_duration_s": 0.01}}))
+    export_to_liggghts(scene, tmp_path)
+    again = load_scene(tmp_path / "scene.toml")
+    assert again.title == NASTY
+    assert dataclasses.replace(again, source="") == dataclasses.replace(scene, source="")
+    assert NASTY in load_metadata(tmp_path / "case.toml", "t").label
