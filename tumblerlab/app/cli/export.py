@@ -1,4 +1,5 @@
-"""``tumbler export FILE --csv OUT``: one CSV per track, metadata in a side JSON file."""
+"""``tumbler export FILE --csv OUT``: one CSV per track, metadata in a side JSON file;
+``tumbler export RUN.h5 --vtk DIR``: a run's snapshots and wall as VTK files for ParaView."""
 
 from __future__ import annotations
 
@@ -6,14 +7,49 @@ from pathlib import Path
 
 
 def register(sub):
-    p = sub.add_parser("export", help="export the tracks of a track file to CSV")
-    p.add_argument("file", help="track file (.h5)")
-    p.add_argument("--csv", required=True, metavar="OUT",
+    p = sub.add_parser("export", help="export the tracks of a track file to CSV, or a run's "
+                                      "snapshots to VTK (ParaView)")
+    p.add_argument("file", help="track file (.h5), or a run file of tumbler sim for --vtk")
+    p.add_argument("--csv", metavar="OUT",
                    help="folder to write OUT/<track>.csv and OUT/<track>.json into")
+    p.add_argument("--vtk", metavar="DIR",
+                   help="folder to write the run's snapshots into as VTU files with a .pvd "
+                        "time series (point data id, radius_m, velocity_m_s), and the wall "
+                        "(rough: its particles; smooth: the sphere's surface); the scene needs "
+                        "[output] snapshot_interval_s")
+    p.add_argument("--every", type=int, default=1, metavar="N",
+                   help="with --vtk: every N-th snapshot (default 1)")
     p.set_defaults(func=run)
 
 
+def _run_vtk(args):
+    from tumblerlab.errors import TumblerError
+
+    from sim.vtk import export_vtk
+
+    if not Path(args.file).is_file():
+        raise TumblerError(f"{args.file}: no such file")
+    out = Path(args.vtk)
+    if out.exists() and not out.is_dir():
+        raise TumblerError(f"--vtk {out}: exists and is not a folder")
+    res = export_vtk(args.file, out, every=args.every)
+    wall = (f"{res['wall_particles']} wall particles" if res["wall_kind"] == "rough"
+            else "the smooth wall's surface")
+    print(f"wrote {res['snapshots']} snapshot(s) of {res['particles']} particles and {wall} "
+          f"to {out}/ (open {out / 'particles.pvd'} and {out / 'wall.pvd'} in ParaView)")
+    return 0
+
+
 def run(args):
+    from tumblerlab.errors import TumblerError
+
+    if (args.csv is None) == (args.vtk is None):
+        raise TumblerError("give one of --csv OUT (tracks as CSV) or --vtk DIR (a run's "
+                           "snapshots for ParaView)")
+    if args.vtk is not None:
+        return _run_vtk(args)
+    if args.every != 1:
+        raise TumblerError("--every goes with --vtk")
     from tumblerlab.trackfile import iter_tracks, metadata_to_json
 
     out = Path(args.csv)
