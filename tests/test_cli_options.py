@@ -147,3 +147,19 @@ def test_help_stays_fast():
     out = subprocess.run([sys.executable, "-c", code], capture_output=True, text=True)
     assert out.returncode == 0, out.stderr
     assert out.stdout.strip() == "[]"
+
+
+def test_threads_beyond_the_machine_is_one_line(tmp_path, capsys):
+    import numba
+
+    from tumblerlab.errors import TumblerError
+    from tumblerlab.app.cli.options import use_threads
+
+    most = numba.config.NUMBA_NUM_THREADS
+    with pytest.raises(TumblerError, match=rf"--threads {most + 1}: expected an integer in "
+                                           rf"\[1, {most}\]"):
+        use_threads(most + 1)
+    before = numba.get_num_threads()
+    use_threads(1)
+    assert numba.get_num_threads() == 1
+    numba.set_num_threads(before)

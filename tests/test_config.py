@@ -31,6 +31,14 @@ def test_floats_round_trip_exactly_and_none_is_left_out():
     assert "gone" not in text
 
 
+def test_numpy_values_are_written_as_plain_numbers():
+    import numpy as np
+
+    text = config.dumps_toml({"a": np.float64(0.1), "n": np.int64(3),
+                              "v": np.array([1.5, -2.0]), "ok": np.bool_(True)})
+    assert tomllib.loads(text) == {"a": 0.1, "n": 3, "v": [1.5, -2.0], "ok": True}
+
+
 def test_short_arrays_on_one_line_long_ones_wrapped():
     text = config.dumps_toml({"centre_px": [258.5, 253.0], "many": list(range(60)),
                               "s": ["a, b]", 'c"']})

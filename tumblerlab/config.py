@@ -95,6 +95,8 @@ def _plain(value, where, key):
     if isinstance(value, dict):
         return {str(k): _plain(v, where, f"{key}.{k}" if key else str(k))
                 for k, v in value.items() if v is not None}
+    if getattr(value, "ndim", 0) > 0:                                  # numpy array
+        value = value.tolist()
     if isinstance(value, (list, tuple)):
         if any(v is None for v in value):
             raise ConfigError(f"{where}: {key} = {list(value)!r}: TOML has no empty value")
