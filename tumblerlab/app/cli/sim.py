@@ -24,6 +24,11 @@ def register(sub):
                    help="continue from OUTPUT.checkpoint")
     p.add_argument("--example", action="store_true",
                    help="print the commented default scene and exit")
+    p.add_argument("--match", metavar="TRACK.h5",
+                   help="print the scene matching a track file (tumbler, fill, rotation, "
+                        "wall, bed and tracer from its metadata; the tracer started where its "
+                        "first complete circulation starts), commented with where each value "
+                        "came from, and exit: tumbler sim --match T.h5 > scene.toml")
     add_progress(p)
     p.add_argument("--to-liggghts", metavar="DIR", type=output_path("folder"),
                    help="write the same scene as a LIGGGHTS-PUBLIC input deck into DIR "
@@ -49,6 +54,13 @@ def run(args):
 
     if args.example:
         print(example_scene_text(), end="")
+        return 0
+    if args.match:
+        if args.scene:
+            raise TumblerError("--match TRACK.h5 prints a scene; give no scene file with it")
+        from tumblerlab.app.pipelines.match import match_scene
+
+        print(match_scene(args.match).text, end="")
         return 0
     if not args.scene:
         raise TumblerError("give a scene file (tumbler sim SCENE.toml -o RUN.h5), or --example")
