@@ -29,7 +29,7 @@ from tumblerlab.errors import TumblerError
 __all__ = ["add_output", "output_path", "add_progress", "add_run_options", "run_values",
            "use_threads",
            "add_option_set", "option_values", "add_circulation_options",
-           "circulation_options", "print_warnings"]
+           "circulation_options", "print_warnings", "rotation_line"]
 
 #: What every ``-o`` help says about a missing folder.
 CREATES = "missing folders are created"
@@ -173,6 +173,19 @@ def add_circulation_options(p):
 def circulation_options(args):
     """Circulation options for all tracks and for experiment tracks (or None)."""
     return _opts.circulation_options(option_values(args, _opts.CIRCULATION), "options")
+
+
+def rotation_line(command: str, omega_rad_s, radius_m: float, particles: str) -> str:
+    """The line every run echoes first: omega in rad/s and rpm, the Froude number
+    ``omega^2 R / g`` (:func:`tumblerlab.frame.froude_number`) and the particle count."""
+    from tumblerlab.frame import froude_number, rad_s_to_rpm
+
+    if omega_rad_s is None:
+        rotation = "omega not given (estimated from the recording)"
+    else:
+        rotation = (f"omega {omega_rad_s:.4g} rad/s = {float(rad_s_to_rpm(omega_rad_s)):.4g} "
+                    f"rpm, Froude number {froude_number(omega_rad_s, radius_m):.3g}")
+    return f"tumbler {command}: {rotation} (R = {radius_m * 1e3:g} mm); {particles}"
 
 
 def print_warnings(data):

@@ -84,6 +84,8 @@ def run(args):
     scene = load_scene(args.scene)
     from sim.tumbler import run_scene
 
+    print(_rotation_echo(scene), flush=True)
+
     result = run_scene(scene, out, duration_s=args.duration, threads=args.threads,
                        resume=args.resume, progress=not args.no_progress)
     res = result.results
@@ -109,6 +111,26 @@ def run(args):
               f"{100 * est['max_overlap_ratio']:.3g} % of d; {est['wall_s']:.4g} s wall, "
               f"{est['steps_per_s']:.4g} steps/s")
     return 0
+
+
+def _rotation_echo(scene) -> str:
+    """omega (rad/s, rpm), Froude number and particle counts of a scene, before it runs."""
+    import math
+
+    from sim.fill import bed_particle_count
+
+    from .options import rotation_line
+
+    b = scene.bed
+    tracer_volume = sum(math.pi / 6 * t.diameter_m ** 3 for t in scene.tracers)
+    n_bed = bed_particle_count(scene.tumbler.radius_m, scene.tumbler.fill_fraction,
+                               b.diameter_m, b.diameter_spread, b.packing_fraction,
+                               tracer_volume)
+    wall = "smooth wall" if scene.wall.kind == "smooth" else \
+        f"rough wall of {scene.wall.particle_diameter_m * 1e3:g} mm beads"
+    return rotation_line("sim", scene.tumbler.omega_rad_s, scene.tumbler.radius_m,
+                         f"{n_bed:,} bed particles of {b.diameter_m * 1e3:g} mm + "
+                         f"{len(scene.tracers)} tracer(s), {wall}")
 
 
 def _export_liggghts(args, scene):

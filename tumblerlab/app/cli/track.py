@@ -45,6 +45,7 @@ def run(args):
         raise TumblerError(f"--frame-rate must be > 0; got {args.frame_rate}")
     options = track_options(option_values(args, TRACK))
     use_threads(run_values(args).get("threads"))
+    print(_rotation_echo(args.geometry), flush=True)
     res = track(args.stack, args.geometry, args.output, flat=args.flat, dark=args.dark,
                 frame_rate_hz=args.frame_rate, qa_dir=args.qa, options=options,
                 progress=not args.no_progress)
@@ -67,8 +68,30 @@ def run(args):
         print(f"  axis angle from the fixed bed: {c['axis_angle_estimate_rad']:.5f} +- "
               f"{c['axis_angle_err_rad']:.5f} rad")
     if "omega_estimate_rad_s" in c:
+        from tumblerlab.frame import rad_s_to_rpm
+
         print(f"  rotation rate from the fixed bed: {c['omega_estimate_rad_s']:.4f} +- "
-              f"{c['omega_estimate_err_rad_s']:.4f} rad/s")
+              f"{c['omega_estimate_err_rad_s']:.4f} rad/s "
+              f"({float(rad_s_to_rpm(c['omega_estimate_rad_s'])):.4g} rpm)")
     if "qa_figure" in c:
         print(f"  QA figure: {c['qa_figure']}")
     return 0
+
+
+def _rotation_echo(geometry_path) -> str:
+    """omega (rad/s, rpm), Froude number and the particles of a geometry file's case."""
+    from sim.fill import bed_particle_count
+    from tracking.geometry import Geometry
+
+    from .options import rotation_line
+
+    g = Geometry.from_toml(geometry_path)
+    c = g.case
+    try:
+        d = float(c["bed_particle_diameter_m"])
+        n = bed_particle_count(g.tumbler_radius_m, float(c["fill_fraction"]), d, 0.0, 0.6)
+        bed = f"in a bed of about {n:,} beads of {d * 1e3:g} mm ([case], packing 0.6)"
+    except (KeyError, TypeError, ValueError):
+        bed = "bed not described ([case])"
+    return rotation_line("track", g.omega_rad_s, g.tumbler_radius_m,
+                         f"1 tracer of {g.tracer_diameter_m * 1e3:g} mm {bed}")
