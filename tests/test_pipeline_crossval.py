@@ -1,11 +1,20 @@
-"""bench/crossval_liggghts.py: LIGGGHTS' logs read across continued jobs, and (when LIGGGHTS is
-installed) a comparison job that ended early goes on from its restart file; the
-comparison's measures on synthetic beds and tracks of known truth."""
+"""The cross-validation pipeline (tumblerlab.app.pipelines.crossval): LIGGGHTS' logs read
+across continued jobs, and (when LIGGGHTS is installed) a comparison job that ended early
+goes on from its restart file; the comparison's measures on synthetic beds and tracks of
+known truth; the command line's usage errors."""
 
 import shutil
+import subprocess
+import sys
+from pathlib import Path
 
 import numpy as np
 import pytest
+
+from tumblerlab.app.pipelines import crossval as cv
+from tumblerlab.errors import TumblerError
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def _thermo(steps, cpu_per_step):
@@ -17,7 +26,7 @@ def _write_deck(deck, n_settle=1000, n_steps=4000):
     (deck / "deck.json").write_text(f'{{"n_settle_steps": {n_settle}, "n_steps": {n_steps}}}')
 
 
-def test_totals_over_a_killed_job_and_its_continuation(cv, tmp_path):
+def test_totals_over_a_killed_job_and_its_continuation(tmp_path):
     deck = tmp_path / "liggghts"
     _write_deck(deck)
     # first job: settling (ended, Loop time), then the rotation killed at step 2500
@@ -26,7 +35,7 @@ def test_totals_over_a_killed_job_and_its_continuation(cv, tmp_path):
         "Loop time of 10.5 on 1 procs for 1000 steps with 100 atoms\n"
         "reset_timestep 0\nrun 4000\nStep Atoms KinEng CPU\n" +
         _thermo(range(0, 2501, 500), 0.02))
-    t = cv._liggghts_totals(deck)
+    t = cv.liggghts_totals(deck)
     assert t["steps"] == 1000 + 2500 and not t["finished"]
     assert t["seconds"] == pytest.approx(10.5 + 50.0)     # Loop time, then the last cpu
     # the continuation from the restart at step 2000 runs up to 4000
@@ -35,31 +44,31 @@ def test_totals_over_a_killed_job_and_its_continuation(cv, tmp_path):
         "".join(f"{s:10d} {100:8d} 1.0e-05 {(s - 2000) * 0.02:.4f}\n"
                 for s in range(2000, 4001, 500)) +
         "Loop time of 41.0 on 2 procs for 2000 steps with 100 atoms\n")
-    t = cv._liggghts_totals(deck)
+    t = cv.liggghts_totals(deck)
     assert t["steps"] == 1000 + 2500 + 2000 and t["finished"] and t["procs"] == 2
     assert t["seconds"] == pytest.approx(10.5 + 50.0 + 41.0)
-    assert [p.name for p in cv._part_logs(deck)] == ["log.txt", "log.part2.txt"]
+    assert [p.name for p in cv.part_logs(deck)] == ["log.txt", "log.part2.txt"]
 
 
-def test_the_newest_restart_includes_the_one_a_signal_forced(cv, tmp_path):
+def test_the_newest_restart_includes_the_one_a_signal_forced(tmp_path):
     import os
 
-    assert cv._newest_restart(tmp_path) is None
+    assert cv.newest_restart(tmp_path) is None
     for age_s, name in ((300, "restart.tumbler.a"), (200, "restart.tumbler.b"),
                         (100, "restart_forced_liggghts_438315.data")):
         (tmp_path / name).write_bytes(b"")
         os.utime(tmp_path / name, (1e9 - age_s, 1e9 - age_s))
-    assert cv._newest_restart(tmp_path).name == "restart_forced_liggghts_438315.data"
+    assert cv.newest_restart(tmp_path).name == "restart_forced_liggghts_438315.data"
     os.utime(tmp_path / "restart.tumbler.a", (1e9, 1e9))   # the deck wrote one since
-    assert cv._newest_restart(tmp_path).name == "restart.tumbler.a"
+    assert cv.newest_restart(tmp_path).name == "restart.tumbler.a"
 
 
-def test_a_settling_job_is_not_a_finished_rotation(cv, tmp_path):
+def test_a_settling_job_is_not_a_finished_rotation(tmp_path):
     deck = tmp_path / "liggghts"
     _write_deck(deck, n_settle=5000, n_steps=4000)
     (deck / "log.txt").write_text("run 5000\n" + _thermo(range(0, 4501, 500), 0.01))
-    assert not cv._liggghts_totals(deck)["finished"]      # step 4500 of the settling
-    assert not cv._liggghts_totals(tmp_path / "none")["finished"]
+    assert not cv.liggghts_totals(deck)["finished"]      # step 4500 of the settling
+    assert not cv.liggghts_totals(tmp_path / "none")["finished"]
 
 
 SCENE = """seed = 3
@@ -92,12 +101,12 @@ diameter_m = 0.004
 
 @pytest.mark.skipif(shutil.which("liggghts") is None or shutil.which("mpirun") is None,
                     reason="LIGGGHTS is not installed")
-def test_a_job_that_ended_early_goes_on_from_its_restart(cv, tmp_path, monkeypatch):
+def test_a_job_that_ended_early_goes_on_from_its_restart(tmp_path, monkeypatch):
     from sim.scene import parse_scene
     from tumblerlab.trackfile import read_track
 
     scene = parse_scene(SCENE, "scene.toml")
-    real = cv._mpirun
+    real = cv.mpirun
     calls = []
 
     def first_job_ends_at_half(deck, n_proc, args, log_path):
@@ -108,13 +117,13 @@ def test_a_job_that_ended_early_goes_on_from_its_restart(cv, tmp_path, monkeypat
             (deck / "in.tumbler").write_text("\n".join(text[:-1] + ["run 1100"]) + "\n")
         real(deck, n_proc, args, log_path)
 
-    monkeypatch.setattr(cv, "_mpirun", first_job_ends_at_half)
+    monkeypatch.setattr(cv, "mpirun", first_job_ends_at_half)
     track, _ = cv.run_liggghts(scene, tmp_path, 1, restart_interval_s=0.001,
                                max_sag_fraction=0.05)
     assert calls == ["in.tumbler", "in.continue"]
     deck = tmp_path / "liggghts"
     assert (deck / "log.part2.txt").exists() and (deck / "tracks.2.dump").exists()
-    totals = cv._liggghts_totals(deck)
+    totals = cv.liggghts_totals(deck)
     # settling 1000 steps, 1100 of rotation, then 1000 -> 2000 from the restart at step 1000
     assert totals["finished"] and totals["steps"] == 1000 + 1100 + 1000
     t = read_track(track).data["t"].to_numpy()
@@ -140,9 +149,9 @@ def _tilted_bed_track_file(path, angle_deg, layer_m, n_times=5, seed=0):
     slope = np.tan(np.radians(angle_deg))
     # a skin of beds just under the whole surface (what the plane fit sees) and the
     # equatorial slab filled from the surface down (what the layer measure sees)
-    xy = rng.uniform(-R_M, R_M, (900, 2))
+    xy = rng.uniform(-R_M, R_M, (300, 2))
     skin = np.column_stack([xy, -0.015 + xy[:, 1] * slope - rng.uniform(0, 5e-4, len(xy))])
-    slab = rng.uniform((-D_BED_M, -2 * D_BED_M, -R_M), (D_BED_M, 2 * D_BED_M, 0.0), (400, 3))
+    slab = rng.uniform((-D_BED_M, -2 * D_BED_M, -R_M), (D_BED_M, 2 * D_BED_M, 0.0), (250, 3))
     slab = slab[slab[:, 2] < -0.015 + slab[:, 1] * slope]
     pts = np.concatenate([skin, slab])
     pts = pts[np.linalg.norm(pts, axis=1) < R_M - D_BED_M / 2]
@@ -161,7 +170,7 @@ def _tilted_bed_track_file(path, angle_deg, layer_m, n_times=5, seed=0):
 
 
 @pytest.fixture(scope="module")
-def tilted_beds(cv, tmp_path_factory):
+def tilted_beds(tmp_path_factory):
     """surface_and_layer of beds at 30 deg (two random fills) and at 33 deg, layer 6 mm."""
     folder = tmp_path_factory.mktemp("beds")
     got = {}
@@ -189,7 +198,7 @@ def test_surface_angle_and_layer_of_a_known_bed(tilted_beds):
     assert tilted_beds["wall_rotation"] == pytest.approx(1.0, abs=1e-9)
 
 
-def test_circulation_stats_recover_known_drifts_and_cut_at_t_max(cv, tmp_path):
+def test_circulation_stats_recover_known_drifts_and_cut_at_t_max(tmp_path):
     from compare.kinematic import kinematic_metadata, kinematic_track
 
     a = kinematic_track(6, drift_m=1e-3, meta=kinematic_metadata(wall_kind="smooth"))
@@ -208,7 +217,7 @@ def test_circulation_stats_recover_known_drifts_and_cut_at_t_max(cv, tmp_path):
     assert 1 <= cut[0] < 6 and 1 <= cut[1] < 6
 
 
-def test_table_rows_judge_each_quantity_against_its_tolerance(cv, tilted_beds):
+def test_table_rows_judge_each_quantity_against_its_tolerance(tilted_beds):
     wall_s = {"tumblerlab_s": 10.0, "tumblerlab_M_steps_s": 5.0, "tumblerlab_threads": 1,
               "liggghts_s": 20.0, "liggghts_M_steps_s": 2.5, "liggghts_procs": 1,
               "liggghts_stopped_early": False}
@@ -223,7 +232,7 @@ def test_table_rows_judge_each_quantity_against_its_tolerance(cv, tilted_beds):
     assert next(r for r in rows if "RMS difference" in r).endswith("| differs |")
 
 
-def test_yardstick_compares_two_runs_of_one_engine(cv, tmp_path, tilted_beds):
+def test_yardstick_compares_two_runs_of_one_engine(tmp_path, tilted_beds):
     from compare.kinematic import kinematic_metadata, kinematic_track
 
     paths = []
@@ -231,7 +240,7 @@ def test_yardstick_compares_two_runs_of_one_engine(cv, tmp_path, tilted_beds):
         tr = kinematic_track(6, drift_m=drift, meta=kinematic_metadata(wall_kind="smooth"))
         tr.write(tmp_path / f"{name}.h5", "tracer0")
         paths.append(tmp_path / f"{name}.h5")
-    with pytest.raises(SystemExit, match="short of"):
+    with pytest.raises(TumblerError, match="short of"):
         cv.yardstick(paths[0], paths[1], R_M, OMEGA, D_BED_M, t_max=1e3)
     # the statistics themselves: circulation_stats and surface_and_layer, tested above
     y = {"surface": [tilted_beds["a"], tilted_beds["steep"]],
@@ -245,7 +254,7 @@ def test_yardstick_compares_two_runs_of_one_engine(cv, tmp_path, tilted_beds):
     assert angle == pytest.approx(-3.0, abs=1.0) and f"| {angle:+.2f} (" in rows[0]
 
 
-def test_snapshots_leave_out_a_track_that_lacks_later_times(cv, tmp_path):
+def test_snapshots_leave_out_a_track_that_lacks_later_times(tmp_path):
     from compare.kinematic import kinematic_metadata
     from tumblerlab.trackfile import TrackWriter
 
@@ -257,6 +266,33 @@ def test_snapshots_leave_out_a_track_that_lacks_later_times(cv, tmp_path):
                      vx=np.zeros(n), vy=np.zeros(n), vz=np.zeros(n))
     times, P, V = cv.snapshots(tmp_path / "run.h5")
     assert P.shape == V.shape == (6, 2, 3) and times[-1] == pytest.approx(0.25)
-    assert cv._last_time(tmp_path / "run.h5") == pytest.approx(0.25)
+    assert cv.last_time(tmp_path / "run.h5") == pytest.approx(0.25)
     times, P, _ = cv.snapshots(tmp_path / "run.h5", t_max=0.1)   # all three reach 0.1 s
     assert P.shape == (3, 3, 3)
+
+
+def test_results_are_written_as_a_table_raw_numbers_and_a_figure(tilted_beds, tmp_path):
+    import json
+
+    wall_s = {"tumblerlab_s": 10.0, "tumblerlab_M_steps_s": 5.0, "tumblerlab_threads": 1,
+              "liggghts_s": 20.0, "liggghts_M_steps_s": 2.5, "liggghts_procs": 1,
+              "liggghts_stopped_early": True}
+    results = {"smooth": {"tumblerlab": tilted_beds["a"], "liggghts": tilted_beds["steep"],
+                          "circulations": {}, "wall_s": wall_s, "rotation_compared_s": 0.2}}
+    table = cv.write_results(results, tmp_path, "crossval_smooth")
+    assert table.splitlines()[0].startswith("| wall | quantity | tumblerlab | LIGGGHTS |")
+    assert "stopped early" in table and table == cv.results_markdown(results)
+    assert (tmp_path / "crossval_smooth.md").read_text() == table + "\n"
+    raw = json.loads((tmp_path / "crossval_smooth.json").read_text())
+    assert raw["smooth"]["tumblerlab"]["angle_deg"] == pytest.approx(
+        tilted_beds["a"]["angle_deg"])
+    assert (tmp_path / "crossval_smooth_angle.png").stat().st_size > 10_000
+
+
+def test_the_script_refuses_a_malformed_yardstick(tmp_path):
+    script = ROOT / "bench" / "crossval_liggghts.py"
+    for item, message in (("rough=x.h5", "WALL one of smooth"),
+                          (f"smooth={tmp_path / 'none.h5'}", "is not a file")):
+        got = subprocess.run([sys.executable, str(script), "-o", str(tmp_path), "--wall",
+                              "smooth", "--yardstick", item], capture_output=True, text=True)
+        assert got.returncode == 2 and message in got.stderr, got.stderr
