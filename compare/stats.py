@@ -277,8 +277,10 @@ def case_statistics(circ: pd.DataFrame, *, x_bin_m=0.01, depth_bin_m=0.005, min_
     """
     rng = _rng(rng)
     rows = []
-    if circ.empty:
-        return pd.DataFrame(rows)
+    if circ.empty:   # no circulation: the table's columns all the same, no row
+        fields = describe_columns(np.empty((1, 0)), n_resamples=n_resamples)[0]
+        return pd.DataFrame(columns=["case", "binning", "bin_low_m", "bin_high_m", "quantity",
+                                     *fields])
     edges = {"abs_x": bin_edges(circ["start_abs_x_m"], x_bin_m),
              "depth": bin_edges(circ["start_depth_m"], depth_bin_m,
                                 start=min(0.0, float(np.nanmin(circ["start_depth_m"]))))}

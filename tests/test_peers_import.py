@@ -40,7 +40,7 @@ def snapshot(step, rows, columns="id type x y z vx vy vz radius", time=None,
 def rows_at(step):
     # atom 1: a tracer moving along x; atom 2: a wall particle (type 2); atom 3: bed
     return [(2, 2, 0.0, 0.0, -0.072, 0, 0, 0, 0.002),
-            (1, 1, 0.001 * step / 1000, 0.01, -0.05, 0.1, 0, 0, 0.0015),
+            (1, 1, 0.001 * (step % 20_000) / 1000, 0.01, -0.05, 0.1, 0, 0, 0.0015),  # stays inside
             (3, 1, -0.02, 0.0, -0.06, 0, 0, 0, 0.002)]
 
 

@@ -218,3 +218,144 @@ def test_bad_track_name(tmp_path):
     with tf.TrackWriter(tmp_path / "n.h5") as w:
         with pytest.raises(TrackFileError, match="track name"):
             w.create_track("a/b", make_meta())
+
+
+# ------------------------------------------------------------------ integrity (format 2)
+
+def _flip_byte(path, offset):
+    with open(path, "r+b") as fh:
+        fh.seek(offset)
+        byte = fh.read(1)
+        fh.seek(offset)
+        fh.write(bytes([byte[0] ^ 0x10]))
+
+
+def test_every_dataset_is_checksummed_in_format_2(tmp_path):
+    path = tmp_path / "c.h5"
+    cols = sample_columns(30)
+    cols["flags"] = np.zeros(30, np.uint8)
+    tf.write_track(path, "tracer", cols, make_meta())
+    with h5py.File(path, "r") as f:
+        assert f.attrs["format_version"] == 2 == tf.FORMAT_VERSION
+        names = []
+        f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
+        assert sorted(names) == [f"tracks/tracer/{c}" for c in ("flags", "t", "x", "y", "z")]
+        assert all(f[n].fletcher32 for n in names)
+
+
+def test_version_1_file_without_checksums_is_still_read(tmp_path):
+    path = tmp_path / "v1.h5"
+    cols = sample_columns(12)
+    with h5py.File(path, "w") as f:                 # as tumblerlab 0.1 wrote it
+        f.attrs.update({"format": "tumblerlab-track", "format_version": 1,
+                        **make_meta().to_attrs()})
+        g = f.create_group("tracks/tracer")
+        g.attrs["n_samples"] = 12
+        for c, v in cols.items():
+            g.create_dataset(c, data=v, maxshape=(None,), chunks=(4096,)).attrs["unit"] = \
+                "s" if c == "t" else "m"
+    track = tf.read_track(path)
+    np.testing.assert_array_equal(track.data["x"], cols["x"])
+    with tf.TrackWriter(path, "a") as w:            # appending keeps it a version-1 file
+        w.append("tracer", **sample_columns(3, t0=1.0))
+    assert len(tf.read_track(path).data) == 15
+
+
+def test_flipped_bit_in_a_sample_is_caught_by_the_checksum(tmp_path):
+    path = tmp_path / "flip.h5"
+    tf.write_track(path, "tracer", sample_columns(500), make_meta())
+    with h5py.File(path, "r") as f:
+        ds = f["tracks/tracer/y"]
+        info = ds.id.get_chunk_info(0)       # chunked: get_offset() is for contiguous data
+        offset = info.byte_offset + 8 * 123 + 3     # a byte of sample 123
+    tf.read_track(path)
+    _flip_byte(path, offset)
+    with pytest.raises(TrackFileError,
+                       match=r"flip\.h5: track 'tracer': column 'y', samples 0\.\.499 "
+                             r"cannot be read \(file damaged"):
+        tf.read_track(path)
+
+
+def test_flipped_bit_in_the_metadata_is_caught(tmp_path):
+    import struct
+
+    path = tmp_path / "meta.h5"
+    tf.write_track(path, "tracer", sample_columns(20), make_meta(tumbler_radius_m=0.0713))
+    raw = path.read_bytes()
+    offset = raw.find(struct.pack("<d", 0.0713))
+    assert offset > 0 and raw.count(struct.pack("<d", 0.0713)) == 1
+    _flip_byte(path, offset + 2)
+    with pytest.raises(TrackFileError, match=r"meta\.h5.*damaged HDF5 file .*checksum"):
+        tf.read_track(path)
+
+
+def test_sample_far_outside_the_tumbler_is_named(tmp_path):
+    cols = sample_columns(40)
+    cols["z"][17] = 1e6
+    path = tmp_path / "far.h5"
+    tf.write_track(path, "tracer", cols, make_meta())
+    with pytest.raises(TrackFileError, match=r"far\.h5: track 'tracer': column 'z' at sample 17 "
+                                             r"\(t = 0\.17 s\).*outside the tumbler"):
+        tf.read_track(path)
+
+
+def test_radius_too_small_for_the_samples_is_named(tmp_path):
+    cols = sample_columns(40)
+    cols["x"], cols["y"], cols["z"] = np.zeros(40), np.zeros(40), np.full(40, -0.055)
+    tf.write_track(tmp_path / "ok.h5", "tracer", cols, make_meta(tumbler_radius_m=0.07))
+    tf.read_track(tmp_path / "ok.h5")
+    # the stated margin: up to 25 % beyond the radius is a measurement's scatter
+    r_edge = 0.055 / (1 + tf.RADIUS_MARGIN_FRACTION)
+    tf.write_track(tmp_path / "edge.h5", "tracer", cols, make_meta(tumbler_radius_m=r_edge * 1.001))
+    tf.read_track(tmp_path / "edge.h5")
+    tf.write_track(tmp_path / "small.h5", "tracer", cols, make_meta(tumbler_radius_m=0.03))
+    with pytest.raises(TrackFileError, match=r"column 'z' at sample 0 .*0\.055 m from the centre, "
+                                             r"outside the tumbler \(tumbler_radius_m = 0\.03 m"
+                                             r" \+ 25%\); 40 sample\(s\) outside"):
+        tf.read_track(tmp_path / "small.h5")
+
+
+@pytest.mark.parametrize("value, shown", [(-5, "-5"), ("abc", "'abc'"), (2.5, "2.5"),
+                                          (True, "True")])
+def test_bad_n_samples_is_refused_everywhere(tmp_path, value, shown):
+    path = tmp_path / "n.h5"
+    tf.write_track(path, "tracer", sample_columns(10), make_meta())
+    with h5py.File(path, "r+") as f:
+        f["tracks/tracer"].attrs["n_samples"] = value
+    message = (rf"n\.h5: track 'tracer': attribute 'n_samples' is {shown}; expected a "
+               rf"non-negative integer")
+    for reader in (tf.read_track, tf.time_spans, tf.read_tracks):
+        with pytest.raises(TrackFileError, match=message):
+            reader(path)
+    with pytest.raises(TrackFileError, match=message):
+        with tf.TrackWriter(path, "a") as w:
+            w.append("tracer", **sample_columns(2, t0=5.0))
+
+
+def test_time_not_increasing_names_the_sample(tmp_path):
+    path = tmp_path / "t.h5"
+    tf.write_track(path, "tracer", sample_columns(10), make_meta())
+    with h5py.File(path, "r+") as f:
+        f["tracks/tracer/t"][6] = 0.01
+    with pytest.raises(TrackFileError, match=r"track 'tracer': column 't' is not strictly "
+                                             r"increasing at sample 6 \(0\.05 s, then 0\.01 s\)"):
+        tf.read_track(path)
+
+
+def test_invalid_metadata_leaves_an_existing_file_untouched(tmp_path):
+    path = tmp_path / "keep.h5"
+    tf.write_track(path, "tracer", sample_columns(10), make_meta())
+    before = path.read_bytes()
+    bad = make_meta(wall_kind="rough", wall_particle_diameter_m=0.0)
+    with pytest.raises(TrackFileError, match="a rough wall needs 'wall_particle_diameter_m' > 0"):
+        tf.TrackWriter(path, "w", file_metadata=bad)
+    assert path.read_bytes() == before
+
+
+def test_unwritable_target_is_named_as_a_write_failure(tmp_path):
+    (tmp_path / "afile").write_text("x")
+    for target, why in [(tmp_path / "nofolder" / "t.h5", "folder .*nofolder does not exist"),
+                        (tmp_path / "afile" / "t.h5", ".*afile is a file, not a folder"),
+                        (tmp_path, "it is a folder")]:
+        with pytest.raises(TrackFileError, match=rf"cannot write the track file \({why}\)"):
+            tf.TrackWriter(target, "w")

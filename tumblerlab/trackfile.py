@@ -5,12 +5,12 @@ This is the one data contract between the packages: :mod:`tracking` and
 other engines' output into it. The layout is documented in
 ``docs/trackfile.md`` and versioned by :data:`FORMAT_VERSION`.
 
-Layout (version 1)
+Layout (version 2)
 ------------------
 ::
 
     /                          attrs: format = "tumblerlab-track",
-                                      format_version = 1,
+                                      format_version = 2,
                                       + file-level metadata (defaults for every track)
     /tracks/<name>/            group, attrs: per-track metadata (overrides the file's),
                                       n_samples = samples committed so far
@@ -24,7 +24,15 @@ and flushes after each append, then raises ``n_samples``. A reader trusts
 only the first ``n_samples`` rows, so a producer killed between two appends
 leaves a readable file holding every committed sample.
 
-Positions may be NaN only where ``flags`` has the :data:`FLAG_LOST` bit.
+Version 2 adds integrity: every dataset carries an HDF5 fletcher32 checksum and
+the file is written with HDF5 1.8+ object headers, which checksum the metadata
+(attributes) too, so a flipped bit anywhere is an error on reading, not a
+silently different number. Version 1 files (no checksums) are still read.
+
+Positions may be NaN only where ``flags`` has the :data:`FLAG_LOST` bit; a
+finite position must lie within the tumbler radius plus
+:data:`RADIUS_MARGIN_FRACTION` of it (a measurement may scatter past the wall,
+a wrong radius or a damaged sample may not).
 """
 
 from __future__ import annotations
@@ -32,7 +40,9 @@ from __future__ import annotations
 import dataclasses
 import json
 import math
+import os
 import re
+from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
@@ -65,7 +75,16 @@ __all__ = [
 ]
 
 FORMAT_NAME = "tumblerlab-track"
-FORMAT_VERSION = 1
+FORMAT_VERSION = 2
+#: Versions this module reads: 1 (no checksums) and 2 (fletcher32 on every dataset).
+READABLE_VERSIONS = (1, 2)
+#: A finite position must satisfy ``|p| <= (1 + RADIUS_MARGIN_FRACTION) * tumbler_radius_m``:
+#: a tracked position may scatter past the wall by its measurement error (a few mm in a
+#: tumbler of several cm), a simulated one by a wall-particle radius; a sample beyond this
+#: is a damaged file, a wrong unit or a wrong radius in the metadata.
+RADIUS_MARGIN_FRACTION = 0.25
+#: HDF5 object-header versions with metadata checksums (HDF5 >= 1.8 reads them).
+_LIBVER = ("v108", "latest")
 
 #: ``flags`` bit: the tracer was not found in this sample; x, y, z are NaN.
 FLAG_LOST = 1
@@ -263,12 +282,55 @@ def _open(path, mode):
     import h5py
 
     path = Path(path)
+    if mode != "r":
+        _check_writable(path, mode)
     try:
+        if mode == "w":
+            return h5py.File(path, mode, libver=_LIBVER)
         return h5py.File(path, mode)
-    except FileNotFoundError:
-        raise TrackFileError(f"{path}: no such file") from None
     except OSError as exc:
-        raise TrackFileError(f"{path}: not a readable HDF5 track file ({exc})") from None
+        if mode != "r":
+            raise TrackFileError(f"{path}: cannot write the track file "
+                                 f"({_reason(exc)})") from None
+        if isinstance(exc, FileNotFoundError):
+            raise TrackFileError(f"{path}: no such file") from None
+        raise TrackFileError(f"{path}: not a readable HDF5 track file ({_reason(exc)})") from None
+
+
+def _reason(exc) -> str:
+    """The short cause of an OSError (h5py's messages span several clauses)."""
+    if getattr(exc, "errno", None):
+        return os.strerror(exc.errno)
+    return " ".join(str(exc).split())
+
+
+def _check_writable(path: Path, mode: str):
+    """Refuse, in one line, a target that cannot be written, before anything is opened."""
+    parent = path.parent if str(path.parent) else Path(".")
+    if path.is_dir():
+        raise TrackFileError(f"{path}: cannot write the track file (it is a folder)")
+    if parent.exists() and not parent.is_dir():
+        raise TrackFileError(f"{path}: cannot write the track file ({parent} is a file, "
+                             f"not a folder)")
+    if not parent.is_dir():
+        raise TrackFileError(f"{path}: cannot write the track file (folder {parent} "
+                             f"does not exist)")
+    if path.exists() and not os.access(path, os.W_OK):
+        raise TrackFileError(f"{path}: cannot write the track file (the file is read-only)")
+    if not path.exists() and not os.access(parent, os.W_OK | os.X_OK):
+        raise TrackFileError(f"{path}: cannot write the track file (folder {parent} "
+                             f"is not writable)")
+
+
+@contextmanager
+def _damage_as_error(path, where=None):
+    """Turn HDF5's errors on a damaged file (bad checksum, broken header) into one line."""
+    try:
+        yield
+    except TrackFileError:
+        raise
+    except (OSError, KeyError, RuntimeError, ValueError) as exc:
+        raise TrackFileError(f"{where or path}: damaged HDF5 file ({_reason(exc)})") from None
 
 
 class TrackWriter:
@@ -295,15 +357,20 @@ class TrackWriter:
         if mode not in ("w", "a"):
             raise ValueError("mode must be 'w' or 'a'")
         self.path = Path(path)
+        if file_metadata is not None:   # before opening: "w" would truncate an existing file
+            file_metadata.validate(f"{self.path}: file metadata")
         self._file = _open(self.path, mode)
         root = self._file.attrs
         if mode == "w" or "format" not in root:
             root["format"] = FORMAT_NAME
             root["format_version"] = FORMAT_VERSION
         else:
-            _check_format(self._file, self.path)
+            try:
+                _check_format(self._file, self.path)
+            except TrackFileError:
+                self._file.close()
+                raise
         if file_metadata is not None:
-            file_metadata.validate(f"{self.path}: file metadata")
             for key, value in file_metadata.to_attrs().items():
                 root[key] = value
         self._tracks = self._file.require_group("tracks")
@@ -383,7 +450,7 @@ class TrackWriter:
         group.attrs["n_samples"] = 0
         for col, (dtype, unit) in spec.items():
             ds = group.create_dataset(col, shape=(0,), maxshape=(None,), dtype=dtype,
-                                      chunks=(int(chunk_samples or _CHUNK),))
+                                      chunks=(int(chunk_samples or _CHUNK),), fletcher32=True)
             ds.attrs["unit"] = unit
         self._columns[name] = tuple(spec)
         self._groups[name] = group
@@ -447,7 +514,7 @@ class TrackWriter:
         n_new = t.size
         if n_new == 0:
             return 0
-        n_old = int(group.attrs["n_samples"])
+        n_old = _n_samples(group.attrs, f"{self.path}: track '{name}'")
         last = self._last_t.get(name)
         if last is None and n_old > 0:
             last = float(group["t"][n_old - 1])
@@ -496,23 +563,24 @@ def _check_format(f, path):
     version = f.attrs.get("format_version")
     if isinstance(version, np.generic):
         version = version.item()
-    if version is None or version != FORMAT_VERSION:
+    if version is None or isinstance(version, bool) or version not in READABLE_VERSIONS:
         raise TrackFileError(f"{path}: track format version {version} is not supported "
-                             f"(this tumblerlab {__version__} reads version {FORMAT_VERSION})")
+                             f"(this tumblerlab {__version__} reads versions "
+                             f"{', '.join(map(str, READABLE_VERSIONS))})")
     if "tracks" not in f:
         raise TrackFileError(f"{path}: group '/tracks' is missing")
 
 
 def list_tracks(path) -> list[str]:
     """Names of the tracks in a file, in creation-independent sorted order."""
-    with _open(path, "r") as f:
+    with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
         return sorted(f["tracks"].keys())
 
 
 def read_metadata(path, name: str | None = None) -> TrackMetadata:
     """Metadata of one track (default: the only or first track)."""
-    with _open(path, "r") as f:
+    with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
         name = _pick(f, path, name)
         attrs = dict(f.attrs)
@@ -532,21 +600,57 @@ def _pick(f, path, name):
     return name
 
 
+def _n_samples(group_attrs, where) -> int:
+    """The committed length, checked: a non-negative integer."""
+    if "n_samples" not in group_attrs:
+        raise TrackFileError(f"{where}: attribute 'n_samples' is missing")
+    n = group_attrs["n_samples"]
+    if isinstance(n, bytes):
+        n = n.decode(errors="replace")
+    if isinstance(n, np.ndarray) and n.shape == ():
+        n = n[()]
+    if isinstance(n, np.generic):
+        n = n.item()
+    if isinstance(n, bool) or not isinstance(n, int):
+        raise TrackFileError(f"{where}: attribute 'n_samples' is {n!r}; expected a "
+                             f"non-negative integer (file damaged)")
+    if n < 0:
+        raise TrackFileError(f"{where}: attribute 'n_samples' is {int(n)}; expected a "
+                             f"non-negative integer (file damaged)")
+    return int(n)
+
+
+def _read_column(ds, n, where, col):
+    """The first ``n`` values; a checksum failure names the samples it spoils."""
+    try:
+        return ds[:n]
+    except OSError as exc:
+        chunk = (ds.chunks or (max(n, 1),))[0]
+        for start in range(0, n, chunk):
+            try:
+                ds[start:min(start + chunk, n)]
+            except OSError:
+                raise TrackFileError(f"{where}: column '{col}', samples {start}.."
+                                     f"{min(start + chunk, n) - 1} cannot be read (file "
+                                     f"damaged: {_reason(exc)})") from None
+        raise TrackFileError(f"{where}: column '{col}' cannot be read ({_reason(exc)})") from None
+
+
 def _read_group(f, path, name, file_attrs=None) -> Track:
     group = f["tracks"][name]
     where = f"{path}: track '{name}'"
     attrs = dict(f.attrs) if file_attrs is None else dict(file_attrs)
     group_attrs = dict(group.attrs)
     attrs.update(group_attrs)
-    if "n_samples" not in group_attrs:
-        raise TrackFileError(f"{where}: attribute 'n_samples' is missing")
-    n = int(group_attrs["n_samples"])
+    n = _n_samples(group_attrs, where)
     meta = TrackMetadata.from_attrs({k: v for k, v in attrs.items() if k != "n_samples"}, where)
     data, units = {}, {}
     for col in list(REQUIRED_COLUMNS) + sorted(set(group.keys()) - set(REQUIRED_COLUMNS)):
         if col not in group:
             raise TrackFileError(f"{where}: required column '{col}' is missing")
         ds = group[col]
+        if not hasattr(ds, "dtype"):
+            raise TrackFileError(f"{where}: '{col}' is a group, expected a column")
         if ds.ndim != 1:
             raise TrackFileError(f"{where}: column '{col}' must be 1-D; has shape {ds.shape}")
         if ds.shape[0] < n:
@@ -557,23 +661,23 @@ def _read_group(f, path, name, file_attrs=None) -> Track:
         if ds.dtype.kind != kind and not (kind in "iu" and ds.dtype.kind in "iu"):
             raise TrackFileError(f"{where}: column '{col}' has dtype {ds.dtype}, expected "
                                  f"{np.dtype(expected_dtype)}")
-        try:
-            data[col] = ds[:n]
-        except OSError as exc:
-            raise TrackFileError(f"{where}: column '{col}' cannot be read ({exc})") from None
+        data[col] = _read_column(ds, n, where, col)
         unit = ds.attrs.get("unit", "")
         units[col] = unit.decode() if isinstance(unit, bytes) else str(unit)
-    _validate_samples(data, where)
+    _validate_samples(data, where, meta)
     return Track(name=name, data=pd.DataFrame(data), meta=meta, units=units)
 
 
-def _validate_samples(data, where):
+def _validate_samples(data, where, meta=None):
     t = data["t"]
     if np.any(~np.isfinite(t)):
-        raise TrackFileError(f"{where}: column 't' holds NaN or infinite values")
+        i = int(np.argmax(~np.isfinite(t)))
+        raise TrackFileError(f"{where}: column 't' is {t[i]} at sample {i}; expected finite "
+                             f"times")
     if np.any(np.diff(t) <= 0):
         i = int(np.argmax(np.diff(t) <= 0))
-        raise TrackFileError(f"{where}: column 't' is not strictly increasing at sample {i + 1}")
+        raise TrackFileError(f"{where}: column 't' is not strictly increasing at sample {i + 1} "
+                             f"({t[i]:.9g} s, then {t[i + 1]:.9g} s)")
     lost = np.zeros(t.shape, bool)
     if "flags" in data:
         lost = (data["flags"].astype(np.int64) & FLAG_LOST) != 0
@@ -583,6 +687,21 @@ def _validate_samples(data, where):
             i = int(np.argmax(bad))
             raise TrackFileError(f"{where}: column '{col}' is NaN at sample {i} "
                                  f"(t = {t[i]:g} s) without the 'lost' flag")
+    if meta is not None and len(t):
+        limit = (1.0 + RADIUS_MARGIN_FRACTION) * meta.tumbler_radius_m
+        with np.errstate(invalid="ignore"):
+            r = np.sqrt(data["x"] ** 2 + data["y"] ** 2 + data["z"] ** 2)
+            outside = r > limit
+        if np.any(outside):
+            i = int(np.argmax(outside))
+            col = max(("x", "y", "z"), key=lambda c: abs(data[c][i]))
+            raise TrackFileError(
+                f"{where}: column '{col}' at sample {i} (t = {t[i]:g} s): the position "
+                f"({data['x'][i]:.6g}, {data['y'][i]:.6g}, {data['z'][i]:.6g}) m lies "
+                f"{r[i]:.6g} m from the centre, outside the tumbler (tumbler_radius_m = "
+                f"{meta.tumbler_radius_m:g} m + {RADIUS_MARGIN_FRACTION:.0%}); "
+                f"{int(outside.sum())} sample(s) outside: a damaged sample, a wrong unit "
+                f"or a wrong radius")
 
 
 def read_track(path, name: str | None = None) -> Track:
@@ -592,9 +711,10 @@ def read_track(path, name: str | None = None) -> Track:
     ------
     TrackFileError
         Naming the file, the track and the field, if anything is missing,
-        malformed, of an unknown version, or NaN without the lost flag.
+        malformed, damaged (a checksum fails), of an unknown version, NaN
+        without the lost flag, or outside the tumbler.
     """
-    with _open(path, "r") as f:
+    with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
         return _read_group(f, path, _pick(f, path, name))
 
@@ -602,10 +722,14 @@ def read_track(path, name: str | None = None) -> Track:
 def iter_tracks(path) -> Iterator[Track]:
     """Yield every track of a file in name order, one at a time."""
     with _open(path, "r") as f:
-        _check_format(f, path)
-        file_attrs = dict(f.attrs)          # read once, not once per track
-        for name in sorted(f["tracks"].keys()):
-            yield _read_group(f, path, name, file_attrs)
+        with _damage_as_error(path):
+            _check_format(f, path)
+            file_attrs = dict(f.attrs)          # read once, not once per track
+            names = sorted(f["tracks"].keys())
+        for name in names:
+            with _damage_as_error(path, f"{path}: track '{name}'"):
+                track = _read_group(f, path, name, file_attrs)
+            yield track
 
 
 def read_tracks(path) -> dict[str, Track]:
@@ -628,16 +752,15 @@ def time_spans(path) -> dict[str, tuple[float, float, int]]:
         samples has NaN times.
     """
     spans = {}
-    with _open(path, "r") as f:
+    with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
         for name in sorted(f["tracks"].keys()):
             group = f["tracks"][name]
             where = f"{path}: track '{name}'"
-            if "n_samples" not in group.attrs:
-                raise TrackFileError(f"{where}: attribute 'n_samples' is missing")
+            n = _n_samples(group.attrs, where)
             if "t" not in group:
                 raise TrackFileError(f"{where}: required column 't' is missing")
-            n, ds = int(group.attrs["n_samples"]), group["t"]
+            ds = group["t"]
             if ds.ndim != 1 or ds.shape[0] < n:
                 raise TrackFileError(f"{where}: column 't' holds {ds.shape} samples but "
                                      f"n_samples says {n} (file damaged)")

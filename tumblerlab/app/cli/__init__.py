@@ -6,19 +6,28 @@ import their heavy dependencies (numba, matplotlib, dask) inside the handler,
 so ``tumbler --help`` stays fast. Only working subcommands are listed in
 :data:`COMMAND_MODULES`.
 
-A :class:`~tumblerlab.errors.TumblerError` (a user's mistake) ends the command
-with a one-line message on stderr and exit status 2; an interrupted command
-exits with 130.
+A :class:`~tumblerlab.errors.TumblerError` (a user's mistake) or an operating-system
+error on a user's file (missing, read-only, disk full) ends the command with a
+one-line message on stderr and exit status 2; a command that ran but whose output
+cannot serve (no frame found, no complete circulation) prints a warning line and
+exits with :data:`EXIT_USELESS` (3); an interrupted command exits with 130. When
+the reader of the output goes away (``tumbler info T.h5 | head``) the command stops
+quietly with status 1, as Python's documentation on SIGPIPE recommends.
 """
 
 from __future__ import annotations
 
 import argparse
 import importlib
+import os
 import sys
 
 from tumblerlab._version import __version__
 from tumblerlab.errors import TumblerError
+
+#: Exit status of a command that ran but whose output cannot serve (documented per command
+#: in README.md): every frame lost, no complete circulation.
+EXIT_USELESS = 3
 
 #: Modules that each register one subcommand, in the order ``--help`` lists them.
 COMMAND_MODULES = [
@@ -57,17 +66,35 @@ def main(argv=None) -> int:
         return 1
     try:
         result = args.func(args)
+        sys.stdout.flush()      # a closed pipe shows here, not at interpreter exit
+    except BrokenPipeError:
+        _stdout_to_devnull()
+        return 1
     except TumblerError as exc:
         print(f"tumbler {args.command}: error: {exc}", file=sys.stderr)
         return 2
-    except (FileNotFoundError, IsADirectoryError, PermissionError) as exc:
-        print(f"tumbler {args.command}: error: {exc.filename or ''}: {exc.strerror}",
+    except OSError as exc:      # a user's file or disk: missing, read-only, full, a folder
+        where = exc.filename if exc.filename is not None else ""
+        if getattr(exc, "filename2", None):
+            where = f"{where} -> {exc.filename2}"
+        why = exc.strerror or " ".join(str(exc).split())
+        print(f"tumbler {args.command}: error: {where}{': ' if where else ''}{why}",
               file=sys.stderr)
         return 2
     except KeyboardInterrupt:
         print(f"tumbler {args.command}: interrupted", file=sys.stderr)
         return 130
     return int(result or 0)
+
+
+def _stdout_to_devnull():
+    """Point stdout at devnull so the interpreter's final flush cannot raise again
+    (https://docs.python.org/3/library/signal.html#note-on-sigpipe)."""
+    try:
+        devnull = os.open(os.devnull, os.O_WRONLY)
+        os.dup2(devnull, sys.stdout.fileno())
+    except (OSError, ValueError):   # stdout is not a real file (a test's capture)
+        pass
 
 
 if __name__ == "__main__":  # pragma: no cover

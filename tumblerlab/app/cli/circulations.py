@@ -28,6 +28,7 @@ def run_circulations(args):
     data = load_circulations(args.tracks, options, experiment_options=experiment_options,
                              include_alternatives=args.all_tracks,
                              progress=not args.no_progress and len(args.tracks) > 1)
+    missing = no_circulation_warnings(data)
     print_warnings(data)
     out = Path(args.output)
     data.circulations.to_csv(out, index=False)
@@ -38,6 +39,10 @@ def run_circulations(args):
     counts = circ["status"].value_counts().to_dict() if len(circ) else {}
     print(f"{out}: {len(circ)} circulation(s) from {len(data.tracks)} track(s): "
           + ", ".join(f"{v} {k}" for k, v in sorted(counts.items())))
+    if len(missing) == len(data.metadata):    # not one complete circulation anywhere
+        from tumblerlab.app.cli import EXIT_USELESS
+
+        return EXIT_USELESS
     return 0
 
 
@@ -64,3 +69,22 @@ def _write_samples(paths, options, experiment_options, out: Path, all_tracks):
     pd.concat(frames, ignore_index=True).to_csv(out, index=False)
     print(f"{out}: {sum(len(f) for f in frames)} sample(s)")
 
+
+def no_circulation_warnings(data) -> list[str]:
+    """Add to ``data.warnings`` one line per case without a complete circulation; return them.
+
+    Such a case has no drift, displacement or period to report: ``tumbler circulations``
+    exits with status 3 when no case has one, ``tumbler compare`` when any case lacks one.
+    """
+    circ = data.circulations
+    lines = []
+    for case in data.metadata:
+        rows = circ[circ["case"] == case] if len(circ) else circ
+        statuses = rows["status"].value_counts().to_dict() if len(rows) else {}
+        if statuses.get("complete", 0) == 0:
+            seen = ", ".join(f"{v} {k}" for k, v in sorted(statuses.items()))
+            lines.append(f"{case}: no complete circulation was found"
+                         f"{f' (only {seen})' if seen else ''}; it has no drift, "
+                         f"displacement or period")
+    data.warnings.extend(lines)
+    return lines

@@ -31,9 +31,16 @@ def run_compare(args):
                              segments_per_case=ropts.segments_per_case, rng=ropts.seed,
                              include_alternatives=args.all_tracks,
                              progress=not args.no_progress)
+    from .circulations import no_circulation_warnings
+
+    missing = no_circulation_warnings(data)   # also said in the report's warnings
     print_warnings(data)
     res = build_report(data, args.output, ropts)
     n = int((data.circulations["status"] == "complete").sum()) if len(data.circulations) else 0
     print(f"{res.directory / 'report.html'}: {len(data.metadata)} case(s), {n} complete "
           f"circulation(s), {len(res.files)} files")
+    if missing:       # a case without a circulation cannot be compared
+        from tumblerlab.app.cli import EXIT_USELESS
+
+        return EXIT_USELESS
     return 0

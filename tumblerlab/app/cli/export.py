@@ -40,6 +40,21 @@ def _run_vtk(args):
     return 0
 
 
+def _output_folder(out: Path) -> Path:
+    """Make ``out`` (a folder), or say in one line why it cannot be written."""
+    from tumblerlab.errors import TumblerError
+
+    if out.exists() and not out.is_dir():
+        raise TumblerError(f"--csv {out}: exists and is not a folder; give a folder to write "
+                           f"<track>.csv and <track>.json into")
+    try:
+        out.mkdir(parents=True, exist_ok=True)
+    except OSError as exc:
+        raise TumblerError(f"--csv {out}: cannot create the folder "
+                           f"({exc.strerror or exc})") from None
+    return out
+
+
 def run(args):
     from tumblerlab.errors import TumblerError
 
@@ -50,20 +65,23 @@ def run(args):
         return _run_vtk(args)
     if args.every != 1:
         raise TumblerError("--every goes with --vtk")
-    from tumblerlab.trackfile import iter_tracks, metadata_to_json
+    from tumblerlab.outputs import atomic_output
+    from tumblerlab.trackfile import iter_tracks, list_tracks, metadata_to_json
 
-    out = Path(args.csv)
-    out.mkdir(parents=True, exist_ok=True)
+    list_tracks(args.file)              # an unreadable input fails before any output exists
+    out = _output_folder(Path(args.csv))
     n = 0
     for track in iter_tracks(args.file):
-        csv_path = out / f"{track.name}.csv"
-        header = ",".join(f"{c} [{track.units.get(c, '')}]" for c in track.data.columns)
-        with open(csv_path, "w", newline="") as fh:
-            fh.write(f"# tumblerlab track '{track.name}' from {args.file}; metadata in "
-                     f"{track.name}.json\n")
-            fh.write(f"# units: {header}\n")
-            track.data.to_csv(fh, index=False, float_format="%.9g")
-        (out / f"{track.name}.json").write_text(metadata_to_json(track.meta) + "\n")
+        # each file appears only when complete: an existing export is replaced, never cut
+        with atomic_output(out / f"{track.name}.csv") as tmp:
+            header = ",".join(f"{c} [{track.units.get(c, '')}]" for c in track.data.columns)
+            with open(tmp, "w", newline="") as fh:
+                fh.write(f"# tumblerlab track '{track.name}' from {args.file}; metadata in "
+                         f"{track.name}.json\n")
+                fh.write(f"# units: {header}\n")
+                track.data.to_csv(fh, index=False, float_format="%.9g")
+        with atomic_output(out / f"{track.name}.json") as tmp:
+            tmp.write_text(metadata_to_json(track.meta) + "\n")
         n += 1
     print(f"wrote {n} track(s) to {out}/")
     return 0

@@ -75,7 +75,7 @@ def run(args):
               f"({float(rad_s_to_rpm(c['omega_estimate_rad_s'])):.4g} rpm)")
     if "qa_figure" in c:
         print(f"  QA figure: {c['qa_figure']}")
-    return 0
+    return _verdict(res)
 
 
 def _rotation_echo(geometry_path) -> str:
@@ -95,3 +95,23 @@ def _rotation_echo(geometry_path) -> str:
         bed = "bed not described ([case])"
     return rotation_line("track", g.omega_rad_s, g.tumbler_radius_m,
                          f"1 tracer of {g.tracer_diameter_m * 1e3:g} mm {bed}")
+
+
+def _verdict(res) -> int:
+    """Warn about unreadable frames (by file) and a track without a single position."""
+    import sys
+
+    from tumblerlab.app.cli import EXIT_USELESS
+
+    unreadable = sorted(getattr(res, "unreadable_frames", {}).items())
+    for _, why in unreadable[:10]:
+        print(f"tumbler track: warning: unreadable, flagged lost: {why}", file=sys.stderr)
+    if len(unreadable) > 10:
+        print(f"tumbler track: warning: ... and {len(unreadable) - 10} more unreadable "
+              f"frame(s)", file=sys.stderr)
+    if res.n_found == 0:
+        print(f"tumbler track: warning: the tracer was found in none of the {res.n_frames} "
+              f"frames; {res.path} holds no position (is the recording blank, or scaled "
+              f"unlike the flat frame? see --polarity, --min-snr)", file=sys.stderr)
+        return EXIT_USELESS
+    return 0
