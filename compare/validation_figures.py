@@ -17,8 +17,8 @@ import numpy as np
 
 from .power import MIN_POOL
 
-__all__ = ["CASE_COLOURS", "make_figures", "separation_figure", "topography_figure",
-           "mean_trajectory_figure"]
+__all__ = ["CASE_COLOURS", "make_figures", "by_x_figure", "surface_figure", "power_figure",
+           "separation_figure", "topography_figure", "mean_trajectory_figure"]
 
 #: One colour per case in the figures, in the order the cases are given (reference first).
 CASE_COLOURS = ("tab:blue", "tab:red", "tab:orange", "tab:green", "tab:purple", "tab:brown",
@@ -44,11 +44,27 @@ def make_figures(tables: dict, names, fig_dir: Path, mean_paths=None, radius_m=0
     import matplotlib
 
     matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
     fig_dir.mkdir(parents=True, exist_ok=True)
     colours = dict(zip(names, itertools.cycle(CASE_COLOURS)))
-    bx = tables["by_start_x"]
+    by_x_figure(tables["by_start_x"], names, colours, fig_dir / "drift_displacement_vs_x.png")
+    surface_figure(tables["surface_profile"], names, colours, fig_dir / "surface_profile.png")
+    if mean_paths:
+        mean_trajectory_figure(tables["mean_trajectories"], mean_paths, names, colours,
+                               fig_dir / "mean_trajectories.png")
+    if "layer_topography" in tables and len(tables["layer_topography"]):
+        topography_figure(tables["layer_topography"], names, colours, radius_m,
+                          fig_dir / "layer_topography.png")
+    if "tracer_separation" in tables and len(tables["tracer_separation"]):
+        separation_figure(tables["tracer_separation"], fig_dir / "tracer_separation.png")
+    if len(tables["single_tracer"]):
+        power_figure(tables["single_tracer"], names, colours,
+                     fig_dir / "single_tracer_power.png")
+
+
+def by_x_figure(bx, names, colours, path: Path):
+    """Near-wall drift and displacement against the start's ``|x|`` (bins, 95 % CI)."""
+    import matplotlib.pyplot as plt
+
     fig, axes = plt.subplots(1, 2, figsize=(7.5, 3.0), dpi=90)
     for ax, q, title in zip(axes, ("drift_m", "displacement_m"), ("drift", "displacement")):
         for k, n in enumerate(names):
@@ -63,10 +79,14 @@ def make_figures(tables: dict, names, fig_dir: Path, mean_paths=None, radius_m=0
         ax.set_title(f"near-wall {title}, mean and 95 % CI", fontsize=9)
     axes[0].legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(fig_dir / "drift_displacement_vs_x.png")
+    fig.savefig(path)
     plt.close(fig)
 
-    sp = tables["surface_profile"]
+
+def surface_figure(sp, names, colours, path: Path):
+    """The free surface at the equator per case, mean +- 2 standard errors."""
+    import matplotlib.pyplot as plt
+
     fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=90)
     for n in names:
         r = sp[sp["case"] == n]
@@ -77,34 +97,27 @@ def make_figures(tables: dict, names, fig_dir: Path, mean_paths=None, radius_m=0
     ax.set_title("free surface at the equator (|x| < d), mean +- 2 s.e.", fontsize=9)
     ax.legend(fontsize=8)
     fig.tight_layout()
-    fig.savefig(fig_dir / "surface_profile.png")
+    fig.savefig(path)
     plt.close(fig)
 
-    if mean_paths:
-        mean_trajectory_figure(tables["mean_trajectories"], mean_paths, names, colours,
-                               fig_dir / "mean_trajectories.png")
-    if "layer_topography" in tables and len(tables["layer_topography"]):
-        topography_figure(tables["layer_topography"], names, colours, radius_m,
-                          fig_dir / "layer_topography.png")
 
-    if "tracer_separation" in tables and len(tables["tracer_separation"]):
-        separation_figure(tables["tracer_separation"], fig_dir / "tracer_separation.png")
+def power_figure(pw, names, colours, path: Path):
+    """The resampled power of n circulations per wall (:func:`compare.single_tracer_power`)."""
+    import matplotlib.pyplot as plt
 
-    pw = tables["single_tracer"]
-    if len(pw):
-        fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=90)
-        for n in names[1:]:
-            r = pw[pw["b"] == n]
-            ax.semilogx(r["n_circulations"], r["power"], "o-", ms=3, color=colours[n],
-                        label=f"{names[0]} vs {n}")
-        ax.axhline(0.8, color="0.6", lw=0.6, ls="--")
-        ax.set_xlabel("circulations per wall starting at |x| ~ 3 cm")
-        ax.set_ylabel("P(95 % CI excludes 0)")
-        ax.set_title("drift difference, resampled pilot circulations", fontsize=9)
-        ax.legend(fontsize=8)
-        fig.tight_layout()
-        fig.savefig(fig_dir / "single_tracer_power.png")
-        plt.close(fig)
+    fig, ax = plt.subplots(figsize=(4.5, 3.0), dpi=90)
+    for n in names[1:]:
+        r = pw[pw["b"] == n]
+        ax.semilogx(r["n_circulations"], r["power"], "o-", ms=3, color=colours[n],
+                    label=f"{names[0]} vs {n}")
+    ax.axhline(0.8, color="0.6", lw=0.6, ls="--")
+    ax.set_xlabel("circulations per wall starting at |x| ~ 3 cm")
+    ax.set_ylabel("P(95 % CI excludes 0)")
+    ax.set_title("drift difference, resampled pilot circulations", fontsize=9)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    fig.savefig(path)
+    plt.close(fig)
 
 
 def separation_figure(sep, path: Path, counts=np.logspace(0, 5, 60), min_pool=MIN_POOL):

@@ -42,81 +42,121 @@ def markdown(df, digits=4, index=False) -> str:
     return "\n".join([head, rule, *body])
 
 
-def summary_markdown(tables, names) -> str:
-    """The tables of docs/validation.md as Markdown."""
-    units = {"drift_m": ("mm", 1e3), "displacement_m": ("mm", 1e3), "period_s": ("s", 1.0)}
-    out = ["# Validation study: tables", "", "## Runs", "",
-           markdown(tables["runs"]), "",
-           "## Per case (mean [95 % CI], n)", "",
+#: Unit and scale of each quantity in the Markdown tables.
+_UNITS = {"drift_m": ("mm", 1e3), "displacement_m": ("mm", 1e3), "period_s": ("s", 1.0)}
+
+
+def _samples_lines(near_wall) -> list:
+    out = ["## Per case (mean [95 % CI], n)", "",
            "| case | starts | quantity | n | mean | 95 % CI | median | std |",
            "|---|---|---|---|---|---|---|---|"]
-    for _, r in tables["near_wall"].iterrows():
-        u, s = units[r["quantity"]]
+    for _, r in near_wall.iterrows():
+        u, s = _UNITS[r["quantity"]]
         out.append(f"| {r['case']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
                    f"{int(r['count'])} | {_fmt(r['mean'], s)} | {_ci_text(r, s)} | "
                    f"{_fmt(r['median'], s)} | {_fmt(r['std'], s)} |")
-    out += ["", "## Smooth minus rough (bootstrap 95 % CI, Welch p)", "",
-            "| a - b | starts | quantity | difference | 95 % CI | Welch p | ratio a / b |",
-            "|---|---|---|---|---|---|---|"]
-    for _, r in tables["differences"].iterrows():
-        u, s = units[r["quantity"]]
+    return out
+
+
+def _differences_lines(differences) -> list:
+    out = ["## Smooth minus rough (bootstrap 95 % CI, Welch p)", "",
+           "| a - b | starts | quantity | difference | 95 % CI | Welch p | ratio a / b |",
+           "|---|---|---|---|---|---|---|"]
+    for _, r in differences.iterrows():
+        u, s = _UNITS[r["quantity"]]
         ratio = r["mean_a"] / r["mean_b"] if r["mean_b"] else np.nan
         out.append(f"| {r['a']} - {r['b']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
                    f"{_fmt(r['difference'], s)} | [{_fmt(r['ci_low'], s)}, "
                    f"{_fmt(r['ci_high'], s)}] | {_fmt(r['welch_p'], 1, 2)} | "
                    f"{_fmt(ratio, 1, 3)} |")
-    out += ["", "## Bed rotation below the axis, v_theta / (omega rho) (1 = solid body)", "",
-            markdown(tables["bed_slip"]), "", "## Dynamic angle of repose", "",
-            markdown(tables["angle_of_repose"]), "",
-            "## Near-wall drift and displacement by start |x|", ""]
-    depth = tables.get("by_start_depth")
-    bx = tables["by_start_x"]
+    return out
+
+
+def _binned_lines(tables) -> list:
+    cols = ["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean", "mean_ci_low",
+            "mean_ci_high"]
+    out = ["## Near-wall drift and displacement by start |x|", ""]
+    bx, depth = tables["by_start_x"], tables.get("by_start_depth")
     if len(bx):
-        bx = bx[bx["quantity"] != "period_s"]
-        cols = ["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean",
-                "mean_ci_low", "mean_ci_high"]
-        out.append(markdown(bx[cols]))
+        out.append(markdown(bx[bx["quantity"] != "period_s"][cols]))
     if depth is not None and len(depth):
-        dd = depth[depth["quantity"] != "period_s"]
         out += ["", "## Drift and displacement by start depth (starts at |x| ~ 0.03 m)", "",
-                markdown(dd[["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean",
-                        "mean_ci_low", "mean_ci_high"]])]
-    out += ["", "## Single-tracer power (resampled drift, starts at |x| ~ 0.03 m)", "",
-            markdown(tables["single_tracer"], 3), "",
-            "## Folding check (x < 0 minus x > 0, near-wall starts)", ""]
+                markdown(depth[depth["quantity"] != "period_s"][cols])]
+    return out
+
+
+def _power_and_fold_lines(tables) -> list:
+    out = ["## Single-tracer power (resampled drift, starts at |x| ~ 0.03 m)", "",
+           markdown(tables["single_tracer"], 3), "",
+           "## Folding check (x < 0 minus x > 0, near-wall starts)", ""]
     if len(tables["fold_check"]):
-        fc = tables["fold_check"][["case", "quantity", "n_a", "n_b", "difference", "ci_low",
-                                   "ci_high", "welch_p"]]
-        out.append(markdown(fc, 3))
+        out.append(markdown(tables["fold_check"][["case", "quantity", "n_a", "n_b",
+                                                  "difference", "ci_low", "ci_high",
+                                                  "welch_p"]], 3))
+    return out
+
+
+def _mean_path_lines(tables) -> list:
+    mt = tables["mean_trajectories"][["case", "series", "start_abs_x_m",
+                                       "start_wall_distance_m", "drift_m", "drift_se_m",
+                                       "displacement_m", "displacement_se_m", "period_s",
+                                       "blocks_complete"]]
+    return ["", "## Mean trajectories through the mean velocity field (the paper's "
+            "measure; starts below the axis, folded; s.e. over time blocks)", "",
+            markdown(mt, 3), "", markdown(tables["mean_trajectory_differences"], 3), "",
+            "## Flowing-layer thickness (v_y = 0 to the 0.3 solid-fraction surface, "
+            "vertical; the paper's Fig. 13)", "", markdown(tables["layer_thickness"], 4)]
+
+
+def _tracer_lines(tables) -> list:
+    out = ["", "## Single tracers of 1.5 d, starts at |x| ~ 0.03 m at any depth", ""]
+    for _, r in tables["tracer_samples"].iterrows():
+        u, sc = _UNITS[r["quantity"]]
+        out.append(f"- {r['case']}, {r['particles']}: {r['quantity'][:-2]} "
+                   f"{_fmt(r['mean'], sc)} {_ci_text(r, sc)} {u}, std {_fmt(r['std'], sc)}, "
+                   f"n = {int(r['count'])} from {r['distinct_tracks']} tracks")
+    out += ["", "### Smooth minus rough", "", markdown(tables["tracer_differences"], 3), "",
+            "### Power and tracking time of a single-tracer experiment", "",
+            markdown(tables["tracer_power"], 3) if len(tables["tracer_power"])
+            else f"(none: fewer than {MIN_POOL} tracer circulations per wall start in "
+                 "the range)"]
+    if "tracer_depths" in tables:
+        out += ["", "### Where tracers and beds circulate (start's distance from the "
+                "wall, in bed diameters)", "", markdown(tables["tracer_depths"], 3)]
+    if "tracer_separation" in tables:
+        out += ["", "### Circulations per wall for 80 % power, by kind of start", "",
+                markdown(tables["tracer_separation"], 3)]
+    return out
+
+
+def summary_markdown(tables: dict, names) -> str:
+    """The validation's tables as Markdown, in the order of docs/validation.md.
+
+    Parameters
+    ----------
+    tables : dict of pandas.DataFrame
+        The tables of :func:`tumblerlab.app.pipelines.validation.analyse` (``runs``,
+        ``near_wall``, ``differences``, ``bed_slip``, ``angle_of_repose``, ``by_start_x``,
+        ``single_tracer``, ``fold_check``, ``paper_consistency``; optionally
+        ``by_start_depth``, the mean-trajectory tables and the tracer tables).
+    names : sequence of str
+        Case names (unused by the text; kept for the caller's symmetry with the figures).
+
+    Returns
+    -------
+    str
+    """
+    out = ["# Validation study: tables", "", "## Runs", "", markdown(tables["runs"]), "",
+           *_samples_lines(tables["near_wall"]), "",
+           *_differences_lines(tables["differences"]), "",
+           "## Bed rotation below the axis, v_theta / (omega rho) (1 = solid body)", "",
+           markdown(tables["bed_slip"]), "", "## Dynamic angle of repose", "",
+           markdown(tables["angle_of_repose"]), "", *_binned_lines(tables), "",
+           *_power_and_fold_lines(tables)]
     if "mean_trajectories" in tables:
-        mt = tables["mean_trajectories"][["case", "series", "start_abs_x_m",
-                                           "start_wall_distance_m", "drift_m", "drift_se_m",
-                                           "displacement_m", "displacement_se_m", "period_s",
-                                           "blocks_complete"]]
-        out += ["", "## Mean trajectories through the mean velocity field (the paper's "
-                "measure; starts below the axis, folded; s.e. over time blocks)", "",
-                markdown(mt, 3), "", markdown(tables["mean_trajectory_differences"], 3), "",
-                "## Flowing-layer thickness (v_y = 0 to the 0.3 solid-fraction surface, "
-                "vertical; the paper's Fig. 13)", "", markdown(tables["layer_thickness"], 4)]
+        out += _mean_path_lines(tables)
     if "tracer_samples" in tables:
-        out += ["", "## Single tracers of 1.5 d, starts at |x| ~ 0.03 m at any depth", ""]
-        for _, r in tables["tracer_samples"].iterrows():
-            u, sc = units[r["quantity"]]
-            out.append(f"- {r['case']}, {r['particles']}: {r['quantity'][:-2]} "
-                       f"{_fmt(r['mean'], sc)} {_ci_text(r, sc)} {u}, std {_fmt(r['std'], sc)}, "
-                       f"n = {int(r['count'])} from {r['distinct_tracks']} tracks")
-        out += ["", "### Smooth minus rough", "", markdown(tables["tracer_differences"], 3), "",
-                "### Power and tracking time of a single-tracer experiment", "",
-                markdown(tables["tracer_power"], 3)
-                if len(tables["tracer_power"])
-                else f"(none: fewer than {MIN_POOL} tracer circulations per wall start in "
-                     "the range)"]
-        if "tracer_depths" in tables:
-            out += ["", "### Where tracers and beds circulate (start's distance from the "
-                    "wall, in bed diameters)", "", markdown(tables["tracer_depths"], 3)]
-        if "tracer_separation" in tables:
-            out += ["", "### Circulations per wall for 80 % power, by kind of start", "",
-                    markdown(tables["tracer_separation"], 3)]
+        out += _tracer_lines(tables)
     out += ["", "## The paper's k_n and gamma_n from its own formulas", "",
             markdown(tables["paper_consistency"].T.rename(columns={0: "value"}), index=True), ""]
     return "\n".join(out)
