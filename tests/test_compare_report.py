@@ -109,3 +109,44 @@ def test_reference_starts_table(tmp_path):
     assert "Reference starts" in (tmp_path / "rep" / "report.md").read_text()
     # one case: no condition varies, so no figure against conditions
     assert not (tmp_path / "rep" / "fig_drift_vs_conditions.png").exists()
+
+
+@pytest.mark.parametrize("kind", ["partial", "none"])
+def test_compare_without_a_complete_circulation_says_so(tmp_path, capsys, kind):
+    """Tracks with only a partial circulation, or none (a tracer that never moves), in two
+    cases that differ (smooth, rough): a report that says so under its warnings, a warning
+    line per case, exit status 3, no traceback (was KeyError: 'binning')."""
+    from tumblerlab.trackfile import write_track
+
+    paths = []
+    for wall in ("smooth", "rough"):
+        meta = kinematic_metadata(source="experiment", wall_kind=wall)
+        path = tmp_path / f"{wall}.h5"
+        if kind == "partial":
+            kinematic_track(0, meta=meta).write(path, "tracer")
+        else:
+            t = np.arange(200) * 0.02
+            write_track(path, "tracer", dict(t=t, x=0 * t + 0.01, y=0 * t, z=0 * t - 0.05),
+                        meta)
+        paths.append(path)
+    out = tmp_path / "rep"
+    code = main(["compare", *map(str, paths), "-o", str(out), "--resamples", "200",
+                 "--no-progress"])
+    err = capsys.readouterr().err
+    assert code == 3 and "Traceback" not in err
+    warned = [line for line in err.splitlines() if "no complete circulation" in line]
+    assert len(warned) == 2 and all(line.startswith("warning: ") for line in warned)
+    if kind == "partial":
+        assert all("(only 1 partial)" in line for line in warned)
+    md = (out / "report.md").read_text()
+    assert md.count("no complete circulation was found") == 2
+    assert "no complete circulation was found" in (out / "report.html").read_text()
+    csv = tmp_path / "circ.csv"
+    assert main(["circulations", *map(str, paths), "-o", str(csv), "--no-progress"]) == 3
+    assert "no complete circulation" in capsys.readouterr().err
+    # one case with circulations beside one without: circulations serves (0), compare not (3)
+    kinematic_track(3, meta=kinematic_metadata(source="simulation")).write(
+        tmp_path / "sim.h5", "tracer")
+    assert main(["circulations", str(paths[0]), str(tmp_path / "sim.h5"), "-o", str(csv),
+                 "--no-progress"]) == 0
+    capsys.readouterr()

@@ -119,3 +119,17 @@ def test_pairs_and_verdicts():
     few = stats.verdict({"quantity": "drift_m", "a": "x", "b": "y", "n_a": 1, "n_b": 5,
                          "ci_low": np.nan})
     assert few.startswith("too few")
+
+
+def test_case_statistics_without_circulations_has_the_columns():
+    """No circulation (a track that never completes one): an empty table that still has
+    every column, so selecting ``binning == "all"`` gives no row instead of a KeyError."""
+    full = stats.case_statistics(pd.DataFrame({
+        "case": ["A"] * 3, "start_abs_x_m": [0.01, 0.02, 0.03],
+        "start_depth_m": [0.01, 0.02, 0.03], "drift_m": [1e-3, 2e-3, 3e-3],
+        "displacement_m": [1e-3, 2e-3, 3e-3], "period_s": [4.0, 4.1, 4.2],
+        **{q: [1.0, 2.0, 3.0] for q in stats.QUANTITIES
+           if q not in ("drift_m", "displacement_m", "period_s")}}), n_resamples=200, rng=0)
+    empty = stats.case_statistics(pd.DataFrame(), n_resamples=200)
+    assert list(empty.columns) == list(full.columns) and len(empty) == 0
+    assert len(empty[empty["binning"] == "all"]) == 0
