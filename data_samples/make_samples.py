@@ -82,6 +82,9 @@ def geometry_text(wall: str) -> str:
     g = paper_like_geometry(IMAGE_SHAPE_PX, omega_rad_s=OMEGA_RAD_S,
                             frame_rate_hz=FRAME_RATE_HZ, pixel_size_m=PIXEL_SIZE_M,
                             centre_px=CENTRE_PX)
+    # the renderer's frames are instantaneous exposures: say so, or the tracker assumes a
+    # frame-long exposure and dates each sample half a frame late
+    g = g.replace(exposure_s=0.0)
     g = g.replace(case={"wall_kind": wall, "wall_particle_diameter_m":
                         2e-3 if wall == "rough" else 0.0, "fill_fraction": 0.3,
                         "bed_particle_diameter_m": 2e-3, "bed_particle_density_kg_m3": 2500.0,
