@@ -738,7 +738,8 @@ def _markdown(o, summ, caveats, sections, figures, data):
 def _df_html(df, cls=""):
     if df is None or not len(df):
         return ""
-    return df.to_html(index=False, border=0, classes=cls or None, na_rep="–", escape=True)
+    return df.to_html(index=False, border=0, classes=cls or None, na_rep="–", escape=True,
+                      float_format=lambda v: f"{v:.3g}")
 
 
 def _template():

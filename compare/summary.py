@@ -12,7 +12,9 @@ Rules
   a bias-corrected and accelerated (BCa) bootstrap interval from :func:`scipy.stats.bootstrap`
   (``n_resamples`` resamples, seeded); between the minimum and 30, where the bootstrap's
   intervals are too narrow, Student's t interval of the mean (Welch's for a difference).
-  Drift, displacement and period of the same circulations share their resamples.
+  Drift, displacement and period of the same circulations share their resamples, and
+  the resamples of a case are seeded by its label (not its place in the file list), so
+  the same tracks give the same intervals in whatever order they are read.
 - **Verdict.** A difference "agrees" when its interval holds 0, otherwise it names the case
   with the larger value and by how much.
 
@@ -34,6 +36,7 @@ from __future__ import annotations
 
 import math
 import warnings
+import zlib
 from dataclasses import dataclass, field
 
 import numpy as np
@@ -75,6 +78,11 @@ def _too_few(n, minimum):
 
 def _rng(seed, key):
     return np.random.default_rng([int(seed), *key])
+
+
+def _label_key(*labels):
+    """Seed words from case labels: a case draws the same resamples in any file order."""
+    return tuple(zlib.crc32(str(label).encode()) for label in labels)
 
 
 def mean_interval(values, *, confidence=0.95, n_resamples=2000, seed=0, key=(0,),
@@ -340,18 +348,18 @@ def summarize(circulations: pd.DataFrame, metadata: dict, pairs: list[dict], *,
     groups = {case: g for case, g in circulations.groupby("case", sort=False)} \
         if len(circulations) else {}
     rows = []
-    for i, (label, meta) in enumerate(metadata.items()):
+    for label, meta in metadata.items():
         g = groups.get(label)
         row = {"case": label, "short": labels[label], "source": meta.source,
                "wall_kind": meta.wall_kind, "n": 0 if g is None else len(g)}
         for q in SUMMARY_QUANTITIES:
             values = [] if g is None else g[q].to_numpy(float)
             r = mean_interval(values, confidence=confidence, n_resamples=n_resamples,
-                              seed=seed, key=(1, i), minimum=minimum)
+                              seed=seed, key=(1, *_label_key(label)),
+                              minimum=minimum)
             row.update({q: r["mean"], f"{q}_low": r["low"], f"{q}_high": r["high"],
                         f"{q}_method": r["method"]})
         rows.append(row)
-    order = {label: i for i, label in enumerate(metadata)}
     comp = []
     for pair in pairs:
         a, b = pair["a"], pair["b"]
@@ -363,7 +371,8 @@ def summarize(circulations: pd.DataFrame, metadata: dict, pairs: list[dict], *,
             r = difference_interval([] if ga is None else ga[q].to_numpy(float),
                                     [] if gb is None else gb[q].to_numpy(float),
                                     confidence=confidence, n_resamples=n_resamples,
-                                    seed=seed, key=(2, order[a], order[b]), minimum=minimum)
+                                    seed=seed, key=(2, *_label_key(a, b)),
+                                    minimum=minimum)
             comp.append({"kind": pair["kind"], "a": a, "b": b, "short_a": labels[a],
                          "short_b": labels[b], "quantity": q, **r,
                          "verdict": _verdict(pair["kind"], labels[a], labels[b], q, r,

@@ -64,7 +64,11 @@ def test_demo_headline_against_truth(demo):
         row = exp.loc[wall]
         assert row["n"] >= 4
         assert row["drift_mm"] == pytest.approx(1e3 * truth["drift_m"].mean(), abs=1.5)
-        assert row["drift_lo_mm"] <= row["drift_mm"] <= row["drift_hi_mm"]
+        if row["n"] < 10:             # the samples hold 5 circulations: no interval
+            assert row["interval"] == f"too few (n = {row['n']} < 10)"
+            assert math.isnan(row["drift_lo_mm"])
+        else:
+            assert row["drift_lo_mm"] <= row["drift_mm"] <= row["drift_hi_mm"]
     smooth, rough = exp.loc["smooth"], exp.loc["rough"]
     # what the samples were drawn to show: more drift with the rough wall
     assert rough["drift_mm"] > smooth["drift_mm"] + 1.0
@@ -75,6 +79,19 @@ def test_demo_writes_report_and_simulations(demo):
     text = demo.report_html.read_text()
     assert "Scale-down of the demo simulations" in text
     assert "Tracking error against the stored truth" in text
+    # the scenes' t_c = 1e-3 s: 10 times the paper's
+    assert "collision time 10 times the paper" in text and "20 times" not in text
+    # the demo's caveat comes before the details
+    assert text.index("This is not a validation") < text.index('id="details"')
+    # the console shows the report's summary: the same rows, the same numbers
+    lines = demo.summary_lines()
+    md = (demo.report_html.parent / "report.md").read_text()
+    for r in demo.summary.cases.to_dict("records"):
+        shown = next(x for x in lines if x.strip().startswith(r["short"] + " "))
+        row = next(x for x in md.splitlines() if x.startswith(f"| {r['short']} "))
+        drift = shown.split("drift ", 1)[1].split(";")[0]
+        assert drift in row
+    assert any("tumbler compare" in x and "--no-recorded-velocity" in x for x in lines)
     for wall in ("smooth", "rough"):
         sim = read_track(demo.out_dir / "tracks" / f"simulation_{wall}.h5", "tracer0")
         assert sim.meta.source == "simulation" and sim.meta.wall_kind == wall

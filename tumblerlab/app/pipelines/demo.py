@@ -10,12 +10,19 @@
    :func:`compare.load_circulations` and :func:`compare.build_report`, with a
    section that states the scale-down and its cost in accuracy.
 
+The comparison takes its options through the same builders as ``tumbler compare``
+(:mod:`tumblerlab.app.pipelines.options`, from :data:`DEMO_CIRCULATION` and
+:data:`DEMO_REPORT`), and reads the track folder as the command does, so
+``tumbler compare OUT/tracks -o REPORT`` with the flags of :func:`cli_equivalent`
+writes the same numbers. The console's headline is the report's summary (one draw).
+
 The packages are used only through their public entry points and the track
 files they write.
 """
 
 from __future__ import annotations
 
+import dataclasses
 import json
 import math
 import time
@@ -27,7 +34,34 @@ import pandas as pd
 
 from tumblerlab.errors import TumblerError
 
-__all__ = ["DemoSettings", "DemoResult", "find_samples", "run_demo", "tracking_error"]
+__all__ = ["DemoSettings", "DemoResult", "find_samples", "run_demo", "tracking_error",
+           "demo_report",
+           "DEMO_CIRCULATION", "DEMO_REPORT", "cli_equivalent", "PAPER_COLLISION_TIME_S"]
+
+#: The circulation options of the demo, keyed as ``tumbler compare``'s flags
+#: (:data:`tumblerlab.app.pipelines.options.CIRCULATION`). X-ray tracks at 8 frames/s are
+#: smoothed over 0.25 s (2 samples); the simulated beds of soft 8 mm beads rattle, so
+#: fixed bed and flowing layer are told from position differences (over the 0.05 s
+#: samples), not from the recorded velocities.
+DEMO_CIRCULATION = {"experiment_smoothing_s": 0.25, "use_recorded_velocity": False}
+
+#: The report options of the demo, keyed as ``tumbler compare``'s flags.
+DEMO_REPORT = {"title": "tumblerlab demo: smooth and rough walls, X-ray samples and "
+                        "scaled-down DEM"}
+
+#: The reference paper's collision time [s] (d'Ortona et al. 2015).
+PAPER_COLLISION_TIME_S = 1e-4
+
+
+def cli_equivalent(tracks_dir, report_dir) -> str:
+    """The ``tumbler compare`` command that writes the demo's comparison."""
+    import shlex
+
+    from tumblerlab.app.pipelines.options import CIRCULATION, REPORT, option_argv
+
+    argv = ["tumbler", "compare", str(tracks_dir), "-o", str(report_dir),
+            *option_argv(CIRCULATION, DEMO_CIRCULATION), *option_argv(REPORT, DEMO_REPORT)]
+    return shlex.join(argv)
 
 WALLS = ("smooth", "rough")
 SAMPLE_FILES = ("xray_{w}.tif", "geometry_{w}.toml", "truth_{w}.h5",
@@ -68,6 +102,8 @@ class DemoResult:
     tracking: pd.DataFrame
     headline: pd.DataFrame
     timings_s: dict = field(default_factory=dict)
+    summary: object = None
+    command: str = ""
 
     def summary_lines(self) -> list[str]:
         lines = [f"report: {self.report_html}", "", "tracking error against the stored truth:"]
@@ -77,14 +113,14 @@ class DemoResult:
                          f"{r['rms_z_mm']:.2f} mm; drift error {r['drift_rmse_mm']:.2f} mm "
                          f"over {r['circulations_matched']} circulations")
         lines.append("")
-        lines.append("per-circulation drift and displacement (mean, 95 % CI) [mm]:")
-        for _, r in self.headline.iterrows():
-            lines.append(f"  {r['case']}: n = {r['n']}, drift {r['drift_mm']:+.2f} "
-                         f"[{r['drift_lo_mm']:+.2f}, {r['drift_hi_mm']:+.2f}], displacement "
-                         f"{r['displacement_mm']:+.2f} [{r['displacement_lo_mm']:+.2f}, "
-                         f"{r['displacement_hi_mm']:+.2f}]")
+        if self.summary is not None:                  # the report's own table, one draw
+            lines += self.summary.console_lines()
         lines.append("")
-        lines.append("time [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings_s.items()))
+        if self.command:
+            lines += ["the same comparison from the command line:", f"  {self.command}", ""]
+        total = sum(self.timings_s.values())
+        lines.append("time [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings_s.items())
+                     + f"; total {total:.1f}")
         return lines
 
 
@@ -173,35 +209,33 @@ def _run_simulations(samples: Path, tracks_dir: Path, settings: DemoSettings, lo
     return out
 
 
-def _scale_down_text(samples: Path, sims) -> str:
-    """The report section that states the scale-down and its cost."""
+def _scale_down_section(samples: Path, sims) -> tuple:
+    """The report section (title, text, table) that states the scale-down and its cost."""
     from tumblerlab.trackfile import read_metadata
 
     exp = read_metadata(samples / "truth_smooth.h5")
     rows = []
     for wall, (scene, res) in sims.items():
-        n = res.results.get("n_bed", "?")
-        rows.append(f"| {wall} | {scene.tumbler.radius_m:g} | {scene.bed.diameter_m * 1e3:g} | "
-                    f"{scene.wall_particle_diameter_m * 1e3:g} | {n} | "
-                    f"{scene.contact.collision_time_s:g} | {scene.tumbler.omega_rad_s:.3g} | "
-                    f"{res.time_s:g} |")
-    return "\n".join([
-        "## Scale-down of the demo simulations",
-        "",
-        f"The sample recordings follow the paper's experiment: R = {exp.tumbler_radius_m:g} m, "
-        f"{exp.bed_particle_diameter_m * 1e3:g} mm beds, {exp.omega_rad_s:.3g} rad/s, a "
-        f"{exp.tracer_diameter_m * 1e3:g} mm tracer. To finish in minutes on two cores, the "
-        "demo simulations keep the tumbler, fill and rotation rate but scale the particles up "
-        "and soften the contacts:",
-        "",
-        "| wall | R [m] | bed d [mm] | wall particle d [mm] | bed particles | t_c [s] | omega [rad/s] | rotation simulated [s] |",
-        "| --- | --- | --- | --- | --- | --- | --- | --- |",
-        *rows,
-        "",
+        rows.append({"wall": wall, "tumbler radius (mm)": f"{scene.tumbler.radius_m * 1e3:g}",
+                     "bed bead d (mm)": f"{scene.bed.diameter_m * 1e3:g}",
+                     "wall bead d (mm)": f"{scene.wall_particle_diameter_m * 1e3:g}",
+                     "bed particles": res.results.get("n_bed", "?"),
+                     "collision time (s)": f"{scene.contact.collision_time_s:g}",
+                     "omega (rad/s)": f"{scene.tumbler.omega_rad_s:.3g}",
+                     "rotation simulated (s)": f"{res.time_s:g}"})
+    t_c = {scene.contact.collision_time_s for scene, _ in sims.values()}
+    ratio = " or ".join(f"{t / PAPER_COLLISION_TIME_S:.3g}" for t in sorted(t_c))
+    text = (
+        f"The sample recordings follow the paper's experiment: R = "
+        f"{exp.tumbler_radius_m * 1e3:g} mm, {exp.bed_particle_diameter_m * 1e3:g} mm beds, "
+        f"{exp.omega_rad_s:.3g} rad/s, a {exp.tracer_diameter_m * 1e3:g} mm tracer. To finish "
+        "in minutes on two cores, the demo simulations keep the tumbler, fill and rotation "
+        "rate but scale the particles up and soften the contacts (table). "
         "Costs in accuracy: (1) D/d is several times smaller than the experiment's 70, and the "
         "paper's Fig. 22 shows that smooth-minus-rough differences grow with particle size, "
         "so the simulated differences are larger than at the experiment's scale; (2) a "
-        "collision time 20 times the paper's 1e-4 s makes overlaps about 20 times larger "
+        f"collision time {ratio} times the paper's {PAPER_COLLISION_TIME_S:g} s makes "
+        f"overlaps about {ratio} times larger "
         "(still a few per cent of d) and changes the free-surface angle and circulation "
         "period by amounts that `tumbler study` measures; (3) a few seconds of rotation "
         "start from a freshly settled bed, before the flow is fully steady, and give about "
@@ -211,33 +245,40 @@ def _scale_down_text(samples: Path, sims) -> str:
         "fewer circulations are complete than with the rough wall (see the report's "
         "classification check). Agreement between these simulations and the recordings "
         "is therefore not expected: the demo shows the pipeline, not a validation. The "
-        "validation at the paper's scale is bench/validate_paper.py.",
-    ])
+        "validation at the paper's scale is bench/validate_paper.py.")
+    return ("Scale-down of the demo simulations", text, pd.DataFrame(rows))
 
 
-def _headline(data, confidence=0.95, seed=0) -> pd.DataFrame:
-    from compare import describe_sample
+#: The demo's own caveat, first in the report's list.
+DEMO_CAVEAT = (
+    "This is not a validation. The sample recordings are synthetic: rendered from a "
+    "kinematic model whose drift and displacement were prescribed (data_samples/README.md), "
+    "with 2 mm beads, and each holds only 5 complete circulations; the demo simulations are "
+    "scaled down to 8 mm beads to run in minutes. Experiment against simulation therefore "
+    "shows the pipeline at work, not whether the simulation reproduces the experiment.")
 
+
+def _headline(summary) -> pd.DataFrame:
+    """The report summary's per-case rows in mm (the same draw as the report's table)."""
     rows = []
-    complete = data.complete
-    for case, grp in complete.groupby("case", sort=True):
-        d = describe_sample(grp["drift_m"].to_numpy(), rng=seed, confidence=confidence)
-        s = describe_sample(grp["displacement_m"].to_numpy(), rng=seed, confidence=confidence)
-        meta = data.metadata[case]
-        rows.append({"case": case, "source": meta.source, "wall_kind": meta.wall_kind,
-                     "n": int(len(grp)),
-                     "drift_mm": 1e3 * d["mean"], "drift_lo_mm": 1e3 * d["mean_ci_low"],
-                     "drift_hi_mm": 1e3 * d["mean_ci_high"],
-                     "displacement_mm": 1e3 * s["mean"],
-                     "displacement_lo_mm": 1e3 * s["mean_ci_low"],
-                     "displacement_hi_mm": 1e3 * s["mean_ci_high"]})
+    for r in summary.cases.to_dict("records"):
+        rows.append({"case": r["case"], "short": r["short"], "source": r["source"],
+                     "wall_kind": r["wall_kind"], "n": int(r["n"]),
+                     "interval": r["drift_m_method"],
+                     "drift_mm": 1e3 * r["drift_m"], "drift_lo_mm": 1e3 * r["drift_m_low"],
+                     "drift_hi_mm": 1e3 * r["drift_m_high"],
+                     "displacement_mm": 1e3 * r["displacement_m"],
+                     "displacement_lo_mm": 1e3 * r["displacement_m_low"],
+                     "displacement_hi_mm": 1e3 * r["displacement_m_high"],
+                     "period_s": r["period_s"], "period_lo_s": r["period_s_low"],
+                     "period_hi_s": r["period_s_high"]})
     return pd.DataFrame(rows)
 
 
 def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
     """Run the demo into ``out_dir``; return its paths and headline numbers."""
-    from compare import CirculationOptions, ReportOptions, build_report, load_circulations
     from compare import track_circulations
+    from tumblerlab.app.pipelines.options import circulation_options
     from tumblerlab.trackfile import read_track
 
     out = Path(out_dir)
@@ -246,16 +287,18 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
     samples = settings.samples_dir
     timings = {}
 
+    options, experiment_options = circulation_options(DEMO_CIRCULATION, "demo options")
     t0 = time.perf_counter()
     tracked = _track_recordings(samples, tracks_dir, settings, log)
     timings["tracking"] = time.perf_counter() - t0
+    log(f"[track] done in {timings['tracking']:.1f} s")
 
     rows = []
     for wall, res in tracked.items():
         exp_track = read_track(res.path, "tracer")
         truth = read_track(samples / f"truth_{wall}.h5")
         truth_circ = pd.read_csv(samples / f"truth_{wall}_circulations.csv")
-        circ = track_circulations(exp_track, CirculationOptions(smoothing_s=0.25)).table
+        circ = track_circulations(exp_track, experiment_options).table
         circ = circ[circ["status"] == "complete"]
         err = tracking_error(exp_track.data, truth.data, circ, truth_circ)
         rows.append({"wall": wall, "found": err["found"], "frames": err["frames"],
@@ -271,54 +314,53 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
     t0 = time.perf_counter()
     sims = _run_simulations(samples, tracks_dir, settings, log)
     timings["simulation"] = time.perf_counter() - t0
+    log(f"[sim] done in {timings['simulation']:.1f} s")
 
     t0 = time.perf_counter()
     log("[compare] circulations and report")
-    paths = [tracks_dir / f"experiment_{w}.h5" for w in WALLS] + \
-            [tracks_dir / f"simulation_{w}.h5" for w in WALLS]
-    # Simulated beds of 8 mm beads rattle (soft contacts): their instantaneous velocities
-    # are noisier than the bed's solid-body motion, so the fixed bed is told from the
-    # positions (differenced over the 0.05 s samples), as for the X-ray tracks.
-    data = load_circulations(paths, CirculationOptions(use_recorded_velocity=False),
-                             experiment_options=CirculationOptions(smoothing_s=0.25),
-                             segments_per_case=7, rng=0)
-    report = build_report(data, out / "report",
-                          ReportOptions(title="tumblerlab demo: smooth and rough walls, "
-                                              "X-ray samples and scaled-down DEM"))
-    headline = _headline(data)
+    report = demo_report(tracks_dir, out / "report", caveats=(DEMO_CAVEAT,), appendix=(
+        _tracking_section(tracking_table), _scale_down_section(samples, sims)))
+    headline = _headline(report.summary)
     headline.to_csv(out / "headline.csv", index=False, float_format="%.6g")
-    _append_demo_sections(report, _scale_down_text(samples, sims), tracking_table)
     timings["compare"] = time.perf_counter() - t0
+    log(f"[compare] done in {timings['compare']:.1f} s")
+    command = cli_equivalent(tracks_dir, out / "report-cli")
     (out / "demo_summary.json").write_text(json.dumps({
         "tracking": tracking_table.to_dict(orient="records"),
-        "headline": headline.to_dict(orient="records"), "timings_s": timings}, indent=2,
-        default=float) + "\n")
+        "headline": headline.to_dict(orient="records"), "timings_s": timings,
+        "command": command}, indent=2, default=float) + "\n")
     html = report.directory / "report.html"
     return DemoResult(out_dir=out, report_html=html, tracking=tracking_table, headline=headline,
-                      timings_s=timings)
+                      timings_s=timings, summary=report.summary, command=command)
 
 
-def _append_demo_sections(report, scale_text: str, tracking_table: pd.DataFrame):
-    """Add the demo's own sections (tracking error, scale-down) to the report files."""
-    import html as html_mod
+def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=()):
+    """The demo's comparison of the track files in ``tracks_dir``: a ``ReportResult``.
 
+    Options from :data:`DEMO_CIRCULATION` and :data:`DEMO_REPORT` through the builders
+    ``tumbler compare`` uses, the folder read as the command reads it: the command of
+    :func:`cli_equivalent` writes the same numbers (without ``caveats``, ``appendix``).
+    """
+    from compare import build_report, load_circulations
+    from tumblerlab.app.pipelines.options import circulation_options, report_options
+
+    options, experiment_options = circulation_options(DEMO_CIRCULATION, "demo options")
+    ropts = report_options(DEMO_REPORT)
+    data = load_circulations([tracks_dir], options, experiment_options=experiment_options,
+                             segments_per_case=ropts.segments_per_case, rng=ropts.seed)
+    ropts = dataclasses.replace(ropts, caveats=tuple(caveats), appendix=tuple(appendix))
+    return build_report(data, report_dir, ropts)
+
+
+def _tracking_section(tracking_table: pd.DataFrame) -> tuple:
+    """The report section (title, text, table) of the tracking error against the truth."""
     table = tracking_table[["wall", "found", "frames", "rms_x_mm", "rms_y_mm", "rms_z_mm",
                             "drift_rmse_mm", "displacement_rmse_mm", "circulations_matched"]]
-    md_table = "| " + " | ".join(table.columns) + " |\n| " + " | ".join("---" for _ in
-                                                                        table.columns) + " |\n"
-    for _, r in table.iterrows():
-        md_table += "| " + " | ".join(f"{v:.3g}" if isinstance(v, float) else str(v)
-                                      for v in r) + " |\n"
-    text = ("## Tracking error against the stored truth\n\nPositions matched by sample time; "
-            "drift and displacement matched per circulation (lengths in mm).\n\n" + md_table +
-            "\n" + scale_text + "\n")
-    md = report.directory / "report.md"
-    if md.exists():
-        md.write_text(md.read_text() + "\n" + text)
-    page = report.directory / "report.html"
-    if page.exists():
-        body = "<pre style='white-space: pre-wrap'>" + html_mod.escape(text) + "</pre>"
-        content = page.read_text()
-        content = content.replace("</body>", body + "\n</body>") if "</body>" in content \
-            else content + body
-        page.write_text(content)
+    table = table.rename(columns={
+        "rms_x_mm": "RMS x (mm)", "rms_y_mm": "RMS y (mm)", "rms_z_mm": "RMS z, depth (mm)",
+        "drift_rmse_mm": "drift RMS error (mm)",
+        "displacement_rmse_mm": "displacement RMS error (mm)",
+        "circulations_matched": "circulations matched"})
+    return ("Tracking error against the stored truth",
+            "Positions matched by sample time; drift and displacement matched per "
+            "circulation.", table)
