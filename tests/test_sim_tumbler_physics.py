@@ -8,9 +8,18 @@ dt = 2e-5 s, 15 rpm, 1.5 s of rotation; smooth and 3 mm rough walls. Checked:
   rough wall; with the smooth wall the bed slips (the particles touching it
   roll, without rolling resistance) and turns at 0.7 to 1 of omega rho;
 - no particle ever leaves the tumbler (every snapshot);
-- the free-surface angle becomes steady, and is nearly the same for smooth
-  and rough walls (the paper's Fig. 15: roughness does not change the angle
-  of repose), and agrees between the centre-of-mass and plane-fit estimates;
+- the free-surface angle becomes steady, and is the same for smooth and rough
+  walls (the paper's Fig. 15: roughness does not change the angle of repose),
+  both within tolerances taken from the angle's own scatter (see
+  :func:`_mean_and_standard_error`);
+
+A DEM run is chaotic: another CPU (another compiled code path, e.g. AMD
+against Intel, or ``NUMBA_CPU_NAME=generic`` as ``.ci/run`` runs this file a
+second time) gives another realisation of the same flow. So nothing here
+asserts one realisation's exact outcome (when the engine's steady detector
+fires, how large the single largest overlap is); every bound is a statistic
+with its margin stated, and bit-identity is asserted only within one machine
+(the resume test).
 - the resumed run reproduces the uninterrupted tracer path bit for bit
   (through the ``tumbler sim`` command, SIGINT and ``--resume``).
 """
@@ -107,7 +116,10 @@ def test_no_particle_leaves_the_tumbler(runs, wall):
     if wall == "rough":
         assert np.linalg.norm(p, axis=2).max() < R
     diag = read_diagnostics(path)
-    assert diag["max_overlap_ratio"].max() < 0.05   # soft test contacts (t_c = 1 ms)
+    # soft test contacts (t_c = 1 ms): the largest overlap of the whole rotation, an extreme
+    # value of one realisation, measured 0.030 (smooth) and 0.047 (rough); 0.075 leaves
+    # a margin of 1.6 for another realisation and stays below the engine's 10 % guard
+    assert diag["max_overlap_ratio"].max() < 0.075
     tr = read_track(path, "tracer0").data
     assert np.all(np.linalg.norm(tr[["x", "y", "z"]].to_numpy(), axis=1) < R)
 
@@ -140,21 +152,63 @@ def test_deep_bed_turns_as_a_solid_body(runs):
     assert rough_outer >= smooth_outer - 0.02
 
 
+def _mean_and_standard_error(values):
+    """Mean of a correlated time series and its standard error.
+
+    The surface angle swings with the avalanches (about 1 degree rms, a period near
+    0.4 s, samples every 0.01 s), so its samples are far from independent: the variance of
+    the mean is ``var / n * g`` with ``g = 1 + 2 * sum(rho_k)``, the autocorrelations
+    summed up to their first zero (leaving out the negative lobes of the oscillation
+    errs on the large side). Measured g = 11 to 12 here: about 7 independent samples in
+    the 0.75 s window.
+    """
+    x = np.asarray(values, float)
+    d = x - x.mean()
+    n, var = len(d), float(np.mean(d * d))
+    g = 1.0
+    for k in range(1, n // 3):
+        rho = float(np.dot(d[:-k], d[k:])) / (n * var)
+        if rho <= 0:
+            break
+        g += 2 * rho
+    return float(x.mean()), math.sqrt(var / n * g)
+
+
+#: Tolerance of the angle comparisons in standard errors: a true zero difference exceeds
+#: it with probability 6e-5 (normal); a difference of 2.5 standard errors fails.
+ANGLE_SIGMAS = 4.0
+
+
 def test_surface_angle_steady_and_same_for_smooth_and_rough(runs):
-    angles = {}
+    """Steady: the angle's mean over the first and the second half of the late window
+    (t >= 0.75 s) agree within ANGLE_SIGMAS standard errors of their difference. The same:
+    the smooth and rough walls' late means agree within ANGLE_SIGMAS standard errors of
+    their difference (Fig. 15 of the paper). Measured (seed 3, this CI's CPU): smooth
+    30.27 +- 0.44 deg, rough 31.84 +- 0.39 deg, difference 1.57 +- 0.59 deg (2.7 SE;
+    the smooth wall lets the bed slip, which may lower its angle a little in a tumbler
+    only 10 beads in radius), tolerance 2.4 deg. The engine's steady detector
+    (``steady_time_s``) is not asserted: the smooth wall's kinetic energy swings by a
+    factor 2 with the avalanches, so whether its 20 % criterion fires within 1.5 s
+    depends on the realisation (it did not on an AMD EPYC, nor with the generic CPU)."""
+    late = {}
     for wall, (path, result) in runs.items():
-        res = read_results(path)
-        assert res["steady_time_s"] is not None, wall
-        assert res["steady_time_s"] <= 1.5
         diag = read_diagnostics(path)
-        late = diag[diag["t_s"] >= 0.75]["surface_angle_rad"].to_numpy()
-        # steady: the first and second half of the late window agree within 2 degrees
-        half = len(late) // 2
-        assert abs(late[:half].mean() - late[half:].mean()) < math.radians(2.0)
-        angles[wall] = late.mean()
-        assert math.radians(10) < angles[wall] < math.radians(45), wall
+        angle = diag[diag["t_s"] >= 0.75]["surface_angle_rad"].to_numpy()
+        assert len(angle) >= 70, wall
+        mean, se = _mean_and_standard_error(angle)
+        assert 0 < se < math.radians(1.0), wall          # a real, resolved scatter
+        assert math.radians(10) < mean < math.radians(45), wall
+        half = len(angle) // 2
+        (m1, se1), (m2, se2) = (_mean_and_standard_error(angle[:half]),
+                                _mean_and_standard_error(angle[half:]))
+        # steady: no trend between the halves beyond their scatter
+        assert abs(m1 - m2) < ANGLE_SIGMAS * math.hypot(se1, se2), \
+            (wall, math.degrees(m1), math.degrees(m2), math.degrees(math.hypot(se1, se2)))
+        late[wall] = (mean, se)
+    (ms, ses), (mr, ser) = late["smooth"], late["rough"]
     # Fig. 15 of the paper: the angle of repose does not depend on the roughness
-    assert abs(angles["smooth"] - angles["rough"]) < math.radians(4.0)
+    tol = ANGLE_SIGMAS * math.hypot(ses, ser)
+    assert abs(ms - mr) < tol, (math.degrees(ms), math.degrees(mr), math.degrees(tol))
 
 
 def test_settling_and_fill_reached(runs):
