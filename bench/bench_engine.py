@@ -84,7 +84,7 @@ def timed_runs(pos, vel, radii, law, threads, steps, repeats, rough=False, skin_
         wall_s = time.perf_counter() - t0
         cpu_s = time.process_time() - c0
         split = {k: eng.timings_s[k] - before[k] for k in ("neighbour_search", "forces",
-                                                           "integration")}
+                                                           "integration", "pair_forces")}
         results.append((wall_s, split, eng.n_rebuilds - rebuilds, cpu_s))
     return eng, results
 
@@ -117,7 +117,8 @@ def main(argv=None):
     mu = 0.0 if args.frictionless else 0.7
     law = ContactLaw(t_c_s=1e-4, restitution=0.87, mu_particle=mu, mu_wall=mu)
     print("| threads | M particle-steps/s (median of wall-clock runs) | per thread | "
-          "per CPU-second | neighbour % | forces % | integration % | rebuilds / 1000 steps |")
+          "per CPU-second | neighbour % | forces % (of which pair pass %) | integration % | "
+          "rebuilds / 1000 steps |")
     print("|---|---|---|---|---|---|---|---|")
     for threads in args.threads:
         eng, res = timed_runs(pos, vel, radii, law, threads, args.steps, args.repeats,
@@ -130,7 +131,8 @@ def main(argv=None):
         cpu_rate = args.n * args.steps / np.median([r[3] for r in res]) / 1e6
         pct = {key: 100 * v / wall_s for key, v in split.items()}
         print(f"| {threads} | {rate:.2f} (runs: {', '.join(f'{args.n * args.steps / w / 1e6:.2f}' for w in walls)}) "
-              f"| {rate / threads:.2f} | {cpu_rate:.2f} | {pct['neighbour_search']:.0f} | {pct['forces']:.0f} | "
+              f"| {rate / threads:.2f} | {cpu_rate:.2f} | {pct['neighbour_search']:.0f} | "
+              f"{pct['forces']:.0f} ({pct['pair_forces']:.0f}) | "
               f"{pct['integration']:.0f} | {1000 * rebuilds / args.steps:.1f} |")
     n = eng.n_particles
     pairs = eng._pair_j.shape[0]

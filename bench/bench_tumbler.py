@@ -15,6 +15,12 @@ Usage::
     python bench/bench_tumbler.py                     # everything, results in bench/out/
     python bench/bench_tumbler.py --skip-peers        # tumblerlab only
     python bench/bench_tumbler.py --only full-size
+    python bench/bench_tumbler.py --bed bed8k.npz --only standard --no-liggghts
+        # a bed settled before (bench_engine.py --save-bed), LAMMPS as the only peer
+
+Each rate also comes per CPU-second (tumblerlab: ``time.process_time``; LAMMPS: its loop
+rate over the "% CPU use" its log reports, times the ranks), the fairer figure on a shared
+machine.
 
 Peers: ``apt-get install -y lammps liggghts`` (Debian); run as root with
 OMPI_ALLOW_RUN_AS_ROOT(_CONFIRM)=1 and ``--bind-to none`` (see the deck
@@ -109,6 +115,17 @@ def settle(scene, settle_s, threads):
             "rms_speed_m_s": float(np.sqrt(np.mean(np.sum(v ** 2, axis=1))))}
 
 
+def load_bed(path):
+    """A settled bed from an .npz file (``pos``, ``vel``, ``radii`` as bench_engine.py
+    --save-bed writes; ``spin`` optional) in the form :func:`settle` returns."""
+    with np.load(path) as f:
+        v = f["vel"]
+        spin = f["spin"] if "spin" in f else np.zeros_like(v)
+        return {"positions_m": f["pos"], "velocities_m_s": v, "radii_m": f["radii"],
+                "angular_velocities_rad_s": spin, "settle_wall_s": 0.0,
+                "rms_speed_m_s": float(np.sqrt(np.mean(np.sum(v ** 2, axis=1))))}
+
+
 def time_tumblerlab(scene, bed, threads, warmup, steps, repeats):
     from sim.tumbler import engine_api, make_contact_law, make_walls
 
@@ -146,6 +163,13 @@ def _mpirun(np_, argv, cwd, timeout):
 
 
 _LOOP = re.compile(r"Loop time of ([0-9.eE+-]+) on (\d+) procs for (\d+) steps with (\d+) atoms")
+_CPU = re.compile(r"([0-9.]+)% CPU use with (\d+) MPI tasks")
+
+
+def _cpu_fraction(log):
+    """CPU use per task / 100 of the last run in a LAMMPS / LIGGGHTS log (1.0 if absent)."""
+    found = _CPU.findall(log)
+    return float(found[-1][0]) / 100 if found else 1.0
 
 
 def _loop_times(log):
@@ -196,8 +220,13 @@ def lammps_run(scene, bed, centres, work, np_, warmup, steps):
     t_warm = _loop_times((work / "log.lammps").read_text())[-1][0]
     argv[argv.index("nsteps") + 1] = str(warmup + steps)
     _mpirun(np_, argv, work, 3600)
-    t_all = _loop_times((work / "log.lammps").read_text())[-1][0]
-    return {"rate": len(p) * steps / max(t_all - t_warm, 1e-9), "loop_s": [t_warm, t_all]}
+    log = (work / "log.lammps").read_text()
+    t_all = _loop_times(log)[-1][0]
+    rate = len(p) * steps / max(t_all - t_warm, 1e-9)
+    cpu = _cpu_fraction(log)
+    # per CPU-second: the rate over the CPU share each rank got (LAMMPS' "% CPU use")
+    return {"rate": rate, "loop_s": [t_warm, t_all], "cpu_fraction": cpu,
+            "per_cpu_second": rate / (cpu * np_)}
 
 
 def liggghts_run(scene, bed, centres, work, np_, warmup, steps):
@@ -307,6 +336,9 @@ def main(argv=None):
     ap.add_argument("--full-settle-s", type=float, default=0.02)
     ap.add_argument("--worker", default=None, help=argparse.SUPPRESS)
     ap.add_argument("--threads", type=int, default=2, help=argparse.SUPPRESS)
+    ap.add_argument("--bed", help="a settled bed (.npz: pos, vel, radii[, spin]) instead of "
+                                  "settling one (e.g. bench_engine.py --save-bed)")
+    ap.add_argument("--no-liggghts", action="store_true", help="LAMMPS as the only peer")
     args = ap.parse_args(argv)
     if args.worker:
         return _worker(args)
@@ -319,20 +351,26 @@ def main(argv=None):
 
         for wall in ("smooth", "rough"):
             scene = scene_for(wall)
-            bed = settle(scene_for("smooth"), args.settle_s, threads=1) \
-                if wall == "smooth" or "bed" not in results else results["bed"]
+            if args.bed:
+                bed = load_bed(args.bed)
+            else:
+                bed = settle(scene_for("smooth"), args.settle_s, threads=1) \
+                    if wall == "smooth" or "bed" not in results else results["bed"]
             results["bed"] = bed
             centres = wall_centres(scene)
             row = {"n_bed": len(bed["radii_m"]), "settle_rms_speed_m_s": bed["rms_speed_m_s"],
                    "n_wall": 0 if centres is None else len(centres)}
             for threads in (1, 2):
-                row[f"tumblerlab_{threads}"] = time_tumblerlab(scene, bed, threads, args.warmup,
-                                                               args.steps, args.repeats)
-                print(wall, "tumblerlab", threads, row[f"tumblerlab_{threads}"]["median"],
-                      flush=True)
+                key = f"tumblerlab_{threads}"
+                row[key] = time_tumblerlab(scene, bed, threads, args.warmup, args.steps,
+                                           args.repeats)
+                print(wall, key, row[key]["median"], "per CPU-s",
+                      row[key]["per_cpu_second_median"], flush=True)
             if not args.skip_peers:
+                peers = (("lammps", lammps_run),) if args.no_liggghts else \
+                    (("lammps", lammps_run), ("liggghts", liggghts_run))
                 for np_ in (1, 2):
-                    for name, fn in (("lammps", lammps_run), ("liggghts", liggghts_run)):
+                    for name, fn in peers:
                         try:
                             row[f"{name}_{np_}"] = fn(scene, bed, centres,
                                                       out / f"{name}-{wall}-{np_}", np_,
@@ -340,7 +378,8 @@ def main(argv=None):
                         except (RuntimeError, FileNotFoundError, subprocess.SubprocessError,
                                 IndexError) as exc:
                             row[f"{name}_{np_}"] = {"error": str(exc)[-1500:]}
-                        print(wall, name, np_, row[f"{name}_{np_}"].get("rate"), flush=True)
+                        print(wall, name, np_, row[f"{name}_{np_}"].get("rate"), "per CPU-s",
+                              row[f"{name}_{np_}"].get("per_cpu_second"), flush=True)
             results[wall] = row
         results.pop("bed", None)
     if args.only in (None, "full-size"):

@@ -428,8 +428,12 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
         True when it stopped after the drift of step ``done`` (positions at
         ``t + dt``): the caller rebuilds the lists and calls again with
         ``start_mid_step=True``.
+
+    With ``timed``, adds wall seconds to ``timings``: [0] pair forces + gather, walls and
+    closing half-kick, [1] opening half-kick and drift, [2] the pair forces alone.
     """
     t_a = 0.0
+    t_b = 0.0
     for s in range(n_steps):
         step = step0 + s
         c1, s1 = _wall_angle(w_omega, t0, step + 1, dt)
@@ -448,6 +452,9 @@ def advance(n_steps, start_mid_step, step0, t0, dt, skin2_quarter,
         _pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot, pout, touch, hist,
                      frow, trow,
                      kpm, cpm, ks_ratio, mu_p, dt, frictional)
+        if timed:
+            t_b = _now()
+            timings[2] += t_b - t_a
         _gather_and_kick(pos, vel, vpred, angv, rad, mass, inv_m, inv_i, col_ptr, pout,
                          touch, frow, trow, force, torque, gx, gy, gz, sw_kind, sw_par, sw_hist,
                          wrow_ptr, wall_idx, wpos, wrad, w_omega, c1, s1, whist,

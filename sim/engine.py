@@ -134,10 +134,10 @@ class Engine:
     timings_s : dict
         Wall-clock seconds spent by :meth:`run`: ``"neighbour_search"``
         (reordering, list rebuilds, history transfer), ``"forces"`` (pair
-        forces, gather, walls, gravity and the closing half-kick),
-        ``"integration"`` (opening half-kick, drift, displacement check) when
-        profiling, otherwise ``"unsplit_steps"`` (forces and integration
-        together).
+        forces, gather, walls, gravity and the closing half-kick), of which
+        ``"pair_forces"`` the pair pass alone, ``"integration"`` (opening
+        half-kick, drift, displacement check) when profiling, otherwise
+        ``"unsplit_steps"`` (forces and integration together).
     n_rebuilds : int
         Neighbour-list rebuilds so far.
 
@@ -223,7 +223,7 @@ class Engine:
         self.check_interval = int(check_interval)
         self._profile = profile
         self.timings_s = {"neighbour_search": 0.0, "forces": 0.0, "integration": 0.0,
-                          "unsplit_steps": 0.0}
+                          "unsplit_steps": 0.0, "pair_forces": 0.0}
         self.n_rebuilds = 0
         self._mid_step = False
 
@@ -380,7 +380,7 @@ class Engine:
         law = self.law
         gx, gy, gz = (float(v) for v in self.gravity_m_s2)
         timed = self._profile if self._profile is not None else self._pos.shape[0] >= 4000
-        timings = np.zeros(2)
+        timings = np.zeros(3)
         bar = None
         if progress:
             from tqdm import tqdm
@@ -431,6 +431,7 @@ class Engine:
             if timed:
                 self.timings_s["forces"] += timings[0]
                 self.timings_s["integration"] += timings[1]
+                self.timings_s["pair_forces"] += timings[2]
             else:
                 self.timings_s["unsplit_steps"] += elapsed - rebuild
 
