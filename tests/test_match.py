@@ -50,6 +50,11 @@ def test_scene_matches_the_metadata_and_the_first_start(track):
         line = next(x for x in lines if x.startswith(f"{key} ="))
         assert "# from exp.h5, track 'tracer'" in line
     assert "rpm" in next(x for x in lines if x.startswith("omega_rad_s"))
+    from sim.fill import bed_particle_count
+
+    n = bed_particle_count(0.07, 0.35, 2e-3, s.bed.diameter_spread, s.bed.packing_fraction,
+                           np.pi / 6 * 4e-3 ** 3)
+    assert f"About {n:,} bed particles" in m.text
 
 
 def test_start_moved_inside_and_no_circulation(tmp_path):

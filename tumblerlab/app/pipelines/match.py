@@ -94,6 +94,7 @@ def match_scene(track_path, track_name: str | None = None, *,
     TumblerError
         A track file that cannot be read, or a value the scene does not allow (named).
     """
+    from sim.fill import bed_particle_count
     from sim.scene import example_scene_text, parse_scene, scene_to_dict
     from tumblerlab.config import dumps_toml
     from tumblerlab.frame import froude_number
@@ -157,13 +158,14 @@ def match_scene(track_path, track_name: str | None = None, *,
         src["tracer.start_position_m"] = (f"{where}: no complete circulation found "
                                           f"(smoothing {s:g} s), so the tracer starts at "
                                           f"random in the bed")
-    n_bed = (m.fill_fraction * 4 / 3 * math.pi * m.tumbler_radius_m ** 3
-             * base.bed.packing_fraction / (math.pi / 6 * m.bed_particle_diameter_m ** 3))
+    n_bed = bed_particle_count(m.tumbler_radius_m, m.fill_fraction, m.bed_particle_diameter_m,
+                               base.bed.diameter_spread, base.bed.packing_fraction,
+                               math.pi / 6 * m.tracer_diameter_m ** 3)
     header = (f"tumblerlab scene matching {path} (track '{name}'), written by "
               f"tumbler sim --match.\nValues marked 'from' come from the track file; every "
               f"other value is the example scene's default (tumbler sim --example).\n"
-              f"About {n_bed:,.0f} bed particles at this size (fill x sphere volume x "
-              f"packing {base.bed.packing_fraction:g} / bead volume).\n"
+              f"About {n_bed:,} bed particles at this size (sim.fill.bed_particle_count, "
+              f"packing {base.bed.packing_fraction:g}).\n"
               f"Run it with:  tumbler sim THIS.toml -o RUN.h5")
     plain = dumps_toml(doc, "the matched scene", header=header)
     text = _comment(plain, src)
