@@ -25,10 +25,11 @@ _EXPORTS = {
                 "circulation_path", "cramer_rao_bound"],
     "io": ["open_stack", "FrameSource"],
     "refine": ["SphereFitter", "refine_trackpy"],
-    "correct": ["refine_solid_body"],
+    "correct": ["refine_solid_body", "solid_body_depth"],
+    "motion": ["solid_body_frames", "exposure_smear", "physical_flags"],
     "calibrate": ["estimate_outline", "estimate_polarity"],
     "pipeline": ["track", "TrackOptions", "TrackResult"],
-    "qa": ["qa_figure"],
+    "qa": ["qa_figure", "qa_movie"],
     "study": ["TrackingStudySettings", "run_tracking_study", "plot_tracking_study"],
 }
 

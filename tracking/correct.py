@@ -362,7 +362,7 @@ def estimate_omega_from_positions(t_s, positions_m, valid):
 
 def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma_depth_m,
                      valid, omega_rad_s=None, *, min_angle_rad=0.25, trim_frames=1,
-                     where="<recording>") -> SolidBodyResult:
+                     size_systematic=0.02, where="<recording>") -> SolidBodyResult:
     """Depth of the whole path: fixed bed from its image path, flowing layer carried across.
 
     1. Solid-body frames from the image motion (:func:`tracking.motion.solid_body_frames`;
@@ -395,6 +395,11 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     valid : ndarray of bool (n,)
     omega_rad_s : float or None
         The wall's rate (from the geometry file), or None to estimate it.
+    size_systematic : float
+        Relative systematic error of the apparent size where the fixed bed
+        cannot calibrate it (along the axis, a side view): added to every
+        size-derived depth's error (about 2 % measured on independent renders:
+        the plastic shell, the spectrum, the blur model).
     where : str
         Named in an error.
     """
@@ -417,10 +422,13 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     prior = np.maximum(10 * s_w, 5e-3)
     om = omega_rad_s
     if om is None:
-        cands = np.geomspace(0.05, 15.0, 41)
+        cands = np.geomspace(0.05, 15.0, 16)
         frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
         if frac.max() < 0.1:
             return res
+        best = float(cands[int(np.argmax(frac))])
+        cands = best * np.geomspace(0.8, 1.25, 7)
+        frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
         om = float(cands[int(np.argmax(frac))])
     else:
         _, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
@@ -447,7 +455,10 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
         if f is None or np.max(np.linalg.norm(f["points"], axis=1)) > r_lim:
             continue
         segs.append((a, b, f))
+    segs = _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, om)
     if not segs:
+        res.sigma_depth_m = np.hypot(res.sigma_depth_m, size_systematic * np.nan_to_num(w))
+        cal["size_systematic_rel"] = size_systematic
         return res
     fitted = [(f["omega_rad_s"], f["omega_err_rad_s"]) for _, _, f in segs
               if np.isfinite(f["omega_err_rad_s"]) and f["omega_err_rad_s"] > 0]
@@ -489,7 +500,7 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     res.depth_m = np.where(valid, w_cal, np.nan)
     res.sigma_depth_m = np.where(valid, s_cal, np.nan)
     seg_points = {}
-    r_img, s_img = [], []
+    r_img = []
     for a, b, f0 in segs:
         span = om_bed * (t[b - 1] - t[a])
         f = fit_arc(g, t[a:b], uv[a:b], s_uv[a:b], w_cal[a:b], s_cal[a:b], om_bed,
@@ -497,6 +508,14 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
             g, t[a:b], uv[a:b], s_uv[a:b], w_cal[a:b], s_cal[a:b], om_bed, fit_omega=False)
         if f is None:
             f = f0
+        if not across:
+            # along the axis the depth of a rigid rotation is constant and the image says
+            # little about it (perspective alone): the segment's mean size depth
+            # (the median: a fit pulled large by a bead beside it has the smaller error)
+            med = float(np.median(w_cal[a:b]))
+            spread = 1.4826 * float(np.median(np.abs(w_cal[a:b] - med)))
+            f["depth_fit"] = np.full(b - a, med)
+            f["sigma_depth_fit"] = np.full(b - a, 1.2533 * spread / math.sqrt(b - a))
         sid = len(res.segments)
         res.depth_m[a:b] = f["depth_fit"]
         res.sigma_depth_m[a:b] = f["sigma_depth_fit"]
@@ -519,6 +538,53 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     res.depth_m[use] = ld[use]
     res.sigma_depth_m[use] = ls[use]
     res.in_layer = use
+    # the size's systematic error, common to every frame: the calibration's where the
+    # fixed bed gave one, else ``size_systematic`` (a shell, the spectrum, the blur model)
+    rel = k_err if np.isfinite(k_err) else size_systematic
+    sized = valid & (~res.in_fixed_bed if np.isfinite(k_err) else np.ones(n, bool))
+    res.sigma_depth_m[sized] = np.hypot(res.sigma_depth_m[sized], rel * res.depth_m[sized])
+    cal["size_systematic_rel"] = float(rel)
     cal.update(dip_scale_m=linfo["dip_scale_m"], n_layer_runs=linfo["n_runs"],
                omega_used_rad_s=om_bed)
     return res
+
+
+def _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, omega, *, tol=3.0, floor_px=0.2):
+    """Extend each segment over the neighbouring frames whose image follows its rotation.
+
+    A frame joins when its image lies within ``tol`` errors (floored at
+    ``floor_px``) of the segment's rotation; growth stops at the first frame
+    that does not, at a lost frame or at the next segment. Grown segments are
+    fitted again.
+    """
+    from .motion import fit_arc
+
+    out = []
+    n = len(t)
+    taken = np.zeros(n, bool)
+    for a, b, _ in segs:
+        taken[a:b] = True
+    for a, b, f in segs:
+        om = f["omega_rad_s"]
+        p = (f["x0_m"], f["rho_m"], f["phi0_rad"], om)
+        rms = max(f["rms_uv_px"], floor_px)
+
+        def follows(i):
+            if not valid[i] or taken[i]:
+                return False
+            uvp, _ = g.project(_circle(p, np.array([t[i]]), f["t_ref_s"], om))
+            return bool(np.all(np.abs(uvp[0] - uv[i]) < tol * np.hypot(s_uv[i], rms)))
+        a2, b2 = a, b
+        while a2 > 0 and follows(a2 - 1):
+            a2 -= 1
+            taken[a2] = True
+        while b2 < n and follows(b2):
+            taken[b2] = True
+            b2 += 1
+        if (a2, b2) != (a, b):
+            f2 = fit_arc(g, t[a2:b2], uv[a2:b2], s_uv[a2:b2], w[a2:b2], prior[a2:b2], omega,
+                         fit_omega=np.isfinite(f["omega_err_rad_s"]))
+            if f2 is not None:
+                a, b, f = a2, b2, f2
+        out.append((a, b, f))
+    return out

@@ -421,8 +421,12 @@ def physical_flags(geometry: Geometry, t_s, positions_m, sigmas_m, fixed_bed, *,
     Returns
     -------
     bad : ndarray of bool (n,)
+        Above the free surface in the fixed bed, or too fast (low confidence).
     counts : dict
         ``outside``, ``above_surface``, ``too_fast``.
+    outside : ndarray of bool (n,)
+        Farther from the centre than the tracer can be, beyond its errors
+        (to be rejected).
     """
     from tumblerlab.sphere import fill_level_z
 
@@ -451,9 +455,9 @@ def physical_flags(geometry: Geometry, t_s, positions_m, sigmas_m, fixed_bed, *,
         fast[idx[both]] = True
         lone = jump & ~both[:-1] & ~both[1:]
         fast[idx[:-1][lone]] = True
-    bad = outside | above | fast
+    bad = (above | fast) & ~outside
     return bad, dict(outside=int(outside.sum()), above_surface=int(above.sum()),
-                     too_fast=int(fast.sum()))
+                     too_fast=int(fast.sum())), outside
 
 
 def check_omega(given, estimate, where):

@@ -93,6 +93,13 @@ class TrackOptions:
         (default: one frame period).
     max_speed_m_s : float
         A sample implying a faster motion is flagged (low confidence).
+    max_sigma_depth_m : float
+        A sample whose depth error exceeds this (depth from the apparent size
+        alone, under heavy blur) is flagged low-confidence: it is written with
+        its error, never as a confident position.
+    size_systematic : float
+        Relative systematic error of the apparent size where the fixed bed
+        cannot calibrate it (see :func:`tracking.correct.solid_body_depth`).
     track_name : str
     """
 
@@ -109,6 +116,8 @@ class TrackOptions:
     polarity: int | None = None
     exposure_s: float | None = None
     max_speed_m_s: float = 1.5
+    max_sigma_depth_m: float = 5e-3
+    size_systematic: float = 0.02
     track_name: str = "tracer"
 
 
@@ -825,16 +834,36 @@ def _finish(run, g, options, calib, writer, out_path, meta):
         if solid is not None:
             depth, s_depth, fixed = solid.depth_m, solid.sigma_depth_m, solid.in_fixed_bed
             sig_scale = calib.get("sigma_uv_scale", 1.0)
-    elif "opaque_diameter_m" in g.unspecified:
+    if solid is None:
+        s_depth = np.hypot(s_w_size, options.size_systematic * np.nan_to_num(w_size))
+        calib["size_systematic_rel"] = options.size_systematic
+    if not (options.solid_body and found.sum() >= 10) and "opaque_diameter_m" in g.unspecified:
         raise TumblerError(f"{g.path}: [tracer] opaque_diameter_m is not given and the solid-body "
                            f"fit that would estimate it is off; give the core's diameter")
     cols, _, _ = run.columns(n, depth, s_depth, fixed, sigma_uv_scale=sig_scale)
     pos = np.column_stack([cols["x"], cols["y"], cols["z"]])
     sig = np.column_stack([cols["sigma_x"], cols["sigma_y"], cols["sigma_z"]])
-    bad, counts = physical_flags(g, cols["t"], pos, sig, fixed,
-                                 max_speed_m_s=options.max_speed_m_s)
+    bad, counts, outside = physical_flags(g, cols["t"], pos, sig, fixed,
+                                          max_speed_m_s=options.max_speed_m_s)
     calib.update({f"flagged_{k}": v for k, v in counts.items()})
+    # a position outside the tumbler is not a position: one whose depth is vague is moved
+    # along its ray to the tumbler's surface (and flagged below); the others are rejected
+    vague = np.nan_to_num(s_depth, nan=np.inf) > options.max_sigma_depth_m
+    depth = np.array(depth, float)
+    r_max = g.tumbler_radius_m - 0.5 * g.tracer_diameter_m
+    clamp = vague & (np.linalg.norm(np.nan_to_num(pos), axis=1) > r_max)
+    if clamp.any():
+        depth[clamp], ok = _depth_inside(g, run.uv[clamp], depth[clamp])
+        idx = np.flatnonzero(clamp)
+        outside[idx[ok]] = False
+        outside[idx[~ok]] = True
+        calib["moved_inside_tumbler"] = int(ok.sum())
+    run.uv[outside] = np.nan
+    fixed = fixed & ~outside
+    calib["flagged_depth_error"] = int(np.sum(vague & np.isfinite(run.uv[:, 0])))
+    bad = bad | vague
     cols, _, _ = run.columns(n, depth, s_depth, fixed, flagged=bad, sigma_uv_scale=sig_scale)
+    found = np.isfinite(run.uv[:, 0])
     n_found = int(found.sum())
     n_low = int(np.sum((cols["flags"] & FLAG_LOW_CONFIDENCE) > 0))
     calib["n_low_confidence"] = n_low
@@ -867,6 +896,25 @@ def _finish(run, g, options, calib, writer, out_path, meta):
                        columns=cols, warnings=warnings)
 
 
+def _depth_inside(g, uv, depth):
+    """Depths moved along each ray to the nearest point at the tracer's largest radius.
+
+    Returns the depths and whether the ray meets that sphere at all.
+    """
+    r = g.tumbler_radius_m - 0.5 * g.tracer_diameter_m
+    s = g.source_position_m
+    d = g.deproject(uv, np.ones(len(uv))) - s            # P(w) = S + w d
+    a = np.sum(d * d, axis=1)
+    b = 2 * d @ s
+    c = s @ s - r * r
+    disc = b * b - 4 * a * c
+    ok = disc >= 0
+    sq = np.sqrt(np.where(ok, disc, 0.0))
+    w1, w2 = (-b - sq) / (2 * a), (-b + sq) / (2 * a)
+    near = np.where(np.abs(w1 - depth) < np.abs(w2 - depth), w1, w2)
+    return np.where(ok, near, depth), ok
+
+
 def _solid_body(run, g, options, calib, warnings):
     """Solid-body segments from the image motion, depth, self-calibration (see correct).
 
@@ -881,7 +929,8 @@ def _solid_body(run, g, options, calib, warnings):
         cols, w_size, s_w_size = run.columns(run.n)
         t = run.times()
         sol = solid_body_depth(g, t, run.uv, run.err[:, :2], w_size, s_w_size, found,
-                               g.omega_rad_s, where=f"{run.src.path}")
+                               g.omega_rad_s, where=f"{run.src.path}",
+                               size_systematic=options.size_systematic)
         if rounds == 0 and sol.segments:
             n_rec = _recover_along_motion(run, g, sol)
             calib["recovered_along_motion"] = n_rec
@@ -890,7 +939,8 @@ def _solid_body(run, g, options, calib, warnings):
                 cols, w_size, s_w_size = run.columns(run.n)
                 t = run.times()
                 sol = solid_body_depth(g, t, run.uv, run.err[:, :2], w_size, s_w_size, found,
-                                       g.omega_rad_s, where=f"{run.src.path}")
+                                       g.omega_rad_s, where=f"{run.src.path}",
+                                       size_systematic=options.size_systematic)
         _record_solid(sol, calib)
         if not sol.segments:
             break
@@ -921,7 +971,8 @@ def _solid_body(run, g, options, calib, warnings):
         found = np.isfinite(run.uv[:, 0])
         cols, w_size, s_w_size = run.columns(run.n)
         sol = solid_body_depth(g, run.times(), run.uv, run.err[:, :2], w_size, s_w_size, found,
-                               g.omega_rad_s, where=f"{run.src.path}")
+                               g.omega_rad_s, where=f"{run.src.path}",
+                               size_systematic=options.size_systematic)
         _record_solid(sol, calib)
         calib["opaque_diameter_m_used"] = float(d_est)
     else:

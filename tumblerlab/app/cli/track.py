@@ -28,6 +28,10 @@ def register(subparsers):
     p.add_argument("--dark", metavar="FILE", help="dark frame or stack")
     p.add_argument("--frame-rate", type=float, metavar="HZ",
                    help="frame rate [Hz] when the recording does not tell it")
+    p.add_argument("--exposure-s", type=float, metavar="S",
+                   help="exposure of one frame [s] (a pulsed source: the pulse length); default "
+                        "the recording's, else the geometry's [recording] exposure_s, else one "
+                        "frame period")
     add_option_set(p, TRACK)
     add_run_options(p, threads="threads of the detection and the fits (default: all cores)")
     add_progress(p)
@@ -44,6 +48,12 @@ def run(args):
     if args.frame_rate is not None and not (math.isfinite(args.frame_rate) and args.frame_rate > 0):
         raise TumblerError(f"--frame-rate must be > 0; got {args.frame_rate}")
     options = track_options(option_values(args, TRACK))
+    if args.exposure_s is not None:
+        import dataclasses
+
+        if not (math.isfinite(args.exposure_s) and args.exposure_s >= 0):
+            raise TumblerError(f"--exposure-s must be >= 0; got {args.exposure_s}")
+        options = dataclasses.replace(options, exposure_s=args.exposure_s)
     use_threads(run_values(args).get("threads"))
     print(_rotation_echo(args.geometry), flush=True)
     res = track(args.stack, args.geometry, args.output, flat=args.flat, dark=args.dark,
@@ -73,6 +83,10 @@ def run(args):
         print(f"  rotation rate from the fixed bed: {c['omega_estimate_rad_s']:.4f} +- "
               f"{c['omega_estimate_err_rad_s']:.4f} rad/s "
               f"({float(rad_s_to_rpm(c['omega_estimate_rad_s'])):.4g} rpm)")
+    if "opaque_diameter_estimate_m" in c:
+        print(f"  opaque core from the fixed bed: {c['opaque_diameter_estimate_m'] * 1e3:.3f} +- "
+              f"{c['opaque_diameter_estimate_err_m'] * 1e3:.3f} mm; exposure "
+              f"{c['exposure_s'] * 1e3:.2f} ms ({c['exposure_from']})")
     if "qa_figure" in c:
         print(f"  QA figure: {c['qa_figure']}")
     return _verdict(res)

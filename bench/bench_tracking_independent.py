@@ -1,0 +1,175 @@
+"""Benchmark of ``tracking`` on independent recordings (issue 19, item 7).
+
+The recordings are rendered by ``tests/xray_truth.py`` (no code shared with the fitter or
+its forward model): the issue's geometry by default -- 720 x 720 px at 0.5 mm, source
+0.55 m from the axis and 1.10 m from the detector, principal point off the image centre,
+a 14 cm sphere 30 % full of glass beads ray-cast one by one (from ``sim``'s filling code),
+a 3 mm tracer with a 1.5 mm opaque core, 6.5 rpm, exposures lasting the whole frame and
+integrated in intensity over 12 sub-samples, gain gradient, 10 % scatter, Poisson noise.
+
+For each frame rate it reports: frames found (all, and of those in the fixed bed), lateral
+RMS of the unflagged samples, depth RMS over the unflagged path and in the fixed bed, the
+actual error / reported sigma per coordinate, the flagged fraction, circulations found by
+``compare.track_circulations`` against the truth's, the per-circulation drift error, and
+frames/s of ``tracking.track`` end to end; beside it trackpy (``locate`` + ``link`` on
+the raw frames: lateral only, as trackpy gives no depth).
+
+Usage::
+
+    python bench/bench_tracking_independent.py [--rates 15 30] [--seconds 20]
+        [--shape 720 720] [--pixel-mm 0.5] [--bead-mm 2] [--trackpy-frames 60] [--keep DIR]
+        [--no-warm-up]
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+sys.path.insert(0, str(Path(__file__).resolve().parents[1] / "tests"))
+
+
+def _circulation_check(res, rec):
+    """Circulations found against the truth's, and the per-circulation drift error [m]."""
+    from compare import track_circulations
+    from tumblerlab.trackfile import read_track
+
+    tr = read_track(res.path, "tracer")
+    table = track_circulations(tr).table
+    # 'gap': a circulation whose flowing-layer frames were lost (invisible at 15 frames/s);
+    # its drift is still measured from the fixed bed on both sides
+    done = table[table["status"].isin(["complete", "gap"])] if "status" in table else \
+        table.iloc[0:0]
+    truth = rec.circulations
+    # a true circulation runs from one crossing below the axis to the next
+    true_starts = np.array([c["t_below_axis_s"] for c in truth])
+    true_x = np.array([c["x_m"] for c in truth])
+    n_true = max(len(truth) - 1, 0)
+    errs = []
+    found = 0
+    for _, row in done.iterrows():
+        t0 = float(row["start_time_s"])
+        k = int(np.argmin(np.abs(true_starts - t0))) if len(true_starts) else -1
+        if k < 0 or k + 1 >= len(true_starts) or abs(true_starts[k] - t0) > 1.0:
+            continue
+        found += 1
+        x0 = true_x[k]
+        drift_true = (true_x[k + 1] - x0) * np.sign(x0)
+        errs.append(float(row["drift_m"]) - drift_true)
+    return found, n_true, errs, table["status"].value_counts().to_dict()
+
+
+def _trackpy(rec, n_frames, diameter_px):
+    import tifffile
+    import trackpy as tp
+
+    tp.quiet()
+    frames = tifffile.imread(rec.stack, key=range(n_frames)).astype(float)
+    d = int(2 * math.ceil(diameter_px) + 1) | 1
+    t0 = time.perf_counter()
+    feats = tp.batch(frames, d, invert=True, topn=1, engine="numba")
+    tp.link(feats, search_range=40, memory=3)
+    dt = time.perf_counter() - t0
+    uv_true, _ = rec.camera.project(rec.mid_positions_m[:n_frames])
+    fr = feats["frame"].to_numpy(int)
+    e = np.hypot(feats["x"].to_numpy() - uv_true[fr, 0], feats["y"].to_numpy() - uv_true[fr, 1])
+    good = e < 3 * diameter_px
+    return dict(frames_per_s=n_frames / dt, found=int(good.sum()), n=n_frames,
+                lateral_rms_px=float(np.sqrt(np.mean(e[good] ** 2))) if good.any() else math.nan)
+
+
+def run_rate(rate, args, out):
+    import xray_truth as xt
+    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE
+    from tracking.pipeline import track
+
+    cam = xt.Camera(shape=tuple(args.shape), pixel_m=args.pixel_mm * 1e-3,
+                    principal_px=(args.shape[1] / 2 + 23.0, args.shape[0] / 2 - 17.0))
+    scene = xt.TruthScene(bead_d_m=args.bead_mm * 1e-3)
+    d = out / f"r{rate:g}"
+    t0 = time.perf_counter()
+    rec = xt.render_recording(d, camera=cam, scene=scene, rate_hz=rate,
+                              n_frames=int(args.seconds * rate), rng=int(rate) + 7)
+    t_render = time.perf_counter() - t0
+    (d / "geom.toml").write_text(xt.geometry_toml(rec))
+    if args.warm_up:
+        track(rec.stack, d / "geom.toml", d / "warm.h5", flat=rec.flat, dark=rec.dark,
+              progress=False)   # numba's cache and the page cache
+    t0 = time.perf_counter()
+    res = track(rec.stack, d / "geom.toml", d / "track.h5", flat=rec.flat, dark=rec.dark,
+                progress=False, qa_dir=d / "qa")
+    t_track = time.perf_counter() - t0
+    c = res.columns
+    truth = rec.mid_positions_m
+    err = np.column_stack([c[k] - truth[:, i] for i, k in enumerate("xyz")])
+    sig = np.column_stack([c["sigma_" + k] for k in "xyz"])
+    found = np.isfinite(c["x"])
+    low = (np.asarray(c["flags"]) & FLAG_LOW_CONFIDENCE) > 0
+    ok = found & ~low
+    fixed = c["fixed_bed"] > 0
+    depth_k = int(np.argmax(np.abs(res.geometry.beam)))
+    lat = [k for k in range(3) if k != depth_k]
+
+    def rms(a):
+        return float(np.sqrt(np.mean(a ** 2))) * 1e3 if len(a) else math.nan
+    e3 = np.linalg.norm(err, axis=1)
+    circ_found, circ_true, drift_err, statuses = _circulation_check(res, rec)
+    np.save(d / "truth_mid_positions.npy", truth)
+    (d / "truth_circulations.json").write_text(json.dumps(rec.circulations))
+    row = dict(rate_hz=rate, frames=len(found), found=int(found.sum()),
+               found_in_bed=float(found[rec.in_bed].mean()), flagged=int((found & low).sum()),
+               unflagged_over_5mm=int(np.sum(ok & (e3 > 5e-3))),
+               lateral_rms_mm=[rms(err[ok, k]) for k in lat],
+               depth_rms_unflagged_mm=rms(err[ok, depth_k]),
+               depth_rms_all_found_mm=rms(err[found, depth_k]),
+               depth_rms_fixed_bed_mm=rms(err[fixed, depth_k]),
+               sigma_ratio=[float(np.sqrt(np.mean((err[ok, k] / sig[ok, k]) ** 2)))
+                            for k in range(3)],
+               segments=len(res.solid.segments) if res.solid else 0,
+               circulations_found=circ_found, circulations_true=circ_true,
+               circulation_status=statuses,
+               drift_err_median_mm=(float(np.median(np.abs(drift_err))) * 1e3
+                                    if drift_err else math.nan),
+               track_frames_per_s=len(found) / t_track, render_s=t_render,
+               warnings=res.warnings,
+               calibration={k: v for k, v in res.calibration.items()
+                            if isinstance(v, (int, float))})
+    if args.trackpy_frames:
+        row["trackpy"] = _trackpy(rec, min(args.trackpy_frames, len(found)),
+                                  float(np.nanmedian(c["apparent_diameter_px"])))
+    return row
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--rates", type=float, nargs="+", default=[15.0, 30.0])
+    ap.add_argument("--seconds", type=float, default=20.0)
+    ap.add_argument("--shape", type=int, nargs=2, default=[720, 720])
+    ap.add_argument("--pixel-mm", type=float, default=0.5)
+    ap.add_argument("--bead-mm", type=float, default=2.0)
+    ap.add_argument("--trackpy-frames", type=int, default=60)
+    ap.add_argument("--keep", metavar="DIR")
+    ap.add_argument("--no-warm-up", dest="warm_up", action="store_false",
+                    help="skip the first (warm-up) run of the tracker")
+    args = ap.parse_args(argv)
+    out = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_trk_ind_"))
+    out.mkdir(parents=True, exist_ok=True)
+    rows = []
+    for rate in args.rates:
+        row = run_rate(rate, args, out)
+        rows.append(row)
+        print(json.dumps(row, indent=1, default=float), flush=True)
+    (out / "bench_tracking_independent.json").write_text(json.dumps(rows, indent=1,
+                                                                      default=float))
+    print(f"results in {out}")
+
+
+if __name__ == "__main__":
+    main()

@@ -1,0 +1,219 @@
+"""tracking on recordings it has never seen: rendered by ``tests/xray_truth.py``, not by
+``tracking.forward``.
+
+The recordings (a detector crop of 448 x 256 px at 0.6 mm around the tracer's path; source
+0.55 m from the axis and 1.10 m from the detector, principal point about 90 px off the
+tumbler's image; a 14 cm tumbler 30 % full of 4 mm glass beads ray-cast one by one; a 3 mm
+tracer with a 1.5 mm opaque core, about 5 px wide; 6.5 rpm; exposures lasting the whole
+frame, integrated in intensity over 12 sub-samples; gain gradient, 10 % scatter, Poisson
+noise) are rendered once per module. Targets are asserted with margins over what the
+pipeline reaches (the figures are in BENCHMARKS.md).
+"""
+
+from __future__ import annotations
+
+import math
+
+import numpy as np
+import pytest
+
+import xray_truth as xt
+from tumblerlab.errors import TumblerError
+from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE, read_track
+
+from tracking.pipeline import TrackOptions, track
+
+CROP = dict(shape=(448, 256), principal_px=(128.0 + 88.0, 224.0 - 3.0))
+
+
+def _camera(view="top"):
+    if view == "top":
+        return xt.Camera(**CROP)
+    # side view: the image shows y, z; the crop holds the lower half (the bed)
+    return xt.Camera(view="side", shape=(320, 448), principal_px=(224.0 + 4.0, 40.0))
+
+
+def _errors(res, rec):
+    c = res.columns
+    truth = rec.mid_positions_m
+    err = np.column_stack([c[k] - truth[:, i] for i, k in enumerate("xyz")])
+    sig = np.column_stack([c["sigma_" + k] for k in "xyz"])
+    low = (np.asarray(c["flags"]) & FLAG_LOW_CONFIDENCE) > 0
+    found = np.isfinite(c["x"])
+    return err, sig, found, low
+
+
+@pytest.fixture(scope="module")
+def top15(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ind15")
+    rec = xt.render_recording(d, camera=_camera(), rate_hz=15.0, n_frames=150, rng=3)
+    (d / "geom.toml").write_text(xt.geometry_toml(rec))
+    res = track(rec.stack, d / "geom.toml", d / "track.h5", flat=rec.flat, dark=rec.dark,
+                qa_dir=d / "qa", progress=False)
+    return rec, res, d
+
+
+def test_renderer_is_independent_of_the_fitter():
+    import ast
+    from pathlib import Path
+
+    tree = ast.parse((Path(__file__).parent / "xray_truth.py").read_text())
+    mods = {a.name for n in ast.walk(tree) if isinstance(n, ast.Import) for a in n.names}
+    mods |= {n.module for n in ast.walk(tree) if isinstance(n, ast.ImportFrom) and n.module}
+    assert not any(m.split(".")[0] == "tracking" for m in mods)
+
+
+def test_top_view_15fps_targets(top15):
+    rec, res, _ = top15
+    err, sig, found, low = _errors(res, rec)
+    bed = rec.in_bed
+    ok = found & ~low
+    # the fixed bed is found and recognised from the image motion
+    assert found[bed].mean() >= 0.95
+    assert len(res.solid.segments) >= 1
+    fixed = res.columns["fixed_bed"] > 0
+    assert fixed[bed].mean() >= 0.8
+    # nothing far from the bed is called fixed bed (a frame whose exposure straddles the
+    # entry into the bed may be)
+    near_bed = bed | np.roll(bed, 1) | np.roll(bed, -1)
+    assert not np.any(fixed & ~near_bed)
+    # lateral RMS and fixed-bed depth (top view: depth is z)
+    assert np.sqrt(np.mean(err[ok, 0] ** 2)) < 0.3e-3
+    assert np.sqrt(np.mean(err[ok, 1] ** 2)) < 0.3e-3
+    assert np.sqrt(np.mean(err[fixed, 2] ** 2)) < 0.5e-3
+    # no confident sample far off
+    assert np.max(np.linalg.norm(err[ok], axis=1)) < 5e-3
+    # honest errors: actual / reported (RMS of the ratio) per coordinate; the fixed bed's
+    # depth error is conservative (0.4 measured: the bed's lateral scatter is taken as
+    # large along the beam)
+    for k, (lo, hi) in enumerate([(0.6, 1.6), (0.6, 1.6), (0.25, 1.6)]):
+        ratio = math.sqrt(np.mean((err[ok, k] / sig[ok, k]) ** 2))
+        assert lo < ratio < hi, ("xyz"[k], ratio)
+    # the file reads back (no position outside the tumbler is written)
+    tr = read_track(res.path, "tracer")
+    assert len(tr.data["t"]) == len(rec.t_s)
+
+
+def test_exposure_model_recovers_the_core_size(top15):
+    rec, res, d = top15
+    c = res.columns
+    uv, w = rec.camera.project(rec.mid_positions_m)
+    # the core's angular size seen from the source, independently of the fitter
+    L = np.linalg.norm(rec.mid_positions_m - rec.camera.source, axis=1)
+    d_true = 2 * np.tan(np.arcsin(0.5 * rec.scene.core_d_m / L)) * rec.camera.sdd_m / (
+        rec.camera.pixel_m * (w / L))
+    ok = np.isfinite(c["apparent_diameter_px"]) & rec.in_bed
+    ratio = np.median(c["apparent_diameter_px"][ok] / d_true[ok])
+    assert abs(ratio - 1) < 0.03
+    d_est = res.calibration["opaque_diameter_estimate_m"]
+    assert abs(d_est - rec.scene.core_d_m) < 0.03 * rec.scene.core_d_m
+    # the same frames fitted as sharp (exposure_s = 0): the smear reads as size
+    res0 = track(rec.stack, d / "geom.toml", d / "t0.h5", flat=rec.flat, dark=rec.dark,
+                 progress=False, options=TrackOptions(exposure_s=0.0))
+    c0 = res0.columns
+    ok0 = np.isfinite(c0["apparent_diameter_px"]) & rec.in_bed
+    assert np.median(c0["apparent_diameter_px"][ok0] / d_true[ok0]) > 1.08
+    assert any("core size looks wrong" in w for w in res0.warnings)
+
+
+def test_qa_figure_and_movie(top15):
+    _, res, d = top15
+    assert (d / "qa" / "tracking_qa.png").stat().st_size > 10_000
+    assert (d / "qa" / "tracking_qa.gif").stat().st_size > 10_000
+
+
+def test_rpm_written_as_rad_s_is_an_error_naming_both(top15, tmp_path):
+    rec, _, d = top15
+    (tmp_path / "g.toml").write_text(xt.geometry_toml(rec, omega_rad_s=6.5))
+    with pytest.raises(TumblerError, match=r"omega_rad_s = 6\.5 rad/s.*0\.6[6-9]\d* rad/s.*rpm"):
+        track(rec.stack, tmp_path / "g.toml", tmp_path / "t.h5", flat=rec.flat, dark=rec.dark,
+              progress=False)
+
+
+def test_core_diameter_left_out_is_estimated_from_the_fixed_bed(top15, tmp_path):
+    rec, _, d = top15
+    (tmp_path / "g.toml").write_text(xt.geometry_toml(rec, opaque_diameter_m=None))
+    res = track(rec.stack, tmp_path / "g.toml", tmp_path / "t.h5", flat=rec.flat,
+                dark=rec.dark, progress=False)
+    c = res.calibration
+    true = rec.scene.core_d_m
+    assert abs(c["opaque_diameter_m_used"] - true) < 0.04 * true
+    assert c["opaque_diameter_estimate_err_m"] > 0
+    assert res.geometry.opaque_diameter_m == pytest.approx(c["opaque_diameter_m_used"])
+    err, _, found, low = _errors(res, rec)
+    fixed = res.columns["fixed_bed"] > 0
+    assert np.sqrt(np.mean(err[fixed, 2] ** 2)) < 0.5e-3
+
+
+def test_side_view_30fps_depth_from_size_is_flagged_with_honest_errors(tmp_path):
+    """Along the axis the fixed bed cannot calibrate the size: depth from size keeps its
+    systematic error (2 %, ~10 mm here), every such position is flagged, errors honest."""
+    rec = xt.render_recording(tmp_path, camera=_camera("side"), rate_hz=30.0, n_frames=150,
+                              rng=5)
+    (tmp_path / "geom.toml").write_text(xt.geometry_toml(rec))
+    res = track(rec.stack, tmp_path / "geom.toml", tmp_path / "t.h5", flat=rec.flat,
+                dark=rec.dark, progress=False)
+    err, sig, found, low = _errors(res, rec)
+    assert found[rec.in_bed].mean() >= 0.9
+    assert len(res.solid.segments) >= 1
+    fixed = res.columns["fixed_bed"] > 0
+    # y, z in the image plane: sub-millimetre in the fixed bed despite the depth's error
+    assert np.sqrt(np.mean(err[fixed, 1] ** 2)) < 1e-3
+    assert np.sqrt(np.mean(err[fixed, 2] ** 2)) < 1e-3
+    # x is the depth: not known to 5 mm, so not confident
+    assert low[found].mean() > 0.9
+    assert any("flagged" in w for w in res.warnings)
+    for k in range(3):
+        ratio = math.sqrt(np.mean((err[found, k] / sig[found, k]) ** 2))
+        assert 0.5 < ratio < 1.6, ("xyz"[k], ratio)
+
+
+def test_fit_on_radiosphere_projections_with_its_motion_displacements():
+    """radioSphere's projector (an independent code; skipped when it is not installed)
+    renders the core, sharp and smeared by its own motion displacements; the exposure
+    model recovers the centre and the size, the sharp model reads the smear as size."""
+    rs = pytest.importorskip("radioSphere.projectSphere")
+    from tracking.geometry import SIDE_VIEW, Geometry
+    from tracking.refine import SphereFitter
+
+    sod, sdd, pix, mu, r_core = 550.0, 1100.0, 0.6, 3.0, 0.75      # mm, 1/mm
+    n = 64
+    # radioSphere: source at the origin, beam along +X, +Y to smaller columns, +Z to smaller
+    # rows, principal point at the detector's centre; tumbler frame (SOD - X, -Y, Z) in a
+    # side view
+    g = Geometry(source_to_detector_m=sdd * 1e-3, source_to_axis_m=sod * 1e-3,
+                 pixel_size_m=pix * 1e-3, image_shape_px=(n, n),
+                 centre_px=((n - 1) / 2, (n - 1) / 2), beam_direction=SIDE_VIEW,
+                 opaque_diameter_m=2 * r_core * 1e-3, core_attenuation_1_m=mu * 1e3,
+                 focal_spot_sigma_m=0.0, detector_blur_px=0.0, tracer_diameter_m=3e-3)
+    fitter = SphereFitter(g)
+    rng = np.random.default_rng(1)
+    out = {}
+    for label, disp in (("sharp", np.zeros(3)), ("smeared", np.array([0.0, 2.4, -1.2]))):
+        errs, ratios, ratios0 = [], [], []
+        for k in range(6):
+            pos = np.array([sod + rng.uniform(-40, 40), rng.uniform(-4, 4), rng.uniform(-4, 4)])
+            # its projector samples pixel centres: 4 x 4 finer pixels, averaged in intensity
+            length = rs.projectSphereMM(pos[None], np.array([r_core]), sourceDetectorDistMM=sdd,
+                                        pixelSizeMM=pix / 4, detectorResolution=[4 * n, 4 * n],
+                                        displacementsMM=disp[None] if disp.any() else None)
+            trans = np.exp(-mu * length).reshape(n, 4, n, 4).mean(axis=(1, 3))
+            photons = 2e4 * trans
+            t = rng.poisson(photons) / 2e4
+            p_t = np.array([(sod - pos[0]) * 1e-3, -pos[1] * 1e-3, pos[2] * 1e-3])
+            uv, w = g.project(p_t)
+            # radioSphere's displacement is centred on the position: the image path
+            d_uv = g.project(p_t + 0.5 * np.array([-disp[0], -disp[1], disp[2]]) * 1e-3)[0] - \
+                g.project(p_t - 0.5 * np.array([-disp[0], -disp[1], disp[2]]) * 1e-3)[0]
+            d_true = g.apparent_diameter_px(w, uv)
+            args = (t[None], np.full((1, n, n), 2e4), np.array([[0, 0]]), uv[None] + 0.3,
+                    np.array([0.5 * d_true]), np.array([1.0]))
+            res = fitter.fit(*args, smear_px=d_uv[None])
+            res0 = fitter.fit(*args)
+            errs.append(np.hypot(*(res.uv_px[0] - uv)))
+            ratios.append(2 * res.radius_px[0] / d_true)
+            ratios0.append(2 * res0.radius_px[0] / d_true)
+        out[label] = (np.max(errs), np.median(ratios), np.median(ratios0))
+    assert out["sharp"][0] < 0.1 and abs(out["sharp"][1] - 1) < 0.02
+    assert out["smeared"][0] < 0.15 and abs(out["smeared"][1] - 1) < 0.03
+    assert out["smeared"][2] > out["smeared"][1] + 0.05      # without the model: too large
