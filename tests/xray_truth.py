@@ -32,6 +32,7 @@ depth from a source above; side view: ``+y`` along ``+u``, ``+z`` along
 
 from __future__ import annotations
 
+import functools
 import json
 import math
 from dataclasses import dataclass, field
@@ -164,6 +165,7 @@ def _surface_height(scene, y):
     return _fill_level(scene.fill, scene.radius_m) + np.asarray(y) * math.tan(scene.repose_rad)
 
 
+@functools.lru_cache(maxsize=4)
 def bead_bed(scene: TruthScene):
     """Bead centres (n, 3) [m] of the bed: the simulator's random filling, cut at the surface."""
     from sim.fill import place_random
@@ -184,7 +186,8 @@ def kinematic_path(scene: TruthScene, duration_s, *, radii_m=(0.04, 0.056), x0_m
     Returns
     -------
     position : callable
-        ``position(t)`` -> (len(t), 3) [m].
+        ``position(t)`` -> (len(t), 3) [m]; ``position.in_bed(t)`` -> bool
+        (in the fixed bed at ``t``).
     circulations : list of dict
         Per passage of the fixed bed: ``t_below_axis_s`` (the upward crossing
         below the axis, where a circulation starts), ``x_m``, ``rho_m``.
@@ -250,6 +253,15 @@ def kinematic_path(scene: TruthScene, duration_s, *, radii_m=(0.04, 0.056), x0_m
                 out[sel] = a + f * (b - a) - dip_m * np.sin(np.pi * f) * nrm
         return out
 
+    def in_bed(tt):
+        tt = np.atleast_1d(np.asarray(tt, float))
+        out = np.zeros(len(tt), bool)
+        for kind, s0, s1, _ in segs:
+            if kind == "bed":
+                out |= (tt >= s0) & (tt < s1)
+        return out
+
+    position.in_bed = in_bed
     return position, circ
 
 
@@ -270,8 +282,10 @@ def _shell_tau(cam, scene, src, pts):
     return scene.wall_mu_1_m * (outer - inner)
 
 
-def static_optical_depth(cam: Camera, scene: TruthScene, beads, supersample=2):
+@functools.lru_cache(maxsize=4)
+def static_optical_depth(cam: Camera, scene: TruthScene, supersample=2):
     """Optical depth (rows, cols) of the wall and every bead, averaged in transmission."""
+    beads = bead_bed(scene)
     rows, cols = cam.shape
     s = supersample
     off = (np.arange(s) + 0.5) / s - 0.5
@@ -298,7 +312,8 @@ def static_optical_depth(cam: Camera, scene: TruthScene, beads, supersample=2):
             dirs = ppts - src
             dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
             ch = _chords(src, dirs, beads[bi], a)
-            np.add.at(tau, (iv, iu), scene.bead_mu_1_m * ch)
+            tau += np.bincount(iv * cols + iu, weights=scene.bead_mu_1_m * ch,
+                               minlength=rows * cols).reshape(rows, cols)
             trans += np.exp(-tau)
     return -np.log(trans / s ** 2)
 
@@ -313,18 +328,19 @@ def _tracer_transmission(cam, scene, positions, sources, patch, supersample=3):
     s = supersample
     off = (np.arange(s) + 0.5) / s - 0.5
     vv, uu = np.mgrid[r0:r1, c0:c1].astype(float)
+    ou, ov = np.meshgrid(off, off)
+    # rays (sub-pixel, pixel) for every exposure sub-sample (k)
+    pts = cam.pixel_points(uu[None] + ou.ravel()[:, None, None],
+                           vv[None] + ov.ravel()[:, None, None])          # (s2, r, c, 3)
     acc = np.zeros(vv.shape)
-    for ou in off:
-        for ov in off:
-            pts = cam.pixel_points(uu + ou, vv + ov)
-            for p, src in zip(positions, sources):
-                dirs = pts - src
-                dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
-                core = _chords(src, dirs, p, 0.5 * scene.core_d_m)
-                shell = _chords(src, dirs, p, 0.5 * scene.tracer_d_m) - core
-                # the shell displaces beads (their attenuation is left as is: a small
-                # extra contrast the fitter does not model)
-                acc += np.exp(-scene.core_mu_1_m * core - scene.shell_mu_1_m * shell)
+    for p, src in zip(positions, sources):
+        dirs = pts - src
+        dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+        core = _chords(src, dirs, p, 0.5 * scene.core_d_m)
+        shell = _chords(src, dirs, p, 0.5 * scene.tracer_d_m) - core
+        # the shell displaces beads (their attenuation is left as is: a small extra
+        # contrast the fitter does not model)
+        acc += np.exp(-scene.core_mu_1_m * core - scene.shell_mu_1_m * shell).sum(axis=0)
     return acc / (s * s * len(positions))
 
 
@@ -345,6 +361,8 @@ class Recording:
         Frame start times (frame ``i`` at ``i / rate``).
     mid_positions_m : ndarray (n, 3)
         The tracer at mid-exposure (what an exposure-integrated fit recovers).
+    in_bed : ndarray of bool (n,)
+        In the fixed bed during the whole exposure.
     circulations : list of dict
     camera : Camera
     scene : TruthScene
@@ -356,6 +374,7 @@ class Recording:
     dark: Path
     t_s: np.ndarray
     mid_positions_m: np.ndarray
+    in_bed: np.ndarray
     circulations: list
     camera: Camera
     scene: TruthScene
@@ -393,8 +412,8 @@ def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames
     gen = np.random.default_rng(rng)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    beads = bead_bed(scene)
-    tau0 = static_optical_depth(camera, scene, beads)
+    n_beads = len(bead_bed(scene))
+    tau0 = static_optical_depth(camera, scene)
     rows, cols = camera.shape
     vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
     pp = camera.principal
@@ -448,10 +467,12 @@ def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames
     flat_p, dark_p = out_dir / "flat.tif", out_dir / "dark.tif"
     tifffile.imwrite(flat_p, flat.astype(np.float32))
     tifffile.imwrite(dark_p, dark.astype(np.float32))
+    in_bed = position.in_bed(t) & position.in_bed(t + exposure * (1 - 1e-9))
     return Recording(stack=stack, flat=flat_p, dark=dark_p, t_s=t, mid_positions_m=mids,
+                     in_bed=in_bed,
                      circulations=[c for c in circ if c["t_below_axis_s"] <= t[-1]],
                      camera=camera, scene=scene, rate_hz=rate_hz, exposure_s=exposure,
-                     extra=dict(n_beads=len(beads)))
+                     extra=dict(n_beads=n_beads))
 
 
 def geometry_toml(rec: Recording, *, opaque_diameter_m="given", omega_rad_s=None,
