@@ -51,7 +51,8 @@ def test_tutorial_command_reproduces_the_demo(tmp_path):
     verdicts = set(demo.summary.comparisons["verdict"])
     assert not any(v.startswith("too few") for v in verdicts)
     # without the demo's options the command gives other counts: the flags matter
-    assert main(["compare", str(tracks), "-o", str(tmp_path / "plain"), "--no-progress"]) in (0, 3)
+    assert main(["compare", str(tracks), "-o", str(tmp_path / "plain"), "--no-progress",
+                 "--resamples", "200", "--segments", "0"]) in (0, 3)
     plain = pd.read_csv(tmp_path / "plain" / "summary.csv")
     assert not np.array_equal(plain.sort_values("case")["n"].to_numpy(),
                               cases.sort_values("case")["n"].to_numpy())
