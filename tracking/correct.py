@@ -552,10 +552,11 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
 def _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, omega, *, tol=3.0, floor_px=0.2):
     """Extend each segment over the neighbouring frames whose image follows its rotation.
 
-    A frame joins when its image lies within ``tol`` errors (floored at
-    ``floor_px``) of the segment's rotation; growth stops at the first frame
-    that does not, at a lost frame or at the next segment. Grown segments are
-    fitted again.
+    A frame joins when its image, and that of the frame beyond it, lie within
+    ``tol`` errors (floored at ``floor_px``) of the segment's rotation: the last
+    frame before a loss or a departure is left out (its exposure may straddle
+    the exit into the flowing layer). Growth stops at the next segment. Grown
+    segments are fitted again.
     """
     from .motion import fit_arc
 
@@ -569,16 +570,16 @@ def _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, omega, *, tol=3.0, flo
         p = (f["x0_m"], f["rho_m"], f["phi0_rad"], om)
         rms = max(f["rms_uv_px"], floor_px)
 
-        def follows(i):
-            if not valid[i] or taken[i]:
+        def near(i):
+            if not 0 <= i < n or not valid[i]:
                 return False
             uvp, _ = g.project(_circle(p, np.array([t[i]]), f["t_ref_s"], om))
             return bool(np.all(np.abs(uvp[0] - uv[i]) < tol * np.hypot(s_uv[i], rms)))
         a2, b2 = a, b
-        while a2 > 0 and follows(a2 - 1):
+        while a2 > 0 and not taken[a2 - 1] and near(a2 - 1) and near(a2 - 2):
             a2 -= 1
             taken[a2] = True
-        while b2 < n and follows(b2):
+        while b2 < n and not taken[b2] and near(b2) and near(b2 + 1):
             taken[b2] = True
             b2 += 1
         if (a2, b2) != (a, b):
