@@ -222,9 +222,10 @@ def _fig_trajectories(data: CaseData, path: Path, names=None):
         ax.set_ylabel("y (cm)")
     fig.suptitle("Top view of single circulations, aligned at their start (star); "
                  "end = square", fontsize=9)
-    if not any(data.segments.get(label) for label in labels):
-        axes.ravel()[0].text(0.5, 0.5, "no complete circulation", ha="center",
-                             transform=axes.ravel()[0].transAxes)
+    for ax, label in zip(axes.ravel(), labels):
+        if not data.segments.get(label):
+            ax.text(0.5, 0.5, "no complete circulation", ha="center", va="center",
+                    fontsize=8, color="0.4", transform=ax.transAxes)
     fig.savefig(path, dpi=110)
 
 

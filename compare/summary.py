@@ -174,7 +174,8 @@ def short_labels(metadata: dict) -> dict:
     """Case label -> short label: ``exp-smooth``, ``sim-rough``, numbered when shared.
 
     Cases of the same source and wall are told apart by their rough-wall particle size
-    (``sim-rough-6mm``), failing that by a number (``sim-smooth-2``).
+    (``sim-rough-6mm``), else by what they track (``sim-rough-beds``: tagged bed particles,
+    ``sim-rough-tracer12mm``), failing that by a number (``sim-smooth-2``).
     """
     base = {}
     for label, m in metadata.items():
@@ -187,10 +188,22 @@ def short_labels(metadata: dict) -> dict:
             if len(set(sizes.values())) == len(same):
                 short = f"{short}-{sizes[label]}"
                 same = [label]
+        if len(same) > 1:                       # tagged bed particles against a tracer
+            kinds = {k: _tracked(metadata[k]) for k in same}
+            if len(set(kinds.values())) == len(same):
+                short = f"{short}-{kinds[label]}"
+                same = [label]
         if len(same) > 1:
             short = f"{short}-{same.index(label) + 1}"
         out[label] = short
     return out
+
+
+def _tracked(meta) -> str:
+    """``beds`` when the tracked particle is a bed particle (within 10 % of the bed's
+    diameter, as :func:`compare.tracks.case_key`), else ``tracer<d>mm``."""
+    d, bed = meta.tracer_diameter_m, meta.bed_particle_diameter_m
+    return "beds" if abs(d / bed - 1) <= 0.1 else f"tracer{d * 1e3:g}mm"
 
 
 #: Conditions compared in words: field -> (words, unit, scale, format).
@@ -317,11 +330,13 @@ class Summary:
         """The summary as console text: the same numbers as the report's table."""
         lines = [f"per-circulation means, {self.confidence:.0%} intervals "
                  "(drift, displacement in mm; period in s):"]
+        width = max([len(str(v)) for v in self.cases["short"]] + [4]) if len(self.cases) \
+            else 4
         for r in self.cases.to_dict("records"):
             parts = [f"{name} " + fmt_quantity(q, r[q], r[q + "_low"], r[q + "_high"],
                                                 r[q + "_method"])
                      for q, name in ((q, v[0]) for q, v in SUMMARY_QUANTITIES.items())]
-            lines.append(f"  {r['short']:<12} n = {r['n']:<4} " + "; ".join(parts))
+            lines.append(f"  {r['short']:<{width}}  n = {r['n']:<4} " + "; ".join(parts))
         for (kind, a, b), group in self.comparisons.groupby(["kind", "short_a", "short_b"],
                                                              sort=False):
             verdicts = "; ".join(f"{SUMMARY_QUANTITIES[r['quantity']][0]} {r['verdict']}"

@@ -99,6 +99,12 @@ def test_short_labels_and_differences():
     c.wall_particle_diameter_m = 6e-3
     assert short_labels({"A": a, "B": b, "C": c}) == {"A": "exp-rough", "B": "sim-rough-2mm",
                                                      "C": "sim-rough-6mm"}
+    tracer = kinematic_metadata(source="simulation", wall_kind="smooth")
+    beds = kinematic_metadata(source="simulation", wall_kind="smooth")
+    beds.tracer_diameter_m = beds.bed_particle_diameter_m * 1.04
+    assert short_labels({"T": tracer, "B": beds}) == {"T": "sim-smooth-tracer3mm",
+                                                     "B": "sim-smooth-beds"}
+    assert short_labels({"T": tracer, "U": tracer}) == {"T": "sim-smooth-1", "U": "sim-smooth-2"}
     c.omega_rad_s = b.omega_rad_s * 2
     assert condition_differences(b, c) == ["wall bead diameter: 2.0 mm vs 6.0 mm",
                                            "rotation rate: 15 rpm vs 30 rpm"]
