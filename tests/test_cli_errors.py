@@ -139,20 +139,24 @@ def test_damaged_sample_and_damaged_metadata(track_file, capsys):
 # ------------------------------------------------------------------ pipes and outputs
 
 def test_closed_pipe_stops_quietly(tmp_path):
+    import fcntl
+
     path = tmp_path / "many.h5"
+    z = np.zeros(3)
     with tf.TrackWriter(path, file_metadata=meta()) as w:
-        for i in range(1500):               # `info --all` prints ~100 kB: more than a pipe holds
+        for i in range(400):        # `info --all`: ~18 kB, more than stdout's buffer and the pipe
             w.create_track(f"p{i:04d}", flush=False, chunk_samples=4)
-            w.append(f"p{i:04d}", t=np.arange(3.0), x=np.zeros(3), y=np.zeros(3),
-                     z=np.zeros(3))
+        w.append_many({f"p{i:04d}": dict(t=np.arange(3.0), x=z, y=z, z=z) for i in range(400)})
     proc = subprocess.Popen([sys.executable, "-m", "tumblerlab.app.cli", "info", "--all",
                              str(path)], stdout=subprocess.PIPE, stderr=subprocess.PIPE,
                             text=True)
+    if hasattr(fcntl, "F_SETPIPE_SZ"):
+        fcntl.fcntl(proc.stdout.fileno(), fcntl.F_SETPIPE_SZ, 4096)
     first = proc.stdout.readline()                  # like `| head -1`
     proc.stdout.close()
     err = proc.stderr.read()
     code = proc.wait(timeout=120)
-    assert "1500 track(s)" in first
+    assert "400 track(s)" in first
     assert code == 1 and err == "", err         # no BrokenPipeError, no "Exception ignored"
 
 
