@@ -46,6 +46,7 @@ def register(sub):
 
 
 def run(args):
+    import sys
     from pathlib import Path
 
     from tumblerlab.errors import TumblerError
@@ -75,6 +76,9 @@ def run(args):
     out = Path(args.output)
     if not out.parent.is_dir():
         raise TumblerError(f"-o {out}: the folder {out.parent} does not exist")
+    from tumblerlab.outputs import OutputLock
+
+    OutputLock(out).acquire().release()   # another run writing it: say so first
     if out.exists() and not args.resume:
         from sim.checkpoint import checkpoint_path
 
@@ -86,8 +90,23 @@ def run(args):
 
     print(_rotation_echo(scene), flush=True)
 
+    shown = []
+
+    def warn(text):
+        shown.append(text)
+        line = f"tumbler sim: warning: {text}"
+        if args.no_progress:
+            print(line, file=sys.stderr, flush=True)
+        else:
+            from tqdm import tqdm
+
+            tqdm.write(line, file=sys.stderr)
+
     result = run_scene(scene, out, duration_s=args.duration, threads=args.threads,
-                       resume=args.resume, progress=not args.no_progress)
+                       resume=args.resume, progress=not args.no_progress, on_warning=warn)
+    for text in result.warnings:   # those of the run before a resume
+        if text not in shown:
+            warn(text)
     res = result.results
     if result.status == "interrupted":
         print(f"tumbler sim: interrupted ({res.get('interrupted_by')}) at rotation time "
@@ -110,6 +129,13 @@ def run(args):
               f"{est['energy_balance_residual']:+.2g}; largest overlap "
               f"{100 * est['max_overlap_ratio']:.3g} % of d; {est['wall_s']:.4g} s wall, "
               f"{est['steps_per_s']:.4g} steps/s")
+    from tumblerlab.trackfile import list_tracks
+
+    if not list_tracks(out):
+        print(f"tumbler sim: {out} holds no track (no [[tracer]], [output] "
+              f"bed_track_fraction = {scene.output.bed_track_fraction:g}): nothing for "
+              f"circulations or compare", file=sys.stderr)
+        return 1
     return 0
 
 
