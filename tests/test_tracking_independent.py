@@ -160,7 +160,7 @@ def test_side_view_30fps_depth_from_size_is_flagged_with_honest_errors(tmp_path)
     # y, z in the image plane: sub-millimetre in the fixed bed despite the depth's error
     assert np.sqrt(np.mean(err[fixed, 1] ** 2)) < 1e-3
     assert np.sqrt(np.mean(err[fixed, 2] ** 2)) < 1e-3
-    # x is the depth: not known to 5 mm, so not confident
+    # x is the depth: not known to 2 mm, so not confident
     assert low[found].mean() > 0.9
     assert any("flagged" in w for w in res.warnings)
     for k in range(3):

@@ -94,9 +94,10 @@ class TrackOptions:
     max_speed_m_s : float
         A sample implying a faster motion is flagged (low confidence).
     max_sigma_depth_m : float
-        A sample whose depth error exceeds this (depth from the apparent size
-        alone, under heavy blur) is flagged low-confidence: it is written with
-        its error, never as a confident position.
+        A sample whose depth error exceeds this (2 mm, the depth target of
+        issue 19: depth from the apparent size alone, a transition into or out
+        of the fixed bed) is flagged low-confidence: it is written with its
+        error, never as a confident position.
     size_systematic : float
         Relative systematic error of the apparent size where the fixed bed
         cannot calibrate it (see :func:`tracking.correct.solid_body_depth`).
@@ -116,7 +117,7 @@ class TrackOptions:
     polarity: int | None = None
     exposure_s: float | None = None
     max_speed_m_s: float = 1.5
-    max_sigma_depth_m: float = 5e-3
+    max_sigma_depth_m: float = 2e-3
     size_systematic: float = 0.02
     track_name: str = "tracer"
 
