@@ -43,8 +43,15 @@ from sim.tumbler import run_scene
 from tumblerlab.frame import angle_from_below_axis
 from tumblerlab.trackfile import read_track
 
+#: Seed of the scenes. ``.ci/run``'s second run sets ``TUMBLERLAB_PHYSICS_SEED=5`` (with the
+#: generic CPU) so that every bound here is checked on a second realisation of the flow.
+#: Measured: seed 3 smooth 30.27 +- 0.44, rough 31.84 +- 0.39 deg; seed 5 smooth
+#: 30.27 +- 0.65, rough 31.69 +- 0.48 deg. Seed 4 is stopped by the engine's 10 % overlap
+#: guard while the bed settles (10.3 % at t_c = 1 ms): this scene's contacts are soft.
+SEED = int(os.environ.get("TUMBLERLAB_PHYSICS_SEED", "3"))
+
 SMALL = """
-seed = 3
+seed = {seed}
 title = "small {wall}"
 [tumbler]
 radius_m = 0.03
@@ -83,7 +90,8 @@ D_BED = 0.003
 
 def small_scene(wall, duration=1.5):
     dw = D_BED if wall == "rough" else 0.0
-    return parse_scene(SMALL.format(wall=wall, dw=dw, duration=duration), f"small-{wall}.toml")
+    return parse_scene(SMALL.format(seed=SEED, wall=wall, dw=dw, duration=duration),
+                       f"small-{wall}.toml")
 
 
 @pytest.fixture(scope="module")
@@ -183,7 +191,7 @@ def test_surface_angle_steady_and_same_for_smooth_and_rough(runs):
     """Steady: the angle's mean over the first and the second half of the late window
     (t >= 0.75 s) agree within ANGLE_SIGMAS standard errors of their difference. The same:
     the smooth and rough walls' late means agree within ANGLE_SIGMAS standard errors of
-    their difference (Fig. 15 of the paper). Measured (seed 3, this CI's CPU): smooth
+    their difference (Fig. 15 of the paper). Measured (seed 3; seed 5 at SEED): smooth
     30.27 +- 0.44 deg, rough 31.84 +- 0.39 deg, difference 1.57 +- 0.59 deg (2.7 SE;
     the smooth wall lets the bed slip, which may lower its angle a little in a tumbler
     only 10 beads in radius), tolerance 2.4 deg. The engine's steady detector
@@ -224,7 +232,7 @@ def test_settling_and_fill_reached(runs):
 
 def test_cli_sigint_then_resume_is_bit_identical(tmp_path):
     scene = tmp_path / "s.toml"
-    scene.write_text(SMALL.format(wall="smooth", dw=0.0, duration=0.3)
+    scene.write_text(SMALL.format(seed=SEED, wall="smooth", dw=0.0, duration=0.3)
                      .replace("[checkpoint]", "") + "\n[checkpoint]\ninterval_wall_s = 0.5\n")
     env = dict(os.environ, PYTHONUNBUFFERED="1")
     full = tmp_path / "full.h5"
