@@ -456,6 +456,10 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
             continue
         segs.append((a, b, f))
     segs = _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, om)
+    # a frame next to a lost one may straddle the bed's exit or entry: not fixed bed
+    segs = [(a + (a > 0 and not valid[a - 1]), b - (b < n and not valid[b]), f)
+            for a, b, f in segs]
+    segs = [(a, b, f) for a, b, f in segs if b - a >= min_frames]
     if not segs:
         res.sigma_depth_m = np.hypot(res.sigma_depth_m, size_systematic * np.nan_to_num(w))
         cal["size_systematic_rel"] = size_systematic

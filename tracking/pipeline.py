@@ -861,6 +861,9 @@ def _finish(run, g, options, calib, writer, out_path, meta):
         calib["moved_inside_tumbler"] = int(ok.sum())
     run.uv[outside] = np.nan
     fixed = fixed & ~outside
+    # a fixed-bed frame beside a lost one may straddle the bed's exit or entry: not confident
+    lost_now = ~np.isfinite(run.uv[:, 0])
+    bad = bad | (fixed & (np.r_[lost_now[1:], False] | np.r_[False, lost_now[:-1]]))
     calib["flagged_depth_error"] = int(np.sum(vague & np.isfinite(run.uv[:, 0])))
     bad = bad | vague
     cols, _, _ = run.columns(n, depth, s_depth, fixed, flagged=bad, sigma_uv_scale=sig_scale)
