@@ -389,6 +389,19 @@ class Geometry:
             Image position ``(u, v)`` [px] of the ray through each point.
         depth_m : ndarray of shape (...)
             Depth ``w`` along the beam from the source [m].
+
+        Examples
+        --------
+        With the source 0.5 m from the axis and the detector 1.0 m from the source, the
+        magnification at the axis is 2: 10 mm along the axis images 20 mm away, 66.7 px of
+        0.3 mm:
+
+        >>> g = paper_like_geometry()
+        >>> uv_px, depth_m = g.project([[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]])
+        >>> uv_px.round(2).tolist(), depth_m.tolist()
+        ([[511.5, 511.5], [578.22, 511.5]], [0.5, 0.5])
+        >>> g.deproject(uv_px, depth_m).round(9).tolist()
+        [[0.0, 0.0, 0.0], [0.01, 0.0, 0.0]]
         """
         p = np.asarray(points_m, float)
         e_u, e_v, b = self.basis
@@ -441,6 +454,20 @@ class Geometry:
         ``tan(alpha) = d_img * p * cos(gamma) / (2 SDD)``; it lies at
         ``L = D / (2 sin(alpha))`` along the ray, depth ``w = L cos(gamma)``.
         On the central ray this is ``L = SDD * D / D_img``.
+
+        Examples
+        --------
+        A 2 mm core on the axis images 13.34 px wide; 1 mm deeper it shrinks by only
+        0.027 px, which is why depth from size alone needs a very precise size:
+
+        >>> g = paper_like_geometry()
+        >>> at_axis = g.principal_point
+        >>> round(float(g.apparent_diameter_px(0.500, at_axis)), 3)
+        13.343
+        >>> round(float(g.apparent_diameter_px(0.500, at_axis) - g.apparent_diameter_px(0.501, at_axis)), 3)
+        0.027
+        >>> round(float(g.depth_from_apparent_diameter(13.343380482, at_axis)), 6)
+        0.5
         """
         cg = self.off_axis_cos(uv_px)
         tan_a = np.asarray(diameter_px, float) * self.pixel_size_m * cg / (
