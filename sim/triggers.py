@@ -20,6 +20,7 @@ Examples
 
 from __future__ import annotations
 
+from abc import ABC, abstractmethod
 from dataclasses import dataclass
 
 __all__ = ["Trigger", "Periodic", "interval_steps"]
@@ -43,15 +44,16 @@ def interval_steps(interval_s: float, dt_s: float) -> int:
     return max(1, int(round(interval_s / dt_s)))
 
 
-class Trigger:
+class Trigger(ABC):
     """Base of the triggers: ``trigger(step)`` says whether it fires at ``step``."""
 
+    @abstractmethod
     def __call__(self, step: int) -> bool:
-        raise NotImplementedError
+        """Whether the trigger fires at ``step``."""
 
+    @abstractmethod
     def next_after(self, step: int) -> int:
         """The first step after ``step`` at which the trigger fires."""
-        raise NotImplementedError
 
 
 @dataclass(frozen=True)
