@@ -256,3 +256,56 @@ def test_corrupt_png_in_a_folder_is_named(tmp_path, capsys):
     assert len(named) == 1 and str(bad) in named[0] and "frame 5" in named[0], out.err
     flags = tf.read_track(tmp_path / "t.h5").data["flags"].to_numpy()
     assert flags[5] & tf.FLAG_LOST
+
+
+# ------------------------------------------------------------------ usage errors
+
+@pytest.mark.parametrize("args, command, needles", [
+    (["sim", "s.toml", "--threads", "abc"], "sim", ["--threads", "'abc'", "expected an integer"]),
+    (["sim", "s.toml", "--threads", "0"], "sim", ["--threads", "'0'", "expected an integer >= 1"]),
+    (["sim", "s.toml", "--duration", "-1"], "sim", ["--duration", "'-1'", "expected a number > 0"]),
+    (["export", "T.h5", "--every", "x"], "export", ["--every", "'x'", "expected an integer"]),
+    (["circulations", "T.h5", "-o", "c.csv", "--smoothing-s", "soon"], "circulations",
+     ["--smoothing-s", "'soon'", "expected a number"]),
+    (["compare", "T.h5", "-o", "rep", "--depth-range-m", "0", "deep"], "compare",
+     ["--depth-range-m", "'deep'", "expected a number"]),
+    (["info"], "info", ["required: file"]),
+    (["sim", "s.toml", "--bogus"], "", ["unrecognized arguments: --bogus"]),
+])
+def test_usage_errors_are_one_line_naming_option_and_value(tmp_path, monkeypatch, capsys,
+                                                           args, command, needles):
+    monkeypatch.chdir(tmp_path)         # -o folders are created as the line is read
+    with pytest.raises(SystemExit) as stop:
+        main(args)
+    assert stop.value.code == 2
+    err = capsys.readouterr().err
+    lines = [line for line in err.splitlines() if line.strip()]
+    assert len(lines) == 1 and "usage:" not in err, err        # no usage block
+    prefix = f"tumbler {command}: error: " if command else "tumbler: error: "
+    assert lines[0].startswith(prefix), err
+    for needle in needles:
+        assert needle in lines[0], (needle, err)
+    assert lines[0].endswith("--help')"), err
+
+
+def test_stale_lock_is_cleared_with_a_note_naming_pid_and_lock_file(tmp_path):
+    out = tmp_path / "run.h5"
+    lock_file = tmp_path / "run.h5.lock"
+    dead = subprocess.run([sys.executable, "-c", "import os; print(os.getpid())"],
+                          capture_output=True, text=True, check=True)
+    pid = int(dead.stdout)
+    import socket
+
+    lock_file.write_text(f"{pid} {socket.gethostname()}\n")
+    # the scene is missing: the command stops right after the lock check, with its own error
+    proc = run_cli("sim", tmp_path / "missing.toml", "-o", out, "--no-progress")
+    lines = [line for line in proc.stderr.splitlines() if line.strip()]
+    notes = [line for line in lines if ": note: " in line]
+    assert len(notes) == 1, proc.stderr
+    assert notes[0].startswith("tumbler sim: note: cleared the stale lock ")
+    assert str(lock_file) in notes[0] and f"process {pid} " in notes[0], notes[0]
+    assert not lock_file.exists()
+    assert proc.returncode == 2 and "Traceback" not in proc.stderr
+    # no stale lock: no note
+    proc = run_cli("sim", tmp_path / "missing.toml", "-o", out, "--no-progress")
+    assert ": note: " not in proc.stderr, proc.stderr

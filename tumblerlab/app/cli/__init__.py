@@ -10,7 +10,10 @@ A :class:`~tumblerlab.errors.TumblerError` (a user's mistake) or an operating-sy
 error on a user's file (missing, read-only, disk full) ends the command with a
 one-line message on stderr and exit status 2; a command that ran but whose output
 cannot serve (no frame found, no complete circulation) prints a warning line and
-exits with :data:`EXIT_USELESS` (3); an interrupted command exits with 130. When
+exits with :data:`EXIT_USELESS` (3); an interrupted command exits with 130. A usage
+error (an unknown option, a missing argument, a value of the wrong type or range) is
+one line too, naming the option, the value and what was expected, and exits with 2
+(:class:`OneLineParser`). When
 the reader of the output goes away (``tumbler info T.h5 | head``) the command stops
 quietly with status 1, as Python's documentation on SIGPIPE recommends.
 """
@@ -20,6 +23,7 @@ from __future__ import annotations
 import argparse
 import importlib
 import os
+import re
 import sys
 
 from tumblerlab._version import __version__
@@ -44,8 +48,30 @@ COMMAND_MODULES = [
 ]
 
 
+#: argparse's own words for a value its ``type`` refused, and what they expected.
+_TYPE_WORDS = {"int": "an integer", "float": "a number"}
+
+
+class OneLineParser(argparse.ArgumentParser):
+    """An ArgumentParser whose usage errors are one line on stderr (status 2).
+
+    argparse prints its usage block before the message; here the message stands alone
+    and points to ``--help``. A value refused by a plain ``type=int``/``float`` reads
+    ``argument --every: 'x': expected an integer`` (argparse: ``invalid int value``).
+    Subcommand parsers inherit the class (``add_subparsers`` uses the parent's).
+    """
+
+    def error(self, message):
+        message = " ".join(str(message).split())
+        message = re.sub(r"invalid (\S+) value: (.*)$",
+                         lambda m: f"{m.group(2)}: expected "
+                                   f"{_TYPE_WORDS.get(m.group(1), 'a valid value')}",
+                         message)
+        self.exit(2, f"{self.prog}: error: {message} (see '{self.prog} --help')\n")
+
+
 def build_parser() -> argparse.ArgumentParser:
-    parser = argparse.ArgumentParser(
+    parser = OneLineParser(
         prog="tumbler",
         description="tumblerlab: X-ray tracer tracking, DEM simulation and comparison "
                     "of rotating-tumbler flows (SI units, tumbler frame: x along the axis, z up).",

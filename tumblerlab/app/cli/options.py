@@ -27,7 +27,7 @@ from tumblerlab.config import describe
 from tumblerlab.errors import TumblerError
 
 __all__ = ["add_output", "output_path", "add_progress", "add_run_options", "run_values",
-           "use_threads",
+           "use_threads", "check_output_free",
            "add_option_set", "option_values", "add_circulation_options",
            "circulation_options", "print_warnings", "rotation_line"]
 
@@ -69,6 +69,28 @@ def add_output(p, kind: str, what: str, *, metavar=None, required=True, default=
     kw = {"dest": dest} if dest else {}
     p.add_argument(*flags, type=output_path(kind), metavar=metavar, required=required,
                    default=default, help=f"{what} ({CREATES})", **kw)
+
+
+def check_output_free(path, command: str) -> None:
+    """Refuse an output that another live process is writing, before any work starts.
+
+    A lock left by a dead writer (:class:`tumblerlab.outputs.OutputLock`: the kernel
+    dropped its ``flock``) is cleared, with one note line on stderr naming its pid, its
+    host and the lock file, so that nothing is cleared silently.
+
+    Raises
+    ------
+    tumblerlab.outputs.OutputLockedError
+        The output is being written (one line naming the holder).
+    """
+    from tumblerlab.outputs import OutputLock
+
+    lock = OutputLock(path).acquire()
+    lock.release()
+    if lock.took_over:
+        print(f"tumbler {command}: note: cleared the stale lock {lock.lock_file} of "
+              f"{lock.took_over}, which is no longer running (its run stopped without "
+              f"releasing {path})", file=sys.stderr, flush=True)
 
 
 def add_progress(p):

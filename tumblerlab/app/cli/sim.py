@@ -76,9 +76,9 @@ def run(args):
     out = Path(args.output)
     if not out.parent.is_dir():
         raise TumblerError(f"-o {out}: the folder {out.parent} does not exist")
-    from tumblerlab.outputs import OutputLock
+    from .options import check_output_free
 
-    OutputLock(out).acquire().release()   # another run writing it: say so first
+    check_output_free(out, "sim")   # another run writing it: say so first
     if out.exists() and not args.resume:
         from sim.checkpoint import checkpoint_path
 
