@@ -347,18 +347,18 @@ def test_frame_of_another_shape_stops_and_keeps_earlier_frames(tmp_path):
     assert len(kept.data) == 9 and np.all(np.isfinite(kept.data["x"]))
 
 
-def test_truncated_tiff_stack_is_an_error_after_tracking_what_is_readable(tmp_path):
+def test_truncated_tiff_stack_tracks_every_complete_page_with_a_warning(tmp_path):
     g = geometry()
     path = circulation_path(g, 10, RATE, radii_m=(0.05,))
     rs = render_stack(path, g, tmp_path / "s.tif", rng=10)
     data = (tmp_path / "s.tif").read_bytes()
     (tmp_path / "t.tif").write_bytes(data[:int(len(data) * 0.75)])
-    with pytest.raises(TumblerError, match=r"t\.tif: the TIFF is damaged after page"):
-        track(tmp_path / "t.tif", g, tmp_path / "t.h5", flat=rs.flat, dark=rs.dark,
-              progress=False)
+    res = track(tmp_path / "t.tif", g, tmp_path / "t.h5", flat=rs.flat, dark=rs.dark,
+                progress=False)
+    assert any("t.tif: the TIFF is truncated" in w for w in res.warnings)
     tr = read_track(tmp_path / "t.h5")
     n = len(tr.data)
-    assert 1 <= n < 10
+    assert n == 7        # the pages whose pixel data lie before the cut (see test_tracking_io)
     err = tr.data[["x", "y"]].to_numpy() - rs.positions_m[:n, :2]
     assert np.max(np.abs(err)) < 1e-3
 

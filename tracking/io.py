@@ -14,18 +14,30 @@ Supported inputs
 - a folder of TIFF or PNG frames (sorted by name);
 - AVI/MP4 and other videos through OpenCV (converted to grey);
 - an HDF5 dataset ``file.h5`` (the only 3-D dataset) or ``file.h5:/path``.
+
+Per-frame timestamps (``src.timestamps_s``, the start of each frame's exposure,
+seconds from any origin) come from, first found: a CSV named by the caller, a CSV
+beside the recording (``<recording>.timestamps.csv``: one column of seconds), the
+TIFF's own metadata (OME-XML ``Plane DeltaT``, Micro-Manager's per-page
+``ElapsedTime-ms``, or a per-page ``DateTime`` tag with a sub-second fraction),
+or a video's presentation times (OpenCV ``CAP_PROP_POS_MSEC``).
+:func:`dropped_frames` finds the frames a recording lost against its nominal
+period. A truncated TIFF whose index of pages (written after the data by
+tifffile and ImageJ) is gone is read by scanning its pixel data.
 """
 
 from __future__ import annotations
 
 import re
+from dataclasses import dataclass
 from pathlib import Path
 
 import numpy as np
 
 from tumblerlab.errors import TumblerError
 
-__all__ = ["FrameSource", "FrameReadError", "open_stack", "read_image"]
+__all__ = ["FrameSource", "FrameReadError", "open_stack", "read_image", "read_timestamps_csv",
+           "attach_timestamps", "dropped_frames", "DroppedFrames"]
 
 _VIDEO = {".avi", ".mp4", ".mov", ".mkv", ".m4v"}
 _IMAGE = {".tif", ".tiff", ".png"}
@@ -59,6 +71,10 @@ class FrameSource:
     exposure_s: float | None = None
     #: set when the file ends early (truncated): what is wrong, else None
     damaged: str | None = None
+    #: start of each frame's exposure [s] (any origin) when known, else None
+    timestamps_s: np.ndarray | None = None
+    #: where :attr:`timestamps_s` came from (a file, a tag), else None
+    timestamps_from: str | None = None
 
     def __len__(self) -> int:
         raise TypeError("abstract")
@@ -160,27 +176,78 @@ class TiffStack(FrameSource):
                                    f"grey frames (rows, cols)")
             self.dtype = _check_dtype(self.path, first.dtype)
         except TumblerError:
+            logger.removeHandler(handler)
             raise
         except Exception as exc:
+            logger.removeHandler(handler)
             raise TumblerError(f"{self.path}: not a readable TIFF ({exc})") from None
+        problems = [r.getMessage() for r in records if r.levelno >= logging.WARNING]
+        try:   # tifffile's own complaints about a damaged file stay in self.damaged
+            self._inspect(first, problems)
         finally:
             logger.removeHandler(handler)
-        problems = [r.getMessage() for r in records if r.levelno >= logging.WARNING]
-        #: why the chain of pages ended early (a truncated or damaged file), or None
-        self.damaged = (f"the TIFF is damaged after page {self._n - 1} ({problems[0]})"
-                        if problems else None)
+
+    def _inspect(self, first, problems):
+        """Frame rate, exposure, timestamps; complete pages of a damaged file."""
         self.frame_rate_hz = _tiff_frame_rate(self._tif)
         self.exposure_s = _tiff_field(self._tif, "exposure_s")
         self._memmap = None
-        try:
-            if first.is_contiguous and first.compression == 1:
-                mm = self._tif.asarray(out="memmap")
-                if mm.ndim == 2:
-                    mm = mm[None]
-                if mm.shape[0] == self._n and mm.shape[1:] == self.shape:
-                    self._memmap = mm
-        except Exception:  # truncated or irregular: fall back to page by page
-            self._memmap = None
+        self._scanned = 0
+        n_chain = self._n
+        self._n = _complete_pages(self._tif, self._n, self.path.stat().st_size)
+        if problems or self._n < n_chain:
+            self._scan_pages()
+        if problems or self._n < n_chain or self._scanned:
+            why = (re.sub(r"^<[^>]*>\s*", "", problems[0]) if problems else
+                   "the last page's data ends past the file's end")
+            announced = _announced_frames(self._tif)
+            of = f" of the {announced} it announces" if announced else ""
+            how = (f"its {self._n} complete pages{of} were read by scanning the pixel data "
+                   f"(the index of pages is missing or broken)" if self._scanned else
+                   f"{self._n} readable pages{of} were read")
+            #: why the file ended early (a truncated or damaged file), or None
+            self.damaged = f"the TIFF is truncated or damaged ({why}); {how}"
+        if self._memmap is None:
+            try:
+                if first.is_contiguous and first.compression == 1:
+                    mm = self._tif.asarray(out="memmap")
+                    if mm.ndim == 2:
+                        mm = mm[None]
+                    if mm.shape[0] == self._n and mm.shape[1:] == self.shape:
+                        self._memmap = mm
+            except Exception:  # truncated or irregular: fall back to page by page
+                self._memmap = None
+        ts = _tiff_timestamps(self._tif, self._n) if not self._scanned else None
+        if ts is not None:
+            self.timestamps_s, self.timestamps_from = ts
+
+    def _scan_pages(self):
+        """Memory-map every complete frame of an uncompressed stack whose pixel data
+        come before its index of pages (tifffile and ImageJ write them so): when the
+        file is cut, the index is lost but the frames before the cut are intact."""
+        first = self._tif.pages.first
+        if not (first.compression == 1 and first.is_contiguous and not first.is_tiled
+                and first.samplesperpixel == 1 and first.bitspersample in (8, 16, 32, 64)
+                and first.planarconfig == 1 and first.fillorder == 1 and first.predictor == 1):
+            return
+        frame_bytes = int(np.prod(self.shape)) * self.dtype.itemsize
+        d0 = int(first.dataoffsets[0])
+        size = self.path.stat().st_size
+        nxt = _next_ifd_offset(self._tif, first)
+        if nxt is not None and nxt >= d0 + 2 * frame_bytes:
+            end = min(nxt, size)          # the data run up to the second page's index
+        elif self._n >= 2 and int(self._tif.pages[1].dataoffsets[0]) == d0 + frame_bytes:
+            end = size                    # pages known to follow each other back to back
+        else:
+            return
+        n = (end - d0) // frame_bytes
+        if n <= self._n:
+            return
+        dtype = self.dtype.newbyteorder(self._tif.byteorder)
+        self._memmap = np.memmap(self.path, dtype=dtype, mode="r", offset=d0,
+                                 shape=(int(n), *self.shape))
+        self._scanned = int(n)
+        self._n = int(n)
 
     def __len__(self):
         return self._n
@@ -217,6 +284,115 @@ def _tiff_field(tif, key):
     except Exception:
         pass
     return None
+
+
+def _complete_pages(tif, n, file_size):
+    """How many of the first ``n`` pages have all their pixel data inside the file."""
+    k = 0
+    try:
+        p = tif.pages[n - 1]
+        ends = np.asarray(p.dataoffsets, np.int64) + np.asarray(p.databytecounts, np.int64)
+        if len(ends) and ends.max() <= file_size:
+            return n                       # the last page is whole: so are the others
+        for k in range(n):
+            p = tif.pages[k]
+            ends = np.asarray(p.dataoffsets, np.int64) + np.asarray(p.databytecounts, np.int64)
+            if len(ends) == 0 or ends.max() > file_size:
+                return k
+        return n
+    except Exception:
+        return k
+
+
+def _next_ifd_offset(tif, page):
+    """The offset of the page's successor as its index (IFD) states it, or None."""
+    import struct
+
+    t = tif.tiff
+    fh = tif.filehandle
+    try:
+        fh.seek(page.offset)
+        ntags = struct.unpack(t.tagnoformat, fh.read(t.tagnosize))[0]
+        fh.seek(page.offset + t.tagnosize + ntags * t.tagsize)
+        return int(struct.unpack(t.offsetformat, fh.read(t.offsetsize))[0])
+    except Exception:
+        return None
+
+
+def _announced_frames(tif):
+    """Frames the file says it holds (ImageJ ``images``, tifffile's shape), or None."""
+    import json
+
+    try:
+        ij = tif.imagej_metadata
+        if ij and ij.get("images"):
+            return int(ij["images"])
+    except Exception:
+        pass
+    try:
+        d = json.loads(tif.pages.first.description)
+        if isinstance(d.get("shape"), list) and len(d["shape"]) == 3:
+            return int(d["shape"][0])
+    except Exception:
+        pass
+    return None
+
+
+_OME_UNITS = {"s": 1.0, "ms": 1e-3, "\u00b5s": 1e-6, "us": 1e-6, "ns": 1e-9, "min": 60.0,
+              "h": 3600.0}
+
+
+def _tiff_timestamps(tif, n):
+    """Per-frame times [s] from a TIFF's metadata and where they came from, or None.
+
+    Read, first found: OME-XML ``Plane DeltaT`` (with ``DeltaTUnit``), Micro-Manager's
+    per-page ``ElapsedTime-ms`` (tag 51123), a per-page ``DateTime`` tag (306) with a
+    sub-second fraction (``YYYY:MM:DD HH:MM:SS.ffffff``; whole seconds tell nothing
+    at frame rates and are ignored).
+    """
+    for reader in (_ome_times, _micromanager_times, _datetime_times):
+        try:
+            out = reader(tif, n)
+        except Exception:
+            out = None
+        if out is not None and len(out[0]) == n:
+            return np.asarray(out[0], float), out[1]
+    return None
+
+
+def _ome_times(tif, n):
+    import xml.etree.ElementTree as ET
+
+    if not tif.is_ome:
+        return None
+    root = ET.fromstring(tif.ome_metadata)
+    planes = [e for e in root.iter() if e.tag.endswith("}Plane") or e.tag == "Plane"]
+    planes = [p for p in planes if p.get("DeltaT") is not None]
+    if len(planes) != n:
+        return None
+    planes.sort(key=lambda p: int(p.get("TheT", 0)))
+    t = [float(p.get("DeltaT")) * _OME_UNITS.get(p.get("DeltaTUnit", "s"), 1.0) for p in planes]
+    return t, f"{tif.filename}: OME-XML Plane DeltaT"
+
+
+def _micromanager_times(tif, n):
+    tag = tif.pages[0].tags.get(51123)
+    if tag is None or not isinstance(tag.value, dict) or "ElapsedTime-ms" not in tag.value:
+        return None
+    t = [float(tif.pages[k].tags.get(51123).value["ElapsedTime-ms"]) * 1e-3 for k in range(n)]
+    return t, f"{tif.filename}: Micro-Manager ElapsedTime-ms (tag 51123)"
+
+
+def _datetime_times(tif, n):
+    from datetime import datetime
+
+    tag = tif.pages[0].tags.get(306)
+    if tag is None or "." not in str(tag.value):
+        return None
+    stamps = [datetime.strptime(str(tif.pages[k].tags.get(306).value).strip(),
+                                "%Y:%m:%d %H:%M:%S.%f") for k in range(n)]
+    return ([(d - stamps[0]).total_seconds() for d in stamps],
+            f"{tif.filename}: per-page DateTime tags (sub-second)")
 
 
 def _tiff_frame_rate(tif):
@@ -320,6 +496,49 @@ class VideoStack(FrameSource):
         self._next = 1
         if self._n <= 0:
             raise TumblerError(f"{self.path}: the video does not tell its frame count")
+        self._pts = None
+
+    @property
+    def timestamps_s(self):
+        """Presentation time [s] of every frame (``CAP_PROP_POS_MSEC`` after each grab,
+        one pass over the video on first use), or None when the video has none."""
+        if self._pts is None:
+            self._pts = self._read_pts()
+        return self._pts[0]
+
+    @timestamps_s.setter
+    def timestamps_s(self, value):
+        self._pts = (value, self._pts[1] if self._pts else None) if value is None else \
+            (np.asarray(value, float), self._pts[1] if self._pts else None)
+
+    @property
+    def timestamps_from(self):
+        if self._pts is None:
+            self._pts = self._read_pts()
+        return self._pts[1]
+
+    @timestamps_from.setter
+    def timestamps_from(self, value):
+        if self._pts is None:
+            self._pts = (None, None)
+        self._pts = (self._pts[0], value)
+
+    def _read_pts(self):
+        import cv2
+
+        cap = cv2.VideoCapture(str(self.path))
+        pts = []
+        try:
+            for _ in range(self._n):
+                if not cap.grab():
+                    break
+                pts.append(cap.get(cv2.CAP_PROP_POS_MSEC) * 1e-3)
+        finally:
+            cap.release()
+        if len(pts) != self._n or not np.all(np.isfinite(pts)) or \
+                (self._n > 1 and not np.any(np.diff(pts) > 0)):
+            return None, None
+        return np.asarray(pts, float), f"{self.path}: video presentation times (PTS)"
 
     @staticmethod
     def _grey(img):
@@ -395,7 +614,142 @@ class HDF5Stack(FrameSource):
         self._f.close()
 
 
-def open_stack(spec) -> FrameSource:
+def read_timestamps_csv(path, n_frames=None) -> np.ndarray:
+    """Per-frame times [s] from a CSV of one column of seconds, one row per frame.
+
+    Blank lines and lines starting with ``#`` are skipped, and so is a first line
+    that is not a number (a header such as ``t_s``).
+
+    Raises
+    ------
+    TumblerError
+        Naming the file and line for anything else, and for a row count other
+        than ``n_frames`` when it is given.
+    """
+    path = Path(path)
+    try:
+        lines = path.read_text().splitlines()
+    except (OSError, UnicodeDecodeError) as exc:
+        raise TumblerError(f"{path}: cannot read the timestamps ({exc})") from None
+    values, header = [], None
+    for k, line in enumerate(lines, 1):
+        text = line.strip()
+        if not text or text.startswith("#"):
+            continue
+        if "," in text or ";" in text or "\t" in text:
+            raise TumblerError(f"{path}: line {k}: expected one column of seconds; got {text!r}")
+        try:
+            value = float(text)
+        except ValueError:
+            if not values and not header:
+                header = text                  # a header line such as "t_s"
+                continue
+            raise TumblerError(f"{path}: line {k}: {text!r} is not a time in seconds") from None
+        if not np.isfinite(value):
+            raise TumblerError(f"{path}: line {k}: the time must be finite; got {text!r}")
+        values.append(value)
+    if not values:
+        raise TumblerError(f"{path}: no timestamps (expected one column of seconds, "
+                           f"one row per frame)")
+    if n_frames is not None and len(values) != n_frames:
+        raise TumblerError(f"{path}: {len(values)} timestamps but the recording has "
+                           f"{n_frames} frames; expected one row per frame")
+    return np.asarray(values, float)
+
+
+def _beside(path: Path) -> Path:
+    return path.with_name(path.name + ".timestamps.csv")
+
+
+def attach_timestamps(src: FrameSource, csv=None) -> FrameSource:
+    """Give ``src`` the per-frame timestamps of a CSV (named, else beside it).
+
+    ``csv`` (a path) wins; else ``<recording>.timestamps.csv`` beside the
+    recording when it exists; else the file's own times stay (TIFF tags, video
+    PTS). A truncated recording may have more rows than readable frames: the
+    first ones are used. The times must increase from frame to frame.
+
+    Raises
+    ------
+    TumblerError
+        Naming the file and the frame for a count or an order that does not fit.
+    """
+    path = Path(csv) if csv is not None else _beside(Path(src.path))
+    if csv is not None and not path.exists():
+        raise TumblerError(f"{path}: no such timestamps file")
+    if path.exists():
+        t = read_timestamps_csv(path)
+        n = len(src)
+        if len(t) > n and src.damaged:
+            t = t[:n]
+        elif len(t) != n:
+            raise TumblerError(f"{path}: {len(t)} timestamps but {src.path} has {n} frames; "
+                               f"expected one row per frame")
+        src.timestamps_s, src.timestamps_from = t, str(path)
+    t = src.timestamps_s
+    if t is not None:
+        steps = np.diff(t)
+        if len(steps) and not np.all(steps > 0):
+            k = int(np.argmax(~(steps > 0))) + 1
+            raise TumblerError(f"{src.timestamps_from}: the timestamp of frame {k} "
+                               f"({t[k]:.6g} s) is not after frame {k - 1}'s ({t[k - 1]:.6g} s); "
+                               f"expected increasing times")
+    return src
+
+
+@dataclass
+class DroppedFrames:
+    """Frames missing from a recording, found from its timestamps.
+
+    Attributes
+    ----------
+    period_s : float
+        The nominal frame period.
+    gaps : list of (int, int, float)
+        ``(after_frame, n_missing, t_s)``: ``n_missing`` frames are missing after
+        frame ``after_frame`` (recorded at ``t_s``, from frame 0).
+    """
+
+    period_s: float
+    gaps: list
+
+    @property
+    def n_dropped(self) -> int:
+        return int(sum(g[1] for g in self.gaps))
+
+    def summary(self, where, limit=5) -> str:
+        """One line: how many, where, against which period."""
+        if not self.gaps:
+            return f"{where}: no dropped frames (nominal period {self.period_s * 1e3:.4g} ms)"
+        parts = [f"{m} after frame {i} (t = {t:.4g} s)" for i, m, t in self.gaps[:limit]]
+        more = f", and {len(self.gaps) - limit} more gaps" if len(self.gaps) > limit else ""
+        return (f"{where}: {self.n_dropped} dropped frames in {len(self.gaps)} gaps against the "
+                f"nominal period {self.period_s * 1e3:.4g} ms: {', '.join(parts)}{more}; the "
+                f"track's times follow the timestamps")
+
+
+def dropped_frames(timestamps_s, period_s=None) -> DroppedFrames:
+    """Gaps in per-frame timestamps longer than 1.5 nominal periods.
+
+    Parameters
+    ----------
+    timestamps_s : array of float
+        Increasing per-frame times [s].
+    period_s : float, optional
+        The nominal period (from the frame rate); default the median interval.
+    """
+    t = np.asarray(timestamps_s, float)
+    steps = np.diff(t)
+    if period_s is None:
+        period_s = float(np.median(steps)) if len(steps) else float("nan")
+    gaps = []
+    if len(steps) and np.isfinite(period_s) and period_s > 0:
+        for k in np.flatnonzero(steps > 1.5 * period_s):
+            gaps.append((int(k), int(round(steps[k] / period_s)) - 1, float(t[k] - t[0])))
+    return DroppedFrames(float(period_s), gaps)
+
+
+def open_stack(spec, timestamps=None) -> FrameSource:
     """Open a recording for lazy reading.
 
     Parameters
@@ -403,6 +757,9 @@ def open_stack(spec) -> FrameSource:
     spec : str or Path
         A multi-page TIFF, a folder of frames, a video, or ``file.h5`` /
         ``file.h5:/dataset``.
+    timestamps : str or Path, optional
+        A CSV of per-frame times (see :func:`attach_timestamps`); default the
+        ``<recording>.timestamps.csv`` beside it, else the file's own.
 
     Raises
     ------
@@ -417,6 +774,15 @@ def open_stack(spec) -> FrameSource:
     path = Path(text)
     if not path.exists():
         raise TumblerError(f"{path}: no such file or folder")
+    src = _open(path, dataset)
+    try:
+        return attach_timestamps(src, timestamps)
+    except Exception:
+        src.close()
+        raise
+
+
+def _open(path, dataset):
     if path.is_dir():
         return FolderStack(path)
     suffix = path.suffix.lower()

@@ -40,7 +40,7 @@ from .calibrate import estimate_axis_angle, estimate_outline, estimate_polarity
 from .correct import SolidBodyResult, depth_sigma_from_radius, positions_and_sigmas
 from .detect import MatchedFilter
 from .geometry import Geometry
-from .io import FrameReadError, FrameSource, open_stack
+from .io import FrameReadError, FrameSource, attach_timestamps, dropped_frames, open_stack
 from .link import ChiSquareGate, Predictor
 from .preprocess import Corrector, load_reference_frame
 from .refine import FIT_OK, SphereFitter
@@ -183,6 +183,12 @@ class _Run:
         self.exposure_frames = float(exposure_s) * rate
         n = len(src)
         self.n = n
+        ts = src.timestamps_s
+        #: start of each frame's exposure [s] from frame 0: the file's timestamps, else i / rate
+        self.frame_start_s = (np.asarray(ts, float) - ts[0] if ts is not None
+                              else np.arange(n) / rate)
+        #: loud lines about the recording itself (dropped frames, a truncated file)
+        self.notes = []
         self.uv = np.full((n, 2), np.nan)
         self.radius = np.full(n, np.nan)
         self.err = np.full((n, 10), np.nan)
@@ -597,7 +603,7 @@ class _Run:
         """Mid-exposure time [s] of each frame's measurement (rolling shutter: of its row)."""
         n = self.n if upto is None else upto
         v = np.nan_to_num(self.uv[:n, 1])
-        return (np.arange(n) / self.rate + 0.5 * self.exposure_frames / self.rate
+        return (self.frame_start_s[:n] + 0.5 * self.exposure_frames / self.rate
                 + v * self.g.row_readout_s)
 
     # -------------------------------------------------------------- output
@@ -654,7 +660,7 @@ def _resolve_geometry(geometry):
 
 
 def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None, qa_dir=None,
-          options: TrackOptions | None = None, progress=True) -> TrackResult:
+          options: TrackOptions | None = None, progress=True, timestamps=None) -> TrackResult:
     """Track the tracer through a recording and write its path.
 
     Parameters
@@ -674,6 +680,10 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
     options : TrackOptions, optional
     progress : bool
         Show a progress bar.
+    timestamps : str or Path, optional
+        CSV of per-frame times (one column of seconds); default the
+        ``<stack>.timestamps.csv`` beside the recording, else the file's own
+        (TIFF tags, video PTS), else ``i / rate``.
 
     Returns
     -------
@@ -684,12 +694,16 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
     start = time.perf_counter()
     options = options or TrackOptions()
     g = _resolve_geometry(geometry)
-    src = stack if isinstance(stack, FrameSource) else open_stack(stack)
+    src = (attach_timestamps(stack, timestamps) if isinstance(stack, FrameSource)
+           else open_stack(stack, timestamps))
     try:
         if tuple(src.shape) != tuple(g.image_shape_px):
             raise ConfigError(f"{g.path}: image_shape_px = {list(g.image_shape_px)} but "
                               f"{src.path} has frames of {list(src.shape)} (rows, cols)")
         rate = frame_rate_hz or src.frame_rate_hz or g.frame_rate_hz
+        drops = (dropped_frames(src.timestamps_s, 1.0 / rate if rate else None)
+                 if src.timestamps_s is not None and len(src) > 1 else None)
+        rate = rate or (1.0 / drops.period_s if drops else None)
         if not rate or not np.isfinite(rate) or rate <= 0:
             raise TumblerError(f"{src.path}: the recording does not tell its frame rate; give "
                                f"--frame-rate or [recording] frame_rate_hz in {g.path}")
@@ -737,6 +751,16 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
                              extra={"stack": str(src.path), "depth_method": "size"})
         writer = TrackWriter(out_path, "w", file_metadata=meta)
         run = _Run(src, g, corr, options, float(rate), writer, progress, exposure)
+        if src.timestamps_s is not None:
+            calib.update(timestamps_from=str(src.timestamps_from),
+                         n_dropped_frames=drops.n_dropped if drops else 0)
+            if drops and drops.gaps:
+                calib["dropped_after_frames"] = " ".join(f"{i}:{m}" for i, m, _ in drops.gaps)
+                run.notes.append(drops.summary(f"{src.path} (timestamps from "
+                                               f"{src.timestamps_from})"))
+        if src.damaged:
+            calib["recording_damaged"] = src.damaged
+            run.notes.append(f"{src.path}: {src.damaged}")
         writer.create_track(run.name, columns=_COLUMNS, column_units=_EXTRA_COLUMNS)
         bar = tqdm(total=len(src), desc="track", unit="frame", disable=not progress)
         i = 0
@@ -774,9 +798,6 @@ def track(stack, geometry, out_path, *, flat=None, dark=None, frame_rate_hz=None
             calib["qa_movie"] = str(qa_movie(result, src, corr, qa_dir))
         result.elapsed_s = time.perf_counter() - start
         result.unreadable_frames = dict(src.unreadable_frames)
-        if src.damaged:
-            raise TumblerError(f"{src.path}: {src.damaged}; the {len(src)} readable frames were "
-                               f"tracked and written to {out_path}")
         return result
     finally:
         src.close()
@@ -822,7 +843,7 @@ def _finish(run, g, options, calib, writer, out_path, meta):
     from .motion import physical_flags
 
     n = run.n
-    warnings = []
+    warnings = list(run.notes)
     calib["recovered_by_gap_filling"] = run.fill_gaps()
     if run.exposure_frames > 0:
         calib["recovered_by_exposure_refit"] = run.refit_exposure()
@@ -1017,7 +1038,7 @@ def _recover_along_motion(run, g, sol, rounds=4):
             cand = [i for i in cand if not np.isfinite(run.uv[i, 0])]
             if not cand:
                 continue
-            tt = np.arange(n)[cand] / run.rate + 0.5 * run.exposure_frames / run.rate
+            tt = run.frame_start_s[cand] + 0.5 * run.exposure_frames / run.rate
             p = (s["x0_m"], s["rho_m"], s["phi0_rad"], om)
             uv, _ = g.project(_circle(p, tt, s["t_ref_s"], om))
             uv1, _ = g.project(_circle(p, tt + 1e-3, s["t_ref_s"], om))

@@ -28,6 +28,12 @@ def register(subparsers):
     p.add_argument("--dark", metavar="FILE", help="dark frame or stack")
     p.add_argument("--frame-rate", type=float, metavar="HZ",
                    help="frame rate [Hz] when the recording does not tell it")
+    p.add_argument("--timestamps", metavar="CSV",
+                   help="per-frame times: a CSV of one column of seconds, one row per frame "
+                        "(default: STACK.timestamps.csv beside the recording, else the file's "
+                        "own: OME-XML DeltaT, Micro-Manager ElapsedTime-ms, sub-second DateTime "
+                        "tags, video PTS); gaps longer than 1.5 frame periods are reported as "
+                        "dropped frames")
     p.add_argument("--exposure-s", type=float, metavar="S",
                    help="exposure of one frame [s] (a pulsed source: the pulse length); default "
                         "the recording's, else the geometry's [recording] exposure_s, else one "
@@ -58,7 +64,7 @@ def run(args):
     print(_rotation_echo(args.geometry), flush=True)
     res = track(args.stack, args.geometry, args.output, flat=args.flat, dark=args.dark,
                 frame_rate_hz=args.frame_rate, qa_dir=args.qa, options=options,
-                progress=not args.no_progress)
+                progress=not args.no_progress, timestamps=args.timestamps)
     c = res.calibration
     print(f"{res.path}: {res.n_frames} frames at {res.frame_rate_hz:g} Hz, tracer found in "
           f"{res.n_found}, lost in {res.n_lost} ({res.n_unreadable} unreadable); "
