@@ -48,7 +48,7 @@ from tumblerlab.outputs import OutputWriteError, write_error
 
 from . import build
 from .checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
-from .fill import measure_fill, settle_time_floor_s
+from .fill import draw_diameters, measure_fill, settle_time_floor_s
 from .observables import SteadyDetector
 from .output import RunOutput, provenance
 from .scene import Scene, parse_scene, scene_to_toml, time_step_limit_s
@@ -57,7 +57,14 @@ from .triggers import Periodic, interval_steps
 from .writers import DiagnosticsWriter, Now, PathWriter, SettleTest, SnapshotWriter, \
     bed_rms_speed_m_s
 
-__all__ = ["CHUNK_PARTICLE_STEPS", "RunResult", "Run", "explain_instability"]
+__all__ = ["CHUNK_PARTICLE_STEPS", "RunResult", "Run", "explain_instability", "RunEstimate",
+           "estimate_run", "lattice_bed", "PROBE_STEPS"]
+
+#: Steps of the timed probe of :func:`estimate_run` (after :data:`PROBE_WARMUP_STEPS`).
+PROBE_STEPS = 200
+#: Steps run before the probe's clock starts (kernel compilation or cache load, first
+#: neighbour list).
+PROBE_WARMUP_STEPS = 10
 
 #: Particle-steps per chunk of ``Engine.run``: bounds the delay before a
 #: signal is honoured (about a second at 10 million particle-steps per second).
@@ -616,3 +623,181 @@ def _sig(x: float, up: bool, digits: int = 3) -> float:
     q = x / scale
     q = math.ceil(q - 1e-9) if up else math.floor(q + 1e-9)
     return float(f"{q * scale:.{digits}g}")
+
+
+# ------------------------------------------------------------------ before a long run
+
+@dataclass
+class RunEstimate:
+    """What a scene will cost, from its counts and a short timed probe (``--check``).
+
+    Attributes
+    ----------
+    n_bed, n_tracers, n_wall : int
+        Bed particles, tracers, rough-wall particles (0 for a smooth wall).
+    dt_s : float
+        The time step [s] (``"auto"`` resolved).
+    settle_steps_min, settle_steps_max : int
+        Settling steps: the free-fall floor ``sqrt(4 R / g)`` and ``[settle] max_duration_s``.
+    rotation_steps : int
+        Steps of ``[time] duration_s`` (or ``--duration``).
+    probe_steps : int
+        Steps timed.
+    particle_steps_per_s : float
+        The probe's rate: mobile particles x steps / wall second.
+    engine_mb : float
+        The probe engine's arrays [MB] (particles, lists, histories, wall grid).
+    peak_rss_mb : float
+        This process's peak resident memory after the probe [MB].
+    """
+
+    n_bed: int
+    n_tracers: int
+    n_wall: int
+    dt_s: float
+    settle_steps_min: int
+    settle_steps_max: int
+    rotation_steps: int
+    probe_steps: int
+    particle_steps_per_s: float
+    engine_mb: float
+    peak_rss_mb: float
+
+    def wall_s(self, steps: int) -> float:
+        """Estimated wall time [s] of ``steps`` steps at the probe's rate."""
+        return steps * (self.n_bed + self.n_tracers) / self.particle_steps_per_s
+
+    def lines(self, t_c_s: float) -> list[str]:
+        """The lines ``tumbler sim --check`` and every run print (after the rotation echo)."""
+        settle_lo, settle_hi = self.wall_s(self.settle_steps_min), self.wall_s(self.settle_steps_max)
+        rot = self.wall_s(self.rotation_steps)
+        return [
+            f"particles: {self.n_bed:,} bed + {self.n_tracers} tracer(s) + {self.n_wall:,} "
+            f"wall; dt = {self.dt_s:.4g} s (t_c/{t_c_s / self.dt_s:.4g}); steps: "
+            f"{self.settle_steps_min:,} to {self.settle_steps_max:,} settling + "
+            f"{self.rotation_steps:,} rotating",
+            f"memory: engine arrays {self.engine_mb:.3g} MB, process peak "
+            f"{self.peak_rss_mb:.4g} MB (measured on the probe's bed)",
+            f"estimated wall time: {_duration(rot)} rotating + {_duration(settle_lo)} to "
+            f"{_duration(settle_hi)} settling, at {self.particle_steps_per_s / 1e6:.3g} M "
+            f"particle-steps/s (timed probe: {self.probe_steps} steps on a lattice bed of the "
+            f"scene's count, walls and law, here and now)",
+        ]
+
+
+def _duration(seconds: float) -> str:
+    """``seconds`` as s, min or h (3 significant digits)."""
+    if seconds < 120:
+        return f"{seconds:.3g} s"
+    if seconds < 7200:
+        return f"{seconds / 60:.3g} min"
+    return f"{seconds / 3600:.3g} h"
+
+
+def lattice_bed(scene: Scene, n: int, rng):
+    """``n`` bed particles on a face-centred cubic lattice filling the sphere from below.
+
+    The lattice spacing gives the scene's ``[bed] packing_fraction`` (never below the
+    largest diameter, so nothing overlaps): the count, the bed's height and its density of
+    neighbours are those of a settled bed, built in milliseconds instead of a settling run.
+
+    Returns
+    -------
+    positions_m : ndarray of shape (m, 3)
+        ``m <= n`` (fewer only if the sphere holds fewer sites).
+    radii_m : ndarray of shape (m,)
+    """
+    b, R = scene.bed, scene.tumbler.radius_m
+    d = draw_diameters(n, b.diameter_m, b.diameter_spread, rng)
+    mean_volume = float(np.mean(np.pi / 6 * d ** 3))
+    cube = (4 * mean_volume / b.packing_fraction) ** (1 / 3)   # 4 sites per FCC cube
+    nn = max(cube / math.sqrt(2), float(d.max()) * (1 + 1e-6))
+    cube = nn * math.sqrt(2)
+    k = np.arange(-int(R / cube) - 1, int(R / cube) + 2)
+    corner = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3) * cube
+    basis = np.array([[0, 0, 0], [0.5, 0.5, 0], [0.5, 0, 0.5], [0, 0.5, 0.5]]) * cube
+    sites = (corner[:, None, :] + basis[None]).reshape(-1, 3)
+    reach = R - float(d.max()) / 2 - nn * 1e-3
+    sites = sites[np.linalg.norm(sites, axis=1) <= reach]
+    sites = sites[np.argsort(sites[:, 2], kind="stable")][:n]
+    return np.ascontiguousarray(sites), d[:len(sites)] / 2
+
+
+def _array_mb(obj, depth=2) -> float:
+    """Megabytes of the numpy arrays an object holds (attributes, ``depth`` levels)."""
+    seen, total = set(), 0
+    stack = [(obj, 0)]
+    while stack:
+        o, level = stack.pop()
+        if id(o) in seen:
+            continue
+        seen.add(id(o))
+        if isinstance(o, np.ndarray):
+            total += o.nbytes
+        elif level < depth and hasattr(o, "__dict__"):
+            stack.extend((v, level + 1) for v in vars(o).values())
+        elif level < depth and isinstance(o, (list, tuple)):
+            stack.extend((v, level + 1) for v in o)
+    return total / 1e6
+
+
+def estimate_run(scene: Scene, *, duration_s=None, threads=None, api=None,
+                 probe_steps: int = PROBE_STEPS) -> RunEstimate:
+    """Counts, steps, memory and a timed probe of a scene: what ``--check`` prints.
+
+    The probe builds the bed on a lattice (:func:`lattice_bed`, the scene's count; the
+    tracers are left out of the probe), the scene's walls turning at its ``omega`` and its
+    contact law, and times ``probe_steps`` steps under gravity after
+    :data:`PROBE_WARMUP_STEPS`. The lattice bed starts at rest with no contact, so the
+    probe measures the neighbour lists and distance tests of a bed at the scene's packing
+    but not its contact forces: docs/sim.md gives its ratio to the rate of real runs.
+
+    Parameters
+    ----------
+    scene : Scene
+    duration_s : float, optional
+        Rotation time [s] (default ``[time] duration_s``).
+    threads : int, optional
+        Engine threads of the probe (those of the run).
+    api : namespace, optional
+        Engine classes (:func:`sim.build.engine_api`).
+    probe_steps : int
+        Steps timed.
+
+    Returns
+    -------
+    RunEstimate
+    """
+    import resource
+
+    from .fill import bed_particle_count, settle_time_floor_s
+
+    api = api or build.engine_api()
+    sc, dt = scene, scene.dt_s
+    b = sc.bed
+    tracer_volume = sum(math.pi / 6 * t.diameter_m ** 3 for t in sc.tracers)
+    n_bed = bed_particle_count(sc.tumbler.radius_m, sc.tumbler.fill_fraction, b.diameter_m,
+                               b.diameter_spread, b.packing_fraction, tracer_volume)
+    centres = build.wall_centres(sc)
+    pos, rad = lattice_bed(sc, n_bed, np.random.default_rng([sc.seed, 2]))
+    eng = api.Engine(pos, np.zeros_like(pos), rad, np.full(len(rad), b.density_kg_m3),
+                     build.make_contact_law(sc, api), dt,
+                     gravity_m_s2=(0.0, 0.0, -sc.tumbler.gravity_m_s2),
+                     walls=build.make_walls(sc, sc.tumbler.omega_rad_s, api, centres),
+                     threads=threads)
+    eng.run(PROBE_WARMUP_STEPS)
+    t0 = time.perf_counter()
+    eng.run(int(probe_steps))
+    wall = time.perf_counter() - t0
+    duration = sc.time.duration_s if duration_s is None else float(duration_s)
+    floor = settle_time_floor_s(sc.tumbler.radius_m, sc.tumbler.gravity_m_s2)
+    return RunEstimate(
+        n_bed=int(n_bed), n_tracers=len(sc.tracers),
+        n_wall=0 if centres is None else int(len(centres)), dt_s=dt,
+        settle_steps_min=min(interval_steps(floor, dt),
+                             interval_steps(sc.settle.max_duration_s, dt)),
+        settle_steps_max=interval_steps(sc.settle.max_duration_s, dt),
+        rotation_steps=interval_steps(duration, dt), probe_steps=int(probe_steps),
+        particle_steps_per_s=len(rad) * probe_steps / max(wall, 1e-9),
+        engine_mb=_array_mb(eng), peak_rss_mb=resource.getrusage(
+            resource.RUSAGE_SELF).ru_maxrss / 1024)

@@ -51,6 +51,7 @@ __all__ = [
     "resolve_scene",
     "scene_to_toml",
     "example_scene_text",
+    "quick_scene_text",
     "default_scene",
 ]
 
@@ -116,9 +117,14 @@ class TimeSpec:
     """``[time]``: integration step and the length of the rotating phase."""
 
     time_step_s: float = field(default=0.0, metadata=number(
-        0.0, 1.0, doc="integration step dt (0: collision_time_s / 50)", unit="s"))
+        0.0, 1.0, words=("auto",), unit="s",
+        doc="integration step dt (0: collision_time_s / 50; \"auto\": the largest "
+            "collision_time_s / n whose binary collisions meet max_collision_error)"))
     duration_s: float = field(default=10.0, metadata=number(
         0.0, 1e7, lo_open=True, doc="simulated time of rotation after settling", unit="s"))
+    max_collision_error: float = field(default=1e-3, metadata=number(
+        1e-5, 0.1, doc="time_step_s = \"auto\": largest relative error of the binary "
+        "collision's restitution and contact time (any start phase) the chosen dt may make"))
     allow_large_time_step: bool = field(default=False, metadata=flag(
         doc="accept dt above the stability limit, up to the engine's collision_time_s / 5 "
             "(the run's error estimate shows what it costs)"))
@@ -217,6 +223,10 @@ class Scene:
     output: OutputSpec = field(default_factory=OutputSpec)
     checkpoint: CheckpointSpec = field(default_factory=CheckpointSpec)
     source: str = ""
+    #: What ``[time] time_step_s = "auto"`` chose (:class:`sim.collision_probe.TimeStepChoice`);
+    #: None for a step given as a number. Not a key of the file: the resolved scene holds
+    #: the chosen number.
+    time_step_choice: object = field(default=None, compare=False, repr=False)
 
     @property
     def dt_s(self) -> float:
@@ -383,6 +393,8 @@ def _check_scene(scene: Scene, where: str):
     dt_max, why = time_step_limit_s(c.collision_time_s, c.restitution)
     if scene.time.allow_large_time_step:
         dt_max, why = c.collision_time_s / 5.0, "collision_time_s / 5 (the engine's limit)"
+    if scene.time.time_step_s == "auto":
+        _choose_time_step(scene, dt_max, where)
     if scene.time.time_step_s > dt_max * (1 + 1e-12):
         raise ConfigError(f"{where}: [time] time_step_s = {scene.time.time_step_s:g}: expected "
                           f"at most {why} = {dt_max:g} s (0 selects collision_time_s / 50; "
@@ -425,6 +437,19 @@ def _check_scene(scene: Scene, where: str):
                                   f"must lie inside the sphere (|r| + d/2 <= {R:g} m)")
 
 
+def _choose_time_step(scene: Scene, dt_max_s: float, where: str):
+    """``[time] time_step_s = "auto"``: the collision probe's choice, at most ``dt_max_s``."""
+    from .collision_probe import choose_time_step
+
+    smallest = math.ceil(scene.contact.collision_time_s / dt_max_s - 1e-9)
+    try:
+        choice = choose_time_step(scene, smallest)
+    except ConfigError as exc:
+        raise ConfigError(f"{where}: {exc}") from None
+    scene.time.time_step_s = choice.dt_s
+    scene.time_step_choice = choice
+
+
 # ------------------------------------------------------------------ writing
 
 def scene_to_toml(scene: Scene) -> str:
@@ -443,9 +468,16 @@ def scene_to_dict(scene: Scene) -> dict:
     """Plain nested dict of the resolved scene (without ``source``)."""
     out = dataclasses.asdict(scene)
     out.pop("source", None)
+    out.pop("time_step_choice", None)
     return out
 
 
 def example_scene_text() -> str:
     """The commented default scene (the packaged ``sim/example_scene.toml``)."""
     return resources.files("sim").joinpath("example_scene.toml").read_text()
+
+
+def quick_scene_text() -> str:
+    """A commented scene that runs in a minute or two (the packaged ``sim/quick_scene.toml``:
+    8 mm beads, soft contacts, ``dt = "auto"``), for a first try."""
+    return resources.files("sim").joinpath("quick_scene.toml").read_text()

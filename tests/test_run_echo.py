@@ -1,5 +1,6 @@
 """Every ``tumbler sim`` and ``tumbler track`` run first echoes omega (rad/s, rpm), the
-Froude number and the particle count."""
+Froude number and the particle count; ``tumbler sim`` then the counts, dt, steps, memory
+and estimated wall time that ``--check`` prints."""
 
 from pathlib import Path
 
@@ -11,6 +12,25 @@ from tumblerlab.frame import froude_number
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 
+SCENE = """
+title = "echo"
+[tumbler]
+radius_m = 0.07
+rpm = 6.5
+[wall]
+kind = "rough"
+particle_diameter_m = 0.006
+[bed]
+diameter_m = 0.008
+density_kg_m3 = 2500.0
+[contact]
+collision_time_s = 0.001
+[time]
+duration_s = 2.0
+[[tracer]]
+diameter_m = 0.012
+"""
+
 
 def _stop(*args, **kwargs):
     raise TumblerError("stopped by the test")
@@ -20,16 +40,26 @@ def test_sim_echoes_rotation_and_count(tmp_path, capsys, monkeypatch):
     import sim.tumbler
 
     monkeypatch.setattr(sim.tumbler, "run_scene", _stop)
-    scene_path = SAMPLES / "sim_rough.toml"
-    assert main(["sim", str(scene_path), "-o", str(tmp_path / "run.h5"), "--no-progress"]) == 2
+    scene_path = tmp_path / "echo.toml"
+    scene_path.write_text(SCENE)
+    assert main(["sim", str(scene_path), "-o", str(tmp_path / "run.h5"), "--no-progress",
+                 "--threads", "1"]) == 2
     out = capsys.readouterr().out
     s = load_scene(scene_path)
     n = bed_particle_count(0.07, 0.3, 0.008, s.bed.diameter_spread, s.bed.packing_fraction,
                            3.141592653589793 / 6 * 0.012 ** 3)
-    line = next(x for x in out.splitlines() if x.startswith("tumbler sim: omega"))
+    lines = out.splitlines()
+    line = next(x for x in lines if x.startswith("tumbler sim: omega"))
     assert "0.6807 rad/s = 6.5 rpm" in line
     assert f"Froude number {froude_number(s.tumbler.omega_rad_s, 0.07):.3g}" in line
     assert f"{n:,} bed particles of 8 mm + 1 tracer(s)" in line
+    # the run's first lines are --check's (the probe's rate and memory aside)
+    assert main(["sim", str(scene_path), "--check", "--threads", "1"]) == 0
+    check = capsys.readouterr().out.splitlines()
+    assert len(check) == len(lines) == 4
+    assert check[:2] == lines[:2]
+    for a, b in zip(check[2:], lines[2:]):
+        assert a.split(":")[0] == b.split(":")[0]
 
 
 def test_track_echoes_rotation_and_count(tmp_path, capsys, monkeypatch):

@@ -172,11 +172,13 @@ def write_toml(path, doc: dict, *, header: str = "") -> Path:
 
 # ------------------------------------------------------------------ declarations
 
-def number(lo=None, hi=None, *, lo_open=False, hi_open=False, doc="", unit="") -> dict:
+def number(lo=None, hi=None, *, lo_open=False, hi_open=False, doc="", unit="",
+           words=()) -> dict:
     """A finite real number in ``[lo, hi]`` (``lo_open``/``hi_open``: exclusive; None: no
-    bound), in ``unit``."""
+    bound), in ``unit``; or one of the strings ``words`` (e.g. ``("auto",)``), kept as
+    given."""
     return {"kind": "number", "lo": lo, "hi": hi, "lo_open": lo_open, "hi_open": hi_open,
-            "doc": doc, "unit": unit}
+            "doc": doc, "unit": unit, "words": tuple(words)}
 
 
 def integer(lo=None, hi=None, *, hi_open=False, doc="", unit="") -> dict:
@@ -229,22 +231,28 @@ def _fmt(v):
     return f"{v:g}" if isinstance(v, float) else str(v)
 
 
+def _describe_number(meta, kind, unit):
+    """The number part of :func:`describe` ("a number in [lo, hi] unit")."""
+    what = "a number" if kind == "number" else "an integer"
+    lo, hi = meta.get("lo"), meta.get("hi")
+    if lo is not None and hi is not None:
+        left = "(" if meta.get("lo_open") else "["
+        right = ")" if meta.get("hi_open") else "]"
+        return f"{what} in {left}{_fmt(lo)}, {_fmt(hi)}{right}{unit}"
+    if lo is not None:
+        return f"{what} {'>' if meta.get('lo_open') else '>='} {_fmt(lo)}{unit}"
+    if hi is not None:
+        return f"{what} {'<' if meta.get('hi_open') else '<='} {_fmt(hi)}{unit}"
+    return f"{what}{unit}"
+
+
 def describe(meta: dict) -> str:
     """What a declaration accepts, as the end of "expected ..."."""
     kind = meta.get("kind", "number")
     unit = f" {meta['unit']}" if meta.get("unit") else ""
     if kind in ("number", "integer"):
-        what = "a number" if kind == "number" else "an integer"
-        lo, hi = meta.get("lo"), meta.get("hi")
-        if lo is not None and hi is not None:
-            left = "(" if meta.get("lo_open") else "["
-            right = ")" if meta.get("hi_open") else "]"
-            return f"{what} in {left}{_fmt(lo)}, {_fmt(hi)}{right}{unit}"
-        if lo is not None:
-            return f"{what} {'>' if meta.get('lo_open') else '>='} {_fmt(lo)}{unit}"
-        if hi is not None:
-            return f"{what} {'<' if meta.get('hi_open') else '<='} {_fmt(hi)}{unit}"
-        return f"{what}{unit}"
+        words = "".join(f' or "{w}"' for w in meta.get("words", ()))
+        return _describe_number(meta, kind, unit) + words
     if kind == "choice":
         return "one of " + ", ".join(repr(c) for c in meta["choices"])
     if kind == "bool":
@@ -289,6 +297,8 @@ def convert(meta: dict, value):
         else:
             ok = _is_number(value)
         lo, hi = meta.get("lo"), meta.get("hi")
+        if isinstance(value, str) and value in meta.get("words", ()):
+            return value
         if ok and not ((lo is not None and (value < lo or (meta.get("lo_open") and value == lo)))
                        or (hi is not None and (value > hi or (meta.get("hi_open")
                                                               and value == hi)))):

@@ -1,12 +1,19 @@
 """``tumbler sim SCENE.toml -o RUN.h5``: run a tumbler scene (settle, then rotate).
 
 ``tumbler sim --example`` prints the commented default scene (the paper's
-standard case). A run shows a progress bar of simulated time, steps/s and
-ETA, writes periodic checkpoints next to the output (``RUN.h5.checkpoint``)
-and one on SIGINT/SIGTERM; ``--resume`` continues from it.
+standard case) and warns on stderr what it costs; ``--quick-example`` prints a scene
+that runs in a minute or two. ``tumbler sim SCENE --check`` prints the particle counts,
+the time step, the steps, the memory and the wall time estimated from a short timed
+probe, and exits without running; every run prints the same lines first. A run shows a
+progress bar of simulated time, steps/s and ETA, writes periodic checkpoints next to the
+output (``RUN.h5.checkpoint``) and one on SIGINT/SIGTERM; ``--resume`` continues from it.
 """
 
 from __future__ import annotations
+
+#: Rate of the full 2 mm standard case [particle-steps/s] measured in issue 20 on an idle
+#: AMD EPYC at 2 threads; ``--example``'s warning converts the case's work with it.
+STANDARD_CASE_RATE = 6.85e6
 
 
 def register(sub):
@@ -23,7 +30,14 @@ def register(sub):
     p.add_argument("--resume", action="store_true",
                    help="continue from OUTPUT.checkpoint")
     p.add_argument("--example", action="store_true",
-                   help="print the commented default scene and exit")
+                   help="print the commented default scene (the paper's case: hours of "
+                        "wall time) and exit")
+    p.add_argument("--quick-example", action="store_true",
+                   help="print a scene that runs in a minute or two (8 mm beads, soft "
+                        "contacts) and exit")
+    p.add_argument("--check", action="store_true",
+                   help="print particle counts, dt, steps, memory and the wall time "
+                        "estimated from a short timed probe here, and exit without running")
     p.add_argument("--match", metavar="TRACK.h5",
                    help="print the scene matching a track file (tumbler, fill, rotation, "
                         "wall, bed and tracer from its metadata; the tracer started where its "
@@ -55,6 +69,12 @@ def run(args):
 
     if args.example:
         print(example_scene_text(), end="")
+        print(_example_warning(), file=sys.stderr)
+        return 0
+    if args.quick_example:
+        from sim.scene import quick_scene_text
+
+        print(quick_scene_text(), end="")
         return 0
     if args.match:
         if args.scene:
@@ -69,10 +89,17 @@ def run(args):
         return _export_liggghts(args, load_scene(args.scene))
     if args.from_run:
         raise TumblerError("--from-run goes with --to-liggghts")
-    if not args.output:
-        raise TumblerError("give the output file with -o RUN.h5")
     if args.threads is not None and args.threads < 1:
         raise TumblerError(f"--threads {args.threads}: expected a positive integer")
+    if args.check:
+        if args.resume:
+            raise TumblerError("--check estimates a new run; give it without --resume")
+        for line in _preamble(load_scene(args.scene), args):
+            print(line, flush=True)
+        return 0
+    if not args.output:
+        raise TumblerError("give the output file with -o RUN.h5 (or --check to estimate "
+                           "the run)")
     out = Path(args.output)
     if not out.parent.is_dir():
         raise TumblerError(f"-o {out}: the folder {out.parent} does not exist")
@@ -88,7 +115,8 @@ def run(args):
     scene = load_scene(args.scene)
     from sim.tumbler import run_scene
 
-    print(_rotation_echo(scene), flush=True)
+    for line in _preamble(scene, args):
+        print(line, flush=True)
 
     shown = []
 
@@ -137,6 +165,42 @@ def run(args):
               f"circulations or compare", file=sys.stderr)
         return 1
     return 0
+
+
+def _preamble(scene, args) -> list[str]:
+    """The first lines of every run and of ``--check``: the rotation echo, the choice of
+    ``dt = "auto"``, counts, steps, memory and the estimated wall time."""
+    from sim.run import estimate_run
+
+    lines = [_rotation_echo(scene)]
+    if scene.time_step_choice is not None:
+        lines.append(scene.time_step_choice.summary())
+    est = estimate_run(scene, duration_s=args.duration, threads=args.threads)
+    return lines + est.lines(scene.contact.collision_time_s)
+
+
+def _example_warning() -> str:
+    """``--example``'s stderr line: what the paper's case costs, and a quick scene."""
+    import math
+
+    from sim.fill import bed_particle_count
+    from sim.run import _duration
+    from sim.scene import default_scene
+
+    sc = default_scene()
+    b = sc.bed
+    n = len(sc.tracers) + bed_particle_count(
+        sc.tumbler.radius_m, sc.tumbler.fill_fraction, b.diameter_m, b.diameter_spread,
+        b.packing_fraction, sum(math.pi / 6 * t.diameter_m ** 3 for t in sc.tracers))
+    steps = round(sc.time.duration_s / sc.dt_s)
+    settle = round(sc.settle.max_duration_s / sc.dt_s)
+    return (f"tumbler sim: warning: the paper's full case ({n:,} particles, {steps:,} "
+            f"rotating steps of {sc.dt_s:g} s, up to {settle:,} settling) takes about "
+            f"{_duration(n * steps / STANDARD_CASE_RATE)} of rotation on a 2-core "
+            f"workstation (at the {STANDARD_CASE_RATE / 1e6:g} M particle-steps/s measured on "
+            f"an idle AMD EPYC, issue 20); 'tumbler sim FILE --check' times it on this "
+            f"machine. Try a quick scene first (a minute or two): "
+            f"tumbler sim --quick-example > quick.toml && tumbler sim quick.toml -o quick.h5")
 
 
 def _rotation_echo(scene) -> str:
