@@ -187,9 +187,10 @@ def _case_scene(scene, case: StudyCase, duration_s):
     return sc
 
 
-def _surface_angle(diag, discard_s, n_blocks=5):
-    """Mean angle of the rotating phase after ``discard_s`` and the block standard error."""
-    rot = diag[(diag["phase"] == 1) & (diag["t_s"] >= discard_s)]
+def _surface_angle(diag, discard_s, n_blocks=5, t_max_s=math.inf):
+    """Mean angle of the rotating phase in ``[discard_s, t_max_s]`` and the block standard
+    error."""
+    rot = diag[(diag["phase"] == 1) & (diag["t_s"] >= discard_s) & (diag["t_s"] <= t_max_s)]
     a = rot["surface_angle_rad"].to_numpy()
     a = a[np.isfinite(a)]
     if a.size < 2 * n_blocks:
@@ -201,8 +202,11 @@ def _surface_angle(diag, discard_s, n_blocks=5):
             "count": int(a.size)}
 
 
-def _circulation_stats(path, tracer_names, settings):
-    """Mean period, drift and displacement over the tracers' complete circulations."""
+def _circulation_stats(path, tracer_names, settings, t_max_s=math.inf):
+    """Mean period, drift and displacement over the tracers' complete circulations (of the
+    samples up to ``t_max_s``)."""
+    import dataclasses
+
     import pandas as pd
 
     from compare import CirculationOptions, describe_sample, track_circulations
@@ -211,7 +215,11 @@ def _circulation_stats(path, tracer_names, settings):
     tables = []
     for name in tracer_names:
         opts = CirculationOptions(smoothing_s=settings.circulation_smoothing_s)
-        tab = track_circulations(read_track(path, name), opts).table
+        track = read_track(path, name)
+        if math.isfinite(t_max_s):
+            data = track.data[track.data["t"] <= t_max_s].reset_index(drop=True)
+            track = dataclasses.replace(track, data=data)
+        tab = track_circulations(track, opts).table
         tables.append(tab[tab["status"] == "complete"])
     circ = pd.concat(tables) if tables else pd.DataFrame()
     out = {}
@@ -336,6 +344,11 @@ def study_table(scene, cases: list[StudyCase]):
             row[f"{name}_count"] = obs.get("count", math.nan)
             row[f"{name}_error"] = abs(obs["value"] - target)
             row[f"{name}_reference_uncertainty"] = target_unc
+            # both runs' uncertainties: an error below this is not resolved (a run is
+            # its own reference: 0)
+            row[f"{name}_combined_uncertainty"] = (
+                0.0 if c is ref or name in exact or name == "contact_time_s"
+                else math.hypot(obs["uncertainty"], target_unc))
         for key in ("restitution_worst_rel_error", "contact_time_worst_rel_error",
                     "energy_worst_rel_error"):
             row[key] = c.result["probe"].get(key, math.nan)
