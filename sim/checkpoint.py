@@ -11,12 +11,19 @@ a damaged one; a write that fails (disk full) removes the temporary file and
 raises :class:`tumblerlab.outputs.OutputWriteError`, leaving the previous
 checkpoint as it was.
 
-Format version 2 (``/run`` with a ``state_version``); a version-1 checkpoint
-(its loop state a JSON ``loop`` dataset) is refused with a one-line message.
+Format version 3: version 2 (``/run`` with a ``state_version``) plus a SHA-256
+digest of the whole content (every dataset's path, type, shape and bytes, every
+attribute) in the root attribute ``content_sha256``, computed from the file as
+written and checked on resume: a flipped bit anywhere in the stored state is
+refused with one line naming the checkpoint file, instead of resuming into a
+silently different run. Format 2 (no digest) is still read; a version-1
+checkpoint (its loop state a JSON ``loop`` dataset) is refused with a one-line
+message.
 """
 
 from __future__ import annotations
 
+import hashlib
 import os
 from pathlib import Path
 
@@ -27,10 +34,14 @@ from tumblerlab.outputs import write_error
 
 from .state import RunState
 
-__all__ = ["checkpoint_path", "save_checkpoint", "load_checkpoint"]
+__all__ = ["checkpoint_path", "save_checkpoint", "load_checkpoint", "content_digest"]
 
 FORMAT_NAME = "tumblerlab-sim-checkpoint"
-FORMAT_VERSION = 2
+FORMAT_VERSION = 3
+#: Formats :func:`load_checkpoint` reads (2: without the content digest).
+READ_VERSIONS = (2, 3)
+#: Root attribute holding the content digest (not itself part of the digest).
+DIGEST_ATTR = "content_sha256"
 
 
 def checkpoint_path(output_path) -> Path:
@@ -71,6 +82,8 @@ def save_checkpoint(path, engine_state: dict, run_state: RunState) -> None:
             for key, value in engine_state.items():
                 _write_value(g, key, value)
             f.flush()
+            f.attrs[DIGEST_ATTR] = content_digest(f)
+            f.flush()
         with open(tmp, "rb+") as fh:
             os.fsync(fh.fileno())
         os.replace(tmp, path)
@@ -80,6 +93,62 @@ def save_checkpoint(path, engine_state: dict, run_state: RunState) -> None:
     except BaseException:
         _remove(tmp)
         raise
+
+
+def content_digest(f) -> str:
+    """SHA-256 (hex) of an open HDF5 file's content, as stored.
+
+    Every group and dataset in name order: its path, its attributes (name, type and
+    bytes; the root's ``content_sha256`` left out) and, for a dataset, its type, shape
+    and bytes. Computed from what h5py reads back, so writing and checking see the
+    same representation.
+
+    Parameters
+    ----------
+    f : h5py.File
+
+    Returns
+    -------
+    str
+    """
+    import h5py
+
+    h = hashlib.sha256()
+
+    def feed_attrs(node):
+        for name in sorted(node.attrs.keys()):
+            if node.name == "/" and name == DIGEST_ATTR:
+                continue
+            h.update(b"@" + name.encode())
+            _feed_value(h, node.attrs[name])
+
+    def visit(name, node):
+        h.update(b"\0" + name.encode())
+        feed_attrs(node)
+        if isinstance(node, h5py.Dataset):
+            _feed_value(h, node[()])
+
+    feed_attrs(f)
+    names = []
+    f.visit(names.append)
+    for name in sorted(names):
+        visit(name, f[name])
+    return h.hexdigest()
+
+
+def _feed_value(h, value):
+    if isinstance(value, bytes):
+        h.update(b"b" + value)
+    elif isinstance(value, str):
+        h.update(b"s" + value.encode())
+    else:
+        arr = np.ascontiguousarray(value)
+        if arr.dtype.kind == "O":      # variable-length strings in an array
+            for v in arr.ravel():
+                _feed_value(h, v)
+            return
+        h.update(f"{arr.dtype.str}{arr.shape}".encode())
+        h.update(arr.tobytes())
 
 
 def _remove(path):
@@ -146,8 +215,9 @@ def load_checkpoint(path):
     Raises
     ------
     TumblerError
-        If the file is missing, is not a checkpoint, or is a checkpoint of an
-        older format (one line saying to start the run again).
+        If the file is missing, is not a checkpoint, is a checkpoint of an
+        older format (one line saying to start the run again), or its content
+        does not match its digest (damaged: one line naming the file).
     """
     import h5py
 
@@ -162,13 +232,28 @@ def load_checkpoint(path):
             if fmt != FORMAT_NAME:
                 raise TumblerError(f"{path}: not a tumblerlab checkpoint (format {fmt!r})")
             version = int(f.attrs.get("format_version", -1))
-            if version != FORMAT_VERSION or "run" not in f:
+            if version not in READ_VERSIONS or "run" not in f:
                 raise TumblerError(
                     f"{path}: a checkpoint of format {version} (this tumblerlab writes "
                     f"{FORMAT_VERSION}, with a versioned run state); it cannot be resumed: "
                     f"remove it and run the scene again without --resume")
             state = RunState.read(f["run"], str(path))
             engine = {k: _read_value(f["engine"][k]) for k in f["engine"].keys()}
+            if version >= 3:
+                _check_digest(f, path)
     except OSError as exc:
         raise TumblerError(f"{path}: unreadable checkpoint ({exc})") from None
     return engine, state
+
+
+def _check_digest(f, path):
+    stored = f.attrs.get(DIGEST_ATTR)
+    stored = stored.decode() if isinstance(stored, bytes) else stored
+    if stored is None:
+        raise TumblerError(f"{path}: the checkpoint has no content checksum "
+                           f"({DIGEST_ATTR}); it cannot be trusted: remove it and run the "
+                           f"scene again without --resume")
+    if content_digest(f) != stored:
+        raise TumblerError(f"{path}: the checkpoint is damaged (its content does not match "
+                           f"its SHA-256 checksum); it cannot be resumed: remove it and run "
+                           f"the scene again without --resume")

@@ -211,6 +211,57 @@ def test_checkpoint_of_another_state_version_is_refused(tmp_path):
         _run(path, resume=True)
 
 
+def _flip_a_byte_of(path, dataset, at=8):
+    """Flip one bit of a dataset's stored bytes in the file (a damaged sector)."""
+    with h5py.File(path, "r") as f:
+        ds = f[dataset]
+        offset = ds.id.get_offset()
+        if offset is None:                      # chunked: the first chunk
+            offset = ds.id.get_chunk_info(0).byte_offset
+        offset += min(at, ds.id.get_storage_size() - 1)
+    with open(path, "r+b") as fh:
+        fh.seek(offset)
+        b = fh.read(1)
+        fh.seek(offset)
+        fh.write(bytes([b[0] ^ 0x10]))
+
+
+def test_damaged_checkpoint_is_refused_on_resume_in_one_line(tmp_path):
+    """A flipped bit in the engine's state or in the loop's state: the content digest
+    (format 3) no longer matches; the resume is refused with one line naming the
+    checkpoint (a TumblerError: ``tumbler sim`` prints it as its one error line), and the
+    output is left as it was."""
+    path = tmp_path / "run.h5"
+    _run(path)
+    ckpt = checkpoint_path(path)
+    with h5py.File(ckpt, "r") as f:
+        assert f.attrs["format_version"] == 3 and len(f.attrs["content_sha256"]) == 64
+        big = max((k for k in f["engine"] if isinstance(f["engine"][k], h5py.Dataset)),
+                  key=lambda k: f["engine"][k].id.get_storage_size())
+    load_checkpoint(ckpt)                       # intact: reads
+    pristine = ckpt.read_bytes()
+    for dataset in (f"engine/{big}", "run/radii_m"):
+        ckpt.write_bytes(pristine)
+        _flip_a_byte_of(ckpt, dataset)
+        before = path.read_bytes()
+        with pytest.raises(TumblerError) as exc:
+            _run(path, resume=True, duration_s=0.06)
+        msg = str(exc.value)
+        assert msg.startswith(f"{ckpt}: the checkpoint is damaged") and "\n" not in msg, msg
+        assert "checksum" in msg
+        assert path.read_bytes() == before
+
+
+def test_checkpoint_of_format_2_without_digest_is_still_read(tmp_path):
+    path = tmp_path / "run.h5"
+    _run(path)
+    with h5py.File(checkpoint_path(path), "r+") as f:
+        f.attrs["format_version"] = 2
+        del f.attrs["content_sha256"]
+    engine, state = load_checkpoint(checkpoint_path(path))
+    assert state.phase == "rotate" and engine
+
+
 # ------------------------------------------------------------------ useless results
 
 def test_bed_that_did_not_settle_is_reported(fake_cli, capsys):
