@@ -399,6 +399,9 @@ class TimeStepChoice:
         ``divisor_paper / divisor``: steps of ``t_c / 50`` per step of ``dt_s``.
     tried : tuple
         ``(divisor, error)`` of every probe made.
+    smallest_divisor : int
+        ``n`` of the scene's largest admissible step: ``divisor`` equals it when the
+        stability limit, not the tolerance, sets the step.
     """
 
     dt_s: float
@@ -409,14 +412,18 @@ class TimeStepChoice:
     paper_error: float
     speedup_vs_paper: float
     tried: tuple
+    smallest_divisor: int = 10
 
     def summary(self) -> str:
         """One line: dt, the errors per pair and the speed-up against t_c/50."""
         per = "; ".join(f"{k} e {100 * v['restitution']:.3g} %, t_c {100 * v['contact_time']:.3g} %"
                         for k, v in self.errors.items())
-        return (f"dt = auto: t_c/{self.divisor} = {self.dt_s:.4g} s, the largest step whose "
-                f"binary collisions keep restitution and contact time within "
-                f"{100 * self.tolerance:g} % (worst start phase: {per}); "
+        why = (f"the scene's largest admissible step, whose binary collisions are already within "
+               f"{100 * self.tolerance:g} %" if self.divisor == self.smallest_divisor else
+               f"the largest step whose binary collisions keep restitution and contact time "
+               f"within {100 * self.tolerance:g} %")
+        return (f"dt = auto: t_c/{self.divisor} = {self.dt_s:.4g} s, {why} (worst start "
+                f"phase: {per}); "
                 f"{self.speedup_vs_paper:.3g}x fewer steps than the paper's t_c/50 (error "
                 f"there {100 * self.paper_error:.2g} %)")
 
@@ -508,7 +515,7 @@ def choose_time_step(scene, smallest_divisor: int) -> TimeStepChoice:
     return TimeStepChoice(
         dt_s=c.collision_time_s / n, divisor=n, tolerance=tol, error=error(n), errors=errors,
         paper_error=error(PAPER_DT_DIVISOR), speedup_vs_paper=PAPER_DT_DIVISOR / n,
-        tried=tuple(sorted((k, error(k)) for k in cache)))
+        tried=tuple(sorted((k, error(k)) for k in cache)), smallest_divisor=int(smallest_divisor))
 
 
 def _predicted_divisor(n, error, tol):
