@@ -23,6 +23,11 @@ Layout
     /sim/snapshots         t_s (n,), step (n,), positions_m, velocities_m_s,
                            angular_velocities_rad_s (n, N, 3), only if asked for
 
+Every ``/sim`` dataset carries an HDF5 fletcher32 checksum, as the tracks do
+(:mod:`tumblerlab.trackfile` format 2): a flipped bit is refused when read
+(:func:`read_diagnostics`, :func:`read_snapshot`: one line naming the file and the
+dataset) instead of read as a wrong number.
+
 Every dataset is resizable; samples are buffered in memory and written by
 :meth:`RunOutput.flush` (at every checkpoint and at the end). The counts that
 were committed when a checkpoint was taken are stored in the checkpoint, and
@@ -44,6 +49,7 @@ from pathlib import Path
 import numpy as np
 
 from tumblerlab._version import __version__
+from tumblerlab.errors import TumblerError
 from tumblerlab.outputs import atomic_output
 from tumblerlab.trackfile import TrackMetadata, TrackWriter
 
@@ -128,7 +134,7 @@ class RunOutput:
                 d = g.create_group("diagnostics")
                 for name, dtype in DIAGNOSTIC_COLUMNS.items():
                     d.create_dataset(name, shape=(0,), maxshape=(None,), dtype=dtype,
-                                     chunks=(1024,))
+                                     chunks=(1024,), fletcher32=True)
         return out
 
     @classmethod
@@ -161,7 +167,7 @@ class RunOutput:
                               ("densities_kg_m3", densities_kg_m3), ("is_tracer", is_tracer)):
                 if name in g:
                     del g[name]
-                g.create_dataset(name, data=np.asarray(arr))
+                g.create_dataset(name, data=np.asarray(arr), fletcher32=True)
 
     # ------------------------------------------------------------ buffering
     def add_samples(self, names, t_s: float, step: int, positions_m, velocities_m_s):
@@ -216,11 +222,13 @@ class RunOutput:
                 s = g.require_group("snapshots")
                 n = self._snaps[0][2].shape[0]
                 if "t_s" not in s:
-                    s.create_dataset("t_s", shape=(0,), maxshape=(None,), dtype=np.float64)
-                    s.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64)
+                    s.create_dataset("t_s", shape=(0,), maxshape=(None,), dtype=np.float64,
+                                     chunks=(256,), fletcher32=True)
+                    s.create_dataset("step", shape=(0,), maxshape=(None,), dtype=np.int64,
+                                     chunks=(256,), fletcher32=True)
                     for name in ("positions_m", "velocities_m_s", "angular_velocities_rad_s"):
                         s.create_dataset(name, shape=(0, n, 3), maxshape=(None, n, 3),
-                                         dtype=np.float64, chunks=(1, n, 3))
+                                         dtype=np.float64, chunks=(1, n, 3), fletcher32=True)
                 n_old = s["t_s"].shape[0]
                 k = len(self._snaps)
                 for name in s.keys():
@@ -289,7 +297,7 @@ def read_diagnostics(path):
 
     with h5py.File(path, "r") as f:
         d = f["sim"]["diagnostics"]
-        return pd.DataFrame({name: d[name][()] for name in DIAGNOSTIC_COLUMNS})
+        return pd.DataFrame({name: _read(d[name], path) for name in DIAGNOSTIC_COLUMNS})
 
 
 def read_snapshot(path, index: int) -> dict:
@@ -299,8 +307,18 @@ def read_snapshot(path, index: int) -> dict:
     with h5py.File(path, "r") as f:
         s = f["sim"]["snapshots"]
         p = f["sim"]["particles"]
-        return {"t_s": float(s["t_s"][index]), "step": int(s["step"][index]),
-                "ids": p["ids"][()], "radii_m": p["radii_m"][()],
-                "positions_m": s["positions_m"][index],
-                "velocities_m_s": s["velocities_m_s"][index],
-                "angular_velocities_rad_s": s["angular_velocities_rad_s"][index]}
+        return {"t_s": float(_read(s["t_s"], path, index)),
+                "step": int(_read(s["step"], path, index)),
+                "ids": _read(p["ids"], path), "radii_m": _read(p["radii_m"], path),
+                "positions_m": _read(s["positions_m"], path, index),
+                "velocities_m_s": _read(s["velocities_m_s"], path, index),
+                "angular_velocities_rad_s": _read(s["angular_velocities_rad_s"], path, index)}
+
+
+def _read(ds, path, index=()):
+    """``ds[index]``; a checksum failure or damaged chunk: one line naming file and dataset."""
+    try:
+        return ds[index]
+    except OSError as exc:
+        raise TumblerError(f"{path}: dataset {ds.name}: file damaged (checksum mismatch or "
+                           f"unreadable chunk: {' '.join(str(exc).split())})") from None

@@ -16,7 +16,7 @@ import h5py
 import numpy as np
 import pytest
 
-from sim.checkpoint import checkpoint_path, load_checkpoint
+from sim.checkpoint import DIGEST_ATTR, checkpoint_path, content_digest, load_checkpoint
 from sim.output import read_diagnostics, read_results, read_snapshot
 from sim.scene import parse_scene
 from sim.state import RunState
@@ -285,12 +285,14 @@ def test_resume_refuses_another_scene_and_extends_duration(tiny_run, tmp_path):
 
 
 def _rewrite_scene_key(ckpt, change):
-    """Replace the scene key stored in a checkpoint by ``change(key)``."""
+    """Replace the scene key stored in a checkpoint by ``change(key)`` (as an older
+    tumblerlab would have written it: the content checksum is recomputed)."""
     with h5py.File(ckpt, "r+") as f:
         state = RunState.read(f["run"], str(ckpt))
         state.scene_key = change(state.scene_key)
         del f["run"]
         state.write(f.create_group("run"))
+        f.attrs[DIGEST_ATTR] = content_digest(f)
 
 
 def test_resume_accepts_a_checkpoint_from_before_a_new_scene_option(tiny_run, tmp_path):
@@ -386,3 +388,36 @@ def test_checkpoint_round_trips_large_states_exactly(tmp_path):
     assert s2.results["x"] == 0.1 + 0.2 and s2.step == 7 and s2.settle_steps == 300
     assert s2.steady == state.steady and s2.counts == state.counts and s2.threads is None
     assert list(s2.bed_track_ids) == [5, 9] and s2.phase == "rotate" and s2.settled is True
+
+
+def test_every_sim_dataset_has_a_checksum_and_a_flipped_bit_is_refused(tiny_run, tmp_path):
+    """/sim datasets carry fletcher32 as the tracks do (issue 23): a bit flipped in the
+    stored diagnostics or a snapshot is refused in one line naming file and dataset."""
+    path = tiny_run[0]
+    with h5py.File(path, "r") as f:
+        datasets = []
+        f["sim"].visititems(lambda name, node: datasets.append(node)
+                            if isinstance(node, h5py.Dataset) else None)
+        assert {d.name for d in datasets} >= {"/sim/diagnostics/t_s", "/sim/particles/radii_m",
+                                               "/sim/snapshots/positions_m"}
+        assert all(d.fletcher32 for d in datasets), [d.name for d in datasets
+                                                     if not d.fletcher32]
+        offsets = {name: f[name].id.get_chunk_info(0).byte_offset + 8
+                   for name in ("sim/diagnostics/kinetic_energy_j",
+                                "sim/snapshots/positions_m")}
+    for name, offset in offsets.items():
+        copy = tmp_path / "copy.h5"
+        copy.write_bytes(path.read_bytes())
+        with open(copy, "r+b") as fh:
+            fh.seek(offset)
+            b = fh.read(1)
+            fh.seek(offset)
+            fh.write(bytes([b[0] ^ 0x01]))
+        read = read_diagnostics if "diagnostics" in name else \
+            (lambda p: read_snapshot(p, 0))
+        with pytest.raises(TumblerError) as exc:
+            read(copy)
+        msg = str(exc.value)
+        assert msg.startswith(f"{copy}: dataset /{name}: file damaged") and "\n" not in msg
+    read_diagnostics(path)                       # the intact file reads
+    read_snapshot(path, 0)
