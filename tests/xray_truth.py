@@ -19,7 +19,12 @@ checked only against its own forward model. What it renders, per frame:
   by the tracer), a flat-field gain gradient and pixel gain scatter (in the
   flat too), detector blur, Poisson noise, a dark offset, 16 bit.
 
-The tracer's path is kinematic but not the tracking package's: arcs turning
+The bed and the path may instead come from a real ``tumbler sim`` run
+(:class:`Bed` from a snapshot: every bead's centre and radius, the free
+surface as the simulation left it; :func:`sampled_path` from the tracer's
+track), as ``data_samples/make_samples.py`` does for the demo's recordings.
+
+The default tracer path is kinematic but not the tracking package's: arcs turning
 rigidly at ``omega_bed`` (the wall's rate times a slip factor) about the
 axis, joined by runs down the free surface (a straight chord dipping below
 the surface), each circulation on a new radius and with a random axial step.
@@ -40,8 +45,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Camera", "TruthScene", "kinematic_path", "render_recording", "Recording",
-           "geometry_toml"]
+__all__ = ["Camera", "TruthScene", "Bed", "kinematic_path", "sampled_path", "render_recording",
+           "Recording", "geometry_toml"]
 
 
 @dataclass(frozen=True)
@@ -178,6 +183,93 @@ def bead_bed(scene: TruthScene):
     return pts[below]
 
 
+@dataclass(frozen=True, eq=False)
+class Bed:
+    """A bed given bead by bead (hashed by identity, so renders of it are cached).
+
+    Parameters
+    ----------
+    centres_m : ndarray (n, 3)
+        Bead centres [m] in the tumbler frame.
+    radii_m : ndarray (n,)
+        Bead radii [m].
+    """
+
+    centres_m: np.ndarray
+    radii_m: np.ndarray
+
+    @classmethod
+    def from_snapshot(cls, path, index=-1):
+        """The bed of snapshot ``index`` of a ``tumbler sim`` output, tracers left out.
+
+        Read with h5py from the layout ``sim/output.py`` documents
+        (``/sim/particles``: ``radii_m``, ``is_tracer``; ``/sim/snapshots``:
+        ``positions_m``, ``t_s``); returns ``(bed, t_s)``.
+        """
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            parts, snaps = f["sim"]["particles"], f["sim"]["snapshots"]
+            keep = ~parts["is_tracer"][()].astype(bool)
+            pos = snaps["positions_m"][index]
+            t_s = float(snaps["t_s"][index])
+            return cls(np.ascontiguousarray(pos[keep], float),
+                       np.ascontiguousarray(parts["radii_m"][()][keep], float)), t_s
+
+
+def _scene_bed(scene, bed):
+    """Centres (n, 3) and radii (n,) [m]: ``bed`` if given, else the scene's random bed."""
+    if bed is not None:
+        return bed.centres_m, bed.radii_m
+    pts = bead_bed(scene)
+    return pts, np.full(len(pts), 0.5 * scene.bead_d_m)
+
+
+def sampled_path(t_s, positions_m, *, omega_rad_s=None, bed_tolerance_m_s=0.02):
+    """A tracer path from samples (e.g. a simulated track), linear between them.
+
+    Parameters
+    ----------
+    t_s : ndarray (n,)
+        Increasing sample times [s].
+    positions_m : ndarray (n, 3)
+    omega_rad_s : float, optional
+        The tumbler's rate about ``+x``: with it, ``position.in_bed(t)`` is true
+        where the path's velocity is within ``bed_tolerance_m_s`` of the solid-body
+        rotation (else always false).
+
+    Returns
+    -------
+    position : callable
+        ``position(t)`` -> (len(t), 3) [m], with ``position.in_bed``.
+    """
+    t = np.asarray(t_s, float)
+    p = np.asarray(positions_m, float)
+    if t.ndim != 1 or p.shape != (len(t), 3) or np.any(np.diff(t) <= 0):
+        raise ValueError("sampled_path: t_s must increase and positions_m be (len(t_s), 3)")
+    vel = np.gradient(p, t, axis=0)
+    if omega_rad_s is None:
+        bed_ok = np.zeros(len(t), bool)
+    else:
+        rigid = np.column_stack([np.zeros(len(t)), -omega_rad_s * p[:, 2], omega_rad_s * p[:, 1]])
+        bed_ok = np.linalg.norm(vel - rigid, axis=1) < bed_tolerance_m_s
+
+    def position(tt):
+        tt = np.atleast_1d(np.asarray(tt, float))
+        if tt.size and (tt.min() < t[0] - 1e-12 or tt.max() > t[-1] + 1e-12):
+            raise ValueError(f"sampled_path: times {tt.min():g}..{tt.max():g} s outside the "
+                             f"samples' {t[0]:g}..{t[-1]:g} s")
+        return np.column_stack([np.interp(tt, t, p[:, k]) for k in range(3)])
+
+    def in_bed(tt):
+        idx = np.clip(np.searchsorted(t, np.atleast_1d(tt)), 0, len(t) - 1)
+        return bed_ok[idx]
+
+    position.in_bed = in_bed
+    position.t_range = (float(t[0]), float(t[-1]))
+    return position
+
+
 def kinematic_path(scene: TruthScene, duration_s, *, radii_m=(0.04, 0.056), x0_m=-0.025,
                    layer_speed_m_s=0.2, dip_m=4e-3, axial_step_m=2e-3, start_fraction=0.2,
                    rng=0):
@@ -283,17 +375,19 @@ def _shell_tau(cam, scene, src, pts):
 
 
 @functools.lru_cache(maxsize=4)
-def static_optical_depth(cam: Camera, scene: TruthScene, supersample=2):
-    """Optical depth (rows, cols) of the wall and every bead, averaged in transmission."""
-    beads = bead_bed(scene)
+def static_optical_depth(cam: Camera, scene: TruthScene, supersample=2, bed: "Bed | None" = None):
+    """Optical depth (rows, cols) of the wall and every bead, averaged in transmission.
+
+    ``bed`` gives the beads (default: the scene's random bed of ``bead_d_m`` beads).
+    """
+    beads, radii = _scene_bed(scene, bed)
     rows, cols = cam.shape
     s = supersample
     off = (np.arange(s) + 0.5) / s - 0.5
     trans = np.zeros((rows, cols))
     vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
-    a = 0.5 * scene.bead_d_m
     uvb, wb = cam.project(beads)
-    rad_px = a * cam.sdd_m / (wb * cam.pixel_m)
+    rad_px = radii * cam.sdd_m / (wb * cam.pixel_m)
     half = int(math.ceil(rad_px.max() * 1.15)) + 1
     du, dv = np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1))
     du, dv = du.ravel(), dv.ravel()
@@ -311,7 +405,7 @@ def static_optical_depth(cam: Camera, scene: TruthScene, supersample=2):
             ppts = cam.pixel_points(iu + ou, iv + ov)
             dirs = ppts - src
             dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
-            ch = _chords(src, dirs, beads[bi], a)
+            ch = _chords(src, dirs, beads[bi], radii[bi])
             tau += np.bincount(iv * cols + iu, weights=scene.bead_mu_1_m * ch,
                                minlength=rows * cols).reshape(rows, cols)
             trans += np.exp(-tau)
@@ -383,13 +477,16 @@ class Recording:
     extra: dict = field(default_factory=dict)
 
 
-def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames=120,
+def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames=None,
                      exposure_s=None, n_sub=12, path_kw=None, rng=0, supersample=3,
-                     write_metadata=True):
+                     write_metadata=True, bed=None, path=None, t0_s=None, bit_depth=16,
+                     name=None, compression=None):
     """Render an independent recording into ``out_dir`` (stack, flat, dark TIFFs).
 
     Parameters
     ----------
+    n_frames : int, optional
+        Frames to render; default 120, or as many whole exposures as ``path`` spans.
     exposure_s : float, optional
         Exposure per frame [s]; default the whole frame period.
     n_sub : int
@@ -397,76 +494,73 @@ def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames
     write_metadata : bool
         Write ``frame_rate_hz`` in the TIFF description (else the reader needs
         it from elsewhere).
+    bed : Bed, optional
+        The beads (e.g. :meth:`Bed.from_snapshot` of a ``tumbler sim`` run);
+        default the scene's random bed.
+    path : callable, optional
+        The tracer's path (:func:`sampled_path`, e.g. a simulated track); default
+        :func:`kinematic_path` with ``path_kw``.
+    t0_s : float, optional
+        Start of frame 0 on the path's clock [s]; default the path's first sample
+        (0 for the kinematic path).
+    bit_depth : {8, 16}
+        Detector bits (full scale at 80 % of the brightest open-beam pixel).
+    name : str, optional
+        File stem: ``name.tif``, ``name_flat.tif``, ``name_dark.tif`` (default
+        ``stack.tif``, ``flat.tif``, ``dark.tif``).
+    compression : str, optional
+        tifffile compression of the stack (e.g. ``"zlib"``).
 
     Returns
     -------
     Recording
     """
-    import tifffile
-
     camera = camera or Camera()
     scene = scene or TruthScene()
     if n_sub < 10:
         raise ValueError("n_sub must be >= 10")
+    if bit_depth not in (8, 16):
+        raise ValueError("bit_depth must be 8 or 16")
     exposure = 1.0 / rate_hz if exposure_s is None else float(exposure_s)
     gen = np.random.default_rng(rng)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    n_beads = len(bead_bed(scene))
-    tau0 = static_optical_depth(camera, scene)
-    rows, cols = camera.shape
-    vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
-    pp = camera.principal
-    gain = (1 + scene.gain_gradient_per_px[0] * (uu - pp[0])
-            + scene.gain_gradient_per_px[1] * (vv - pp[1]))
-    gain *= 1 + scene.pixel_gain_scatter * gen.standard_normal(gain.shape)
-    adu_per_photon = 0.8 * 65535 / (scene.photons * gain.max() * 1.05)
-    primary = np.exp(-tau0)
-    scatter = scene.scatter_fraction * _gauss_blur(primary, 0.08 * min(rows, cols))
-
-    def to_adu(expected_photons):
-        counts = gen.poisson(np.clip(expected_photons, 0, None))
-        return np.clip(np.rint(counts * adu_per_photon + scene.dark_adu), 0, 65535).astype(
-            np.uint16)
-
-    flat = np.mean([to_adu(scene.photons * gain) for _ in range(16)], axis=0)
-    dark = np.full((rows, cols), scene.dark_adu) + gen.normal(0, 1.0, (rows, cols))
-    position, circ = kinematic_path(scene, n_frames / rate_hz, rng=gen.integers(1 << 30),
-                                    **(path_kw or {}))
-    t = np.arange(n_frames) / rate_hz
+    n_beads = len(_scene_bed(scene, bed)[0])
+    tau0 = static_optical_depth(camera, scene, 2, bed)
+    detector = _Detector(camera, scene, gen, bit_depth)     # first: the old random stream
+    if path is None:
+        n_frames = 120 if n_frames is None else n_frames
+        position, circ = kinematic_path(scene, n_frames / rate_hz, rng=gen.integers(1 << 30),
+                                        **(path_kw or {}))
+        t0 = 0.0 if t0_s is None else float(t0_s)
+    else:
+        position, circ = path, []
+        t0 = path.t_range[0] if t0_s is None else float(t0_s)
+        if n_frames is None:
+            n_frames = int(math.floor((path.t_range[1] - t0 - exposure) * rate_hz + 1e-9)) + 1
+    t = t0 + np.arange(n_frames) / rate_hz
     mids = position(t + 0.5 * exposure)
+    primary = np.exp(-tau0)
+    scatter = scene.scatter_fraction * _gauss_blur(primary, 0.08 * min(camera.shape))
     sub_t = (np.arange(n_sub) + 0.5) / n_sub * exposure
-    stack = out_dir / "stack.tif"
-    frames_written = []
 
     def frames():
         for i in range(n_frames):
-            ps = position(t[i] + sub_t)
-            eu, ev = camera.eu_ev
-            jit = gen.normal(0, camera.focal_spot_m, (n_sub, 2))
-            srcs = camera.source + jit[:, :1] * eu + jit[:, 1:] * ev
-            uv, w = camera.project(ps)
-            rad = 0.5 * scene.tracer_d_m * camera.sdd_m / (w.min() * camera.pixel_m) + 3
-            r0 = int(max(0, math.floor(uv[:, 1].min() - rad)))
-            r1 = int(min(rows, math.ceil(uv[:, 1].max() + rad) + 1))
-            c0 = int(max(0, math.floor(uv[:, 0].min() - rad)))
-            c1 = int(min(cols, math.ceil(uv[:, 0].max() + rad) + 1))
-            img = primary.copy()
-            if r1 > r0 and c1 > c0:
-                img[r0:r1, c0:c1] *= _tracer_transmission(camera, scene, ps, srcs,
-                                                          (r0, r1, c0, c1), supersample)
+            img = primary * _tracer_frame(camera, scene, position(t[i] + sub_t), gen,
+                                          supersample)
             img = _gauss_blur(img, camera.detector_blur_px) + scatter
-            frames_written.append(i)
-            yield to_adu(scene.photons * gain * img)
+            yield detector.read(img)
 
-    meta = {"frame_rate_hz": rate_hz} if write_metadata else {}
-    with tifffile.TiffWriter(stack) as tw:
-        tw.write(frames(), shape=(n_frames, rows, cols), dtype=np.uint16,
-                 photometric="minisblack", metadata=meta or None,
-                 description=None if write_metadata else "independent render")
-    flat_p, dark_p = out_dir / "flat.tif", out_dir / "dark.tif"
-    tifffile.imwrite(flat_p, flat.astype(np.float32))
-    tifffile.imwrite(dark_p, dark.astype(np.float32))
+    stem = name or "stack"
+    stack = out_dir / f"{stem}.tif"
+    _write_stack(stack, frames(), (n_frames, *camera.shape), detector.dtype, rate_hz,
+                 write_metadata, compression)
+    flat_p = out_dir / (f"{name}_flat.tif" if name else "flat.tif")
+    dark_p = out_dir / (f"{name}_dark.tif" if name else "dark.tif")
+    import tifffile
+
+    tifffile.imwrite(flat_p, detector.flat.astype(np.float32))
+    tifffile.imwrite(dark_p, detector.dark.astype(np.float32))
     in_bed = position.in_bed(t) & position.in_bed(t + exposure * (1 - 1e-9))
     return Recording(stack=stack, flat=flat_p, dark=dark_p, t_s=t, mid_positions_m=mids,
                      in_bed=in_bed,
@@ -475,13 +569,68 @@ def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames
                      extra=dict(n_beads=n_beads))
 
 
+class _Detector:
+    """Gain (gradient and pixel scatter), Poisson noise, dark offset, quantisation."""
+
+    def __init__(self, camera, scene, gen, bit_depth):
+        rows, cols = camera.shape
+        vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
+        pp = camera.principal
+        gain = (1 + scene.gain_gradient_per_px[0] * (uu - pp[0])
+                + scene.gain_gradient_per_px[1] * (vv - pp[1]))
+        self.gain = gain * (1 + scene.pixel_gain_scatter * gen.standard_normal(gain.shape))
+        self.full = 2 ** bit_depth - 1
+        self.dtype = np.uint16 if bit_depth == 16 else np.uint8
+        self.dark_adu = scene.dark_adu * self.full / 65535
+        self.adu_per_photon = 0.8 * self.full / (scene.photons * self.gain.max() * 1.05)
+        self.photons, self.gen = scene.photons, gen
+        self.flat = np.mean([self.read(np.ones((rows, cols))) for _ in range(16)], axis=0)
+        self.dark = np.full((rows, cols), self.dark_adu) + gen.normal(
+            0, max(1.0 * self.full / 65535, 0.02), (rows, cols))
+
+    def read(self, transmission):
+        counts = self.gen.poisson(np.clip(self.photons * self.gain * transmission, 0, None))
+        return np.clip(np.rint(counts * self.adu_per_photon + self.dark_adu), 0,
+                       self.full).astype(self.dtype)
+
+
+def _tracer_frame(camera, scene, ps, gen, supersample):
+    """Mean transmission (rows, cols) of the tracer over one exposure's sub-samples ``ps``."""
+    rows, cols = camera.shape
+    eu, ev = camera.eu_ev
+    jit = gen.normal(0, camera.focal_spot_m, (len(ps), 2))
+    srcs = camera.source + jit[:, :1] * eu + jit[:, 1:] * ev
+    uv, w = camera.project(ps)
+    rad = 0.5 * scene.tracer_d_m * camera.sdd_m / (w.min() * camera.pixel_m) + 3
+    r0 = int(max(0, math.floor(uv[:, 1].min() - rad)))
+    r1 = int(min(rows, math.ceil(uv[:, 1].max() + rad) + 1))
+    c0 = int(max(0, math.floor(uv[:, 0].min() - rad)))
+    c1 = int(min(cols, math.ceil(uv[:, 0].max() + rad) + 1))
+    out = np.ones((rows, cols))
+    if r1 > r0 and c1 > c0:
+        out[r0:r1, c0:c1] = _tracer_transmission(camera, scene, ps, srcs, (r0, r1, c0, c1),
+                                                 supersample)
+    return out
+
+
+def _write_stack(path, frames, shape, dtype, rate_hz, write_metadata, compression):
+    import tifffile
+
+    meta = {"frame_rate_hz": rate_hz} if write_metadata else {}
+    with tifffile.TiffWriter(path) as tw:
+        tw.write(frames, shape=shape, dtype=dtype, photometric="minisblack",
+                 metadata=meta or None, compression=compression,
+                 description=None if write_metadata else "independent render")
+
+
 def geometry_toml(rec: Recording, *, opaque_diameter_m="given", omega_rad_s=None,
-                  exposure=True, wall_kind="smooth") -> str:
+                  exposure=True, wall_kind="smooth", case=None) -> str:
     """A geometry file for ``tracking`` describing the camera and scene as a lab would.
 
     ``opaque_diameter_m=None`` leaves the core diameter out (to be estimated);
     ``omega_rad_s`` overrides the rate written (e.g. rpm written as rad/s);
-    ``exposure=False`` leaves ``exposure_s`` out (default one frame period).
+    ``exposure=False`` leaves ``exposure_s`` out (default one frame period);
+    ``case`` adds entries to the ``[case]`` table (numbers or strings).
     """
     cam, sc = rec.camera, rec.scene
     centre, _ = cam.project(np.zeros(3))
@@ -508,6 +657,9 @@ def geometry_toml(rec: Recording, *, opaque_diameter_m="given", omega_rad_s=None
         lines.append(f"exposure_s = {rec.exposure_s!r}")
     lines += ["", "[case]", f'wall_kind = "{wall_kind}"', f"fill_fraction = {sc.fill!r}",
               f"bed_particle_diameter_m = {sc.bead_d_m!r}"]
+    for key, value in (case or {}).items():
+        lines.append(f"{key} = " + (json.dumps(value) if isinstance(value, str)
+                                    else repr(float(value))))
     return "\n".join(lines) + "\n"
 
 
