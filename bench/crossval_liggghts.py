@@ -3,6 +3,9 @@
     python bench/crossval_liggghts.py -o bench/out/crossval [--wall smooth rough]
         [--bed-diameter-m 0.004] [--radius-m 0.07] [--settle-s 0.5] [--duration-s 4.0]
         [--np 2] [--threads 2] [--import-partial] [--yardstick WALL=RUN.h5 ...]
+    python bench/crossval_liggghts.py --no-liggghts -o bench/out/crossval_v2 --threads 1
+        [--wall smooth rough] [--reference docs/figures/peers/crossval_reference.json]
+        [--analyse-only]
 
 For each wall, one scene (the paper's law, 14 cm sphere, 30 % fill, 15 rpm; a rough wall of
 particles of the bed's size) is written once; tumblerlab runs it (``sim.tumbler.run_scene``)
@@ -41,6 +44,15 @@ last call naming both). A finished run's outputs are reused (delete OUT/<wall>/ 
 an interrupted tumblerlab run resumes from its checkpoint, an interrupted LIGGGHTS run goes
 on from its newer restart file (``in.continue``, part 2, 3, ...: its own log and dumps, joined
 on import), so a comparison longer than one sitting is run by repeating the command.
+
+``--no-liggghts`` runs (or resumes) tumblerlab's half only, after a change to tumblerlab's
+physics, and sets it beside the committed numbers of both engines (``--reference``: the
+JSON that ``pipelines.crossval.reference_from_table`` extracted from the committed table,
+with its provenance): tumblerlab before, after, their difference and after minus LIGGGHTS,
+each with its 95 % interval and verdict, over the longest committed window the new run
+reached (OUT/before_after.md and .json; ``before_after_<wall>`` for one wall).
+``--analyse-only`` reads what the runs hold without running on (a run stopped by SIGINT or
+SIGTERM writes its checkpoint; the same command without it resumes).
 """
 
 from __future__ import annotations
@@ -49,6 +61,8 @@ import argparse
 import shutil
 import sys
 from pathlib import Path
+
+ROOT = Path(__file__).resolve().parents[1]
 
 
 def parse_yardsticks(items, walls, ap) -> dict:
@@ -83,13 +97,48 @@ def parser() -> argparse.ArgumentParser:
                     help="a second tumblerlab run of the wall's scene from another initial "
                          "bed (another seed): the same statistics between the two beds "
                          "measure how far two realisations differ over the same window")
+    ap.add_argument("--no-liggghts", action="store_true",
+                    help="tumblerlab's half only, compared with the committed numbers of "
+                         "both engines (--reference)")
+    ap.add_argument("--reference", default=str(ROOT / "docs/figures/peers/crossval_reference.json"),
+                    help="committed statistics of both engines (with --no-liggghts)")
+    ap.add_argument("--analyse-only", action="store_true",
+                    help="with --no-liggghts: analyse what the runs hold, do not run on")
     return ap
+
+
+def main_no_liggghts(args) -> int:
+    """tumblerlab's half of each wall against the committed numbers (--no-liggghts)."""
+    import json
+
+    from tumblerlab.app.pipelines.crossval import compare_wall_to_reference, write_before_after
+    from tumblerlab.errors import TumblerError
+
+    try:
+        reference = json.loads(Path(args.reference).read_text())
+    except (OSError, ValueError) as exc:
+        print(f"error: --reference {args.reference}: {exc}", file=sys.stderr)
+        return 2
+    out_root = Path(args.out)
+    try:
+        results = {wall: compare_wall_to_reference(
+            wall, out_root / wall, reference, bed_diameter_m=args.bed_diameter_m,
+            radius_m=args.radius_m, settle_s=args.settle_s, duration_s=args.duration_s,
+            threads=args.threads, run=not args.analyse_only) for wall in args.wall}
+    except TumblerError as exc:
+        print(f"error: {exc}", file=sys.stderr)
+        return 2
+    name = "before_after" if len(args.wall) > 1 else f"before_after_{args.wall[0]}"
+    print(write_before_after(results, out_root, name))
+    return 0
 
 
 def main(argv=None) -> int:
     ap = parser()
     args = ap.parse_args(argv)
     yardsticks = parse_yardsticks(args.yardstick, args.wall, ap)
+    if args.no_liggghts:
+        return main_no_liggghts(args)
     if shutil.which("liggghts") is None:
         raise SystemExit("crossval: LIGGGHTS is not installed (apt-get install liggghts)")
     from tumblerlab.app.pipelines.crossval import compare_wall, write_results

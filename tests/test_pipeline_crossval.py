@@ -296,3 +296,86 @@ def test_the_script_refuses_a_malformed_yardstick(tmp_path):
         got = subprocess.run([sys.executable, str(script), "-o", str(tmp_path), "--wall",
                               "smooth", "--yardstick", item], capture_output=True, text=True)
         assert got.returncode == 2 and message in got.stderr, got.stderr
+
+
+# ---------------------------------------------- tumblerlab's half against committed numbers
+
+def test_the_committed_reference_is_the_committed_table():
+    import json
+
+    table = (ROOT / "docs" / "figures" / "peers" / "crossval.md").read_text()
+    parsed = cv.reference_from_table(table)
+    assert set(parsed) == {"smooth", "rough"}
+    smooth = parsed["smooth"]
+    assert smooth["window_s"] == 4.0
+    assert smooth["liggghts"]["angle_deg"] == 30.53 and smooth["liggghts"]["cores"] == 1
+    assert smooth["tumblerlab_before"]["layer_m"] == pytest.approx(0.0300)
+    assert smooth["circulations"]["drift_m"]["n"] == [2506, 2358]
+    assert smooth["circulations"]["drift_m"]["ci_low"] == pytest.approx(-0.457e-3)
+    assert parsed["rough"]["liggghts"]["wall_rotation"] == 0.979
+    # the JSON the --no-liggghts mode reads holds the same 4 s windows
+    ref = json.loads((ROOT / "docs/figures/peers/crossval_reference.json").read_text())
+    for wall in ("smooth", "rough"):
+        four = next(w for w in ref["walls"][wall] if w["window_s"] == 4.0)
+        assert four["liggghts"] == pytest.approx(parsed[wall]["liggghts"], rel=1e-5)
+        assert four["circulations"]["period_s"] == pytest.approx(
+            parsed[wall]["circulations"]["period_s"], rel=1e-5)
+
+
+def test_reference_errors_recover_the_scatter_behind_a_bootstrap_interval():
+    from compare import two_sample
+
+    rng = np.random.default_rng(3)
+    a, b = rng.normal(0.0, 5e-3, 900), rng.normal(1e-3, 5e-3, 1200)
+    res = two_sample(a, b, rng=0)
+    c = {"n": [900, 1200], "ci_low": res["ci_low"], "ci_high": res["ci_high"]}
+    got = cv.reference_errors(c)
+    assert got["sd"] == pytest.approx(5e-3, rel=0.1)
+    assert got["se"][0] == pytest.approx(5e-3 / np.sqrt(900), rel=0.1)
+    assert got["se"][1] == pytest.approx(5e-3 / np.sqrt(1200), rel=0.1)
+
+
+def test_the_longest_committed_window_reached_is_chosen():
+    windows = [{"window_s": 4.0}, {"window_s": 2.6}, {"window_s": 0.85}]
+    assert cv.choose_reference(windows, 3.0)["window_s"] == 2.6
+    assert cv.choose_reference(windows, 4.0)["window_s"] == 4.0
+    assert cv.choose_reference(windows, 0.5) is None
+
+
+def _reference_entry(surface, period_s, n):
+    circ = {q: {"tumblerlab_before": m, "liggghts": m, "n": [n, n], "difference": 0.0,
+                "ci_low": -h, "ci_high": h}
+            for q, m, h in (("period_s", period_s, 0.02), ("drift_m", -1e-3, 3e-4),
+                            ("displacement_m", 5e-3, 5e-4))}
+    side = dict(surface, wall_rotation=0.8, wall_s=100.0, M_steps_s=5.0, cores=1)
+    return {"window_s": 0.2, "tumblerlab_before": side, "liggghts": dict(side),
+            "circulations": circ}
+
+
+def _new_run(surface, shift_s, n):
+    circ = {"period_s": {"mean": 2.5 + shift_s, "sd": 0.3, "n": n, "se": 0.3 / np.sqrt(n)},
+            "drift_m": {"mean": -1e-3, "sd": 5e-3, "n": n, "se": 5e-3 / np.sqrt(n)},
+            "displacement_m": {"mean": 5e-3, "sd": 8e-3, "n": n, "se": 8e-3 / np.sqrt(n)}}
+    return {"window_s": 0.2, "reached_s": 0.2, "surface": surface, "circulations": circ,
+            "wall_rotation": 0.81, "wall_s": 50.0, "threads": 1, "M_steps_s": 4.0}
+
+
+def test_before_after_rows_judge_both_differences(tilted_beds):
+    ref = _reference_entry(tilted_beds["a"], 2.5, 2000)
+    rows = cv.before_after_rows("smooth", _new_run(tilted_beds["b"], 0.0, 2000), ref)
+    angle = next(r for r in rows if "free-surface angle [deg]" in r)
+    assert angle.count("agrees") == 2
+    period = next(r for r in rows if r.startswith("| smooth | period"))
+    assert "(n = 2000, 2000, 2000)" in period and period.endswith("| 3 % | agrees |")
+    # a period 10 % longer, well resolved by 2,000 circulations, differs from both
+    moved = cv.before_after_rows("smooth", _new_run(tilted_beds["b"], 0.25, 2000), ref)
+    period = next(r for r in moved if r.startswith("| smooth | period"))
+    assert period.count("differs") == 2
+    # a steeper bed: the angle differs from before and from LIGGGHTS
+    steep = cv.before_after_rows("smooth", _new_run(tilted_beds["steep"], 0.0, 2000), ref)
+    assert "agrees" not in next(r for r in steep if "free-surface angle [deg]" in r)
+    few = cv.before_after_rows("smooth", _new_run(tilted_beds["b"], 0.25, 10), ref)
+    assert next(r for r in few if "| drift" in r).endswith("too few circulations |")
+    assert "+0.010" in next(r for r in rows if "bed rotation" in r)
+    alone = cv.before_after_rows("smooth", _new_run(tilted_beds["b"], 0.0, 10), None)
+    assert "no committed window" in alone[0]

@@ -8,7 +8,9 @@ free-surface angle and the flowing layer at the equator (:func:`surface_and_laye
 bed's rotation at the wall (:func:`wall_rotation`, :func:`compare.wall_slip`), the
 circulations' period, drift and displacement (:func:`circulation_stats`) and each
 engine's wall time (:func:`engine_wall_times`); :func:`table_rows` judges each difference
-against its tolerance. An interrupted LIGGGHTS job goes on from its newest restart file
+against its tolerance. After a change to tumblerlab's physics,
+:func:`compare_wall_to_reference` re-runs tumblerlab's half alone and sets it beside both
+engines' committed numbers (:func:`reference_from_table`, :func:`before_after_rows`). An interrupted LIGGGHTS job goes on from its newest restart file
 (:func:`run_liggghts`). ``bench/crossval_liggghts.py`` is the command line;
 docs/peers.md the results.
 """
@@ -33,7 +35,10 @@ __all__ = ["CROSSVAL_OPTIONS", "PRODUCER", "ANGLE_TOLERANCE_DEG", "RELATIVE_TOLE
            "mpirun", "snapshots", "block_mean_sem", "surface_and_layer", "wall_rotation",
            "circulation_stats", "engine_wall_times", "last_time", "series_rms_difference",
            "verdict", "yardstick", "yardstick_rows", "table_rows", "angle_figure", "compare_wall",
-           "results_markdown", "write_results"]
+           "results_markdown", "write_results", "CIRCULATION_QUANTITIES", "reference_from_table",
+           "reference_errors", "choose_reference", "circulation_samples", "measure_tumblerlab",
+           "before_after_rows", "BEFORE_AFTER_HEADER", "compare_wall_to_reference",
+           "write_before_after"]
 
 #: How both engines' circulations are found: from position differences (LIGGGHTS' dump
 #: and tumblerlab's output are sampled alike), otherwise compare's defaults.
@@ -540,3 +545,251 @@ def angle_figure(results: dict, path: Path):
     fig.tight_layout()
     fig.savefig(path, dpi=120)
     plt.close(fig)
+
+
+# ------------------------------------------------------- tumblerlab against committed numbers
+#
+# After a change to tumblerlab's physics the comparison can be re-run on tumblerlab's side
+# alone: LIGGGHTS is unchanged, so its committed statistics stand (its smooth run took five
+# hours). The committed table (docs/figures/peers/crossval.md, as ``table_rows`` wrote it)
+# is parsed into a small JSON record (:func:`reference_from_table`); the new run is then
+# set beside LIGGGHTS' numbers and tumblerlab's own from before the change
+# (:func:`before_after_rows`).
+
+CIRCULATION_QUANTITIES = ("period_s", "drift_m", "displacement_m")
+_NUMBER = r"[-+]?[0-9]*\.?[0-9]+(?:[eE][-+]?[0-9]+)?"
+
+
+def _numbers(cell: str) -> list[float]:
+    import re
+
+    return [float(x) for x in re.findall(_NUMBER, cell)]
+
+
+def _parse_row(entry: dict, quantity: str, cells: list[str]):
+    """One row of a committed table into ``entry`` (SI units)."""
+    ours, peer, diff = cells[0], cells[1], cells[2]
+    if quantity.startswith("rotation compared"):
+        entry["window_s"] = _numbers(ours)[0]
+    elif quantity.startswith("free-surface angle [deg]"):
+        for key, cell in (("tumblerlab_before", ours), ("liggghts", peer)):
+            entry[key]["angle_deg"], entry[key]["angle_sem_deg"] = _numbers(cell)[:2]
+    elif quantity.startswith("flowing layer"):
+        for key, cell in (("tumblerlab_before", ours), ("liggghts", peer)):
+            m, s = _numbers(cell)[:2]
+            entry[key]["layer_m"], entry[key]["layer_sem_m"] = 1e-3 * m, 1e-3 * s
+    elif quantity.startswith("free-surface angle against time"):
+        entry["angle_rms_difference_deg"] = _numbers(diff)[0]
+    elif quantity.startswith("bed rotation at the wall"):
+        entry["tumblerlab_before"]["wall_rotation"] = _numbers(ours)[0]
+        entry["liggghts"]["wall_rotation"] = _numbers(peer)[0]
+    elif quantity.startswith("wall time"):
+        for key, cell in (("tumblerlab_before", ours), ("liggghts", peer)):
+            s, rate, units = _numbers(cell)[:3]
+            entry[key].update(wall_s=s, M_steps_s=rate, cores=int(units))
+    else:
+        for q in CIRCULATION_QUANTITIES:
+            if quantity.startswith(q.rsplit("_", 1)[0] + " ["):
+                scale = 1.0 if q == "period_s" else 1e-3
+                n_a, n_b = (int(v) for v in _numbers(quantity.split("(n =")[1])[:2])
+                d, lo, hi = (scale * v for v in _numbers(diff)[:3])
+                entry["circulations"][q] = {
+                    "tumblerlab_before": scale * _numbers(ours)[0],
+                    "liggghts": scale * _numbers(peer)[0], "n": [n_a, n_b],
+                    "difference": d, "ci_low": lo, "ci_high": hi}
+
+
+def reference_from_table(text: str) -> dict:
+    """The engine comparison of a committed cross-validation table (``table_rows``' Markdown)
+    as ``{wall: {"window_s", "liggghts", "tumblerlab_before", "circulations", ...}}``, in SI
+    units; yardstick rows are left out."""
+    out = {}
+    for line in text.splitlines():
+        cells = [c.strip() for c in line.strip().strip("|").split("|")]
+        if len(cells) != 7 or cells[0] in ("wall", "---") or "yardstick" in cells[1]:
+            continue
+        entry = out.setdefault(cells[0], {"tumblerlab_before": {}, "liggghts": {},
+                                          "circulations": {}})
+        _parse_row(entry, cells[1], cells[2:])
+    return out
+
+
+def reference_errors(c: dict) -> dict:
+    """Standard errors and standard deviations of each engine's mean of one committed
+    circulation quantity, recovered from the committed 95 % interval of their difference.
+
+    The per-circulation samples are not committed, only the difference's bootstrap interval
+    (half-width ~ 1.96 se of the difference); it is split between the engines assuming one
+    per-circulation standard deviation for both (the committed tables show the engines'
+    scatter alike): ``se_k = se_diff sqrt((1/n_k) / (1/n_a + 1/n_b))``, ``sd = se_k sqrt(n_k)``.
+    """
+    n_a, n_b = c["n"]
+    se_diff = (c["ci_high"] - c["ci_low"]) / (2 * 1.96)
+    share = 1.0 / n_a + 1.0 / n_b
+    se_a, se_b = (se_diff * math.sqrt((1.0 / n) / share) for n in (n_a, n_b))
+    return {"se": [se_a, se_b], "sd": se_diff / math.sqrt(share)}
+
+
+def choose_reference(windows: list[dict], reached_s: float) -> dict | None:
+    """The committed window of longest rotation that the new run reached, or None."""
+    fit = [w for w in windows if w["window_s"] <= reached_s + 1e-6]
+    return max(fit, key=lambda w: w["window_s"]) if fit else None
+
+
+def circulation_samples(path, t_max=math.inf) -> dict:
+    """Mean, standard deviation, standard error and count of the period [s], drift [m] and
+    displacement [m] of one run's complete circulations ending by ``t_max``."""
+    from compare import load_circulations
+
+    done = load_circulations([path], CROSSVAL_OPTIONS).complete
+    done = done[done["start_time_s"] + done["period_s"] <= t_max + 1e-9]
+    out = {}
+    for q in CIRCULATION_QUANTITIES:
+        v = done[q].to_numpy(dtype=float)
+        sd = float(np.std(v, ddof=1)) if v.size > 1 else math.nan
+        out[q] = {"mean": float(np.mean(v)) if v.size else math.nan, "sd": sd, "n": int(v.size),
+                  "se": sd / math.sqrt(v.size) if v.size > 1 else math.nan}
+    return out
+
+
+def measure_tumblerlab(path, scene, t_max: float) -> dict:
+    """The comparison's statistics of one tumblerlab run over ``[0, t_max]`` of rotation."""
+    from sim.output import read_results
+
+    R, om, d = scene.tumbler.radius_m, scene.tumbler.omega_rad_s, scene.bed.diameter_m
+    res = read_results(path)
+    n_bed = res["n_bed"] + res["n_tracers"]
+    steps = (res["settle"]["duration_s"] + last_time(path)) / res["dt_s"]
+    return {"window_s": t_max, "surface": surface_and_layer(path, R, om, d, t_max),
+            "circulations": circulation_samples(path, t_max),
+            "wall_rotation": wall_rotation(path, R, om, d, t_max),
+            "wall_s": float(res["wall_s"]), "threads": res.get("threads"),
+            "M_steps_s": n_bed * steps / float(res["wall_s"]) / 1e6,
+            "reached_s": last_time(path)}
+
+
+def _interval_cell(d, se, scale, digits):
+    half = 1.96 * se
+    return f"{scale * d:+.{digits}f} ({scale * (d - half):+.{digits}f}, " \
+           f"{scale * (d + half):+.{digits}f})"
+
+
+def _judged(d, se, tol):
+    return verdict(d, d - 1.96 * se, d + 1.96 * se, tol)
+
+
+def _surface_rows(wall, new, ref):
+    a, old, lig = new["surface"], ref["tumblerlab_before"], ref["liggghts"]
+    rows = []
+    for key, sem, label, scale, digits, tol in (
+            ("angle_deg", "angle_sem_deg", "free-surface angle [deg]", 1.0, 2,
+             ANGLE_TOLERANCE_DEG),
+            ("layer_m", "layer_sem_m", "flowing layer at the equator [mm]", 1e3, 1,
+             RELATIVE_TOLERANCE * lig["layer_m"])):
+        d_old = a[key] - old[key]
+        se_old = math.hypot(a[sem], old[sem])
+        d_lig = a[key] - lig[key]
+        se_lig = math.hypot(a[sem], lig[sem])
+        tol_text = "1 deg" if key == "angle_deg" else "3 %"
+        rows.append(f"| {wall} | {label} | {scale * old[key]:.{digits}f} +- "
+                    f"{scale * old[sem]:.{digits}f} | {scale * a[key]:.{digits}f} +- "
+                    f"{scale * a[sem]:.{digits}f} | {_interval_cell(d_old, se_old, scale, digits)}"
+                    f" {_judged(d_old, se_old, tol)} | {scale * lig[key]:.{digits}f} +- "
+                    f"{scale * lig[sem]:.{digits}f} | "
+                    f"{_interval_cell(d_lig, se_lig, scale, digits)} | {tol_text} | "
+                    f"{_judged(d_lig, se_lig, tol)} |")
+    return rows
+
+
+def _circulation_rows(wall, new, ref):
+    rows = []
+    for q in CIRCULATION_QUANTITIES:
+        c, a = ref["circulations"][q], new["circulations"][q]
+        err = reference_errors(c)
+        se_old, se_lig = err["se"]
+        unit, scale = ("s", 1.0) if q == "period_s" else ("mm", 1e3)
+        tol = RELATIVE_TOLERANCE * (abs(c["liggghts"]) if q == "period_s" else
+                                    np.nanmean([a["sd"], err["sd"]]))
+        d_old, s_old = a["mean"] - c["tumblerlab_before"], math.hypot(a["se"], se_old)
+        d_lig, s_lig = a["mean"] - c["liggghts"], math.hypot(a["se"], se_lig)
+        few = min(a["n"], *c["n"]) < MIN_CIRCULATIONS
+        judge = (lambda d, s: "too few circulations") if few else \
+            (lambda d, s: _judged(d, s, tol))
+        tol_text = "3 %" if q == "period_s" else f"3 % of s.d. ({scale * tol:.2f})"
+        rows.append(f"| {wall} | {q.rsplit('_', 1)[0]} [{unit}] (n = {c['n'][0]}, {a['n']}, "
+                    f"{c['n'][1]}) | {scale * c['tumblerlab_before']:.3f} | "
+                    f"{scale * a['mean']:.3f} | {_interval_cell(d_old, s_old, scale, 3)} "
+                    f"{judge(d_old, s_old)} | {scale * c['liggghts']:.3f} | "
+                    f"{_interval_cell(d_lig, s_lig, scale, 3)} | {tol_text} | "
+                    f"{judge(d_lig, s_lig)} |")
+    return rows
+
+
+def before_after_rows(wall: str, new: dict, ref: dict | None) -> list[str]:
+    """Markdown rows: tumblerlab before the change, after it, their difference (95 % interval,
+    verdict), LIGGGHTS, after minus LIGGGHTS (95 % interval), tolerance, verdict.
+
+    Intervals are normal (+-1.96 standard errors): the committed runs' per-circulation
+    samples are gone, so their standard errors come from :func:`reference_errors`. Without
+    a committed window the new run reached (``ref`` None) only its own numbers are given.
+    """
+    if ref is None:
+        a = new["surface"]
+        return [f"| {wall} | rotation reached [s] (no committed window this short) | | "
+                f"{new['reached_s']:.2f} | | | | | |",
+                f"| {wall} | free-surface angle [deg] | | {a['angle_deg']:.2f} +- "
+                f"{a['angle_sem_deg']:.2f} | | | | | |"]
+    old, lig = ref["tumblerlab_before"], ref["liggghts"]
+    rows = [f"| {wall} | rotation compared [s] (new run reached {new['reached_s']:.2f}) | "
+            f"{ref['window_s']:.2f} | {new['window_s']:.2f} | | {ref['window_s']:.2f} | | | |"]
+    rows += _surface_rows(wall, new, ref) + _circulation_rows(wall, new, ref)
+    w_old, w_new = old.get("wall_rotation", math.nan), new["wall_rotation"]
+    w_lig = lig.get("wall_rotation", math.nan)
+    rows.append(f"| {wall} | bed rotation at the wall, median v_theta / (omega rho) "
+                f"(diagnostic) | {w_old:.3f} | {w_new:.3f} | {w_new - w_old:+.3f} | "
+                f"{w_lig:.3f} | {w_new - w_lig:+.3f} | | |")
+    rows.append(f"| {wall} | wall time [s] (M bed particle-steps/s; cores) | {old['wall_s']:.0f} "
+                f"({old['M_steps_s']:.2f}; {old['cores']}) | {new['wall_s']:.0f} "
+                f"({new['M_steps_s']:.2f}; {new['threads']}) | | {lig['wall_s']:.0f} "
+                f"({lig['M_steps_s']:.2f}; {lig['cores']}) | | | |")
+    return rows
+
+
+BEFORE_AFTER_HEADER = (
+    "| wall | quantity | tumblerlab before | tumblerlab after | after - before (95 % CI) "
+    "verdict | LIGGGHTS | after - LIGGGHTS (95 % CI) | tolerance | verdict |\n"
+    "| --- | --- | --- | --- | --- | --- | --- | --- | --- |")
+
+
+def compare_wall_to_reference(wall: str, out: Path, reference: dict, *, bed_diameter_m=0.004,
+                              radius_m=0.07, settle_s=0.5, duration_s=4.0, threads=1,
+                              run=True) -> dict:
+    """Run (or resume, or with ``run=False`` only read) tumblerlab's half of ``wall``'s
+    comparison in ``out`` and measure it over the longest committed window it reached
+    (``reference``: ``{"walls": {wall: [window, ...]}}``, :func:`reference_from_table`'s
+    entries). Returns ``{"new": ..., "reference": window or None}``."""
+    from sim.scene import parse_scene
+
+    out = Path(out)
+    out.mkdir(parents=True, exist_ok=True)
+    text = scene_text(wall, bed_diameter_m, settle_s, duration_s, radius_m)
+    (out / "scene.toml").write_text(text)
+    scene = parse_scene(text, str(out / "scene.toml"))
+    path = run_tumblerlab(scene, out, threads)[0] if run else out / "tumblerlab.h5"
+    if not path.exists():
+        raise TumblerError(f"crossval: {path} does not exist: run without --analyse-only")
+    reached = last_time(path)
+    ref = choose_reference(reference["walls"].get(wall, []), reached)
+    t_max = ref["window_s"] if ref is not None else reached
+    return {"new": measure_tumblerlab(path, scene, t_max), "reference": ref}
+
+
+def write_before_after(results: dict, out_root: Path, name: str) -> str:
+    """``out_root/<name>.md`` and ``.json`` of :func:`compare_wall_to_reference` results."""
+    lines = [BEFORE_AFTER_HEADER]
+    for wall, r in results.items():
+        lines += before_after_rows(wall, r["new"], r["reference"])
+    table = "\n".join(lines)
+    (out_root / f"{name}.md").write_text(table + "\n")
+    (out_root / f"{name}.json").write_text(json.dumps(results, indent=1, default=float) + "\n")
+    return table
