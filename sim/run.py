@@ -681,7 +681,8 @@ class RunEstimate:
             f"estimated wall time: {_duration(rot)} rotating + {_duration(settle_lo)} to "
             f"{_duration(settle_hi)} settling, at {self.particle_steps_per_s / 1e6:.3g} M "
             f"particle-steps/s (timed probe: {self.probe_steps} steps on a lattice bed of the "
-            f"scene's count, walls and law, here and now)",
+            f"scene's count, walls and law, here and now; real runs went up to 1.6x slower "
+            f"than the probe, docs/sim.md)",
         ]
 
 
@@ -694,12 +695,16 @@ def _duration(seconds: float) -> str:
     return f"{seconds / 3600:.3g} h"
 
 
-def lattice_bed(scene: Scene, n: int, rng):
+def lattice_bed(scene: Scene, n: int, rng, touching: bool = True):
     """``n`` bed particles on a face-centred cubic lattice filling the sphere from below.
 
-    The lattice spacing gives the scene's ``[bed] packing_fraction`` (never below the
-    largest diameter, so nothing overlaps): the count, the bed's height and its density of
-    neighbours are those of a settled bed, built in milliseconds instead of a settling run.
+    The nearest-neighbour distance is ``d (1 + max(s/2, s - 0.04))`` (``d`` the mean
+    diameter, ``s`` the spread): the pairs of the largest beads (an eighth of the
+    neighbours for ``s = 0.05``) overlap by up to ``s/2`` (at most 4 %) of ``d``, so the bed
+    has contacts and about the settled bed's neighbours per particle (12 within the
+    skin) -- built in milliseconds instead of a settling run. Its solid fraction is that of
+    the lattice (0.69 for ``s = 0.05``), above a settled bed's. ``touching=False``: the
+    distance is the largest diameter, and nothing overlaps.
 
     Returns
     -------
@@ -709,9 +714,9 @@ def lattice_bed(scene: Scene, n: int, rng):
     """
     b, R = scene.bed, scene.tumbler.radius_m
     d = draw_diameters(n, b.diameter_m, b.diameter_spread, rng)
-    mean_volume = float(np.mean(np.pi / 6 * d ** 3))
-    cube = (4 * mean_volume / b.packing_fraction) ** (1 / 3)   # 4 sites per FCC cube
-    nn = max(cube / math.sqrt(2), float(d.max()) * (1 + 1e-6))
+    s = b.diameter_spread
+    nn = b.diameter_m * (1 + max(s / 2, s - 0.04)) if touching else \
+        float(d.max()) * (1 + 1e-6)
     cube = nn * math.sqrt(2)
     k = np.arange(-int(R / cube) - 1, int(R / cube) + 2)
     corner = np.stack(np.meshgrid(k, k, k, indexing="ij"), -1).reshape(-1, 3) * cube
@@ -741,6 +746,20 @@ def _array_mb(obj, depth=2) -> float:
     return total / 1e6
 
 
+def _timed_probe(sc, api, n_bed, centres, threads, probe_steps, touching):
+    """(engine, particles, wall seconds of ``probe_steps`` steps) on a lattice bed."""
+    pos, rad = lattice_bed(sc, n_bed, np.random.default_rng([sc.seed, 2]), touching)
+    eng = api.Engine(pos, np.zeros_like(pos), rad, np.full(len(rad), sc.bed.density_kg_m3),
+                     build.make_contact_law(sc, api), sc.dt_s,
+                     gravity_m_s2=(0.0, 0.0, -sc.tumbler.gravity_m_s2),
+                     walls=build.make_walls(sc, sc.tumbler.omega_rad_s, api, centres),
+                     threads=threads)
+    eng.run(PROBE_WARMUP_STEPS)
+    t0 = time.perf_counter()
+    eng.run(int(probe_steps))
+    return eng, len(rad), time.perf_counter() - t0
+
+
 def estimate_run(scene: Scene, *, duration_s=None, threads=None, api=None,
                  probe_steps: int = PROBE_STEPS) -> RunEstimate:
     """Counts, steps, memory and a timed probe of a scene: what ``--check`` prints.
@@ -748,9 +767,10 @@ def estimate_run(scene: Scene, *, duration_s=None, threads=None, api=None,
     The probe builds the bed on a lattice (:func:`lattice_bed`, the scene's count; the
     tracers are left out of the probe), the scene's walls turning at its ``omega`` and its
     contact law, and times ``probe_steps`` steps under gravity after
-    :data:`PROBE_WARMUP_STEPS`. The lattice bed starts at rest with no contact, so the
-    probe measures the neighbour lists and distance tests of a bed at the scene's packing
-    but not its contact forces: docs/sim.md gives its ratio to the rate of real runs.
+    :data:`PROBE_WARMUP_STEPS` (if that lattice, whose largest pairs overlap, is unstable
+    under its own weight, on one where nothing touches). The lattice bed has fewer contacts than a flowing one
+    (0.44 against 1.26 per particle in the 8 mm circulation scene) and no rebuilds while
+    it is timed: docs/sim.md gives the probe's rate against that of real runs.
 
     Parameters
     ----------
@@ -779,16 +799,10 @@ def estimate_run(scene: Scene, *, duration_s=None, threads=None, api=None,
     n_bed = bed_particle_count(sc.tumbler.radius_m, sc.tumbler.fill_fraction, b.diameter_m,
                                b.diameter_spread, b.packing_fraction, tracer_volume)
     centres = build.wall_centres(sc)
-    pos, rad = lattice_bed(sc, n_bed, np.random.default_rng([sc.seed, 2]))
-    eng = api.Engine(pos, np.zeros_like(pos), rad, np.full(len(rad), b.density_kg_m3),
-                     build.make_contact_law(sc, api), dt,
-                     gravity_m_s2=(0.0, 0.0, -sc.tumbler.gravity_m_s2),
-                     walls=build.make_walls(sc, sc.tumbler.omega_rad_s, api, centres),
-                     threads=threads)
-    eng.run(PROBE_WARMUP_STEPS)
-    t0 = time.perf_counter()
-    eng.run(int(probe_steps))
-    wall = time.perf_counter() - t0
+    try:
+        eng, n_probe, wall = _timed_probe(sc, api, n_bed, centres, threads, probe_steps, True)
+    except TumblerError:     # a soft contact under the lattice's weight: start apart
+        eng, n_probe, wall = _timed_probe(sc, api, n_bed, centres, threads, probe_steps, False)
     duration = sc.time.duration_s if duration_s is None else float(duration_s)
     floor = settle_time_floor_s(sc.tumbler.radius_m, sc.tumbler.gravity_m_s2)
     return RunEstimate(
@@ -798,6 +812,6 @@ def estimate_run(scene: Scene, *, duration_s=None, threads=None, api=None,
                              interval_steps(sc.settle.max_duration_s, dt)),
         settle_steps_max=interval_steps(sc.settle.max_duration_s, dt),
         rotation_steps=interval_steps(duration, dt), probe_steps=int(probe_steps),
-        particle_steps_per_s=len(rad) * probe_steps / max(wall, 1e-9),
+        particle_steps_per_s=n_probe * probe_steps / max(wall, 1e-9),
         engine_mb=_array_mb(eng), peak_rss_mb=resource.getrusage(
             resource.RUSAGE_SELF).ru_maxrss / 1024)

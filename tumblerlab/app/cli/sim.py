@@ -170,12 +170,14 @@ def run(args):
 def _preamble(scene, args) -> list[str]:
     """The first lines of every run and of ``--check``: the rotation echo, the choice of
     ``dt = "auto"``, counts, steps, memory and the estimated wall time."""
+    import sim.tumbler
     from sim.run import estimate_run
 
     lines = [_rotation_echo(scene)]
     if scene.time_step_choice is not None:
         lines.append(scene.time_step_choice.summary())
-    est = estimate_run(scene, duration_s=args.duration, threads=args.threads)
+    est = estimate_run(scene, duration_s=args.duration, threads=args.threads,
+                       api=sim.tumbler.engine_api())
     return lines + est.lines(scene.contact.collision_time_s)
 
 
