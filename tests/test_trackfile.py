@@ -289,11 +289,48 @@ def test_flipped_bit_in_the_metadata_is_caught(tmp_path):
         tf.read_track(path)
 
 
-def test_sample_far_outside_the_tumbler_is_named(tmp_path):
+def _overwrite(path, dataset, index, value):
+    """Change a stored value behind the writer's back (another program, an older writer)."""
+    import h5py
+
+    with h5py.File(path, "r+") as f:
+        if index is None:
+            f[dataset[0]].attrs[dataset[1]] = value
+        else:
+            f[dataset][index] = value
+
+
+def test_sample_far_outside_the_tumbler_is_refused_when_written(tmp_path):
     cols = sample_columns(40)
     cols["z"][17] = 1e6
     path = tmp_path / "far.h5"
+    with pytest.raises(TrackFileError, match=r"far\.h5: track 'tracer': sample 17 "
+                                             r"\(t = 0\.17 s\).*outside the tumbler "
+                                             r"\(tumbler_radius_m = 0\.07 m \+ 25%\); 1 "
+                                             r"sample\(s\) outside, nothing written"):
+        tf.write_track(path, "tracer", cols, make_meta())
+    # appending: the sample number counts from the track's start; the track keeps its length
+    good = sample_columns(40)
+    tf.write_track(path, "tracer", good, make_meta())
+    later = {k: v.copy() for k, v in good.items()}
+    later["t"] = later["t"] + 1.0
+    later["x"][3] = -0.2                         # 0.2 m > 0.07 m * 1.25
+    with tf.TrackWriter(path, "a") as w:
+        with pytest.raises(TrackFileError, match=r"track 'tracer': sample 43 "):
+            w.append("tracer", **later)
+    assert len(tf.read_track(path).data) == 40
+    # the margin is the reader's: 25 % beyond the radius is written and read
+    edge = {k: v.copy() for k, v in good.items()}
+    edge["x"], edge["y"], edge["z"] = np.zeros(40), np.zeros(40), np.full(40, -0.087)
+    tf.write_track(tmp_path / "edge.h5", "tracer", edge, make_meta())
+    tf.read_track(tmp_path / "edge.h5")
+
+
+def test_sample_far_outside_the_tumbler_is_named(tmp_path):
+    cols = sample_columns(40)
+    path = tmp_path / "far.h5"
     tf.write_track(path, "tracer", cols, make_meta())
+    _overwrite(path, "tracks/tracer/z", 17, 1e6)
     with pytest.raises(TrackFileError, match=r"far\.h5: track 'tracer': column 'z' at sample 17 "
                                              r"\(t = 0\.17 s\).*outside the tumbler"):
         tf.read_track(path)
@@ -308,7 +345,8 @@ def test_radius_too_small_for_the_samples_is_named(tmp_path):
     r_edge = 0.055 / (1 + tf.RADIUS_MARGIN_FRACTION)
     tf.write_track(tmp_path / "edge.h5", "tracer", cols, make_meta(tumbler_radius_m=r_edge * 1.001))
     tf.read_track(tmp_path / "edge.h5")
-    tf.write_track(tmp_path / "small.h5", "tracer", cols, make_meta(tumbler_radius_m=0.03))
+    tf.write_track(tmp_path / "small.h5", "tracer", cols, make_meta(tumbler_radius_m=0.07))
+    _overwrite(tmp_path / "small.h5", ("tracks/tracer", "tumbler_radius_m"), None, 0.03)
     with pytest.raises(TrackFileError, match=r"column 'z' at sample 0 .*0\.055 m from the centre, "
                                              r"outside the tumbler \(tumbler_radius_m = 0\.03 m"
                                              r" \+ 25%\); 40 sample\(s\) outside"):

@@ -521,12 +521,37 @@ class TrackWriter:
         if np.any(~np.isfinite(t)) or np.any(np.diff(t) <= 0) or (last is not None and t[0] <= last):
             raise TrackFileError(f"{self.path}: track '{name}': 't' must be finite and strictly "
                                  f"increasing across appends")
+        self._check_inside(name, group, arrays, t, n_old)
         for col, arr in arrays.items():
             ds = group[col]
             ds.resize((n_old + n_new,))
             ds[n_old:] = arr.astype(ds.dtype, copy=False)
         self._last_t[name] = float(t[-1])
         return n_new
+
+    def _check_inside(self, name, group, arrays, t, n_old):
+        """Refuse samples beyond the tumbler radius plus the reader's margin, before writing.
+
+        The same limit as the reader's (:data:`RADIUS_MARGIN_FRACTION`), so nothing is
+        written that would be refused when read. NaN positions (lost samples) pass.
+        """
+        radius = group.attrs.get("tumbler_radius_m", self._root_attrs.get("tumbler_radius_m"))
+        try:
+            limit = (1.0 + RADIUS_MARGIN_FRACTION) * float(radius)
+        except (TypeError, ValueError):     # no radius to check against (validated elsewhere)
+            return
+        x, y, z = (np.asarray(arrays[c], dtype=float) for c in ("x", "y", "z"))
+        with np.errstate(invalid="ignore"):
+            r = np.sqrt(x * x + y * y + z * z)
+            outside = r > limit
+        if np.any(outside):
+            i = int(np.argmax(outside))
+            raise TrackFileError(
+                f"{self.path}: track '{name}': sample {n_old + i} (t = {t[i]:g} s) at "
+                f"({x[i]:.6g}, {y[i]:.6g}, {z[i]:.6g}) m lies {r[i]:.6g} m from the centre, "
+                f"outside the tumbler (tumbler_radius_m = {float(radius):g} m + "
+                f"{RADIUS_MARGIN_FRACTION:.0%}); {int(outside.sum())} sample(s) outside, "
+                f"nothing written: a wrong unit or a wrong radius")
 
     def _group(self, name):
         group = self._groups.get(name)
