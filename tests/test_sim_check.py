@@ -168,3 +168,16 @@ def test_quick_scene_parses_with_an_auto_step():
     assert scene.time_step_choice is not None
     assert scene.time_step_choice.error <= scene.time.max_collision_error
     assert scene.wall.kind == "rough" and len(scene.tracers) == 8
+
+
+def test_a_declared_number_accepts_only_its_words():
+    from tumblerlab.config import check_value, describe, number
+
+    meta = number(0.0, 1.0, unit="s", words=("auto",))
+    assert check_value(meta, "auto", "a.toml: [time]", "time_step_s") == "auto"
+    assert check_value(meta, 0.5, "a.toml: [time]", "time_step_s") == 0.5
+    assert describe(meta) == 'a number in [0, 1] s or "auto"'
+    with pytest.raises(ConfigError, match=r"^a.toml: \[time\] time_step_s = 'auto ': expected"):
+        check_value(meta, "auto ", "a.toml: [time]", "time_step_s")
+    with pytest.raises(ConfigError):
+        check_value(number(0.0, 1.0), "auto", "a.toml: [time]", "time_step_s")
