@@ -209,3 +209,94 @@ def test_truncated_tiff_is_tracked_with_one_warning(tmp_path, capsys):
     assert len(lines) == 1 and "cut.tif" in lines[0] and f"{n} complete pages" in lines[0]
     err_out = capsys.readouterr().err
     assert len([ln for ln in err_out.splitlines() if "cut.tif" in ln]) == 1
+
+
+# ------------------------------------------------------------ noise-floor detections
+
+def test_noise_floor_of_the_matched_filter():
+    """Pure noise: the largest SNR is near the stated floor and rarely clears its margin;
+    a faint tracer clears it."""
+    from tracking.detect import MatchedFilter
+
+    f = MatchedFilter(6.5)
+    gen = np.random.default_rng(0)
+    for side in (48, 160):
+        best = [f.search(gen.normal(size=(side, side)).astype(np.float32), max_candidates=1)[0]
+                for _ in range(100)]
+        snr = np.array([c.snr for c in best])
+        assert abs(np.median(snr) - best[0].floor) < 0.6
+        assert np.mean([c.above_floor() for c in best]) <= 0.05
+    img = gen.normal(size=(160, 160)).astype(np.float32)
+    vv, uu = np.mgrid[0:160, 0:160]
+    img += 1.5 * (np.hypot(uu - 80.3, vv - 70.6) < 3.25)     # SNR about 8
+    c = f.search(img, max_candidates=1)[0]
+    assert c.above_floor() and abs(c.u - 80.3) < 1 and abs(c.v - 70.6) < 1
+
+
+def test_hidden_tracer_with_thresholds_at_the_noise_is_lost_with_the_reason(tmp_path):
+    """SNR thresholds lowered to the noise (2 and 3): frames without the tracer are lost,
+    never a noise peak, and counted as lost at the noise floor."""
+    from tracking.pipeline import TrackOptions
+
+    g = _geometry()
+    path = circulation_path(g, 60, RATE, radii_m=(0.05,), x_m=-0.02)
+    path[25:40, 1:] = np.nan                      # the tracer is not in these frames
+    rs = render_stack(path, g, tmp_path / "h.tif", rng=4)
+    opt = TrackOptions(min_snr=3.0, min_snr_window=2.0, min_snr_predicted=2.0,
+                       solid_body=False)
+    res = track(tmp_path / "h.tif", g, tmp_path / "h.h5", flat=rs.flat_path, dark=rs.dark_path,
+                options=opt, progress=False)
+    found = np.isfinite(res.columns["x"])
+    assert not found[25:40].any()
+    assert found[:25].mean() > 0.9 and found[40:].mean() > 0.9
+    assert res.calibration["lost_at_noise_floor"] >= 5
+
+
+# --------------------------------------------------------------------- QA movie
+
+def test_qa_movie_mp4_from_the_cli(tmp_path):
+    import subprocess
+    import sys
+
+    import cv2
+
+    from tracking.pipeline import TrackOptions
+
+    g = _geometry()
+    path = circulation_path(g, 24, RATE, radii_m=(0.05,))
+    rs = render_stack(path, g, tmp_path / "m.tif", rng=8)
+    track(tmp_path / "m.tif", g, tmp_path / "m.h5", flat=rs.flat_path, dark=rs.dark_path,
+          options=TrackOptions(solid_body=False), progress=False)
+    from tumblerlab.trackfile import read_track
+
+    from tracking.io import open_stack
+    from tracking.preprocess import Corrector, load_reference_frame
+    from tracking.qa import qa_movie_mp4
+
+    data = read_track(tmp_path / "m.h5").data
+    with open_stack(tmp_path / "m.tif") as src:
+        corr = Corrector(src.shape, load_reference_frame(rs.flat_path, src.shape, "flat"),
+                         load_reference_frame(rs.dark_path, src.shape, "dark"))
+        qa_movie_mp4({c: data[c].to_numpy() for c in data.columns}, src, corr,
+                     tmp_path / "m1.mp4")
+    out = tmp_path / "m5.mp4"
+    proc = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "export",
+                           str(tmp_path / "m.h5"), "--movie", str(out), "--recording",
+                           str(tmp_path / "m.tif"), "--flat", str(rs.flat_path), "--dark",
+                           str(rs.dark_path), "--every", "5"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "5 frames" in proc.stdout
+    assert "no fixed-bed sample" in proc.stderr       # solid_body off: said loudly
+    for name, n in (("m1.mp4", 24), ("m5.mp4", 5)):
+        cap = cv2.VideoCapture(str(tmp_path / name))
+        assert cap.isOpened() and int(cap.get(cv2.CAP_PROP_FRAME_COUNT)) == n
+        ok, img = cap.read()
+        assert ok and img.shape[:2] == (256, 256)
+        # the loud caption (no fixed bed) is drawn in red near the bottom
+        bottom = img[-40:].astype(int)
+        assert np.sum((bottom[..., 2] > 150) & (bottom[..., 0] < 110)) > 50
+        cap.release()
+    proc = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "export",
+                           str(tmp_path / "m.h5"), "--movie", str(tmp_path / "x.mp4")],
+                          capture_output=True, text=True)
+    assert proc.returncode == 2 and "--movie needs --recording" in proc.stderr

@@ -6,6 +6,12 @@ expected apparent diameter, anti-aliased) minus its mean over a square
 to unit L2 norm, so the response divided by the noise of the response map
 is a signal-to-noise ratio. The whole frame is searched for the first frame
 and after a loss; otherwise a small window around the predicted position.
+
+Pure noise has peaks too: over ``N`` independent positions the largest SNR of
+noise alone is about ``sqrt(2 ln N)`` (:func:`noise_floor_snr`; a position is
+independent of the next over the template's area). Every candidate carries the
+noise floor of the area it was found in, measured against that image's own
+noise, and :meth:`Candidate.above_floor` tells a detection from that floor.
 """
 
 from __future__ import annotations
@@ -15,16 +21,36 @@ from dataclasses import dataclass
 
 import numpy as np
 
-__all__ = ["MatchedFilter", "Candidate"]
+__all__ = ["MatchedFilter", "Candidate", "noise_floor_snr", "NOISE_FLOOR_MARGIN"]
+
+#: SNR a detection needs above the noise floor of its search area (1.5: for a floor of
+#: 4, pure noise reaches it in well under 1 % of searches)
+NOISE_FLOOR_MARGIN = 1.5
+
+
+def noise_floor_snr(n_positions: float, template_area_px: float) -> float:
+    """The SNR the largest peak of pure noise reaches over a search area.
+
+    ``sqrt(2 ln N)`` for ``N = n_positions / template_area_px`` independent
+    positions (at least 1), the expected maximum of ``N`` unit Gaussians.
+    """
+    n_eff = max(float(n_positions) / max(float(template_area_px), 1.0), 1.0)
+    return math.sqrt(2.0 * math.log(n_eff)) if n_eff > 1.0 else 0.0
 
 
 @dataclass
 class Candidate:
-    """A detection: position ``(u, v)`` [px] in frame coordinates and its SNR."""
+    """A detection: position ``(u, v)`` [px] in frame coordinates, its SNR and the noise
+    floor of the area searched (:func:`noise_floor_snr`)."""
 
     u: float
     v: float
     snr: float
+    floor: float = 0.0
+
+    def above_floor(self, margin: float = NOISE_FLOOR_MARGIN) -> bool:
+        """True when the SNR stands ``margin`` above the noise floor of its search."""
+        return self.snr >= self.floor + margin
 
 
 class MatchedFilter:
@@ -92,6 +118,8 @@ class MatchedFilter:
         work = resp.copy()
         if mask is not None:
             work[~mask[h:h + resp.shape[0], h:h + resp.shape[1]]] = -np.inf
+        n_searched = int(np.isfinite(work).sum()) if mask is not None else work.size
+        floor = noise_floor_snr(n_searched, math.pi * 0.25 * self.diameter_px ** 2)
         out = []
         for _ in range(max_candidates):
             k = int(np.argmax(work))
@@ -100,7 +128,7 @@ class MatchedFilter:
                 break
             di, dj = _subpixel(resp, i, j)
             out.append(Candidate(u=origin[1] + h + j + dj, v=origin[0] + h + i + di,
-                                 snr=float(resp[i, j] / sigma)))
+                                 snr=float(resp[i, j] / sigma), floor=floor))
             work[max(i - 2 * h, 0):i + 2 * h + 1, max(j - 2 * h, 0):j + 2 * h + 1] = -np.inf
         return out
 

@@ -189,6 +189,8 @@ class _Run:
                               else np.arange(n) / rate)
         #: loud lines about the recording itself (dropped frames, a truncated file)
         self.notes = []
+        #: frame -> (SNR, noise floor) of a detection refused as indistinct from noise
+        self.noise_floor = {}
         self.uv = np.full((n, 2), np.nan)
         self.radius = np.full(n, np.nan)
         self.err = np.full((n, 10), np.nan)
@@ -282,6 +284,9 @@ class _Run:
         if not cands or cands[0].snr < min_snr:
             return None, None
         c = cands[0]
+        if not c.above_floor():    # a peak the noise of so large an area reaches by itself
+            self.noise_floor[i] = (c.snr, c.floor)
+            return None, None
         # a tracer cut by the window's edge is not a detection: search the frame whole
         edge = filt.half + 0.5 * self.d_mid
         at_edge = ((c.u - c0 < edge and c0 > 0)
@@ -322,6 +327,9 @@ class _Run:
         att = self.corr_binned.attenuation(frame)
         for cand in self.filter_binned.search(att, mask=self.mask_binned, max_candidates=4):
             if cand.snr < self.opt.min_snr:
+                break
+            if not cand.above_floor():
+                self.noise_floor[i] = (cand.snr, cand.floor)
                 break
             uv = np.array([cand.u * b + 0.5 * (b - 1), cand.v * b + 0.5 * (b - 1)])
             fine, search = self._window_search(i, uv, float(b), min_snr=self.opt.min_snr)
@@ -892,6 +900,13 @@ def _finish(run, g, options, calib, writer, out_path, meta):
     n_found = int(found.sum())
     n_low = int(np.sum((cols["flags"] & FLAG_LOW_CONFIDENCE) > 0))
     calib["n_low_confidence"] = n_low
+    at_floor = sorted(i for i in run.noise_floor if not found[i])
+    calib["lost_at_noise_floor"] = len(at_floor)
+    if at_floor:   # the reason those frames are lost (not a fault of the run)
+        snr, floor = run.noise_floor[at_floor[0]]
+        calib["lost_at_noise_floor_frames"] = " ".join(str(i) for i in at_floor)
+        calib["lost_at_noise_floor_example"] = (f"frame {at_floor[0]}: SNR {snr:.2f} against "
+                                                f"the noise floor {floor:.2f} of its search")
     if options.solid_body and (solid is None or not solid.segments):
         warnings.append("no fixed-bed (solid-body) segment was found: depth is from the "
                         "apparent size alone, with its large error; check omega, the axis and "

@@ -1,5 +1,6 @@
 """QA of a tracking run: a figure (a detection, the path before and after correction) and a
-short movie of the tracked path drawn over the recording, the fixed bed marked."""
+short movie of the tracked path drawn over the recording, the fixed bed marked (a GIF of
+up to 60 frames in the --qa folder; an MP4 of every frame by ``tumbler export --movie``)."""
 
 from __future__ import annotations
 
@@ -7,7 +8,7 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["qa_figure", "qa_movie"]
+__all__ = ["qa_figure", "qa_movie", "qa_movie_mp4"]
 
 
 def qa_figure(result, source, corrector, out_dir, frame=None) -> Path:
@@ -171,3 +172,101 @@ def qa_movie(result, source, corrector, out_dir, *, max_frames=60, fps=10) -> Pa
     anim.save(out, writer=PillowWriter(fps=fps), dpi=70)
     plt.close(fig)
     return out
+
+
+#: BGR colours of the MP4 movie
+_OTHER, _FIXED, _LOW, _NOW = (255, 150, 40), (0, 150, 255), (40, 40, 255), (80, 220, 80)
+
+
+def qa_movie_mp4(columns, source, corrector, out_path, *, warnings=(), fps=15.0, every=1,
+                 max_frames=None) -> Path:
+    """Write the recording with the tracked path drawn over it as an MP4 (cv2.VideoWriter).
+
+    Every ``every``-th frame (at most ``max_frames``) of the recording's attenuation
+    (grey levels fixed by the first frame, so the movie does not flicker) with the
+    path so far: fixed-bed samples orange, the others blue, low-confidence red; the
+    current fit as a green circle; a caption with the frame, its time and whether it
+    is in the fixed bed. A track without a single fixed-bed sample gets a loud red
+    caption on every frame, and so does every line of ``warnings``.
+
+    Parameters
+    ----------
+    columns : dict of array
+        Track columns (``u_px, v_px, apparent_diameter_px, t, flags, fixed_bed``),
+        e.g. :attr:`TrackResult.columns` or a track file's data.
+    source : FrameSource
+    corrector : Corrector
+    out_path : str or Path
+        ``.mp4`` (codec mp4v) or ``.avi`` (MJPG).
+    warnings : sequence of str
+    fps : float
+    every, max_frames : int
+
+    Returns
+    -------
+    Path
+
+    Raises
+    ------
+    TumblerError
+        When the video cannot be written (naming the file).
+    """
+    import cv2
+
+    from tumblerlab.errors import TumblerError
+    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE
+
+    out_path = Path(out_path)
+    out_path.parent.mkdir(parents=True, exist_ok=True)
+    u = np.asarray(columns["u_px"], float)
+    v = np.asarray(columns["v_px"], float)
+    d = np.asarray(columns["apparent_diameter_px"], float)
+    t = np.asarray(columns["t"], float)
+    fixed = np.asarray(columns["fixed_bed"], float) > 0
+    low = (np.asarray(columns["flags"]).astype(int) & FLAG_LOW_CONFIDENCE) > 0
+    n = min(len(u), len(source))
+    frames = np.arange(0, n, max(int(every), 1))
+    if max_frames is not None:
+        frames = frames[:int(max_frames)]
+    rows, cols = source.shape
+    fourcc = cv2.VideoWriter_fourcc(*("MJPG" if out_path.suffix.lower() == ".avi" else "mp4v"))
+    writer = cv2.VideoWriter(str(out_path), fourcc, float(fps), (cols, rows))
+    if not writer.isOpened():
+        raise TumblerError(f"{out_path}: OpenCV cannot write this video (use .mp4 or .avi)")
+    att0 = corrector.attenuation(source.read(int(frames[0])))
+    lo, hi = np.percentile(att0, [1.0, 99.5])
+    scale = 255.0 / max(hi - lo, 1e-6)
+    overlay = np.zeros((rows, cols, 3), np.uint8)
+    drawn = np.zeros((rows, cols), bool)
+    loud = list(warnings)
+    if not fixed.any():
+        loud.insert(0, "NO FIXED BED FOUND: depth is from the apparent size alone")
+    font = cv2.FONT_HERSHEY_SIMPLEX
+    size = max(rows / 900.0, 0.4)
+    last = -1
+    try:
+        for i in frames:
+            for k in range(last + 1, i + 1):       # the path up to this frame
+                if np.isfinite(u[k]):
+                    colour = _LOW if low[k] else _FIXED if fixed[k] else _OTHER
+                    c = (int(round(u[k])), int(round(v[k])))
+                    cv2.circle(overlay, c, 1, colour, -1)
+                    cv2.circle(drawn.view(np.uint8), c, 1, 1, -1)
+            last = int(i)
+            grey = np.clip((corrector.attenuation(source.read(int(i))) - lo) * scale, 0, 255)
+            img = cv2.cvtColor(grey.astype(np.uint8), cv2.COLOR_GRAY2BGR)
+            img[drawn] = overlay[drawn]
+            if np.isfinite(u[i]):
+                cv2.circle(img, (int(round(u[i])), int(round(v[i]))),
+                           int(round(0.5 * d[i] + 3)), _NOW, 1)
+            caption = (f"frame {i}  t = {t[i]:.3f} s  " +
+                       ("fixed bed" if fixed[i] else "lost" if not np.isfinite(u[i]) else ""))
+            cv2.putText(img, caption, (8, int(28 * size + 4)), font, size, (255, 255, 255), 1,
+                        cv2.LINE_AA)
+            for k, line in enumerate(loud[:4]):
+                cv2.putText(img, ("WARNING: " + line)[:110], (8, rows - 10 - int(26 * size) * k),
+                            font, 0.8 * size, _LOW, 1, cv2.LINE_AA)
+            writer.write(img)
+    finally:
+        writer.release()
+    return out_path

@@ -1,5 +1,7 @@
 """``tumbler export FILE --csv OUT``: one CSV per track, metadata in a side JSON file;
-``tumbler export RUN.h5 --vtk DIR``: a run's snapshots and wall as VTK files for ParaView."""
+``tumbler export RUN.h5 --vtk DIR``: a run's snapshots and wall as VTK files for ParaView;
+``tumbler export TRACK.h5 --movie OUT.mp4 --recording STACK``: the tracked path drawn over
+the X-ray frames (QA)."""
 
 from __future__ import annotations
 
@@ -17,8 +19,21 @@ def register(sub):
                         "time series (point data id, radius_m, velocity_m_s), and the wall "
                         "(rough: its particles; smooth: the sphere's surface); the scene needs "
                         "[output] snapshot_interval_s")
+    p.add_argument("--movie", metavar="OUT.mp4",
+                   help="QA movie: the recording's frames with the tracked path drawn over "
+                        "them (fixed bed orange, low confidence red, a loud caption when no "
+                        "fixed bed was found), MP4 (or .avi); needs --recording")
+    p.add_argument("--recording", metavar="STACK",
+                   help="with --movie: the recording the track was made from")
+    p.add_argument("--flat", metavar="FILE", help="with --movie: open-beam frame")
+    p.add_argument("--dark", metavar="FILE", help="with --movie: dark frame")
+    p.add_argument("--track", default="tracer", metavar="NAME",
+                   help="with --movie: the track to draw (default 'tracer')")
+    p.add_argument("--fps", type=float, default=15.0,
+                   help="with --movie: frames per second of the movie (default 15)")
     p.add_argument("--every", type=int, default=1, metavar="N",
-                   help="with --vtk: every N-th snapshot (default 1)")
+                   help="with --vtk: every N-th snapshot; with --movie: every N-th frame "
+                        "(default 1)")
     p.set_defaults(func=run)
 
 
@@ -55,16 +70,74 @@ def _output_folder(out: Path) -> Path:
     return out
 
 
+def _run_movie(args):
+    """The QA movie of a track over its recording."""
+    import math
+
+    import numpy as np
+
+    from tumblerlab.errors import TumblerError
+    from tumblerlab.trackfile import read_track
+
+    from tracking.io import open_stack
+    from tracking.pipeline import _full_scale
+    from tracking.preprocess import Corrector, load_reference_frame
+    from tracking.qa import qa_movie_mp4
+
+    if args.recording is None:
+        raise TumblerError("--movie needs --recording STACK (the recording the track was "
+                           "made from)")
+    if not (math.isfinite(args.fps) and args.fps > 0) or args.every < 1:
+        raise TumblerError(f"--fps must be > 0 and --every >= 1; got {args.fps}, {args.every}")
+    tr = read_track(args.file, args.track)
+    cols = {c: tr.data[c].to_numpy() for c in ("u_px", "v_px", "apparent_diameter_px", "t",
+                                               "flags", "fixed_bed") if c in tr.data}
+    missing = {"u_px", "v_px", "apparent_diameter_px", "fixed_bed"} - set(cols)
+    if missing:
+        raise TumblerError(f"{args.file}: track '{args.track}' has no column "
+                           f"{sorted(missing)[0]}; a movie needs a track written by "
+                           f"tumbler track")
+    extra = dict(getattr(tr.meta, "extra", {}) or {})
+    with open_stack(args.recording) as src:
+        if len(src) != len(cols["u_px"]):
+            raise TumblerError(f"{args.recording}: {len(src)} frames but track "
+                               f"'{args.track}' in {args.file} has {len(cols['u_px'])} "
+                               f"samples; give the recording it was made from")
+        flat = load_reference_frame(args.flat, src.shape, "flat") if args.flat else None
+        dark = load_reference_frame(args.dark, src.shape, "dark") if args.dark else None
+        frame0 = src.read(0)
+        full = _full_scale(src, frame0)
+        polarity = int(extra.get("polarity", 1))
+        i0 = None if flat is not None else Corrector.estimate_i0(frame0, dark, polarity, full)
+        corr = Corrector(src.shape, flat, dark, i0, polarity, full)
+        warnings = [w for w in str(extra.get("warnings", "")).split(" | ") if w]
+        out = qa_movie_mp4(cols, src, corr, args.movie, warnings=warnings, fps=args.fps,
+                           every=args.every)
+        n = len(range(0, len(src), args.every))
+    fixed = int(np.sum(cols["fixed_bed"] > 0))
+    print(f"wrote {out}: {n} frames at {args.fps:g} frames/s, track '{args.track}' over "
+          f"{args.recording} ({fixed} fixed-bed samples)")
+    if not fixed:
+        import sys
+
+        print(f"tumbler export: warning: track '{args.track}' has no fixed-bed sample; the "
+              f"movie says so on every frame", file=sys.stderr)
+    return 0
+
+
 def run(args):
     from tumblerlab.errors import TumblerError
 
-    if (args.csv is None) == (args.vtk is None):
-        raise TumblerError("give one of --csv OUT (tracks as CSV) or --vtk DIR (a run's "
-                           "snapshots for ParaView)")
+    if sum(x is not None for x in (args.csv, args.vtk, args.movie)) != 1:
+        raise TumblerError("give one of --csv OUT (tracks as CSV), --vtk DIR (a run's "
+                           "snapshots for ParaView) or --movie OUT.mp4 --recording STACK (the "
+                           "tracked path over the recording)")
     if args.vtk is not None:
         return _run_vtk(args)
+    if args.movie is not None:
+        return _run_movie(args)
     if args.every != 1:
-        raise TumblerError("--every goes with --vtk")
+        raise TumblerError("--every goes with --vtk or --movie")
     from tumblerlab.outputs import atomic_output
     from tumblerlab.trackfile import iter_tracks, list_tracks, metadata_to_json
 

@@ -69,6 +69,13 @@ def run(args):
     print(f"{res.path}: {res.n_frames} frames at {res.frame_rate_hz:g} Hz, tracer found in "
           f"{res.n_found}, lost in {res.n_lost} ({res.n_unreadable} unreadable); "
           f"{res.frames_per_s:.0f} frames/s")
+    if c.get("lost_at_noise_floor"):
+        print(f"  {c['lost_at_noise_floor']} frames lost because their best detection was at "
+              f"the noise floor of its search, measured against the frame's own noise "
+              f"({c['lost_at_noise_floor_example']})")
+    if c.get("n_dropped_frames"):
+        print(f"  {c['n_dropped_frames']} dropped frames (after frame:count "
+              f"{c['dropped_after_frames']}); times from {c['timestamps_from']}")
     if res.solid is not None:
         print(f"  fixed bed: {len(res.solid.segments)} solid-body segments, "
               f"{int(res.solid.in_fixed_bed.sum())} frames; depth from size minus fit = "
