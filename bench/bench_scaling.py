@@ -9,8 +9,9 @@ dt = t_c / 50, 15 rpm, 1 and 2 threads.
 How each bed is made (the same in units of d at every size): the bed particles on a jittered
 FCC lattice (nearest neighbours 1.02 d_max apart) filling the sphere from the bottom
 (``bench_tumbler.dense_bed``), settled in the resting smooth sphere with a soft damped law
-(e = 0.3, mu = 0.3; t_c = 1e-3 s for 3 sqrt(d / g), then 4e-4 s for 0.2 sqrt(d / g) and
-2e-4 s for 0.1 sqrt(d / g), each at dt = t_c / 50): the lattice falls onto the wall and
+(e = 0.3, mu = 0.3; t_c = 1e-3 s for 60.6 ms, then 4e-4 s for 4.0 ms and 2e-4 s for
+2.0 ms, each at dt = t_c / 50; the same times at every size: the collapse is a share of the
+bed's height): the lattice falls onto the wall and
 collapses into contact under gravity; it is *nearly* settled, and the contacts
 and listed pairs per particle printed beside each rate show that the state is alike at every
 size. Each measurement then runs in its own child process (its max RSS is the peak memory):
@@ -28,7 +29,8 @@ Usage::
     python bench/bench_scaling.py --no-fine-wall --repeats 2
 
 Writes OUT/results.json (every number, the load average before and after each child) and
-OUT/scaling.md (the table), and prints the table.
+OUT/scaling.md (the table), and prints the table. Run again with the same OUT, an interrupted
+call goes on: finished cases and beds (OUT/bed_*.npz) are reused.
 """
 
 from __future__ import annotations
@@ -54,9 +56,11 @@ sys.path.insert(0, str(HERE))
 DIAMETERS_MM = (4.0, 2.9, 2.0, 1.26)
 FINE_WALL_D_M = 0.25e-3
 FINE_WALL_BED_D_M = 2e-3
-#: (t_c [s], duration in units of sqrt(d / g)): the lattice falls about d/2 onto the wall
-#: and collapses under the soft law, then the law is stiffened towards the paper's.
+#: (t_c [s], duration in units of sqrt(D / g), D = 4 mm), the same at every bed size: the
+#: lattice collapses by a share of the bed's height (a fixed time, not one in units of the
+#: bed's own d) under the soft law, then the law is stiffened towards the paper's.
 SETTLE_STAGES = ((1e-3, 3.0), (4e-4, 0.2), (2e-4, 0.1))
+SETTLE_TIME_UNIT_S = math.sqrt(4e-3 / 9.81)
 
 
 def scene_of(d_m: float, wall: str, wall_d_m: float | None = None):
@@ -87,7 +91,7 @@ def make_bed(d_m: float, path: Path, threads: int) -> dict:
         law = ContactLaw(t_c_s=t_c, restitution=0.3, mu_particle=0.3, mu_wall=0.3)
         eng = Engine(p, v, r, rho, law, t_c / 50, walls=[SphereWall(scene.tumbler.radius_m)],
                      angular_velocities_rad_s=w, threads=threads)
-        n = int(round(scale * math.sqrt(d_m / 9.81) / (t_c / 50)))
+        n = int(round(scale * SETTLE_TIME_UNIT_S / (t_c / 50)))
         eng.run(n)
         steps += n
         p, v, w = eng.positions_m, eng.velocities_m_s, eng.angular_velocities_rad_s
@@ -217,6 +221,26 @@ def table(results: dict) -> str:
     return "\n".join(lines)
 
 
+def plan_cases(args) -> list:
+    """``(d [mm], wall, wall particle d [m] or None)`` in order; the 0.25 mm wall right after
+    the 2 mm bed's own walls (it runs on that bed)."""
+    plan = []
+    for d in args.diameters_mm:
+        plan += [(d, wall, None) for wall in args.walls]
+        if not args.no_fine_wall and math.isclose(d, 1e3 * FINE_WALL_BED_D_M):
+            plan.append((d, "rough", FINE_WALL_D_M))
+    return plan
+
+
+def previous_results(path: Path) -> dict | None:
+    """The results of an earlier, interrupted call in the same folder (its finished cases
+    and beds are reused), or None."""
+    try:
+        return json.loads(path.read_text())
+    except (OSError, ValueError):
+        return None
+
+
 def main(argv=None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     ap.add_argument("-o", "--out", default=str(HERE / "out" / "scaling"))
@@ -237,21 +261,23 @@ def main(argv=None) -> int:
         return 0
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    results = {"started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "cpu": _cpu_name(),
-               "cores": os.cpu_count(), "args": vars(args), "beds": {}, "cases": [],
-               "baseline": child({"kind": "baseline"}, args)}
-    plan = [(d, wall, None) for d in args.diameters_mm for wall in args.walls]
-    if not args.no_fine_wall:
-        plan.append((1e3 * FINE_WALL_BED_D_M, "rough", FINE_WALL_D_M))
-    for threads, (d_mm, wall, wall_d) in ((t, case) for t in args.threads for case in plan):
+    results = previous_results(out / "results.json") or {
+        "started": time.strftime("%Y-%m-%d %H:%M:%S %Z"), "cpu": _cpu_name(),
+        "cores": os.cpu_count(), "args": vars(args), "beds": {}, "cases": [],
+        "baseline": child({"kind": "baseline"}, args)}
+    done = {(c["d_mm"], c["wall_label"], c["threads"]) for c in results["cases"]}
+    for threads, (d_mm, wall, wall_d) in ((t, case) for t in args.threads
+                                          for case in plan_cases(args)):
         bed = out / f"bed_{d_mm:g}mm.npz"
-        if f"{d_mm:g}" not in results["beds"]:
+        label = "smooth" if wall == "smooth" else \
+            f"rough {1e3 * wall_d:g} mm" if wall_d else "rough (d)"
+        if (d_mm, label, threads) in done:
+            continue
+        if f"{d_mm:g}" not in results["beds"] or not bed.exists():
             results["beds"][f"{d_mm:g}"] = child({"kind": "bed", "d_m": 1e-3 * d_mm,
                                                    "path": str(bed),
                                                    "threads": max(args.threads)}, args)
             print("bed", d_mm, results["beds"][f"{d_mm:g}"], flush=True)
-        label = "smooth" if wall == "smooth" else \
-            f"rough {1e3 * wall_d:g} mm" if wall_d else "rough (d)"
         c = child({"kind": "time", "d_m": 1e-3 * d_mm, "wall": wall, "wall_d_m": wall_d,
                    "path": str(bed), "threads": threads}, args)
         c.update(d_mm=d_mm, wall_label=label)
