@@ -18,7 +18,12 @@ Usage::
 
     python bench/bench_tracking_independent.py [--rates 15 30] [--seconds 20]
         [--shape 720 720] [--pixel-mm 0.5] [--bead-mm 2] [--trackpy-frames 60] [--keep DIR]
-        [--no-warm-up]
+        [--no-warm-up] [--side-rates 30] [--repeats 3] [--reuse] [--no-qa]
+        [--sampled-reference]
+
+``--side-rates`` adds side-view recordings (depth along the axis: not calibrated by the
+rotation, every sample flagged); ``--keep DIR --reuse`` tracks again the recordings
+rendered into ``DIR`` by an earlier run (the truth is pickled beside them).
 """
 
 from __future__ import annotations
@@ -26,6 +31,7 @@ from __future__ import annotations
 import argparse
 import json
 import math
+import os
 import sys
 import tempfile
 import time
@@ -85,27 +91,68 @@ def _trackpy(rec, n_frames, diameter_px):
                 lateral_rms_px=float(np.sqrt(np.mean(e[good] ** 2))) if good.any() else math.nan)
 
 
-def run_rate(rate, args, out):
+def _camera(view, args):
     import xray_truth as xt
-    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE
-    from tracking.pipeline import track
 
-    cam = xt.Camera(shape=tuple(args.shape), pixel_m=args.pixel_mm * 1e-3,
-                    principal_px=(args.shape[1] / 2 + 23.0, args.shape[0] / 2 - 17.0))
+    rows, cols = args.shape
+    if view == "side":
+        # looking along the axis: the image shows y, z with the bed in its lower half
+        return xt.Camera(view="side", shape=(rows, cols), pixel_m=args.pixel_mm * 1e-3,
+                         principal_px=(cols / 2 + 23.0, rows / 2 - 17.0))
+    return xt.Camera(shape=(rows, cols), pixel_m=args.pixel_mm * 1e-3,
+                     principal_px=(cols / 2 + 23.0, rows / 2 - 17.0))
+
+
+def _recording(rate, view, args, out):
+    """Render (or, with ``--reuse``, read back) one recording; its folder and render time."""
+    import pickle
+
+    import xray_truth as xt
+
+    d = out / (f"r{rate:g}" if view == "top" else f"{view}{rate:g}")
+    saved = d / "recording.pkl"
+    if args.reuse and saved.exists():
+        return pickle.loads(saved.read_bytes()), d, math.nan
     scene = xt.TruthScene(bead_d_m=args.bead_mm * 1e-3)
-    d = out / f"r{rate:g}"
     t0 = time.perf_counter()
-    rec = xt.render_recording(d, camera=cam, scene=scene, rate_hz=rate,
+    rec = xt.render_recording(d, camera=_camera(view, args), scene=scene, rate_hz=rate,
                               n_frames=int(args.seconds * rate), rng=int(rate) + 7)
     t_render = time.perf_counter() - t0
     (d / "geom.toml").write_text(xt.geometry_toml(rec))
+    saved.write_bytes(pickle.dumps(rec))
+    return rec, d, t_render
+
+
+def run_rate(rate, args, out, view="top"):
+    import statistics
+
+    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE
+    from tracking.pipeline import track
+
+    rec, d, t_render = _recording(rate, view, args, out)
     if args.warm_up:
         track(rec.stack, d / "geom.toml", d / "warm.h5", flat=rec.flat, dark=rec.dark,
               progress=False)   # numba's cache and the page cache
-    t0 = time.perf_counter()
-    res = track(rec.stack, d / "geom.toml", d / "track.h5", flat=rec.flat, dark=rec.dark,
-                progress=False, qa_dir=d / "qa")
-    t_track = time.perf_counter() - t0
+    times = []
+    for k in range(max(args.repeats, 1)):
+        t0 = time.perf_counter()
+        res = track(rec.stack, d / "geom.toml", d / "track.h5", flat=rec.flat, dark=rec.dark,
+                    progress=False, qa_dir=(d / "qa") if args.qa and k == 0 else None)
+        times.append(time.perf_counter() - t0)
+    t_track = statistics.median(times)
+    t_sampled = []
+    if args.sampled_reference:
+        from tracking.refine import SphereFitter
+
+        SphereFitter.sampled_default = True   # the exposure mean by sub-positions
+        try:
+            for k in range(max(args.repeats, 1)):
+                t0 = time.perf_counter()
+                track(rec.stack, d / "geom.toml", d / "track_sampled.h5", flat=rec.flat,
+                      dark=rec.dark, progress=False)
+                t_sampled.append(time.perf_counter() - t0)
+        finally:
+            SphereFitter.sampled_default = False
     c = res.columns
     truth = rec.mid_positions_m
     err = np.column_stack([c[k] - truth[:, i] for i, k in enumerate("xyz")])
@@ -123,8 +170,10 @@ def run_rate(rate, args, out):
     circ_found, circ_true, drift_err, statuses = _circulation_check(res, rec)
     np.save(d / "truth_mid_positions.npy", truth)
     (d / "truth_circulations.json").write_text(json.dumps(rec.circulations))
-    row = dict(rate_hz=rate, frames=len(found), found=int(found.sum()),
-               found_in_bed=float(found[rec.in_bed].mean()), flagged=int((found & low).sum()),
+    row = dict(view=view, rate_hz=rate, frames=len(found), found=int(found.sum()),
+               found_in_bed=float(found[rec.in_bed].mean()),
+               found_in_layer=float(found[~rec.in_bed].mean()) if (~rec.in_bed).any() else 1.0,
+               flagged=int((found & low).sum()),
                unflagged_over_5mm=int(np.sum(ok & (e3 > 5e-3))),
                lateral_rms_mm=[rms(err[ok, k]) for k in lat],
                depth_rms_unflagged_mm=rms(err[ok, depth_k]),
@@ -137,7 +186,11 @@ def run_rate(rate, args, out):
                circulation_status=statuses,
                drift_err_median_mm=(float(np.median(np.abs(drift_err))) * 1e3
                                     if drift_err else math.nan),
-               track_frames_per_s=len(found) / t_track, render_s=t_render,
+               track_frames_per_s=len(found) / t_track,
+               track_frames_per_s_runs=[len(found) / x for x in times],
+               sampled_reference_frames_per_s_runs=[len(found) / x for x in t_sampled],
+               render_s=t_render,
+               load_average=os.getloadavg(),
                warnings=res.warnings,
                calibration={k: v for k, v in res.calibration.items()
                             if isinstance(v, (int, float))})
@@ -158,12 +211,23 @@ def main(argv=None):
     ap.add_argument("--keep", metavar="DIR")
     ap.add_argument("--no-warm-up", dest="warm_up", action="store_false",
                     help="skip the first (warm-up) run of the tracker")
+    ap.add_argument("--side-rates", type=float, nargs="*", default=[],
+                    help="frame rates of side-view recordings (looking along the axis)")
+    ap.add_argument("--repeats", type=int, default=1,
+                    help="tracking runs per recording (frames/s: their median)")
+    ap.add_argument("--reuse", action="store_true",
+                    help="with --keep: track the recordings already rendered there")
+    ap.add_argument("--sampled-reference", action="store_true",
+                    help="also time the tracker with the exposure mean taken by sub-positions "
+                         "(the reference the line tables replace)")
+    ap.add_argument("--no-qa", dest="qa", action="store_false",
+                    help="leave out the QA figure and movie (timed with the first run)")
     args = ap.parse_args(argv)
     out = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_trk_ind_"))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
-    for rate in args.rates:
-        row = run_rate(rate, args, out)
+    for view, rate in [("top", r) for r in args.rates] + [("side", r) for r in args.side_rates]:
+        row = run_rate(rate, args, out, view)
         rows.append(row)
         print(json.dumps(row, indent=1, default=float), flush=True)
     (out / "bench_tracking_independent.json").write_text(json.dumps(rows, indent=1,

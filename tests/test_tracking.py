@@ -468,6 +468,40 @@ def test_profile_kernel_against_slow_reference():
     np.testing.assert_allclose((th2 - th) / 1e-5, tds, atol=1e-3)
 
 
+def test_exposure_mean_by_line_tables_against_sharp_models_and_the_sampled_fit():
+    """The smeared model by line tables (long smears) against the mean of 400 sharp
+    models along the path, and its fit against the sampled reference's (same noise)."""
+    f = SphereFitter(geometry())
+    uv = np.array([300.3, 220.7])
+    r = 0.5 * f.geometry.apparent_diameter_px(0.52)
+    shape, origin = (60, 60), (190, 270)
+    bg = np.array([0.6, 1e-3, -5e-4, 0.0, 0.0, 0.0])
+    s_k = (np.arange(400) + 0.5) / 400 - 0.5
+    rng = np.random.default_rng(3)
+    for smear in [(6.0, 2.0), (12.0, -5.0), (30.0, 10.0)]:
+        ref = np.mean([f.model(shape, origin, uv + s * np.array(smear), r, bg) for s in s_k],
+                      axis=0) + 0.02
+        table = f.model(shape, origin, uv, r, bg, 0.02, smear)
+        sampled = f.model(shape, origin, uv, r, bg, 0.02, smear, sampled=True)
+        # of a shadow 0.6 deep: the table within 3e-4 (0.05 %), closer than the sampled mean
+        assert np.abs(table - ref).max() < 3e-4
+        assert np.abs(table - ref).max() < np.abs(sampled - ref).max()
+        n = 12
+        data = rng.poisson(ref * 2e4, (n,) + shape) / 2e4
+        args = (data, np.full_like(data, 2e4), np.tile(origin, (n, 1)),
+                np.tile(uv + 0.3, (n, 1)), np.full(n, 1.05 * r), np.full(n, 0.6),
+                np.tile(smear, (n, 1)))
+        a, b = f.fit(*args), f.fit(*args, sampled=True)
+        assert np.all(a.status == 0) and np.all(b.status == 0)
+        # the same iterations (the gradient is the table model's own) and the same answer
+        assert abs(a.iterations.mean() - b.iterations.mean()) <= 1.0
+        np.testing.assert_allclose(a.uv_px, b.uv_px, atol=2e-3)
+        np.testing.assert_allclose(a.radius_px, b.radius_px, atol=2e-3)
+        np.testing.assert_allclose(a.err[:, :3], b.err[:, :3], rtol=0.05)
+        # and both at the truth within their errors
+        assert np.all(np.abs(a.uv_px - uv) < 5 * a.err[:, :2])
+
+
 def test_frame_of_another_dtype_is_refused(tmp_path):
     import tifffile
 

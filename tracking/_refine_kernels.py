@@ -21,8 +21,21 @@ smooth, on Gauss-Legendre nodes in ``theta``.
 Exposure: the detector integrates intensity while the tracer moves, so a
 frame's model is ``B (1 - <H>) + c_s`` with ``<H>`` the mean of ``H`` over
 the centre's image path during the exposure, a straight segment
-``(uc, vc) + s (sx, sy)``, ``s`` in ``[-1/2, 1/2]`` (one sub-position per
-0.4 px); ``(uc, vc)`` is then the centre at mid-exposure.
+``(uc, vc) + s (sx, sy)``, ``s`` in ``[-1/2, 1/2]``; ``(uc, vc)`` is then the
+centre at mid-exposure. Two ways of taking that mean:
+
+* sampled (the reference, and for smears up to ``TABLE_MIN_SMEAR_PX``): one
+  sub-position per 0.4 px, each a lookup of ``H`` and its derivatives;
+* a table of line integrals (longer smears): in the compressed metric the
+  path is a segment of length ``L`` along a unit vector ``e``, so with
+  ``alpha, beta`` the pixel's coordinates along and across it,
+  ``<H> = (G(alpha + L/2, beta) - G(alpha - L/2, beta)) / L``, where
+  ``G(x, beta) = int_0^x H(sqrt(t^2 + beta^2)) dt`` is tabulated once per
+  model evaluation (Simpson's rule on a 0.25 px grid; with the integrals of
+  ``dH/dr`` and ``dH/dsigma``) and read by bicubic interpolation: two
+  lookups per pixel instead of one per 0.4 px of smear. The position
+  derivatives are those of the interpolant, so the gradient is exactly that
+  of the model evaluated (a fit converges to its chi-square minimum).
 """
 
 from __future__ import annotations
@@ -33,6 +46,11 @@ import numpy as np
 from numba import njit, prange
 
 N_PARAMS = 10  # uc, vc, r, c0, c1, c2, c3, c4, c5, offset
+
+#: smears longer than this [px] use the table of line integrals (see the module notes)
+TABLE_MIN_SMEAR_PX = 4.0
+#: grid step of that table [px]
+TABLE_STEP_PX = 0.25
 
 #: status codes of a fit
 FIT_OK = 0
@@ -174,21 +192,198 @@ def n_smear_samples(sx, sy):
     return max(1, min(64, int(math.ceil(math.hypot(sx, sy) / 0.4))))
 
 
+@njit(cache=True, inline="always")
+def _profile_at(tab_h, tab_dh, tab_ds, n_rho, h, rho, rho_max):
+    """``H``, ``dH/drho``, ``dH/dr``, ``dH/dsigma`` at ``rho`` (beyond ``rho_max``: the
+    table's last value and zero derivatives, as the sampled model takes them)."""
+    if rho < rho_max:
+        hk, dhdrho = _interp(tab_h, n_rho, h, rho)
+        dhdr, _ = _interp(tab_dh, n_rho, h, rho)
+        dhds, _ = _interp(tab_ds, n_rho, h, rho)
+        return hk, dhdrho, dhdr, dhds
+    return tab_h[n_rho - 1], 0.0, 0.0, 0.0
+
+
+@njit(cache=True)
+def line_tables(tab_h, tab_dh, tab_ds, n_rho, h, rho_max, hg, ng, g_h, g_r, g_s):
+    """Line integrals of the profile along ``x`` at a distance ``beta`` (see module notes).
+
+    For ``x = i hg`` and ``beta = j hg`` (``i, j < ng``) writes
+    ``g_h[i, j] = int_0^x H(sqrt(t^2 + beta^2)) dt`` and in ``g_r``, ``g_s`` the
+    same integrals of ``dH/dr`` and ``dH/dsigma`` (Simpson's rule per grid step).
+    ``(ng - 3) hg`` must reach ``rho_max``.
+    """
+    c = hg / 6.0
+    for j in range(ng):
+        b = j * hg
+        fh, _, fr, fs = _profile_at(tab_h, tab_dh, tab_ds, n_rho, h, b, rho_max)
+        g_h[0, j], g_r[0, j], g_s[0, j] = 0.0, 0.0, 0.0
+        for i in range(1, ng):
+            tm = (i - 0.5) * hg
+            mh, _, mr, ms = _profile_at(tab_h, tab_dh, tab_ds, n_rho, h,
+                                        math.sqrt(tm * tm + b * b), rho_max)
+            te = i * hg
+            eh, _, er_, es = _profile_at(tab_h, tab_dh, tab_ds, n_rho, h,
+                                         math.sqrt(te * te + b * b), rho_max)
+            g_h[i, j] = g_h[i - 1, j] + c * (fh + 4.0 * mh + eh)
+            g_r[i, j] = g_r[i - 1, j] + c * (fr + 4.0 * mr + er_)
+            g_s[i, j] = g_s[i - 1, j] + c * (fs + 4.0 * ms + es)
+            fh, fr, fs = eh, er_, es
+
+
+@njit(cache=True, inline="always")
+def _cr(f):
+    """Catmull-Rom weights of the four neighbours at fraction ``f``, and their derivatives."""
+    f2 = f * f
+    f3 = f2 * f
+    return (-0.5 * f3 + f2 - 0.5 * f, 1.5 * f3 - 2.5 * f2 + 1.0,
+            -1.5 * f3 + 2.0 * f2 + 0.5 * f, 0.5 * f3 - 0.5 * f2,
+            -1.5 * f2 + 2.0 * f - 0.5, 4.5 * f2 - 5.0 * f,
+            -4.5 * f2 + 4.0 * f + 0.5, 1.5 * f2 - f)
+
+
+@njit(cache=True, inline="always")
+def _line_lookup(g_h, g_r, g_s, hg, ng, tail_h, x, b):
+    """``G, dG/dx, dG/dbeta, G_r, G_s`` at ``(x, beta)``, ``beta >= 0``.
+
+    ``G`` is odd in ``x`` and even in ``beta``: bicubic (Catmull-Rom) inside the
+    grid, linear in ``x`` beyond it; the derivatives are those of the
+    interpolant, so the fit's gradient is the gradient of the model it evaluates.
+    """
+    lim = (ng - 3) * hg
+    if b >= lim:
+        return x * tail_h, tail_h, 0.0, 0.0, 0.0
+    sgn = 1.0
+    if x < 0.0:
+        sgn = -1.0
+        x = -x
+    extra = 0.0
+    beyond = x >= lim
+    if beyond:
+        extra = (x - lim) * tail_h
+        x = lim * (1.0 - 1e-12)
+    fx = x / hg
+    kx = int(fx)
+    fx -= kx
+    fb = b / hg
+    kb = int(fb)
+    fb -= kb
+    x0, x1, x2, x3, dx0, dx1, dx2, dx3 = _cr(fx)
+    b0, b1, b2, b3, db0, db1, db2, db3 = _cr(fb)
+    j0 = kb - 1 if kb >= 1 else 1           # even in beta: G(x, -hg) = G(x, hg)
+    vh, vx, vb, vr, vs = 0.0, 0.0, 0.0, 0.0, 0.0
+    for a in range(4):
+        ia = kx - 1 + a
+        if a == 0:
+            wa, da = x0, dx0
+        elif a == 1:
+            wa, da = x1, dx1
+        elif a == 2:
+            wa, da = x2, dx2
+        else:
+            wa, da = x3, dx3
+        if ia < 0:                          # odd in x: G(-hg) = -G(hg)
+            ia = 1
+            wa, da = -wa, -da
+        h0, h1, h2, h3 = g_h[ia, j0], g_h[ia, kb], g_h[ia, kb + 1], g_h[ia, kb + 2]
+        rb = b0 * h0 + b1 * h1 + b2 * h2 + b3 * h3
+        vh += wa * rb
+        vx += da * rb
+        vb += wa * (db0 * h0 + db1 * h1 + db2 * h2 + db3 * h3)
+        vr += wa * (b0 * g_r[ia, j0] + b1 * g_r[ia, kb] + b2 * g_r[ia, kb + 1]
+                    + b3 * g_r[ia, kb + 2])
+        vs += wa * (b0 * g_s[ia, j0] + b1 * g_s[ia, kb] + b2 * g_s[ia, kb + 1]
+                    + b3 * g_s[ia, kb + 2])
+    inv = 1.0 / hg
+    dgx = tail_h if beyond else vx * inv
+    return sgn * (vh + extra), dgx, sgn * vb * inv, sgn * vr, sgn * vs
+
+
+@njit(cache=True, inline="always")
+def _smeared(g_h, g_r, g_s, hg, ng, tail_h, du, dv, eru, erv, cg, e1, e2, ln):
+    """Mean of ``H`` over the exposure's path and its derivatives, by the line tables.
+
+    ``(du, dv)`` is the pixel minus the mid-exposure centre; ``(e1, e2)`` and
+    ``ln`` the unit direction and length of the path in the compressed metric.
+    Returns ``<H>``, ``d<H>/d(du)``, ``d<H>/d(dv)``, ``<dH/dr>``, ``<dH/dsigma>``.
+    """
+    x1 = cg * (du * eru + dv * erv)
+    x2 = -du * erv + dv * eru
+    al = x1 * e1 + x2 * e2
+    bs = -x1 * e2 + x2 * e1
+    b = abs(bs)
+    sb = 1.0 if bs >= 0.0 else -1.0
+    half = 0.5 * ln
+    ga, gxa, gba, gra, gsa = _line_lookup(g_h, g_r, g_s, hg, ng, tail_h, al + half, b)
+    gb, gxb, gbb, grb, gsb = _line_lookup(g_h, g_r, g_s, hg, ng, tail_h, al - half, b)
+    inv = 1.0 / ln
+    d_al = (gxa - gxb) * inv
+    d_bs = sb * (gba - gbb) * inv
+    dx1 = d_al * e1 - d_bs * e2
+    dx2 = d_al * e2 + d_bs * e1
+    return ((ga - gb) * inv, dx1 * cg * eru - dx2 * erv, dx1 * cg * erv + dx2 * eru,
+            (gra - grb) * inv, (gsa - gsb) * inv)
+
+
+@njit(cache=True, inline="always")
+def _compressed_path(sx, sy, eru, erv, cg):
+    """Unit direction ``(e1, e2)`` and length of the smear in the compressed metric."""
+    s1 = cg * (sx * eru + sy * erv)
+    s2 = -sx * erv + sy * eru
+    ln = math.hypot(s1, s2)
+    if ln <= 0.0:
+        return 1.0, 0.0, 0.0
+    return s1 / ln, s2 / ln, ln
+
+
+@njit(cache=True, inline="always")
+def table_size(n_rho, h):
+    """Grid points per side of the line tables for a profile table of ``n_rho``."""
+    return int((n_rho - 3) * h / TABLE_STEP_PX) + 5
+
+
+@njit(cache=True, inline="always")
+def uses_table(sx, sy, mode):
+    """Whether the exposure mean is taken by the line tables (``mode``: 0 by smear
+    length, 1 never -- the sampled reference --, 2 always when smeared)."""
+    ln = math.hypot(sx, sy)
+    if mode == 1 or ln <= 0.0:
+        return False
+    return mode == 2 or ln > TABLE_MIN_SMEAR_PX
+
+
 @njit(cache=True)
 def model_window(rows, cols, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
-                 out, tab_h, tab_dh, tab_ds, sx=0.0, sy=0.0):
+                 out, tab_h, tab_dh, tab_ds, sx=0.0, sy=0.0, mode=0):
     """Evaluate the model (rows, cols) with parameters ``p`` into ``out``.
 
     ``(sx, sy)`` [px] is the image path of the centre during the exposure
-    (centred on ``p[0:2]``): the absorbed fraction is averaged over it.
+    (centred on ``p[0:2]``): the absorbed fraction is averaged over it,
+    sampled or by the line tables (``mode``, see :func:`uses_table`).
     """
     sigma = blur_of_radius(p[2], bc)
     n_rho = min(tab_h.shape[0], int((p[2] + 8.0 * sigma) / h) + 4)
     sphere_profile(p[2], sigma, tau, h, n_rho, nodes, weights, tab_h, tab_dh, tab_ds)
+    rho_max = (n_rho - 3) * h
     uref, vref = u0 + 0.5 * (cols - 1), v0 + 0.5 * (rows - 1)
     ns = n_smear_samples(sx, sy)
+    table = uses_table(sx, sy, mode)
+    ng = table_size(n_rho, h)
+    g_h = np.empty((ng, ng)) if table else np.empty((1, 1))
+    g_r, g_s = np.empty_like(g_h), np.empty_like(g_h)
+    e1, e2, ln = _compressed_path(sx, sy, eru, erv, cg)
+    if table:
+        line_tables(tab_h, tab_dh, tab_ds, n_rho, h, rho_max, TABLE_STEP_PX, ng, g_h, g_r, g_s)
     for i in range(rows):
         for j in range(cols):
+            if table:
+                hv, _, _, _, _ = _smeared(g_h, g_r, g_s, TABLE_STEP_PX, ng, tab_h[n_rho - 1],
+                                          u0 + j - p[0], v0 + i - p[1], eru, erv, cg, e1, e2,
+                                          ln)
+                x, y = u0 + j - uref, v0 + i - vref
+                bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
+                out[i, j] = bg * (1.0 - hv) + p[9]
+                continue
             hv = 0.0
             for kk in range(ns):
                 sk = (kk + 0.5) / ns - 0.5
@@ -243,11 +438,13 @@ def _far_sums(data, wbase, v0, u0, near, floor, af, bf):
 @njit(cache=True)
 def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
                       tab_h, tab_dh, tab_ds, a_mat, g_vec, floor, near_i, near_j, af, bf, cf,
-                      sx, sy):
+                      sx, sy, table, g_h, g_r, g_s):
     """Build ``J^T W J`` and ``J^T W (data - m)``; return the weighted chi-square.
 
     Only the pixels listed in ``near_i, near_j`` are evaluated; the others
     enter through their constant sums ``af, bf, cf`` (see :func:`_far_sums`).
+    ``table``: the exposure mean by the line tables ``g_*`` (filled here), else
+    sampled.
     """
     sigma = blur_of_radius(p[2], bc)
     eps = 1e-4 * p[2]
@@ -283,28 +480,39 @@ def _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weig
     jac = np.empty(N_PARAMS)
     ns = n_smear_samples(sx, sy)
     inv_ns = 1.0 / ns
+    ng = min(g_h.shape[0], table_size(n_rho, h))
+    e1, e2, ln = _compressed_path(sx, sy, eru, erv, cg)
+    if table:
+        line_tables(tab_h, tab_dh, tab_ds, n_rho, h, rho_max, TABLE_STEP_PX, ng, g_h, g_r, g_s)
+        inv_ns = 1.0    # the table gives the mean itself
     for k in range(near_i.shape[0]):
         i, j = near_i[k], near_j[k]
         x, y = u0 + j - uref, v0 + i - vref
         # the exposure: the absorbed fraction averaged over the centre's image path
         hv, ju, jv, jr = 0.0, 0.0, 0.0, 0.0
-        for kk in range(ns):
-            sk = (kk + 0.5) / ns - 0.5
-            du, dv = u0 + j - p[0] - sk * sx, v0 + i - p[1] - sk * sy
-            ar = du * eru + dv * erv
-            q = -du * erv + dv * eru
-            rho = math.sqrt(q * q + cg * cg * ar * ar)
-            if rho < rho_max:
-                hk, dhdrho = _interp(tab_h, n_rho, h, rho)
-                dhdr, _ = _interp(tab_dh, n_rho, h, rho)
-                dhds, _ = _interp(tab_ds, n_rho, h, rho)
-                jr += dhdr + dhds * dsdr          # the blur follows the depth that r implies
-                if rho > 1e-9:
-                    ju += dhdrho * (q * (-erv) + cg * cg * ar * eru) / rho
-                    jv += dhdrho * (q * eru + cg * cg * ar * erv) / rho
-            else:
-                hk = tab_h[n_rho - 1]
-            hv += hk
+        if table:
+            hv, ju, jv, mr, ms = _smeared(g_h, g_r, g_s, TABLE_STEP_PX, ng, tab_h[n_rho - 1],
+                                          u0 + j - p[0], v0 + i - p[1], eru, erv, cg, e1, e2,
+                                          ln)
+            jr = mr + ms * dsdr
+        else:
+            for kk in range(ns):
+                sk = (kk + 0.5) / ns - 0.5
+                du, dv = u0 + j - p[0] - sk * sx, v0 + i - p[1] - sk * sy
+                ar = du * eru + dv * erv
+                q = -du * erv + dv * eru
+                rho = math.sqrt(q * q + cg * cg * ar * ar)
+                if rho < rho_max:
+                    hk, dhdrho = _interp(tab_h, n_rho, h, rho)
+                    dhdr, _ = _interp(tab_dh, n_rho, h, rho)
+                    dhds, _ = _interp(tab_ds, n_rho, h, rho)
+                    jr += dhdr + dhds * dsdr      # the blur follows the depth r implies
+                    if rho > 1e-9:
+                        ju += dhdrho * (q * (-erv) + cg * cg * ar * eru) / rho
+                        jv += dhdrho * (q * eru + cg * cg * ar * erv) / rho
+                else:
+                    hk = tab_h[n_rho - 1]
+                hv += hk
         hv *= inv_ns
         s = 1.0 - hv
         bg = p[3] + p[4] * x + p[5] * y + p[6] * x * x + p[7] * y * y + p[8] * x * y
@@ -382,11 +590,12 @@ def _invert_diag(a_mat, out_diag):
 
 @njit(cache=True)
 def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
-            r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, out_err, sx=0.0, sy=0.0):
+            r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, out_err, sx=0.0, sy=0.0, mode=0):
     """Levenberg-Marquardt fit of the model to one window; updates ``p`` in place.
 
     Returns ``(status, reduced chi-square, iterations)``; ``out_err`` gets
     the one-sigma errors of the parameters, scaled by the reduced chi-square.
+    ``mode``: how the exposure mean is taken (:func:`uses_table`).
     """
     rows, cols = data.shape
     a_mat = np.empty((N_PARAMS, N_PARAMS))
@@ -422,10 +631,14 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
     af = np.empty((6, 6))
     bf = np.empty(6)
     cf = _far_sums(data, wbase, v0, u0, near, floor, af, bf)
+    table = uses_table(sx, sy, mode)
+    ng = table_size(tab_h.shape[0], h) if table else 1
+    g_h = np.empty((ng, ng))
+    g_r, g_s = np.empty_like(g_h), np.empty_like(g_h)
     p_start0, p_start1 = p[0], p[1]
     chi2 = _normal_equations(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights,
                              h, tab_h, tab_dh, tab_ds, a_mat, g_vec, floor, near_i, near_j,
-                             af, bf, cf, sx, sy)
+                             af, bf, cf, sx, sy, table, g_h, g_r, g_s)
     lam = 1e-3
     status = FIT_NOT_CONVERGED
     it = 0
@@ -439,7 +652,8 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
             trial[2] = 0.3 * r_min
         chi2_try = _normal_equations(data, wbase, v0, u0, trial, bc, tau, eru, erv, cg, nodes,
                                      weights, h, tab_h, tab_dh, tab_ds, a_try, g_try, floor,
-                                     near_i, near_j, af, bf, cf, sx, sy)
+                                     near_i, near_j, af, bf, cf, sx, sy, table, g_h, g_r,
+                                     g_s)
         if chi2_try <= chi2:
             for k in range(N_PARAMS):
                 p[k] = trial[k]
@@ -482,7 +696,8 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
 
 @njit(cache=True, parallel=True, nogil=True)
 def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
-              r_min, r_max, max_iter, n_tab, out_err, out_chi2, out_status, out_iter, smear):
+              r_min, r_max, max_iter, n_tab, out_err, out_chi2, out_status, out_iter, smear,
+              mode=0):
     """Fit every window of a batch in parallel (one window per thread at a time).
 
     Parameters
@@ -505,6 +720,9 @@ def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
     smear : ndarray (n, 2)
         Image path ``(du, dv)`` [px] of the centre during each exposure (the
         fitted centre is its middle); zeros for a sharp frame.
+    mode : int
+        How the exposure mean is taken (:func:`uses_table`; 1 = the sampled
+        reference).
     """
     n = data.shape[0]
     for b in prange(n):
@@ -516,7 +734,7 @@ def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
         st, red, it = fit_one(data[b], wbase[b], float(origins[b, 0]), float(origins[b, 1]), p,
                               bc[b], tau, er[b, 0], er[b, 1], cg[b], nodes, weights, h,
                               r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, err,
-                              smear[b, 0], smear[b, 1])
+                              smear[b, 0], smear[b, 1], mode)
         for k in range(N_PARAMS):
             params[b, k] = p[k]
             out_err[b, k] = err[k]

@@ -28,6 +28,7 @@ Conventions
 
 from __future__ import annotations
 
+import functools
 import math
 from dataclasses import dataclass, field, fields, replace
 from pathlib import Path
@@ -66,6 +67,25 @@ _CASE_FIELDS = {
     "tracer_density_kg_m3": number(0.0, None, lo_open=True, unit="kg/m^3"),
     "label": text(doc="the case's name in reports"),
 }
+
+
+@functools.lru_cache(maxsize=64)
+def _basis(beam_direction, axis_angle_rad, image_mirrored):
+    """Rows ``e_u, e_v, b`` of :attr:`Geometry.basis` (read-only, cached)."""
+    b = np.asarray(beam_direction, float)
+    b = b / np.linalg.norm(b)
+    ref = np.array([1.0, 0.0, 0.0]) if abs(b[0]) < 0.99 else np.array([0.0, 1.0, 0.0])
+    a = ref - b * (ref @ b)
+    a /= np.linalg.norm(a)
+    q = np.cross(b, a)
+    c, s = math.cos(axis_angle_rad), math.sin(axis_angle_rad)
+    e_u = c * a - s * q
+    e_v = s * a + c * q
+    if image_mirrored:
+        e_v = -e_v
+    out = np.stack([e_u, e_v, b])
+    out.flags.writeable = False
+    return out
 
 
 @dataclass(frozen=True)
@@ -343,18 +363,12 @@ class Geometry:
 
     @property
     def basis(self) -> np.ndarray:
-        """Rows ``e_u, e_v, b``: tumbler-frame directions of +u, +v and the beam, (3, 3)."""
-        b = self.beam
-        ref = np.array([1.0, 0.0, 0.0]) if abs(b[0]) < 0.99 else np.array([0.0, 1.0, 0.0])
-        a = ref - b * (ref @ b)
-        a /= np.linalg.norm(a)
-        q = np.cross(b, a)
-        c, s = math.cos(self.axis_angle_rad), math.sin(self.axis_angle_rad)
-        e_u = c * a - s * q
-        e_v = s * a + c * q
-        if self.image_mirrored:
-            e_v = -e_v
-        return np.stack([e_u, e_v, b])
+        """Rows ``e_u, e_v, b``: tumbler-frame directions of +u, +v and the beam, (3, 3).
+
+        Read-only (computed once per beam, axis angle and mirroring: the geometry is
+        frozen, and the projection calls it per point set)."""
+        return _basis(tuple(float(c) for c in self.beam_direction), float(self.axis_angle_rad),
+                      bool(self.image_mirrored))
 
     @property
     def principal_point(self) -> np.ndarray:
@@ -366,7 +380,8 @@ class Geometry:
     def source_position_m(self) -> np.ndarray:
         """Source position ``S`` [m] in the tumbler frame, shape (3,)."""
         e_u, e_v, b = self.basis
-        du, dv = (np.asarray(self.centre_px, float) - self.principal_point)
+        du = self.centre_px[0] - self.principal_point[0]
+        dv = self.centre_px[1] - self.principal_point[1]
         scale = self.pixel_size_m * self.source_to_axis_m / self.source_to_detector_m
         return -self.source_to_axis_m * b - scale * (du * e_u + dv * e_v)
 

@@ -72,6 +72,9 @@ class SphereFitter:
         Levenberg-Marquardt iterations per window.
     """
 
+    #: default of :meth:`fit`'s ``sampled`` (benchmarks set it to time the reference)
+    sampled_default = False
+
     def __init__(self, geometry: Geometry, max_iter: int = 30):
         self.geometry = geometry
         d_min, d_max = geometry.diameter_range_px()
@@ -115,7 +118,7 @@ class SphereFitter:
         return bc, np.ascontiguousarray(er), cg
 
     def fit(self, data, wbase, origins, uv0_px, radius0_px, background0,
-            smear_px=None) -> FitResult:
+            smear_px=None, *, sampled=None) -> FitResult:
         """Fit a batch of windows.
 
         Parameters
@@ -136,6 +139,11 @@ class SphereFitter:
             Image displacement ``(du, dv)`` [px] of the tracer during each
             window's exposure (the fitted centre is its middle); the model
             averages the shadow over it. Zeros (a sharp frame) by default.
+        sampled : bool, optional
+            Take the exposure mean by sub-positions (one per 0.4 px: the slow
+            reference) instead of the table of line integrals used for smears
+            above ``TABLE_MIN_SMEAR_PX`` (see :mod:`tracking._refine_kernels`);
+            default :attr:`sampled_default`.
         """
         n = len(data)
         params = np.zeros((n, rk.N_PARAMS))
@@ -154,14 +162,18 @@ class SphereFitter:
                  np.ascontiguousarray(np.nan_to_num(np.asarray(smear_px, float)).reshape(n, 2)))
         rk.fit_batch(data, wbase, origins, params, bc, self.tau, er, cg, self.nodes, self.weights,
                      _H_PX, self.r_min, self.r_max, self.max_iter, self.n_tab, err, chi2, status,
-                     iters, smear)
+                     iters, smear,
+                     1 if (self.sampled_default if sampled is None else sampled) else 0)
         return FitResult(uv_px=params[:, :2].copy(), radius_px=params[:, 2].copy(),
                          background=params[:, 3:9].copy(), offset=params[:, 9].copy(),
                          err=err, chi2=chi2, status=status,
                          iterations=iters)
 
-    def model(self, shape, origin, uv_px, radius_px, background, offset=0.0, smear_px=(0, 0)):
-        """The model window (rows, cols) for given parameters (for QA and tests)."""
+    def model(self, shape, origin, uv_px, radius_px, background, offset=0.0, smear_px=(0, 0),
+              *, sampled=False):
+        """The model window (rows, cols) for given parameters (for QA and tests).
+
+        ``sampled``: the exposure mean by sub-positions (see :meth:`fit`)."""
         bc, er, cg = self.window_parameters(uv_px)
         out = np.empty(shape)
         tab = np.empty(self.n_tab)
@@ -173,7 +185,8 @@ class SphereFitter:
         p[9] = offset
         rk.model_window(shape[0], shape[1], float(origin[0]), float(origin[1]), p, bc[0],
                         self.tau, er[0, 0], er[0, 1], cg[0], self.nodes, self.weights, _H_PX, out,
-                        tab, tab2, tab3, float(smear_px[0]), float(smear_px[1]))
+                        tab, tab2, tab3, float(smear_px[0]), float(smear_px[1]),
+                        1 if sampled else 0)
         return out
 
 
