@@ -656,6 +656,16 @@ class _Run:
         if upto <= self.written:
             return
         cols, _, _ = self.columns(upto)
+        # a size-only depth may put a sample beyond the tumbler, which the track file
+        # refuses (trackfile.RADIUS_MARGIN_FRACTION): write it as lost, its u, v kept
+        from tumblerlab.trackfile import RADIUS_MARGIN_FRACTION
+
+        r = np.sqrt(cols["x"] ** 2 + cols["y"] ** 2 + cols["z"] ** 2)
+        with np.errstate(invalid="ignore"):
+            beyond = r > (1.0 + RADIUS_MARGIN_FRACTION) * self.g.tumbler_radius_m
+        for c in ("x", "y", "z"):
+            cols[c] = np.where(beyond, np.nan, cols[c])
+        cols["flags"] = np.where(beyond, cols["flags"] | FLAG_LOST, cols["flags"]).astype(np.uint8)
         self.writer.append(self.name, **{k: v[self.written:upto] for k, v in cols.items()})
         self.written = upto
 
