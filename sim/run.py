@@ -176,6 +176,13 @@ class Run:
             "packing_fraction_assumed": sc.bed.packing_fraction,
             "dt_s": self.dt, "threads": self.threads,
         })
+        choice = sc.time_step_choice
+        if choice is not None:        # [time] time_step_s = "auto": what chose dt
+            self.results["time_step_auto"] = {
+                "divisor": choice.divisor, "tolerance": choice.tolerance,
+                "error": choice.error, "errors": choice.errors,
+                "paper_error": choice.paper_error,
+                "speedup_vs_paper": choice.speedup_vs_paper}
         if not sc.tracers:
             self._warn("the scene has no [[tracer]] (tracer = []): the output holds no tracer "
                        "track" + ("" if sc.output.bed_track_fraction > 0 else

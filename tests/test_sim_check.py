@@ -181,3 +181,15 @@ def test_a_declared_number_accepts_only_its_words():
         check_value(meta, "auto ", "a.toml: [time]", "time_step_s")
     with pytest.raises(ConfigError):
         check_value(number(0.0, 1.0), "auto", "a.toml: [time]", "time_step_s")
+
+
+def test_a_run_records_what_chose_its_step(tmp_path):
+    from sim.output import read_results
+    from sim.tumbler import run_scene
+
+    scene = parse_scene(TINY.format(tol=0.02), "tiny.toml")
+    res = run_scene(scene, tmp_path / "run.h5", threads=1, progress=False, duration_s=0.01)
+    assert res.status == "finished"
+    auto = read_results(tmp_path / "run.h5")["time_step_auto"]
+    assert auto["divisor"] == 10 and auto["tolerance"] == 0.02
+    assert auto["error"] <= 0.02 and auto["speedup_vs_paper"] == 5.0
