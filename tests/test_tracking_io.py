@@ -96,12 +96,15 @@ def test_timestamps_csv_beside_named_and_bad(tmp_path):
 def test_video_presentation_times_and_csv_beside_it(tmp_path):
     import cv2
 
-    vw = cv2.VideoWriter(str(tmp_path / "v.avi"), cv2.VideoWriter_fourcc(*"MJPG"), 25.0,
-                         (48, 32))
-    for k in range(8):
-        vw.write(np.full((32, 48, 3), 20 * k, np.uint8))
-    vw.release()
-    with open_stack(tmp_path / "v.avi") as src:
+    for name, codec in (("v.mp4", "mp4v"), ("v.avi", "MJPG")):
+        vw = cv2.VideoWriter(str(tmp_path / name), cv2.VideoWriter_fourcc(*codec), 25.0,
+                             (48, 32))
+        for k in range(8):
+            vw.write(np.full((32, 48, 3), 20 * k, np.uint8))
+        vw.release()
+    with open_stack(tmp_path / "v.avi") as src:     # AVI: no per-frame times to read
+        assert src.timestamps_s is None and len(src) == 8
+    with open_stack(tmp_path / "v.mp4") as src:
         assert "presentation times" in src.timestamps_from
         np.testing.assert_allclose(src.timestamps_s - src.timestamps_s[0], np.arange(8) / 25.0,
                                    atol=1e-6)

@@ -501,7 +501,7 @@ class VideoStack(FrameSource):
     @property
     def timestamps_s(self):
         """Presentation time [s] of every frame (``CAP_PROP_POS_MSEC`` after each grab,
-        one pass over the video on first use), or None when the video has none."""
+        one pass over the video on first use), or None when the video has none (AVI)."""
         if self._pts is None:
             self._pts = self._read_pts()
         return self._pts[0]
@@ -526,6 +526,10 @@ class VideoStack(FrameSource):
     def _read_pts(self):
         import cv2
 
+        if self.path.suffix.lower() == ".avi":
+            # AVI has no per-frame times (its PTS is i / FPS by construction): skip the pass,
+            # which costs about as much as decoding the video
+            return None, None
         cap = cv2.VideoCapture(str(self.path))
         pts = []
         try:
