@@ -176,11 +176,15 @@ def run_rate(rate, args, out, view="top"):
                flagged=int((found & low).sum()),
                unflagged_over_5mm=int(np.sum(ok & (e3 > 5e-3))),
                lateral_rms_mm=[rms(err[ok, k]) for k in lat],
+               lateral_rms_all_found_mm=[rms(err[found, k]) for k in lat],
                depth_rms_unflagged_mm=rms(err[ok, depth_k]),
                depth_rms_all_found_mm=rms(err[found, depth_k]),
                depth_rms_fixed_bed_mm=rms(err[fixed, depth_k]),
                sigma_ratio=[float(np.sqrt(np.mean((err[ok, k] / sig[ok, k]) ** 2)))
                             for k in range(3)],
+               sigma_ratio_all_found=[
+                   float(np.sqrt(np.mean((err[found, k] / sig[found, k]) ** 2)))
+                   for k in range(3)],
                segments=len(res.solid.segments) if res.solid else 0,
                circulations_found=circ_found, circulations_true=circ_true,
                circulation_status=statuses,
