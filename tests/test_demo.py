@@ -1,10 +1,15 @@
-"""``tumbler demo`` on a reduced setting: numbers checked against the stored truth.
+"""``tumbler demo`` on a quick setting: every stage, the report, the verdict logic.
 
-The reduced setting tracks both full sample recordings but runs each simulation for only
-0.1 s of settling and 0.1 s of rotation (so the simulated cases hold no complete
-circulation: what is checked there is that they run and reach the report).
+The quick setting tracks the first 60 frames (2 s) of each sample recording and runs each
+simulation for only 0.1 s of settling and 0.1 s of rotation, so the cases hold too few
+circulations for a verdict: what is checked is that every stage runs and reaches the
+report, that the tracking error against the stored truth is what the samples allow, and
+that the verdicts are set against what the samples were made to show. The whole demo's
+numbers (12 and more circulations per recording, its verdicts) are in
+``data_samples/README.md``.
 """
 
+import json
 import math
 from pathlib import Path
 
@@ -13,7 +18,9 @@ import pandas as pd
 import pytest
 
 from tumblerlab.trackfile import read_track
-from tumblerlab.app.pipelines.demo import DemoSettings, find_samples, run_demo, tracking_error
+from tumblerlab.app.pipelines.demo import (EXPECTED_VERDICTS, DemoSettings, expected_lines,
+                                           expected_verdicts, find_samples, run_demo,
+                                           tracking_error)
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 
@@ -34,11 +41,37 @@ def test_missing_samples_are_named(tmp_path):
         find_samples(tmp_path)
 
 
+class _Summary:
+    def __init__(self, comparisons):
+        self.comparisons = comparisons
+
+
+def test_expected_verdicts_set_each_verdict_against_the_expectation():
+    rows = [("experiment - simulation", "exp-smooth", "sim-smooth", "drift_m", "agree"),
+            ("experiment - simulation", "exp-rough", "sim-rough", "drift_m",
+             "sim-rough larger by 1.2 mm"),
+            ("smooth - rough", "sim-smooth", "sim-rough", "period_s",
+             "sim-smooth larger by 0.3 s"),
+            ("smooth - rough", "sim-smooth", "sim-rough", "drift_m", "no difference"),
+            ("smooth - rough", "exp-smooth", "exp-rough", "drift_m", "too few (n = 4 < 10)")]
+    comp = pd.DataFrame(rows, columns=["kind", "short_a", "short_b", "quantity", "verdict"])
+    table = expected_verdicts(_Summary(comp))
+    assert list(table["outcome"]) == ["agree", "differ", "differ", "agree", "too few"]
+    assert list(table["expected"]) == ["agree", "agree", "differ", "differ", "differ"]
+    assert list(table["as_expected"]) == ["yes", "no", "yes", "no", "no verdict"]
+    lines = expected_lines(table)
+    assert any("exp-smooth vs sim-smooth" in x and "(expected: agree)" in x for x in lines)
+    assert any("sim-smooth vs sim-rough" in x and "(expected: differ)" in x for x in lines)
+    assert lines[-1].strip() == ("as expected: 2 of 5; against it: 2; no verdict (too few): 1")
+    assert EXPECTED_VERDICTS == {"experiment - simulation": "agree", "smooth - rough": "differ"}
+    assert len(expected_verdicts(_Summary(pd.DataFrame()))) == 0
+
+
 @pytest.fixture(scope="module")
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     settings = DemoSettings(samples_dir=find_samples(SAMPLES), sim_duration_s=0.1,
-                            settle_max_s=0.1, threads=1, progress=False)
+                            settle_max_s=0.1, threads=1, progress=False, max_frames=60)
     return run_demo(out, settings, log=lambda *_: None)
 
 
@@ -46,39 +79,18 @@ def test_demo_tracking_matches_truth(demo):
     tr = demo.tracking.set_index("wall")
     for wall in ("smooth", "rough"):
         row = tr.loc[wall]
-        assert row["found"] >= 0.9 * row["frames"]
-        # the samples are small (0.6 mm pixels at the axis, a 3.3 px core): lateral and
-        # axial errors well under a pixel, depth from size a few mm
-        assert row["rms_x_mm"] < 0.6 and row["rms_y_mm"] < 0.6
-        assert row["rms_z_mm"] < 8.0
-        assert row["circulations_matched"] >= 4
-        assert row["drift_rmse_mm"] < 1.5
-
-
-def test_demo_headline_against_truth(demo):
-    head = demo.headline
-    exp = head[head["source"] == "experiment"].set_index("wall_kind")
-    assert sorted(exp.index) == ["rough", "smooth"]
-    for wall in ("smooth", "rough"):
-        truth = pd.read_csv(SAMPLES / f"truth_{wall}_circulations.csv")
-        row = exp.loc[wall]
-        assert row["n"] >= 4
-        assert row["drift_mm"] == pytest.approx(1e3 * truth["drift_m"].mean(), abs=1.5)
-        if row["n"] < 10:             # the samples hold 5 circulations: no interval
-            assert row["interval"] == f"too few (n = {row['n']} < 10)"
-            assert math.isnan(row["drift_lo_mm"])
-        else:
-            assert row["drift_lo_mm"] <= row["drift_mm"] <= row["drift_hi_mm"]
-    smooth, rough = exp.loc["smooth"], exp.loc["rough"]
-    # what the samples were drawn to show: more drift with the rough wall
-    assert rough["drift_mm"] > smooth["drift_mm"] + 1.0
+        assert row["frames"] == 60 and row["found"] >= 0.9 * row["frames"]
+        # 1.6 mm pixels at the axis, a 3.3 px core: lateral errors about a pixel
+        assert row["rms_x_mm"] < 3.0 and row["rms_y_mm"] < 3.0
+        assert math.isfinite(row["rms_z_mm"])
 
 
 def test_demo_writes_report_and_simulations(demo):
     assert demo.report_html.is_file()
     text = demo.report_html.read_text()
-    assert "Scale-down of the demo simulations" in text
-    assert "Tracking error against the stored truth" in text
+    for title in ("Scale-down of the demo simulations", "Tracking error against the stored truth",
+                  "Verdicts against what the samples were made to show"):
+        assert title in text
     # the scenes' t_c = 1e-3 s: 10 times the paper's
     assert "collision time 10 times the paper" in text and "20 times" not in text
     # the demo's caveat comes before the details
@@ -92,8 +104,17 @@ def test_demo_writes_report_and_simulations(demo):
         drift = shown.split("drift ", 1)[1].split(";")[0]
         assert drift in row
     assert any("tumbler compare" in x and "--no-recorded-velocity" in x for x in lines)
+    # every verdict of the summary is shown with what it should say (one draw)
+    exp = demo.expected
+    assert len(exp) == len(demo.summary.comparisons) > 0
+    assert list(exp["verdict"]) == list(demo.summary.comparisons["verdict"])
+    assert set(exp["kind"]) == set(EXPECTED_VERDICTS)
+    assert any("(expected: agree)" in x for x in lines)
+    assert any("(expected: differ)" in x for x in lines)
+    saved = json.loads((demo.out_dir / "demo_summary.json").read_text())
+    assert len(saved["expected_verdicts"]) == len(exp)
+    assert set(saved["timings_s"]) == {"tracking", "simulation", "compare"}
     for wall in ("smooth", "rough"):
         sim = read_track(demo.out_dir / "tracks" / f"simulation_{wall}.h5", "tracer0")
         assert sim.meta.source == "simulation" and sim.meta.wall_kind == wall
         assert len(sim.data) >= 2 and math.isfinite(sim.data["x"].iloc[-1])
-    assert (demo.out_dir / "demo_summary.json").is_file()

@@ -12,7 +12,8 @@ import pandas as pd
 
 from compare.kinematic import kinematic_metadata, kinematic_track
 from tumblerlab.app.cli import main
-from tumblerlab.app.pipelines.demo import DEMO_CIRCULATION, cli_equivalent, demo_report
+from tumblerlab.app.pipelines.demo import (DEMO_CIRCULATION, cli_equivalent, demo_report,
+                                           expected_verdicts)
 from tumblerlab.trackfile import write_track
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -38,9 +39,15 @@ def _write(folder):
 def test_tutorial_command_reproduces_the_demo(tmp_path):
     tracks = tmp_path / "tracks"
     _write(tracks)
-    demo = demo_report(tracks, tmp_path / "demo")
+    demo = demo_report(tracks, tmp_path / "demo", expected=True)
     command = cli_equivalent(tracks, tmp_path / "cli")
-    assert "--experiment-smoothing-s 0.25" in command and "--no-recorded-velocity" in command
+    assert "--experiment-smoothing-s 0.1" in command and "--no-recorded-velocity" in command
+    assert "--bed-tolerance-m-s 0.12" in command
+    # the report's section of expected verdicts shows the summary's own verdicts
+    text = (tmp_path / "demo" / "report.html").read_text()
+    assert "Verdicts against what the samples were made to show" in text
+    for verdict in expected_verdicts(demo.summary)["verdict"]:
+        assert verdict in text
     assert main(shlex.split(command)[1:] + ["--no-progress"]) == 0
     for name in ("summary.csv", "summary_comparisons.csv"):
         a = pd.read_csv(tmp_path / "demo" / name)
@@ -60,5 +67,7 @@ def test_tutorial_command_reproduces_the_demo(tmp_path):
 
 def test_readme_tutorial_gives_the_demo_options():
     text = (ROOT / "README.md").read_text()
-    assert DEMO_CIRCULATION == {"experiment_smoothing_s": 0.25, "use_recorded_velocity": False}
-    assert "--experiment-smoothing-s 0.25" in text and "--no-recorded-velocity" in text
+    assert DEMO_CIRCULATION == {"experiment_smoothing_s": 0.1, "use_recorded_velocity": False,
+                                "bed_tolerance_m_s": 0.12}
+    assert "--experiment-smoothing-s 0.1" in text and "--no-recorded-velocity" in text
+    assert "--bed-tolerance-m-s 0.12" in text

@@ -3,12 +3,18 @@
 1. Track both sample X-ray recordings (smooth and rough wall) with
    :func:`tracking.track`, and measure the tracking error against the truth
    stored beside them (positions, and per-circulation drift and displacement).
-2. Run the two matching simulations (the sample scene files, scaled down so
-   that the demo finishes in minutes; see ``data_samples/README.md``) with
+   The recordings are rendered by an independent renderer from simulated
+   paths of the demo's own two scenes, run with other seeds
+   (``data_samples/make_samples.py``).
+2. Run the two simulations (the sample scene files, scaled down so that the
+   demo finishes in minutes; see ``data_samples/README.md``) with
    :func:`sim.tumbler.run_scene`.
 3. Split every path into circulations and write the comparison report with
    :func:`compare.load_circulations` and :func:`compare.build_report`, with a
-   section that states the scale-down and its cost in accuracy.
+   section that states the scale-down and its cost in accuracy, and the
+   verdicts next to what the samples were made to show
+   (:data:`EXPECTED_VERDICTS`): experiment against simulation should agree
+   (the same scene), smooth against rough should differ.
 
 The comparison takes its options through the same builders as ``tumbler compare``
 (:mod:`tumblerlab.app.pipelines.options`, from :data:`DEMO_CIRCULATION` and
@@ -35,15 +41,25 @@ import pandas as pd
 from tumblerlab.errors import TumblerError
 
 __all__ = ["DemoSettings", "DemoResult", "find_samples", "run_demo", "tracking_error",
-           "demo_report",
+           "demo_report", "expected_verdicts", "EXPECTED_VERDICTS",
            "DEMO_CIRCULATION", "DEMO_REPORT", "cli_equivalent", "PAPER_COLLISION_TIME_S"]
 
 #: The circulation options of the demo, keyed as ``tumbler compare``'s flags
-#: (:data:`tumblerlab.app.pipelines.options.CIRCULATION`). X-ray tracks at 8 frames/s are
-#: smoothed over 0.25 s (2 samples); the simulated beds of soft 8 mm beads rattle, so
+#: (:data:`tumblerlab.app.pipelines.options.CIRCULATION`). X-ray tracks at 30 frames/s are
+#: smoothed over 0.1 s (3 samples); the simulated beds of soft 8 mm beads rattle, so
 #: fixed bed and flowing layer are told from position differences (over the 0.05 s
-#: samples), not from the recorded velocities.
-DEMO_CIRCULATION = {"experiment_smoothing_s": 0.25, "use_recorded_velocity": False}
+#: samples), not from the recorded velocities; and at 30 rpm the bed slips against the
+#: smooth wall (its fixed bed turns 20-40 % slower than the wall and rattles), so a
+#: fixed-bed sample may move up to 0.12 m/s (0.55 omega R) relative to the solid body, not
+#: 0.2 omega R (with 0.09 m/s the smooth recording's truth splits into 4 complete
+#: circulations and 2 with a missed start, with 0.12 m/s into 9).
+DEMO_CIRCULATION = {"experiment_smoothing_s": 0.1, "use_recorded_velocity": False,
+                    "bed_tolerance_m_s": 0.12}
+
+#: What each comparison should say, by the way the samples were made: the recordings are
+#: the demo's own scenes run with other seeds (experiment against simulation: agree), and
+#: the two walls are two different scenes (smooth against rough: differ).
+EXPECTED_VERDICTS = {"experiment - simulation": "agree", "smooth - rough": "differ"}
 
 #: The report options of the demo, keyed as ``tumbler compare``'s flags.
 DEMO_REPORT = {"title": "tumblerlab demo: smooth and rough walls, X-ray samples and "
@@ -64,8 +80,8 @@ def cli_equivalent(tracks_dir, report_dir) -> str:
     return shlex.join(argv)
 
 WALLS = ("smooth", "rough")
-SAMPLE_FILES = ("xray_{w}.tif", "geometry_{w}.toml", "truth_{w}.h5",
-                "truth_{w}_circulations.csv", "sim_{w}.toml")
+SAMPLE_FILES = ("xray_{w}.tif", "xray_{w}_flat.tif", "xray_{w}_dark.tif", "geometry_{w}.toml",
+                "truth_{w}.h5", "truth_{w}_circulations.csv", "sim_{w}.toml")
 
 
 @dataclass
@@ -84,6 +100,9 @@ class DemoSettings:
         Engine threads.
     progress : bool
         Show progress bars.
+    max_frames : int, optional
+        Track only the first frames of each recording (a quick run; the whole
+        recording by default).
     """
 
     samples_dir: Path
@@ -91,6 +110,7 @@ class DemoSettings:
     settle_max_s: float | None = None
     threads: int | None = None
     progress: bool = True
+    max_frames: int | None = None
 
 
 @dataclass
@@ -104,6 +124,7 @@ class DemoResult:
     timings_s: dict = field(default_factory=dict)
     summary: object = None
     command: str = ""
+    expected: pd.DataFrame | None = None
 
     def summary_lines(self) -> list[str]:
         lines = [f"report: {self.report_html}", "", "tracking error against the stored truth:"]
@@ -116,6 +137,8 @@ class DemoResult:
         if self.summary is not None:                  # the report's own table, one draw
             lines += self.summary.console_lines()
         lines.append("")
+        if self.expected is not None and len(self.expected):
+            lines += expected_lines(self.expected) + [""]
         if self.command:
             lines += ["the same comparison from the command line:", f"  {self.command}", ""]
         total = sum(self.timings_s.values())
@@ -176,15 +199,34 @@ def tracking_error(tracked, truth, tracked_circ=None, truth_circ=None) -> dict:
     return out
 
 
+def _first_frames(stack: Path, n: int, out: Path) -> Path:
+    """The first ``n`` frames of ``stack`` as a TIFF ``out`` (description kept)."""
+    import tifffile
+
+    with tifffile.TiffFile(stack) as tif:
+        frames = np.stack([p.asarray() for p in tif.pages[:n]])
+        rate = (tif.shaped_metadata or [{}])[0].get("frame_rate_hz")
+    tifffile.imwrite(out, frames, metadata={"frame_rate_hz": rate} if rate else None,
+                     photometric="minisblack")
+    return out
+
+
 def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
     from tracking import track
 
     results = {}
     for wall in WALLS:
-        log(f"[track] {wall}: xray_{wall}.tif")
-        res = track(samples / f"xray_{wall}.tif", samples / f"geometry_{wall}.toml",
+        stack = samples / f"xray_{wall}.tif"
+        if settings.max_frames:
+            work = tracks_dir.parent / "recordings"
+            work.mkdir(exist_ok=True)
+            stack = _first_frames(stack, settings.max_frames, work / stack.name)
+        log(f"[track] {wall}: {stack.name}" + (f" (first {settings.max_frames} frames)"
+                                                 if settings.max_frames else ""))
+        res = track(stack, samples / f"geometry_{wall}.toml",
                     tracks_dir / f"experiment_{wall}.h5", qa_dir=tracks_dir / f"qa_{wall}",
-                    progress=settings.progress)
+                    flat=samples / f"xray_{wall}_flat.tif",
+                    dark=samples / f"xray_{wall}_dark.tif", progress=settings.progress)
         results[wall] = res
     return results
 
@@ -211,9 +253,6 @@ def _run_simulations(samples: Path, tracks_dir: Path, settings: DemoSettings, lo
 
 def _scale_down_section(samples: Path, sims) -> tuple:
     """The report section (title, text, table) that states the scale-down and its cost."""
-    from tumblerlab.trackfile import read_metadata
-
-    exp = read_metadata(samples / "truth_smooth.h5")
     rows = []
     for wall, (scene, res) in sims.items():
         rows.append({"wall": wall, "tumbler radius (mm)": f"{scene.tumbler.radius_m * 1e3:g}",
@@ -222,40 +261,109 @@ def _scale_down_section(samples: Path, sims) -> tuple:
                      "bed particles": res.results.get("n_bed", "?"),
                      "collision time (s)": f"{scene.contact.collision_time_s:g}",
                      "omega (rad/s)": f"{scene.tumbler.omega_rad_s:.3g}",
+                     "omega (rpm)": f"{scene.tumbler.omega_rad_s * 60 / (2 * math.pi):.3g}",
+                     "Froude number": f"{scene.tumbler.omega_rad_s ** 2 * scene.tumbler.radius_m / 9.81:.2g}",
                      "rotation simulated (s)": f"{res.time_s:g}"})
     t_c = {scene.contact.collision_time_s for scene, _ in sims.values()}
     ratio = " or ".join(f"{t / PAPER_COLLISION_TIME_S:.3g}" for t in sorted(t_c))
+    scene = next(iter(sims.values()))[0]
+    d_ratio = scene.tumbler.radius_m * 2 / scene.bed.diameter_m
     text = (
-        f"The sample recordings follow the paper's experiment: R = "
-        f"{exp.tumbler_radius_m * 1e3:g} mm, {exp.bed_particle_diameter_m * 1e3:g} mm beds, "
-        f"{exp.omega_rad_s:.3g} rad/s, a {exp.tracer_diameter_m * 1e3:g} mm tracer. To finish "
-        "in minutes on two cores, the demo simulations keep the tumbler, fill and rotation "
-        "rate but scale the particles up and soften the contacts (table). "
-        "Costs in accuracy: (1) D/d is several times smaller than the experiment's 70, and the "
-        "paper's Fig. 22 shows that smooth-minus-rough differences grow with particle size, "
-        "so the simulated differences are larger than at the experiment's scale; (2) a "
-        f"collision time {ratio} times the paper's {PAPER_COLLISION_TIME_S:g} s makes "
-        f"overlaps about {ratio} times larger "
-        "(still a few per cent of d) and changes the free-surface angle and circulation "
-        "period by amounts that `tumbler study` measures; (3) a few seconds of rotation "
-        "start from a freshly settled bed, before the flow is fully steady, and give about "
-        "one circulation per tagged particle; (4) the rough wall's particles are at the "
-        "scene's bound of 6 mm; (5) at D/d = 17 the bed slips against the smooth wall (it "
-        "turns slower than the tumbler), so fewer of its samples count as fixed bed and "
-        "fewer circulations are complete than with the rough wall (see the report's "
-        "classification check). Agreement between these simulations and the recordings "
-        "is therefore not expected: the demo shows the pipeline, not a validation. The "
-        "validation at the paper's scale is bench/validate_paper.py.")
+        "The paper's experiment (d'Ortona et al. 2015) turns a 14 cm sphere 30 % full of 2 mm "
+        "glass beads at 6.5 rpm. To finish in minutes on two cores, the demo's two scenes "
+        "keep the tumbler and the fill but use 8 mm beads, 30 rpm (a circulation in about "
+        "2 s instead of 5) and softer contacts (table); the sample recordings are rendered "
+        "from runs of these same scenes with other seeds, so experiment and simulation are "
+        "at one scale here. Costs in accuracy against the paper: (1) D/d = "
+        f"{d_ratio:.3g} instead of 70, and the paper's Fig. 22 shows that smooth-minus-rough "
+        "differences grow with particle size; (2) a Froude number of 0.07 instead of 0.003: "
+        "a faster, more curved flowing layer; (3) a collision time "
+        f"{ratio} times the paper's {PAPER_COLLISION_TIME_S:g} s makes overlaps about "
+        f"{ratio} times larger (still a few per cent of d) and changes the free-surface "
+        "angle and circulation period by amounts that `tumbler study` measures; (4) the "
+        "demo's simulations rotate a few seconds from a freshly settled bed, before the flow "
+        "is fully steady, and give one or two circulations per tagged particle, where the "
+        "recordings' runs rotate for 19 s; (5) the rough wall's particles are at the scene's "
+        "bound of 6 mm. The demo therefore shows that the tool chain recovers a known flow "
+        "from X-ray recordings, not that the simulation reproduces the paper's experiment; "
+        "that validation is bench/validate_paper.py.")
     return ("Scale-down of the demo simulations", text, pd.DataFrame(rows))
 
 
 #: The demo's own caveat, first in the report's list.
 DEMO_CAVEAT = (
-    "This is not a validation. The sample recordings are synthetic: rendered from a "
-    "kinematic model whose drift and displacement were prescribed (data_samples/README.md), "
-    "with 2 mm beads, and each holds only 5 complete circulations; the demo simulations are "
-    "scaled down to 8 mm beads to run in minutes. Experiment against simulation therefore "
-    "shows the pipeline at work, not whether the simulation reproduces the experiment.")
+    "This is not a validation against a laboratory. The sample recordings are rendered by "
+    "an independent renderer (tests/xray_truth.py: every bead of a simulated bed, "
+    "frame-long exposures, scatter, noise) from simulated tracer paths of the demo's own two "
+    "scenes, run with other seeds (data_samples/README.md). So experiment against "
+    "simulation should agree and smooth against rough should differ (see 'Verdicts against "
+    "what the samples were made to show'); a verdict against that expectation points at "
+    "the tool chain (tracking, circulation splitting, statistics) or at too few "
+    "circulations, not at the physics. Both are scaled down from the paper's experiment "
+    "(8 mm beads, 30 rpm).")
+
+
+def _outcome(verdict: str) -> str:
+    """A summary verdict in one word: ``agree``, ``differ`` or ``too few``."""
+    if verdict.startswith("too few"):
+        return "too few"
+    return "agree" if verdict in ("agree", "no difference") else "differ"
+
+
+def expected_verdicts(summary) -> pd.DataFrame:
+    """The summary's verdicts next to :data:`EXPECTED_VERDICTS`.
+
+    Returns
+    -------
+    pandas.DataFrame
+        One row per compared pair and quantity: ``kind``, ``short_a``, ``short_b``,
+        ``quantity``, ``verdict`` (the summary's words), ``outcome`` (``agree``,
+        ``differ`` or ``too few``), ``expected`` and ``as_expected`` ("yes", "no", or
+        "no verdict" for too few circulations).
+    """
+    comp = summary.comparisons
+    cols = ["kind", "short_a", "short_b", "quantity", "verdict", "outcome", "expected",
+            "as_expected"]
+    if comp is None or not len(comp):
+        return pd.DataFrame(columns=cols)
+    out = comp[["kind", "short_a", "short_b", "quantity", "verdict"]].copy()
+    out["outcome"] = out["verdict"].map(_outcome)
+    out["expected"] = out["kind"].map(EXPECTED_VERDICTS)
+    out["as_expected"] = np.where(out["outcome"] == "too few", "no verdict",
+                                  np.where(out["outcome"] == out["expected"], "yes", "no"))
+    return out[cols].reset_index(drop=True)
+
+
+def expected_lines(expected: pd.DataFrame) -> list[str]:
+    """Console lines: each verdict with what it should say."""
+    from compare.summary import SUMMARY_QUANTITIES
+
+    lines = ["verdicts against what the samples were made to show:"]
+    for (kind, a, b), group in expected.groupby(["kind", "short_a", "short_b"], sort=False):
+        parts = "; ".join(f"{SUMMARY_QUANTITIES[r['quantity']][0]} {r['verdict']}"
+                          for r in group.to_dict("records"))
+        lines.append(f"  {a} vs {b}: {parts} (expected: {EXPECTED_VERDICTS[kind]})")
+    counts = expected["as_expected"].value_counts()
+    lines.append(f"  as expected: {counts.get('yes', 0)} of {len(expected)}; against it: "
+                 f"{counts.get('no', 0)}; no verdict (too few): {counts.get('no verdict', 0)}")
+    return lines
+
+
+def _expected_section(expected: pd.DataFrame) -> tuple:
+    """The report section (title, text, table) of the verdicts against the expectation."""
+    from compare.summary import SUMMARY_QUANTITIES
+
+    table = expected.assign(quantity=expected["quantity"].map(
+        lambda q: SUMMARY_QUANTITIES[q][0]))
+    table = table.rename(columns={"short_a": "a", "short_b": "b", "as_expected":
+                                  "as expected"})[["kind", "a", "b", "quantity", "verdict",
+                                                   "expected", "as expected"]]
+    text = ("The recordings are the demo's scenes run with other seeds, so experiment against "
+            "simulation is expected to agree (the same flow, sampled twice), and smooth "
+            "against rough to differ (two walls). 'No difference' where a difference is "
+            "expected can also mean that a recording's dozen circulations cannot resolve it: "
+            "see the intervals in the summary.")
+    return ("Verdicts against what the samples were made to show", text, table)
 
 
 def _headline(summary) -> pd.DataFrame:
@@ -319,7 +427,10 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
     t0 = time.perf_counter()
     log("[compare] circulations and report")
     report = demo_report(tracks_dir, out / "report", caveats=(DEMO_CAVEAT,), appendix=(
-        _tracking_section(tracking_table), _scale_down_section(samples, sims)))
+        _tracking_section(tracking_table), _scale_down_section(samples, sims)),
+        expected=True)
+    expected = expected_verdicts(report.summary)
+    expected.to_csv(out / "expected_verdicts.csv", index=False)
     headline = _headline(report.summary)
     headline.to_csv(out / "headline.csv", index=False, float_format="%.6g")
     timings["compare"] = time.perf_counter() - t0
@@ -327,19 +438,23 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
     command = cli_equivalent(tracks_dir, out / "report-cli")
     (out / "demo_summary.json").write_text(json.dumps({
         "tracking": tracking_table.to_dict(orient="records"),
-        "headline": headline.to_dict(orient="records"), "timings_s": timings,
+        "headline": headline.to_dict(orient="records"),
+        "expected_verdicts": expected.to_dict(orient="records"), "timings_s": timings,
         "command": command}, indent=2, default=float) + "\n")
     html = report.directory / "report.html"
     return DemoResult(out_dir=out, report_html=html, tracking=tracking_table, headline=headline,
-                      timings_s=timings, summary=report.summary, command=command)
+                      timings_s=timings, summary=report.summary, command=command,
+                      expected=expected)
 
 
-def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=()):
+def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=(), expected=False):
     """The demo's comparison of the track files in ``tracks_dir``: a ``ReportResult``.
 
     Options from :data:`DEMO_CIRCULATION` and :data:`DEMO_REPORT` through the builders
     ``tumbler compare`` uses, the folder read as the command reads it: the command of
     :func:`cli_equivalent` writes the same numbers (without ``caveats``, ``appendix``).
+    ``expected`` adds the section of the verdicts against :data:`EXPECTED_VERDICTS`
+    first among the appendix sections.
     """
     from compare import build_report, load_circulations
     from tumblerlab.app.pipelines.options import circulation_options, report_options
@@ -348,8 +463,23 @@ def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=()):
     ropts = report_options(DEMO_REPORT)
     data = load_circulations([tracks_dir], options, experiment_options=experiment_options,
                              segments_per_case=ropts.segments_per_case, rng=ropts.seed)
+    if expected:
+        appendix = (_expected_section(expected_verdicts(_summary(data, ropts))), *appendix)
     ropts = dataclasses.replace(ropts, caveats=tuple(caveats), appendix=tuple(appendix))
     return build_report(data, report_dir, ropts)
+
+
+def _summary(data, ropts):
+    """The summary :func:`compare.build_report` computes (same selection, seed, draw)."""
+    from compare.stats import pair_cases
+    from compare.summary import summarize
+
+    circ = data.circulations
+    selected = ropts.start_selection.select(circ[circ["status"] == "complete"]) \
+        if len(circ) else circ
+    return summarize(selected, data.metadata, pair_cases(data.metadata),
+                     confidence=ropts.confidence, n_resamples=ropts.n_resamples,
+                     seed=ropts.seed, minimum=ropts.min_circulations)
 
 
 def _tracking_section(tracking_table: pd.DataFrame) -> tuple:
