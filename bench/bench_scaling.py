@@ -9,7 +9,8 @@ dt = t_c / 50, 15 rpm, 1 and 2 threads.
 How each bed is made (the same in units of d at every size): the bed particles on a jittered
 FCC lattice (nearest neighbours 1.02 d_max apart) filling the sphere from the bottom
 (``bench_tumbler.dense_bed``), settled in the resting smooth sphere with a soft damped law
-(e = 0.3, mu = 0.3; t_c = 1e-3 s for 60.6 ms, then 4e-4 s for 4.0 ms and 2e-4 s for
+(e = 0.3, mu = 0.3; t_c = 1e-3 s, times d / 4 mm for beds below 4 mm so that overlaps stay
+a like share of d in a deeper bed, for 60.6 ms, then 4e-4 s for 4.0 ms and 2e-4 s for
 2.0 ms, each at dt = t_c / 50; the same times at every size: the collapse is a share of the
 bed's height): the lattice falls onto the wall and
 collapses into contact under gravity; it is *nearly* settled, and the contacts
@@ -87,7 +88,9 @@ def make_bed(d_m: float, path: Path, threads: int) -> dict:
     v, w = np.zeros_like(p), np.zeros_like(p)
     t0 = time.perf_counter()
     steps = 0
-    for t_c, scale in SETTLE_STAGES:
+    for k, (t_c, scale) in enumerate(SETTLE_STAGES):
+        if k == 0:   # softest stage: overlaps grow with the bed's depth in diameters
+            t_c *= min(1.0, d_m / 4e-3)
         law = ContactLaw(t_c_s=t_c, restitution=0.3, mu_particle=0.3, mu_wall=0.3)
         eng = Engine(p, v, r, rho, law, t_c / 50, walls=[SphereWall(scene.tumbler.radius_m)],
                      angular_velocities_rad_s=w, threads=threads)
@@ -195,30 +198,40 @@ def child(job: dict, args) -> dict:
 
 
 def table(results: dict) -> str:
-    """The Markdown table of every timed case, cost relative to the smallest bed's."""
+    """The Markdown table of every timed case. The cost per particle-step is taken per
+    CPU-second (wall-clock rates on a shared machine measure the load), relative to the
+    first bed of the same wall and thread count; the split is in % of the timed wall time."""
     base = results["baseline"]["max_rss_mib"]
-    lines = ["| wall | d [mm] | bed | wall particles | threads | M bed particle-steps/s "
-             "(runs) | per CPU-s | ns per particle-step: neighbour / forces (pair pass) / "
-             "integration | cost vs smallest bed | rebuilds / 1000 steps | pairs, contacts "
-             "per particle | peak RSS [MiB] (above baseline, B per particle) | load |",
-             "|" + " --- |" * 13]
+    lines = ["| wall | d [mm] | bed | wall particles | threads | M bed particle-steps/s, wall "
+             "clock (runs) | M per CPU-s | CPU ns per particle-step | cost vs first bed | "
+             "neighbour / forces (pair pass) / integration [% of wall] | rebuilds / 1000 "
+             "steps | pairs, contacts per particle | peak RSS [MiB] (above baseline; B per "
+             "particle) | load |", "|" + " --- |" * 14]
     first = {}
     for c in results["cases"]:
-        key = (c["wall_label"], c["threads"])
-        first.setdefault(key, c["M_steps_s"])
-        ns = c["ns_per_step"]
+        ns_cpu = 1e3 / c["M_steps_per_cpu_s"]
+        first.setdefault((c["wall_label"], c["threads"]), ns_cpu)
+        split = c["ns_per_step"]
+        total = 1e3 / c["M_steps_s"]
+        pct = {k: 100 * v / total for k, v in split.items()}
         extra = c["max_rss_mib"] - base
         per_particle = extra * 2 ** 20 / (c["n_bed"] + c["n_wall"])
+        runs = ", ".join(f"{x:.2f}" for x in c["M_steps_s_runs"])
         lines.append(
             f"| {c['wall_label']} | {c['d_mm']:g} | {c['n_bed']:,} | {c['n_wall']:,} | "
-            f"{c['threads']} | {c['M_steps_s']:.2f} ({', '.join(f'{x:.2f}' for x in c['M_steps_s_runs'])}) "
-            f"| {c['M_steps_per_cpu_s']:.2f} | {ns['neighbour_search']:.0f} / {ns['forces']:.0f} "
-            f"({ns['pair_forces']:.0f}) / {ns['integration']:.0f} | "
-            f"{first[key] / c['M_steps_s']:.2f} | {c['rebuilds_per_1000']:.1f} | "
+            f"{c['threads']} | {c['M_steps_s']:.2f} ({runs}) | {c['M_steps_per_cpu_s']:.2f} | "
+            f"{ns_cpu:.0f} | {ns_cpu / first[(c['wall_label'], c['threads'])]:.2f} | "
+            f"{pct['neighbour_search']:.1f} / {pct['forces']:.0f} ({pct['pair_forces']:.0f}) / "
+            f"{pct['integration']:.0f} | {c['rebuilds_per_1000']:.1f} | "
             f"{c['pairs_per_particle']:.1f}, {c['contacts_per_particle']:.2f} | "
-            f"{c['max_rss_mib']:.0f} (+{extra:.0f}, {per_particle:.0f}) | "
+            f"{c['max_rss_mib']:.0f} (+{extra:.0f}; {per_particle:.0f}) | "
             f"{c['load_before']:.1f}-{c['load_after']:.1f} |")
     return "\n".join(lines)
+
+
+def table_from(path) -> str:
+    """:func:`table` of a results file (``--table-only``)."""
+    return table(json.loads(Path(path).read_text()))
 
 
 def plan_cases(args) -> list:
@@ -254,8 +267,13 @@ def main(argv=None) -> int:
     ap.add_argument("--repeats", type=int, default=3)
     ap.add_argument("--no-fine-wall", action="store_true",
                     help="leave out the 0.25 mm rough wall around the 2 mm bed")
+    ap.add_argument("--table-only", action="store_true",
+                    help="print the table of OUT/results.json (what has been measured)")
     ap.add_argument("--job", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
+    if args.table_only:
+        print(table_from(Path(args.out) / "results.json"))
+        return 0
     if args.job:
         worker(args)
         return 0
