@@ -199,8 +199,12 @@ def test_track_into_a_read_only_folder_is_a_write_failure(read_only_folder, caps
 def test_bad_rough_wall_geometry_leaves_the_existing_output_whole(track_file, tmp_path,
                                                                   capsys):
     geometry = tmp_path / "geom.toml"
-    geometry.write_text((SAMPLES / "geometry_rough.toml").read_text().replace(
-        "wall_particle_diameter_m = 0.002", "wall_particle_diameter_m = 0.0"))
+    import re
+
+    text, n = re.subn(r"(?m)^wall_particle_diameter_m = .*$", "wall_particle_diameter_m = 0.0",
+                      (SAMPLES / "geometry_rough.toml").read_text())
+    assert n == 1
+    geometry.write_text(text)
     before = track_file.read_bytes()
     code, out = in_process(capsys, "track", SAMPLES / "xray_rough.tif", "--geometry", geometry,
                            "--flat", SAMPLES / "xray_rough_flat.tif", "-o", track_file,
