@@ -32,7 +32,8 @@ silently different number. Version 1 files (no checksums) are still read.
 Positions may be NaN only where ``flags`` has the :data:`FLAG_LOST` bit; a
 finite position must lie within the tumbler radius plus
 :data:`RADIUS_MARGIN_FRACTION` of it (a measurement may scatter past the wall,
-a wrong radius or a damaged sample may not).
+a wrong radius or a damaged sample may not). The reader refuses a file that breaks
+this; the writer refuses, before writing, samples that would.
 """
 
 from __future__ import annotations
