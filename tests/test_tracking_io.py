@@ -195,6 +195,24 @@ def test_without_timestamps_the_gap_is_invisible(dropped_recording):
     np.testing.assert_allclose(res.columns["t"], np.arange(len(keep)) / RATE + 0.5 / RATE)
 
 
+def test_cli_track_with_a_named_timestamps_csv(dropped_recording):
+    import subprocess
+    import sys
+
+    g, rs, keep, d = dropped_recording
+    (d / "g.toml").write_text(g.to_toml())
+    (d / "named.csv").write_text("\n".join(f"{k / RATE:.9f}" for k in keep))
+    proc = subprocess.run([sys.executable, "-m", "tumblerlab.app.cli", "track",
+                           str(d / "kept.tif"), "--geometry", str(d / "g.toml"), "-o",
+                           str(d / "cli.h5"), "--flat", str(rs.flat_path), "--dark",
+                           str(rs.dark_path), "--timestamps", str(d / "named.csv"),
+                           "--no-progress"], capture_output=True, text=True)
+    assert proc.returncode == 0, proc.stderr
+    assert "11 dropped frames (after frame:count 49:8 91:3)" in proc.stdout
+    warned = [ln for ln in proc.stderr.splitlines() if "dropped frames" in ln]
+    assert len(warned) == 1 and "named.csv" in warned[0]
+
+
 def test_truncated_tiff_is_tracked_with_one_warning(tmp_path, capsys):
     g = _geometry()
     path = circulation_path(g, 20, RATE, radii_m=(0.05,))
