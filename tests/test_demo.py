@@ -5,8 +5,7 @@ simulation for only 0.1 s of settling and 0.1 s of rotation, so the cases hold t
 circulations for a verdict: what is checked is that every stage runs and reaches the
 report, that the tracking error against the stored truth is what the samples allow, and
 that the verdicts are set against what the samples were made to show. The whole demo's
-numbers (12 and more circulations per recording, its verdicts) are in
-``data_samples/README.md``.
+numbers (circulations per recording, its verdicts) are in ``data_samples/README.md``.
 """
 
 import json

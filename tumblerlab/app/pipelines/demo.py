@@ -283,7 +283,7 @@ def _scale_down_section(samples: Path, sims) -> tuple:
         "angle and circulation period by amounts that `tumbler study` measures; (4) the "
         "demo's simulations rotate a few seconds from a freshly settled bed, before the flow "
         "is fully steady, and give one or two circulations per tagged particle, where the "
-        "recordings' runs rotate for 19 s; (5) the rough wall's particles are at the scene's "
+        "recordings' runs rotate for 25 s; (5) the rough wall's particles are at the scene's "
         "bound of 6 mm. The demo therefore shows that the tool chain recovers a known flow "
         "from X-ray recordings, not that the simulation reproduces the paper's experiment; "
         "that validation is bench/validate_paper.py.")
