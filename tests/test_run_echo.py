@@ -71,8 +71,29 @@ def test_track_echoes_rotation_and_count(tmp_path, capsys, monkeypatch):
                  "--no-progress"]) == 2
     line = next(x for x in capsys.readouterr().out.splitlines()
                 if x.startswith("tumbler track: omega"))
-    assert "6.5 rpm" in line and "Froude number 0.00331" in line
-    assert f"about {bed_particle_count(0.07, 0.3, 0.002, 0.0, 0.6):,} beads of 2 mm" in line
+    from tumblerlab.config import read_toml
+    from tumblerlab.frame import rad_s_to_rpm
+
+    geo = read_toml(SAMPLES / "geometry_smooth.toml")[1]
+    omega = _find(geo, "omega_rad_s")
+    d = _find(geo, "bed_particle_diameter_m")
+    assert f"{float(rad_s_to_rpm(omega)):.4g} rpm" in line
+    assert f"Froude number {froude_number(omega, _find(geo, 'radius_m')):.3g}" in line
+    count = bed_particle_count(_find(geo, "radius_m"), _find(geo, "fill_fraction"), d, 0.0, 0.6)
+    assert f"about {count:,} beads of {d * 1e3:g} mm" in line
+
+
+def _find(table, key):
+    """The value of ``key`` in a nested TOML table (the sample geometry's)."""
+    if key in table:
+        return table[key]
+    for value in table.values():
+        if isinstance(value, dict):
+            try:
+                return _find(value, key)
+            except KeyError:
+                pass
+    raise KeyError(key)
 
 
 def test_rotation_line_without_omega():
