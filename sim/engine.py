@@ -452,7 +452,7 @@ class Engine:
             raise InstabilityError(
                 f"DEM unstable at step {step} (t = {t:.6g} s): an overlap of {100 * ratio:.1f} % "
                 f"of the smaller diameter (limit {100 * MAX_OVERLAP_RATIO:.0f} %); reduce dt_s "
-                f"or the speeds, or increase t_c_s")
+                f"or the speeds, or decrease t_c_s (a stiffer contact overlaps less)")
         vmax = float(np.sqrt(np.max(np.einsum("ij,ij->i", self._vel, self._vel))))
         if vmax * self.dt_s > 0.1 * self._min_diameter:
             raise InstabilityError(

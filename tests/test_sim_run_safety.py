@@ -366,7 +366,8 @@ def test_too_stiff_for_its_step_is_told_a_smaller_time_step(tmp_path):
 def test_instability_advice_follows_the_cause():
     """Without running: the same engine report gets the remedy of the scene's cause."""
     overlap = ("DEM unstable at step 9 (t = 0.1 s): an overlap of 20.0 % of the smaller "
-               "diameter (limit 10 %); reduce dt_s or the speeds, or increase t_c_s")
+               "diameter (limit 10 %); reduce dt_s or the speeds, or decrease t_c_s (a stiffer "
+               "contact overlaps less)")
     soft = parse_scene(REAL.format(t_c=5e-3, e=0.87, dt=""))
     msg = explain_instability(overlap, soft, "rotate")
     assert msg.startswith("DEM unstable at step 9 (t = 0.1 s): an overlap of 20.0 % of the "
