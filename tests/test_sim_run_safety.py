@@ -281,11 +281,11 @@ def test_bed_that_did_not_settle_is_reported(fake_cli, capsys):
     assert "tumbler sim: warning: the bed did not settle before rotation" in err
 
 
-def test_zero_tracers_warn_and_no_track_at_all_exits_1(fake_cli, capsys):
+def test_zero_tracers_warn_and_no_track_at_all_exits_3(fake_cli, capsys):
     no_tracer = "tracer = []\n" + SHORT[:SHORT.index("[[tracer]]")]
     scene, out = fake_cli(no_tracer.replace("bed_track_fraction = 0.25",
                                             "bed_track_fraction = 0.0"))
-    assert main(["sim", str(scene), "-o", str(out), "--no-progress"]) == 1
+    assert main(["sim", str(scene), "-o", str(out), "--no-progress"]) == 3
     err = capsys.readouterr().err
     assert "warning: the scene has no [[tracer]]" in err and "no bed-particle track" in err
     assert "holds no track" in err and list_tracks(out) == []

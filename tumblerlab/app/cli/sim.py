@@ -163,7 +163,7 @@ def run(args):
         print(f"tumbler sim: {out} holds no track (no [[tracer]], [output] "
               f"bed_track_fraction = {scene.output.bed_track_fraction:g}): nothing for "
               f"circulations or compare", file=sys.stderr)
-        return 1
+        return 3
     return 0
 
 
