@@ -85,3 +85,28 @@ def test_cli_prints_the_scene(track, capsys, tmp_path):
     assert main(["sim", "--match", str(tmp_path / "nope.h5")]) == 2
     err = capsys.readouterr().err
     assert "nope.h5" in err and "Traceback" not in err
+
+
+def test_warns_when_the_recording_turns_at_another_rate(tmp_path, capsys):
+    """A fixed bed turning 30 % slower than the recorded omega: one line, both rates."""
+    meta = kinematic_metadata(source="experiment", wall_kind="smooth", omega_rad_s=1.2)
+    meta.extra = {"omega_estimate_rad_s": 0.84, "omega_estimate_err_rad_s": 0.01}
+    path = tmp_path / "slip.h5"
+    kinematic_track(3, meta=meta, sample_rate_hz=30.0, omega_rad_s=1.2).write(path, "tracer")
+    m = match_scene(path)
+    (line,) = m.warnings
+    assert "1.2 rad/s (11.46 rpm)" in line and "0.84 +- 0.01 rad/s (8.021 rpm)" in line
+    assert "-30 %" in line and "\n" not in line
+    assert m.scene.tumbler.omega_rad_s == 1.2                  # the recorded omega is kept
+    assert "WARNING" in next(x for x in m.text.splitlines() if x.startswith("omega_rad_s"))
+    assert main(["sim", "--match", str(path)]) == 0
+    captured = capsys.readouterr()
+    assert captured.err.strip() == f"tumbler sim: warning: {line}"
+    assert captured.out == m.text
+    # within 5 % (or 3 errors of the estimate), or no estimate at all: no warning
+    for extra in ({"omega_estimate_rad_s": 1.17, "omega_estimate_err_rad_s": 0.01},
+                  {"omega_estimate_rad_s": 0.9, "omega_estimate_err_rad_s": 0.2}, {}):
+        meta.extra = extra
+        ok = tmp_path / f"ok{len(extra)}_{extra.get('omega_estimate_rad_s', 0)}.h5"
+        kinematic_track(3, meta=meta, sample_rate_hz=30.0, omega_rad_s=1.2).write(ok, "tracer")
+        assert match_scene(ok).warnings == []

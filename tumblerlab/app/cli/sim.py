@@ -81,7 +81,10 @@ def run(args):
             raise TumblerError("--match TRACK.h5 prints a scene; give no scene file with it")
         from tumblerlab.app.pipelines.match import match_scene
 
-        print(match_scene(args.match).text, end="")
+        matched = match_scene(args.match)
+        for line in matched.warnings:
+            print(f"tumbler sim: warning: {line}", file=sys.stderr)
+        print(matched.text, end="")
         return 0
     if not args.scene:
         raise TumblerError("give a scene file (tumbler sim SCENE.toml -o RUN.h5), or --example")

@@ -18,7 +18,12 @@ from pathlib import Path
 
 from tumblerlab.errors import TumblerError
 
-__all__ = ["MatchedScene", "match_scene", "default_smoothing_s"]
+__all__ = ["MatchedScene", "match_scene", "default_smoothing_s", "rotation_mismatch"]
+
+#: Relative difference between the recorded omega and the rate the recording's fixed bed
+#: turns at (``extra.omega_estimate_rad_s`` of an X-ray track) above which
+#: ``tumbler sim --match`` warns; the difference must also exceed 3 of the estimate's errors.
+OMEGA_MISMATCH_REL = 0.05
 
 
 @dataclass
@@ -35,12 +40,53 @@ class MatchedScene:
         ``"table.key"`` -> where its value came from (the comments).
     start : dict or None
         The first complete circulation's start (time [s], x, y, z [m]), or None.
+    warnings : list of str
+        One line each (:func:`rotation_mismatch`); ``tumbler sim --match`` prints them.
     """
 
     text: str
     scene: object
     sources: dict = field(default_factory=dict)
     start: dict | None = None
+    warnings: list = field(default_factory=list)
+
+
+def rotation_mismatch(meta, where: str) -> str | None:
+    """A line when the track's omega disagrees with the rotation its recording shows.
+
+    Parameters
+    ----------
+    meta : tumblerlab.trackfile.TrackMetadata
+        The track's metadata; the recording's own rate is ``extra.omega_estimate_rad_s``
+        (with ``extra.omega_estimate_err_rad_s``), which ``tumbler track`` writes when it
+        fitted the fixed bed's rotation.
+    where : str
+        Names the file and track in the line.
+
+    Returns
+    -------
+    str or None
+        None when the file holds no estimate or the two agree within
+        :data:`OMEGA_MISMATCH_REL` (or 3 errors of the estimate).
+    """
+    est = meta.extra.get("omega_estimate_rad_s")
+    try:
+        est = float(est)
+    except (TypeError, ValueError):
+        return None
+    given = meta.omega_rad_s
+    if not (math.isfinite(est) and est > 0 and math.isfinite(given) and given > 0):
+        return None
+    err = float(meta.extra.get("omega_estimate_err_rad_s", 0.0) or 0.0)
+    diff = est - given
+    if abs(diff) <= max(OMEGA_MISMATCH_REL * given, 3 * err if math.isfinite(err) else 0.0):
+        return None
+    rpm = 60 / (2 * math.pi)
+    err_text = f" +- {err:.2g}" if math.isfinite(err) and err > 0 else ""
+    return (f"{where}: recorded omega {given:.4g} rad/s ({given * rpm:.4g} rpm), but the "
+            f"recording's fixed bed turns at {est:.4g}{err_text} rad/s ({est * rpm:.4g} rpm), "
+            f"{100 * diff / given:+.0f} %: a bed slipping against the wall, or a wrong omega "
+            f"in the geometry file; the scene uses the recorded omega")
 
 
 def default_smoothing_s(track) -> float:
@@ -123,9 +169,12 @@ def match_scene(track_path, track_name: str | None = None, *,
         f"the track file {path}")
     put("tumbler", "radius_m", m.tumbler_radius_m, f"{where}: tumbler_radius_m")
     put("tumbler", "fill_fraction", m.fill_fraction, f"{where}: fill_fraction")
+    mismatch = rotation_mismatch(m, where)
     put("tumbler", "omega_rad_s", m.omega_rad_s,
         f"{where}: omega_rad_s ({m.omega_rpm:.4g} rpm; Froude number "
-        f"{froude_number(m.omega_rad_s, m.tumbler_radius_m):.3g})")
+        f"{froude_number(m.omega_rad_s, m.tumbler_radius_m):.3g})"
+        + ("; WARNING: the recording's fixed bed turns at "
+           f"{float(m.extra['omega_estimate_rad_s']):.4g} rad/s" if mismatch else ""))
     put("wall", "kind", m.wall_kind, f"{where}: wall_kind")
     put("wall", "particle_diameter_m", m.wall_particle_diameter_m,
         f"{where}: wall_particle_diameter_m")
@@ -173,7 +222,7 @@ def match_scene(track_path, track_name: str | None = None, *,
         text += ("# start_position_m: no complete circulation in the track "
                  "(the tracer starts at random)\n")
     scene = parse_scene(text, f"the scene matched to {path}")
-    return MatchedScene(text, scene, src, start)
+    return MatchedScene(text, scene, src, start, [mismatch] if mismatch else [])
 
 
 def _comment(text: str, sources: dict) -> str:
