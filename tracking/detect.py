@@ -27,6 +27,9 @@ __all__ = ["MatchedFilter", "Candidate", "noise_floor_snr", "NOISE_FLOOR_MARGIN"
 #: 4, pure noise reaches it in well under 1 % of searches)
 NOISE_FLOOR_MARGIN = 1.5
 
+#: positions of a response map the noise estimate looks at, at most (see MatchedFilter.noise)
+NOISE_MAX_SAMPLES = 4096
+
 
 def noise_floor_snr(n_positions: float, template_area_px: float) -> float:
     """The SNR the largest peak of pure noise reaches over a search area.
@@ -62,6 +65,9 @@ class MatchedFilter:
         Expected apparent diameter [px].
     """
 
+    #: estimate the response's noise by :meth:`noise_reference` (for the tests' A/B runs)
+    reference_noise = False
+
     def __init__(self, diameter_px: float):
         self.diameter_px = float(diameter_px)
         half = int(math.ceil(0.8 * self.diameter_px)) + 1
@@ -85,8 +91,29 @@ class MatchedFilter:
         return cv2.matchTemplate(img, self.kernel, cv2.TM_CCORR)
 
     @staticmethod
-    def noise(resp) -> float:
-        """Robust standard deviation of a response map (median absolute deviation)."""
+    def noise(resp, max_samples: int = NOISE_MAX_SAMPLES) -> float:
+        """Robust standard deviation of a response map (median absolute deviation).
+
+        Taken on a regular subsample of at most about ``max_samples`` positions
+        (stride 2 at least): the response is correlated over the template's width,
+        so a sparser grid over a whole frame loses few independent samples and the
+        median costs microseconds instead of milliseconds.
+        :meth:`noise_reference` is the stride-2 estimate it replaces.
+        """
+        if resp.size <= 2000:
+            r = resp
+        else:
+            s = max(2, int(math.ceil(math.sqrt(resp.size / max_samples))))
+            r = resp[::s, ::s]
+        r = np.asarray(r, np.float32).ravel()
+        n = r.size
+        med = float(np.partition(r, n // 2)[n // 2])
+        dev = np.abs(r - np.float32(med))
+        return float(1.4826 * np.partition(dev, n // 2)[n // 2]) + 1e-12
+
+    @staticmethod
+    def noise_reference(resp) -> float:
+        """The stride-2 median absolute deviation (the reference of :meth:`noise`)."""
         r = resp[::2, ::2] if resp.size > 2000 else resp
         med = np.median(r)
         return float(1.4826 * np.median(np.abs(r - med))) + 1e-12
@@ -114,7 +141,10 @@ class MatchedFilter:
         if attenuation.shape[0] <= 2 * h + 2 or attenuation.shape[1] <= 2 * h + 2:
             return []
         resp = self.response(attenuation)
-        sigma = self.noise(resp) if noise is None else noise
+        if noise is not None:
+            sigma = noise
+        else:
+            sigma = self.noise_reference(resp) if self.reference_noise else self.noise(resp)
         work = resp.copy()
         if mask is not None:
             work[~mask[h:h + resp.shape[0], h:h + resp.shape[1]]] = -np.inf

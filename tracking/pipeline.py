@@ -222,7 +222,6 @@ class _Run:
         # the whole-frame search runs on 2 x 2 binned frames when the shadow is wide enough
         self.bin = 2 if self.d_mid >= 8 else 1
         b = self.bin
-        self.corr_binned = corrector.binned(b)
         self.filter_binned = MatchedFilter(self.d_mid / b)
         self.mask_binned = self.mask[:rows // b * b:b, :cols // b * b:b]
         self.predictor = Predictor()
@@ -319,11 +318,8 @@ class _Run:
         a window around it and verified by the model fit, strongest first.
         """
         self.full_searches += 1
-        frame = self.src.read(i)
         b = self.bin
-        if b > 1:
-            frame = _bin_mean(frame, b)
-        att = self.corr_binned.attenuation(frame)
+        att = self.corr.binned_attenuation(self.src.read(i), b)   # one fused pass (preprocess)
         for cand in self.filter_binned.search(att, mask=self.mask_binned, max_candidates=4):
             if cand.snr < self.opt.min_snr:
                 break
@@ -668,19 +664,6 @@ class _Run:
         cols["flags"] = np.where(beyond, cols["flags"] | FLAG_LOST, cols["flags"]).astype(np.uint8)
         self.writer.append(self.name, **{k: v[self.written:upto] for k, v in cols.items()})
         self.written = upto
-
-
-def _bin_mean(frame, b):
-    """``b x b`` binned frame (the mean; rows and columns beyond a multiple of ``b`` dropped).
-
-    Sums of strided views in float32: 5 times faster than a reshaped mean over two axes."""
-    rb, cb = frame.shape[0] // b, frame.shape[1] // b
-    out = np.zeros((rb, cb), np.float32)
-    for i in range(b):
-        for j in range(b):
-            out += frame[i:rb * b:b, j:cb * b:b]
-    out *= 1.0 / (b * b)
-    return out
 
 
 def _resolve_geometry(geometry):
