@@ -23,6 +23,11 @@ The bed and the path may instead come from a real ``tumbler sim`` run
 (:class:`Bed` from a snapshot: every bead's centre and radius, the free
 surface as the simulation left it; :func:`sampled_path` from the tracer's
 track), as ``data_samples/make_samples.py`` does for the demo's recordings.
+With :class:`MovingBed` (the run's snapshots, one every half frame or so) the
+bed moves as simulated during the recording: each frame's bed is the
+exposure's mean transmission over the snapshots taken during it (trapezoidal
+weights), so the fixed bed's texture turns and the flowing layer's streams,
+both smeared by the exposure as in a lab's recording.
 
 The default tracer path is kinematic but not the tracking package's: arcs turning
 rigidly at ``omega_bed`` (the wall's rate times a slip factor) about the
@@ -45,7 +50,8 @@ from pathlib import Path
 
 import numpy as np
 
-__all__ = ["Camera", "TruthScene", "Bed", "kinematic_path", "sampled_path", "render_recording",
+__all__ = ["Camera", "TruthScene", "Bed", "MovingBed", "kinematic_path", "sampled_path",
+           "render_recording", "bed_optical_depth",
            "Recording", "geometry_toml"]
 
 
@@ -217,6 +223,90 @@ class Bed:
                        np.ascontiguousarray(parts["radii_m"][()][keep], float)), t_s
 
 
+class MovingBed:
+    """The bed as it moves during a recording: every snapshot of a ``tumbler sim`` run.
+
+    Parameters
+    ----------
+    t_s : ndarray (k,)
+        Increasing snapshot times [s] (the tracks' clock: time since rotation began).
+    centres_m : ndarray (k, n, 3)
+        Bead centres at each snapshot [m].
+    radii_m : ndarray (n,)
+        Bead radii [m].
+    """
+
+    def __init__(self, t_s, centres_m, radii_m):
+        self.t_s = np.asarray(t_s, float)
+        self.centres_m = np.asarray(centres_m, float)
+        self.radii_m = np.ascontiguousarray(radii_m, float)
+        if self.centres_m.shape != (len(self.t_s), len(self.radii_m), 3) or \
+                np.any(np.diff(self.t_s) <= 0):
+            raise ValueError("MovingBed: t_s must increase and centres_m be (len(t_s), n, 3)")
+        self._beds = {}
+
+    @classmethod
+    def from_run(cls, path, *, skip_tracer_at_m=None, t_range_s=None):
+        """Every snapshot of a run; tracers are beads except the one recorded.
+
+        ``skip_tracer_at_m`` is ``(t_s, position (3,))`` of the recorded tracer at one
+        sample time: the tracer particle nearest that position at the snapshot
+        nearest that time is left out (the renderer draws it), the other tracers of the
+        run are drawn as beads. Without it every tracer is left out. ``t_range_s``
+        keeps only snapshots within ``(t0, t1)``.
+        """
+        import h5py
+
+        with h5py.File(path, "r") as f:
+            parts, snaps = f["sim"]["particles"], f["sim"]["snapshots"]
+            is_tracer = parts["is_tracer"][()].astype(bool)
+            t = snaps["t_s"][()]
+            sel = np.ones(len(t), bool) if t_range_s is None else \
+                (t >= t_range_s[0] - 1e-9) & (t <= t_range_s[1] + 1e-9)
+            pos = snaps["positions_m"][np.flatnonzero(sel)]
+            radii = parts["radii_m"][()]
+        keep = ~is_tracer
+        if skip_tracer_at_m is not None:
+            t_at, p_at = skip_tracer_at_m
+            k = int(np.argmin(np.abs(t[sel] - t_at)))
+            tracers = np.flatnonzero(is_tracer)
+            dist = np.linalg.norm(pos[k, tracers] - np.asarray(p_at, float), axis=1)
+            keep = np.ones(len(radii), bool)
+            keep[tracers[int(np.argmin(dist))]] = False
+        return cls(t[sel], pos[:, keep], radii[keep])
+
+    def bed(self, i) -> Bed:
+        """The bed of snapshot ``i``."""
+        return Bed(np.ascontiguousarray(self.centres_m[i]), self.radii_m)
+
+    def transmission(self, cam, scene, i):
+        """Transmission (rows, cols) of the shell and the bed of snapshot ``i`` (cached:
+        consecutive exposures share their boundary snapshot)."""
+        key = (i, cam, scene)
+        if key not in self._beds:
+            if len(self._beds) > 8:
+                self._beds.clear()
+            self._beds[key] = np.exp(-bed_optical_depth(cam, scene, self.bed(i)))
+        return self._beds[key]
+
+    def exposure_weights(self, t0_s, t1_s):
+        """Snapshots and trapezoidal weights (summing to 1) over the exposure ``[t0, t1]``.
+
+        The snapshots inside it, with the bed linearly interpolated in transmission
+        between them; where none lies inside, the nearest one alone.
+        """
+        eps = 1e-9
+        inside = np.flatnonzero((self.t_s >= t0_s - eps) & (self.t_s <= t1_s + eps))
+        if len(inside) < 2:
+            mid = 0.5 * (t0_s + t1_s)
+            return [int(np.argmin(np.abs(self.t_s - mid)))], np.ones(1)
+        tt = self.t_s[inside]
+        w = np.zeros(len(tt))
+        w[:-1] += 0.5 * np.diff(tt)
+        w[1:] += 0.5 * np.diff(tt)
+        return [int(i) for i in inside], w / w.sum()
+
+
 def _scene_bed(scene, bed):
     """Centres (n, 3) and radii (n,) [m]: ``bed`` if given, else the scene's random bed."""
     if bed is not None:
@@ -374,7 +464,7 @@ def _shell_tau(cam, scene, src, pts):
     return scene.wall_mu_1_m * (outer - inner)
 
 
-@functools.lru_cache(maxsize=4)
+@functools.lru_cache(maxsize=8)
 def static_optical_depth(cam: Camera, scene: TruthScene, supersample=2, bed: "Bed | None" = None):
     """Optical depth (rows, cols) of the wall and every bead, averaged in transmission.
 
@@ -410,6 +500,55 @@ def static_optical_depth(cam: Camera, scene: TruthScene, supersample=2, bed: "Be
                                minlength=rows * cols).reshape(rows, cols)
             trans += np.exp(-tau)
     return -np.log(trans / s ** 2)
+
+
+@functools.lru_cache(maxsize=4)
+def _pixel_rays(cam: Camera, scene: TruthScene, supersample):
+    """Per sub-pixel offset: unit ray directions (rows, cols, 3) and the shell's depth."""
+    rows, cols = cam.shape
+    off = (np.arange(supersample) + 0.5) / supersample - 0.5
+    vv, uu = np.mgrid[0:rows, 0:cols].astype(float)
+    src = cam.source
+    out = []
+    for ou in off:
+        for ov in off:
+            pts = cam.pixel_points(uu + ou, vv + ov)
+            dirs = pts - src
+            dirs /= np.linalg.norm(dirs, axis=-1, keepdims=True)
+            out.append((dirs, _shell_tau(cam, scene, src, pts)))
+    return out
+
+
+def bed_optical_depth(cam: Camera, scene: TruthScene, bed: "Bed", supersample=2):
+    """:func:`static_optical_depth` of ``bed`` with the rays computed once per camera.
+
+    The same sums (each bead's exact chord over its pixel stencil, averaged in
+    transmission over the sub-pixels), for the many beds of a :class:`MovingBed`.
+    """
+    beads, radii = bed.centres_m, bed.radii_m
+    rows, cols = cam.shape
+    uvb, wb = cam.project(beads)
+    rad_px = radii * cam.sdd_m / (wb * cam.pixel_m)
+    half = int(math.ceil(rad_px.max() * 1.15)) + 1
+    du, dv = np.meshgrid(np.arange(-half, half + 1), np.arange(-half, half + 1))
+    pu = np.rint(uvb[:, 0])[:, None] + du.ravel()[None, :]
+    pv = np.rint(uvb[:, 1])[:, None] + dv.ravel()[None, :]
+    ok = (pu >= 0) & (pu < cols) & (pv >= 0) & (pv < rows)
+    bi, si = np.nonzero(ok)
+    iu, iv = pu[bi, si].astype(int), pv[bi, si].astype(int)
+    flat = iv * cols + iu
+    oc = beads[bi] - cam.source
+    oc2 = np.sum(oc * oc, axis=-1)
+    r2 = radii[bi] ** 2
+    trans = np.zeros((rows, cols))
+    for dirs, shell in _pixel_rays(cam, scene, supersample):
+        d = dirs.reshape(-1, 3)[flat]
+        tc = np.einsum("ij,ij->i", oc, d)
+        ch = 2 * np.sqrt(np.clip(r2 - (oc2 - tc * tc), 0.0, None))
+        tau = shell + np.bincount(flat, weights=scene.bead_mu_1_m * ch,
+                                  minlength=rows * cols).reshape(rows, cols)
+        trans += np.exp(-tau)
+    return -np.log(trans / supersample ** 2)
 
 
 def _tracer_transmission(cam, scene, positions, sources, patch, supersample=3):
@@ -494,8 +633,9 @@ def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames
     write_metadata : bool
         Write ``frame_rate_hz`` in the TIFF description (else the reader needs
         it from elsewhere).
-    bed : Bed, optional
-        The beads (e.g. :meth:`Bed.from_snapshot` of a ``tumbler sim`` run);
+    bed : Bed or MovingBed, optional
+        The beads (e.g. :meth:`Bed.from_snapshot` of a ``tumbler sim`` run, static
+        during the recording, or :meth:`MovingBed.from_run`, moving as simulated);
         default the scene's random bed.
     path : callable, optional
         The tracer's path (:func:`sampled_path`, e.g. a simulated track); default
@@ -525,8 +665,12 @@ def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames
     gen = np.random.default_rng(rng)
     out_dir = Path(out_dir)
     out_dir.mkdir(parents=True, exist_ok=True)
-    n_beads = len(_scene_bed(scene, bed)[0])
-    tau0 = static_optical_depth(camera, scene, 2, bed)
+    moving = bed if isinstance(bed, MovingBed) else None
+    if moving is not None:
+        n_beads = len(moving.radii_m)
+    else:
+        n_beads = len(_scene_bed(scene, bed)[0])
+        tau0 = static_optical_depth(camera, scene, 2, bed)
     detector = _Detector(camera, scene, gen, bit_depth)     # first: the old random stream
     if path is None:
         n_frames = 120 if n_frames is None else n_frames
@@ -540,15 +684,26 @@ def render_recording(out_dir, *, camera=None, scene=None, rate_hz=15.0, n_frames
             n_frames = int(math.floor((path.t_range[1] - t0 - exposure) * rate_hz + 1e-9)) + 1
     t = t0 + np.arange(n_frames) / rate_hz
     mids = position(t + 0.5 * exposure)
-    primary = np.exp(-tau0)
-    scatter = scene.scatter_fraction * _gauss_blur(primary, 0.08 * min(camera.shape))
     sub_t = (np.arange(n_sub) + 0.5) / n_sub * exposure
+    blur_scatter_px = 0.08 * min(camera.shape)
+    if moving is None:
+        primary = np.exp(-tau0)
+        scatter = scene.scatter_fraction * _gauss_blur(primary, blur_scatter_px)
+
+    def bed_primary(i):
+        """The bed's transmission over frame ``i``'s exposure, and its scatter."""
+        if moving is None:
+            return primary, scatter
+        idx, w = moving.exposure_weights(t[i], t[i] + exposure)
+        prim = sum(wk * moving.transmission(camera, scene, k) for k, wk in zip(idx, w))
+        return prim, scene.scatter_fraction * _gauss_blur(prim, blur_scatter_px)
 
     def frames():
         for i in range(n_frames):
-            img = primary * _tracer_frame(camera, scene, position(t[i] + sub_t), gen,
-                                          supersample)
-            img = _gauss_blur(img, camera.detector_blur_px) + scatter
+            prim, scat = bed_primary(i)
+            img = prim * _tracer_frame(camera, scene, position(t[i] + sub_t), gen,
+                                       supersample)
+            img = _gauss_blur(img, camera.detector_blur_px) + scat
             yield detector.read(img)
 
     stem = name or "stack"
