@@ -1,0 +1,254 @@
+"""Benchmark of ``tracking`` speed on a 1024 x 1024 16-bit independent recording (issue 19 item 7).
+
+The recording is rendered by ``tests/xray_truth.py`` (no code shared with the fitter):
+the issue's geometry at 1024 x 1024 px of 0.35 mm (a 1.5 mm core about 9 px wide), 15
+frames/s, exposures lasting the whole frame, 12 s (180 frames, 378 MB uncompressed,
+memory-mapped by the reader). In one run it measures:
+
+1. ``tracking.track`` end to end (read, correct, detect, fit, link, solid-body stage,
+   write) of this tree and, with ``--baseline-tree DIR``, of another checkout (e.g. the
+   commit before a change), alternately, each in its own process after a warm-up run:
+   median frames/s of ``--repeats`` runs and the ratio of the medians;
+2. trackpy ``batch`` (``locate`` with ``invert=True, topn=1``, numba engine) + ``link``
+   on the first ``--trackpy-frames`` raw frames of the same file;
+3. where the time goes: one cProfile'd run of this tree, its time per stage, and the bytes
+   read from the recording per frame (what 300 frames/s would read per second);
+4. the unit costs of the two paths per frame: a whole-frame read + binned attenuation
+   (the search path) against one window read + correction (the window path).
+
+Usage::
+
+    python bench/bench_tracking_speed.py [--keep DIR] [--reuse] [--repeats 3]
+        [--trackpy-frames 40] [--tree DIR] [--baseline-tree DIR] [--seconds 12]
+
+``--keep DIR --reuse`` tracks a recording rendered there before (the layout of
+``bench_tracking_independent.py``: ``DIR/r15/``). Run it with ``NUMBA_NUM_THREADS`` set.
+"""
+
+from __future__ import annotations
+
+import argparse
+import cProfile
+import json
+import os
+import pstats
+import statistics
+import subprocess
+import sys
+import tempfile
+import time
+from pathlib import Path
+
+import numpy as np
+
+ROOT = Path(__file__).resolve().parents[1]
+sys.path.insert(0, str(ROOT / "tests"))
+sys.path.insert(0, str(ROOT / "bench"))
+
+#: cProfile entries (file suffix, function) summed into each stage; cumulative times,
+#: so a stage includes what it calls (the stages overlap where one calls another)
+STAGES = {
+    "model fits (fit_batch)": [("_refine_kernels.py", "fit_batch")],
+    "whole-frame searches (_full_search, incl. their fits)": [("pipeline.py", "_full_search")],
+    "matched filter (search)": [("detect.py", "search")],
+    "  of it cv2.matchTemplate": [("~", "<built-in method cv2.matchTemplate>"),
+                                  ("~", "<matchTemplate>")],
+    "  of it noise estimate": [("detect.py", "noise")],
+    "window correction (transmission)": [("preprocess.py", "transmission")],
+    "whole-frame binned attenuation": [("preprocess.py", "binned_attenuation")],
+    "after the pass (_finish: exposure refit, gaps, solid body)": [("pipeline.py", "_finish")],
+    "  of it solid-body stage": [("pipeline.py", "_solid_body")],
+    "  of it exposure refit": [("pipeline.py", "refit_exposure")],
+    "setup (outline, polarity, flat/dark)": [("calibrate.py", "estimate_outline"),
+                                             ("calibrate.py", "estimate_polarity"),
+                                             ("pipeline.py", "_reference")],
+}
+
+_RUN_ONE = r"""
+import json, sys, time
+from tracking.pipeline import track
+stack, geom, out, flat, dark = sys.argv[1:6]
+track(stack, geom, out + ".warm.h5", flat=flat, dark=dark, progress=False)
+t0 = time.perf_counter()
+res = track(stack, geom, out, flat=flat, dark=dark, progress=False)
+dt = time.perf_counter() - t0
+import tracking
+print(json.dumps(dict(seconds=dt, frames=res.n_frames, found=res.n_found,
+                      tree=tracking.__file__)))
+"""
+
+
+def _timed_run(tree, rec, d, tag):
+    """One warm-up and one timed ``track`` in a fresh process importing ``tree``."""
+    env = dict(os.environ, PYTHONPATH=str(tree))
+    out = subprocess.run([sys.executable, "-c", _RUN_ONE, str(rec.stack), str(d / "geom.toml"),
+                          str(d / f"speed_{tag}.h5"), str(rec.flat), str(rec.dark)],
+                         env=env, cwd=str(tree), capture_output=True, text=True, check=False)
+    if out.returncode != 0:
+        raise SystemExit(f"track in {tree} failed:\n{out.stderr[-3000:]}")
+    row = json.loads(out.stdout.strip().splitlines()[-1])
+    row["load_average"] = os.getloadavg()
+    return row
+
+
+class _CountingReads:
+    """Counts the bytes a frame source hands out (whole frames and windows)."""
+
+    def __init__(self, cls):
+        self.cls, self.bytes, self.frames, self.windows = cls, 0, 0, 0
+        self._read, self._window = cls._read, cls.read_window
+
+    def __enter__(self):
+        me = self
+
+        def _read(src, i):
+            a = me._read(src, i)
+            me.bytes += a.nbytes
+            me.frames += 1
+            return a
+
+        def read_window(src, i, r0, r1, c0, c1):
+            a = me._window(src, i, r0, r1, c0, c1)
+            me.bytes += a.nbytes
+            me.windows += 1
+            return a
+        self.cls._read, self.cls.read_window = _read, read_window
+        return self
+
+    def __exit__(self, *exc):
+        self.cls._read, self.cls.read_window = self._read, self._window
+
+
+def _stage_times(stats):
+    out = {}
+    for name, keys in STAGES.items():
+        tot = 0.0
+        for (file, line, func), (_, _, _, ct, _) in stats.stats.items():
+            for suffix, fn in keys:
+                if func == fn and (suffix == "~" and file == "~" or file.endswith(suffix)):
+                    tot += ct
+        out[name] = tot
+    return out
+
+
+def profile_run(rec, d):
+    """One cProfile'd ``track`` of this tree: stage times, bytes read, searches."""
+    from tracking.io import TiffStack
+    from tracking.pipeline import track
+
+    track(rec.stack, d / "geom.toml", d / "prof_warm.h5", flat=rec.flat, dark=rec.dark,
+          progress=False)
+    pr = cProfile.Profile()
+    with _CountingReads(TiffStack) as reads:
+        t0 = time.perf_counter()
+        pr.enable()
+        res = track(rec.stack, d / "geom.toml", d / "prof.h5", flat=rec.flat, dark=rec.dark,
+                    progress=False)
+        pr.disable()
+        dt = time.perf_counter() - t0
+    st = pstats.Stats(pr)
+    n = res.n_frames
+    return dict(seconds=dt, frames=n, stages_s=_stage_times(st),
+                whole_frame_reads=reads.frames, window_reads=reads.windows,
+                bytes_read_per_frame=reads.bytes / n,
+                mb_per_s_at_300=reads.bytes / n * 300 / 1e6,
+                load_average=os.getloadavg())
+
+
+def unit_costs(rec, d_mid, n=40):
+    """Median ms per frame of the whole-frame search path (read, 2 x 2 binned attenuation,
+    matched filter and its noise) and of the window path (an 80 x 80 px window read,
+    corrected, searched), float32 against the float64 / stride-2 reference."""
+    from tracking.detect import MatchedFilter
+    from tracking.io import open_stack
+    from tracking.preprocess import Corrector, load_reference_frame
+
+    with open_stack(rec.stack) as src:
+        flat = load_reference_frame(rec.flat, src.shape, "flat")
+        dark = load_reference_frame(rec.dark, src.shape, "dark")
+        out = {}
+        for name, dtype in (("float32", np.float32), ("float64 reference", np.float64)):
+            corr = Corrector(src.shape, flat, dark, dtype=dtype)
+            filt, wfilt = MatchedFilter(0.5 * d_mid), MatchedFilter(d_mid)
+            whole, win = [], []
+            for i in range(n):
+                t0 = time.perf_counter()
+                att = corr.binned_attenuation(np.asarray(src.read(i)), 2)
+                resp = filt.response(att)
+                (filt.noise if dtype == np.float32 else filt.noise_reference)(resp)
+                whole.append(time.perf_counter() - t0)
+                t0 = time.perf_counter()
+                raw = src.read_window(i, 400, 480, 400, 480)
+                t, w = corr.transmission(raw, 400, 400)
+                a = -np.log(np.clip(t, 1e-4, None))
+                wfilt.search(a, max_candidates=1)
+                win.append(time.perf_counter() - t0)
+            out[name] = dict(whole_frame_search_ms=1e3 * statistics.median(whole),
+                             window_ms=1e3 * statistics.median(win))
+    return out
+
+
+def main(argv=None):
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--keep", metavar="DIR")
+    ap.add_argument("--reuse", action="store_true")
+    ap.add_argument("--repeats", type=int, default=3)
+    ap.add_argument("--trackpy-frames", type=int, default=40)
+    ap.add_argument("--baseline-tree", metavar="DIR",
+                    help="a checkout of the code to compare against (e.g. git archive of "
+                         "the commit before), timed alternately with this tree")
+    ap.add_argument("--tree", metavar="DIR", default=str(ROOT),
+                    help="the checkout timed as 'this tree' (default this one; a git archive "
+                         "of a commit keeps others' uncommitted edits out)")
+    ap.add_argument("--seconds", type=float, default=12.0)
+    ap.add_argument("--no-profile", dest="profile", action="store_false")
+    args = ap.parse_args(argv)
+    from bench_tracking_independent import _recording, _trackpy
+
+    out = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_trk_speed_"))
+    out.mkdir(parents=True, exist_ok=True)
+    rargs = argparse.Namespace(reuse=args.reuse, bead_mm=2.0, seconds=args.seconds,
+                               shape=[1024, 1024], pixel_mm=0.35)
+    rec, d, t_render = _recording(15.0, "top", rargs, out)
+    report = dict(machine=f"{os.cpu_count()} CPUs visible, NUMBA_NUM_THREADS="
+                          f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}",
+                  recording=str(rec.stack), render_s=t_render,
+                  stack_mb=Path(rec.stack).stat().st_size / 1e6)
+    trees = [("this tree", Path(args.tree).resolve())]
+    if args.baseline_tree:
+        trees.append(("baseline", Path(args.baseline_tree).resolve()))
+    runs = {name: [] for name, _ in trees}
+    for k in range(max(args.repeats, 1)):
+        for name, tree in (trees if k % 2 == 0 else trees[::-1]):
+            row = _timed_run(tree, rec, d, f"{name.replace(' ', '_')}{k}")
+            runs[name].append(row)
+            print(f"{name}: {row['frames'] / row['seconds']:.2f} frames/s "
+                  f"(found {row['found']}/{row['frames']}; load {row['load_average'][0]:.2f})",
+                  flush=True)
+    med = {name: statistics.median(r["frames"] / r["seconds"] for r in rows)
+           for name, rows in runs.items()}
+    report["track_runs"] = runs
+    report["track_frames_per_s_median"] = med
+    if args.baseline_tree:
+        report["ratio_this_over_baseline"] = med["this tree"] / med["baseline"]
+    from tracking.geometry import Geometry
+
+    g = Geometry.from_toml(d / "geom.toml")
+    d_mid = float(g.apparent_diameter_px(g.source_to_axis_m))
+    if args.trackpy_frames:
+        tp_row = _trackpy(rec, min(args.trackpy_frames, len(rec.t_s)), d_mid)
+        tp_row["load_average"] = os.getloadavg()
+        report["trackpy"] = tp_row
+        report["ratio_this_over_trackpy"] = med["this tree"] / tp_row["frames_per_s"]
+        print(f"trackpy: {tp_row['frames_per_s']:.2f} frames/s over {tp_row['n']} frames "
+              f"(found {tp_row['found']}, lateral {tp_row['lateral_rms_px']:.3f} px)", flush=True)
+    if args.profile:
+        report["profile"] = profile_run(rec, d)
+        report["unit_costs"] = unit_costs(rec, d_mid)
+    print(json.dumps(report, indent=1, default=float))
+    (out / "bench_tracking_speed.json").write_text(json.dumps(report, indent=1, default=float))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())

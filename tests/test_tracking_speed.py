@@ -1,0 +1,123 @@
+"""The fast preprocessing and detection paths against their slow references (issue 19 item 7).
+
+The fast paths: whole-frame binning fused with flat/dark correction in one numba pass
+(float32), float32 window correction, and the noise of a response map from a sparse
+subsample. Each is checked against the reference it replaced (strided sums, float64
+correction, a stride-2 median), and the whole pipeline is run both ways on an independent
+recording (``tests/xray_truth.py``, no code shared with the fitter) with a core wide
+enough (about 9 px) that the whole-frame search runs binned 2 x 2: the same frames must be
+found at the same positions, to 0.01 px, and both near the truth.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+import xray_truth as xt
+from tracking.detect import MatchedFilter
+from tracking.preprocess import Corrector, bin_mean, bin_mean_reference
+
+
+@pytest.mark.parametrize("b", [2, 3, 4])
+def test_bin_mean_equals_strided_reference(b):
+    rng = np.random.default_rng(b)
+    raw = rng.integers(0, 65536, (203, 157)).astype(np.uint16)
+    # integer sums are exact in float32: the two agree bit for bit
+    assert np.array_equal(bin_mean(raw, b), bin_mean_reference(raw, b))
+    f = rng.uniform(0, 1, (203, 157)).astype(np.float32)
+    np.testing.assert_allclose(bin_mean(f, b), bin_mean_reference(f, b), rtol=2e-6)
+    big_endian = raw.astype(">u2")
+    assert np.array_equal(bin_mean(big_endian, b), bin_mean_reference(raw, b))
+
+
+@pytest.mark.parametrize("polarity", [1, -1])
+@pytest.mark.parametrize("with_flat", [True, False])
+def test_float32_corrector_matches_float64_reference(polarity, with_flat):
+    rng = np.random.default_rng(7)
+    shape = (130, 98)
+    dark = rng.uniform(90, 110, shape)
+    flat = rng.uniform(40000, 60000, shape) if with_flat else None
+    raw = rng.integers(200, 65000, shape).astype(np.uint16)
+    kw = dict(flat=flat, dark=dark, i0=None if with_flat else 5e4, polarity=polarity)
+    fast = Corrector(shape, **kw)
+    ref = Corrector(shape, dtype=np.float64, **kw)
+    assert fast.dtype == np.float32 and ref.dtype == np.float64
+    t, w = fast.transmission(raw[10:50, 20:77], 10, 20)
+    t_ref, w_ref = ref.transmission(raw[10:50, 20:77], 10, 20)
+    assert t.dtype == np.float32 and not w.flags.writeable
+    np.testing.assert_allclose(t, t_ref, rtol=1e-6, atol=1e-7)
+    np.testing.assert_allclose(w, w_ref, rtol=1e-6)
+    np.testing.assert_allclose(fast.attenuation(raw), ref.attenuation(raw), atol=2e-5)
+    for b in (2, 3):
+        np.testing.assert_allclose(fast.binned_attenuation(raw, b),
+                                   ref.binned_attenuation(raw, b), atol=2e-5)
+
+
+def test_subsampled_noise_matches_reference_and_truth():
+    """On a filtered white-noise frame the response's noise is known: 1 (unit-norm template)."""
+    rng = np.random.default_rng(11)
+    filt = MatchedFilter(9.0)
+    # a whole (binned) frame: 4096 of 254k positions, against the stride-2 median's 64k
+    for seed in range(3):
+        img = rng.normal(0.0, 1.0, (512, 512)).astype(np.float32)
+        resp = filt.response(img)
+        fast, ref = MatchedFilter.noise(resp), MatchedFilter.noise_reference(resp)
+        assert abs(fast - 1.0) < 0.06, fast
+        assert abs(fast - ref) < 0.05 * ref, (fast, ref)
+    # a search window (72 x 72 responses): both take the same stride-2 grid
+    resp = filt.response(rng.normal(0.0, 1.0, (90, 90)).astype(np.float32))
+    assert abs(MatchedFilter.noise(resp) - MatchedFilter.noise_reference(resp)) < 0.02
+
+
+@pytest.fixture(scope="module")
+def recording(tmp_path_factory):
+    """30 frames of an independent top-view recording, 0.35 mm pixels (core ~9 px)."""
+    d = tmp_path_factory.mktemp("speed")
+    cam = xt.Camera(shape=(400, 240), pixel_m=3.5e-4, principal_px=(120.0 + 150.0, 200.0 - 5.0))
+    rec = xt.render_recording(d, camera=cam, rate_hz=30.0, n_frames=30, rng=5)
+    (d / "geom.toml").write_text(xt.geometry_toml(rec))
+    return rec, d
+
+
+def _track(rec, d, name, reference):
+    from tracking.pipeline import track
+
+    old = Corrector.default_dtype, MatchedFilter.reference_noise
+    Corrector.default_dtype = np.float64 if reference else np.float32
+    MatchedFilter.reference_noise = reference
+    try:
+        return track(rec.stack, d / "geom.toml", d / f"{name}.h5", flat=rec.flat, dark=rec.dark,
+                     progress=False)
+    finally:
+        Corrector.default_dtype, MatchedFilter.reference_noise = old
+
+
+def test_fast_path_tracks_like_the_reference_on_independent_frames(recording):
+    rec, d = recording
+    fast = _track(rec, d, "fast", reference=False)
+    ref = _track(rec, d, "ref", reference=True)
+    cf, cr = fast.columns, ref.columns
+    found_f, found_r = np.isfinite(cf["u_px"]), np.isfinite(cr["u_px"])
+    assert found_r.mean() >= 0.9          # the reference itself works here
+    assert np.array_equal(found_f, found_r)
+    both = found_f & found_r
+    duv = np.hypot(cf["u_px"][both] - cr["u_px"][both], cf["v_px"][both] - cr["v_px"][both])
+    assert duv.max() < 0.01, duv.max()
+    # and both are right: lateral (x, y; the beam is along z) error against the renderer's
+    # truth, the median (the first and last frames, without neighbours on both sides, are
+    # fitted without their smear and miss by up to 2 mm in either path)
+    truth = rec.mid_positions_m
+    for cols in (cf, cr):
+        ok = np.isfinite(cols["x"])
+        lat = np.hypot(cols["x"][ok] - truth[ok, 0], cols["y"][ok] - truth[ok, 1])
+        assert np.median(lat) < 0.1e-3, np.median(lat)
+
+
+def test_the_fixture_exercises_the_binned_search(recording):
+    """The whole-frame search runs 2 x 2 binned for a shadow >= 8 px wide (pipeline._Run)."""
+    from tracking.geometry import Geometry
+
+    rec, d = recording
+    g = Geometry.from_toml(d / "geom.toml")
+    assert g.apparent_diameter_px(g.source_to_axis_m) >= 8.0
