@@ -9,7 +9,9 @@ start's depth.
 
 Every function takes a circulation table with a ``case`` column (from
 :func:`compare.load_circulations`) and the case names in order, the reference first.
-Intervals are percentile bootstrap intervals drawn from ``rng``; the functions draw in a
+Intervals are the block-bootstrap intervals of :func:`compare.stats.block_intervals`
+(time blocks of each run, between-run scatter where a case has several runs) drawn from
+``rng``; the functions draw in a
 fixed order, so the same ``rng`` state gives the same numbers.
 """
 
@@ -20,7 +22,7 @@ from dataclasses import replace
 import pandas as pd
 
 from .selection import StartSelection
-from .stats import case_statistics, describe_sample, two_sample
+from .stats import case_statistics, circulation_blocks, describe_sample, two_sample
 
 __all__ = ["NEAR_WALL_STARTS", "ALL_STARTS", "near_wall_statistics", "near_wall_differences",
            "statistics_by_start_x", "statistics_by_start_depth"]
@@ -69,11 +71,13 @@ def near_wall_statistics(circ: pd.DataFrame, cases, selections: dict, *, rng,
         tracks = int(sel["track"].nunique())
         for q in _QUANTITIES:
             rows.append({"case": n, "starts": NEAR_WALL_STARTS, "quantity": q,
-                         **describe_sample(sel[q], n_resamples=n_resamples, rng=rng),
+                         **describe_sample(sel[q], blocks=circulation_blocks(sel),
+                                           n_resamples=n_resamples, rng=rng),
                          "distinct_tracks": tracks})
         rows.append({"case": n, "starts": ALL_STARTS, "quantity": "period_s",
                      "distinct_tracks": int(g["track"].nunique()),
-                     **describe_sample(g["period_s"], n_resamples=n_resamples, rng=rng)})
+                     **describe_sample(g["period_s"], blocks=circulation_blocks(g),
+                                       n_resamples=n_resamples, rng=rng)})
     return pd.DataFrame(rows)
 
 
@@ -94,12 +98,16 @@ def near_wall_differences(circ: pd.DataFrame, cases, selections: dict, *, rng,
     for n in cases[1:]:
         for q in _QUANTITIES:
             rows.append({"a": ref, "b": n, "starts": NEAR_WALL_STARTS, "quantity": q,
-                         **two_sample(near[ref][q], near[n][q], n_resamples=n_resamples,
-                                      rng=rng)})
+                         **two_sample(near[ref][q], near[n][q],
+                                      a_blocks=circulation_blocks(near[ref]),
+                                      b_blocks=circulation_blocks(near[n]),
+                                      n_resamples=n_resamples, rng=rng)})
         a, b = _of_case(circ, ref), _of_case(circ, n)
         rows.append({"a": ref, "b": n, "starts": ALL_STARTS, "quantity": "period_s",
-                     **two_sample(a["period_s"], b["period_s"], n_resamples=n_resamples,
-                                  rng=rng)})
+                     **two_sample(a["period_s"], b["period_s"],
+                                  a_blocks=circulation_blocks(a),
+                                  b_blocks=circulation_blocks(b),
+                                  n_resamples=n_resamples, rng=rng)})
     return pd.DataFrame(rows)
 
 

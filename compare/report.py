@@ -27,8 +27,10 @@ and writes, into one directory::
     fig_definitions.png        one model circulation: what drift and displacement measure
 
 The summary (:mod:`compare.summary`) gives no interval and no verdict from fewer than
-``min_circulations`` circulations; its intervals are BCa bootstrap from 30 circulations on,
-Student t below. Figures use matplotlib's constrained layout and short case labels
+``min_circulations`` circulations; every interval of the report (summary, tables, figures)
+is the block-bootstrap t interval of :func:`compare.stats.block_intervals` (time blocks of
+each run, between-run scatter where a case has several runs), with its blocks and degrees
+of freedom stated. Figures use matplotlib's constrained layout and short case labels
 (``exp-smooth``, ``sim-rough``; the legend table maps them to the cases).
 
 Figures are drawn on matplotlib's Agg canvas without pyplot (no display, no global
@@ -256,7 +258,7 @@ def _fig_against(circ: pd.DataFrame, table: pd.DataFrame, binning: str, column: 
         ax.axhline(0, color="0.6", lw=0.6)
         ax.set_xlabel(xlabel)
         ax.set_ylabel(f"{name} per circulation ({unit}, poleward +)")
-        ax.set_title(f"{name}: bin means with percentile bootstrap CI", fontsize=9)
+        ax.set_title(f"{name}: bin means with block-bootstrap CI", fontsize=9)
     handles, labels = axes[0].get_legend_handles_labels()
     if handles:
         axes[0].legend(fontsize=7)
@@ -517,9 +519,7 @@ def _summary_display(summ: Summary) -> tuple[pd.DataFrame, pd.DataFrame]:
             row[f"{name} ({unit})"] = fmt_quantity(q, r[q], r[f"{q}_low"], r[f"{q}_high"],
                                                    r[f"{q}_method"])
             methods.add(r[f"{q}_method"])
-        row["interval"] = "BCa bootstrap" if methods == {"BCa"} else \
-            "Student t" if methods == {"t"} else "–" if all(m.startswith("too few")
-                                                           for m in methods) else "mixed"
+        row["interval"] = _interval_words(r, methods)
         rows.append(row)
     cases = pd.DataFrame(rows)
     rows = []
@@ -540,6 +540,16 @@ def _summary_display(summ: Summary) -> tuple[pd.DataFrame, pd.DataFrame]:
             row["other conditions that differ"] = group["conditions"].iat[0] or "none"
             rows.append(row)
     return cases, pd.DataFrame(rows)
+
+
+def _interval_words(r: dict, methods: set) -> str:
+    """The interval's kind, blocks, runs and degrees of freedom, in words."""
+    if all(m.startswith("too few") for m in methods):
+        return sorted(methods)[0]
+    dof = r.get("drift_m_dof", math.nan)
+    how = "; ".join(sorted(m for m in methods if not m.startswith("too few")))
+    return (f"{how}: {r.get('blocks', 0)} blocks of {r.get('block_s', math.nan):.3g} s, "
+            f"{r.get('runs', 1)} run(s), dof {dof:.3g}")
 
 
 def _legend(data: CaseData, summ: Summary) -> pd.DataFrame:
@@ -599,10 +609,12 @@ def _caveats(data: CaseData, o: ReportOptions, summ: Summary) -> list[str]:
     if few:
         out.append(f"Too few circulations for an interval or a verdict (fewer than "
                    f"{summ.minimum}): " + ", ".join(few) + ".")
-    out.append("Circulations are treated as independent. Successive circulations of one "
-               "tracer are correlated, and the tagged particles of one simulation share one "
-               "realisation of the flow, so the intervals are narrower than the scatter "
-               "between repeated experiments or seeds.")
+    out.append("Successive circulations of one tracer are correlated, and the tagged "
+               "particles of one simulation share one realisation of the flow: the intervals "
+               "resample time blocks, not circulations, so they include the scatter within a "
+               "run on time scales up to the block length. With a single run per case they "
+               "cannot include a scatter between initial beds that persists over the whole "
+               "run; only several runs (files) of a case measure that.")
     out.append("Drift and displacement are folded about the equator (poleward positive, "
                "starts binned by |x|), which assumes mirror symmetry; the fold check in the "
                "details tests it.")
@@ -660,8 +672,8 @@ def _detail_sections(data, o, summ, table, reference, fold):
                         fmt_quantity(r["quantity"], r["difference"], r["low"], r["high"],
                                      difference=True) + f" {unit}",
                         "interval": r["method"], "n a / n b": f"{r['n_a']} / {r['n_b']}",
-                        "Welch p": _fmt(r["welch_p"], 2),
-                        "Mann-Whitney p": _fmt(r["mannwhitney_p"], 2),
+                        "dof": _fmt(r["dof"], 3), "p (block t)": _fmt(r["p"], 2),
+                        "Welch p (independent)": _fmt(r["welch_p"], 2),
                         "verdict": r["verdict"]})
         return pd.DataFrame(out)
 
@@ -670,21 +682,23 @@ def _detail_sections(data, o, summ, table, reference, fold):
         name, unit, scale = SUMMARY_QUANTITIES[r["quantity"]]
         few = min(r["n_a"], r["n_b"]) < minimum
         consistent = (f"too few (n = {min(r['n_a'], r['n_b'])} < {minimum})" if few else
-                      "–" if not math.isfinite(r["welch_p"]) else
+                      "–" if not math.isfinite(r["ci_low"]) else
                       "consistent" if r["ci_low"] <= 0 <= r["ci_high"] else "asymmetric")
         fold_rows.append({"case": names.get(r["case"], r["case"]), "quantity": name,
                           "x<0 minus x>0": "–" if few else _with_ci(
                               r["difference"], r["ci_low"], r["ci_high"], scale) + f" {unit}",
                           "n x<0 / n x>0": f"{r['n_a']} / {r['n_b']}",
-                          "Welch p": _fmt(r["welch_p"], 2), "folding": consistent})
+                          "p (block t)": _fmt(r["p"], 2), "folding": consistent})
     method = ("A circulation runs from one passage directly below the rotation axis in the "
               "fixed bed to the next. Depth is measured vertically at y = 0 from the flat "
               "free surface at the fill level; distance from the wall is R - |r|. Partial "
               "circulations and those with gaps are listed in circulations.csv with their "
               "status and left out of the statistics. " + summ.method_text() +
-              f" Binned values (statistics.csv, figures) and the reference starts use "
-              f"percentile bootstrap intervals ({o.n_resamples} resamples, seed {o.seed}); "
-              "tests: Welch t and Mann-Whitney U (two-sided).")
+              f" Binned values (statistics.csv, figures), the reference starts and the fold "
+              f"check use the same block-bootstrap intervals ({o.n_resamples} resamples, "
+              f"seed {o.seed}; their columns blocks, runs, dof); Welch t and Mann-Whitney U "
+              "p values, which treat circulations as independent, are listed for reference "
+              "only.")
     exp_sim, smooth_rough = pairs_display("experiment - simulation"), \
         pairs_display("smooth - rough")
     return [

@@ -8,13 +8,16 @@ Rules
 -----
 - **Minimum.** No interval and no verdict from fewer than ``minimum`` circulations
   (:data:`MIN_CIRCULATIONS`, 10): the table says "too few (n = 2 < 10)".
-- **Kind of interval.** With at least :data:`BOOTSTRAP_MIN_N` (30) circulations per sample,
-  a bias-corrected and accelerated (BCa) bootstrap interval from :func:`scipy.stats.bootstrap`
-  (``n_resamples`` resamples, seeded); between the minimum and 30, where the bootstrap's
-  intervals are too narrow, Student's t interval of the mean (Welch's for a difference).
-  Drift, displacement and period of the same circulations share their resamples, and
-  the resamples of a case are seeded by its label (not its place in the file list), so
-  the same tracks give the same intervals in whatever order they are read.
+- **Kind of interval.** One statistic, :func:`compare.stats.block_intervals`: a circular
+  block bootstrap over time blocks of each run's circulations (blocks of
+  :data:`compare.stats.BLOCK_PERIODS` median periods), Student's t with ``K - 1`` degrees
+  of freedom over ``K`` whole blocks; with several runs of a case (files: initial beds,
+  recordings) the larger of that and the between-run standard error (``runs - 1``
+  degrees of freedom). A difference: the two standard errors in quadrature, Welch-
+  Satterthwaite degrees of freedom. The number of blocks, runs and degrees of freedom
+  are in the tables. Drift, displacement and period of the same circulations share their
+  resamples, and the resamples of a case are seeded by its label (not its place in the
+  file list), so the same tracks give the same intervals in whatever order they are read.
 - **Verdict.** A difference "agrees" when its interval holds 0, otherwise it names the case
   with the larger value and by how much.
 
@@ -27,9 +30,9 @@ Examples
 >>> import numpy as np
 >>> mean_interval(np.arange(5.0))["method"]
 'too few (n = 5 < 10)'
->>> r = mean_interval(np.arange(12.0))
->>> r["method"], round(r["low"], 3), round(r["high"], 3)
-('t', 3.209, 7.791)
+>>> r = mean_interval(np.arange(12.0))      # no start times: independent values
+>>> r["method"], r["blocks"], r["dof"]
+('block bootstrap', 12, 11.0)
 """
 
 from __future__ import annotations
@@ -42,15 +45,14 @@ from dataclasses import dataclass, field
 import numpy as np
 import pandas as pd
 
-__all__ = ["MIN_CIRCULATIONS", "BOOTSTRAP_MIN_N", "SUMMARY_QUANTITIES", "Summary",
+from .stats import BLOCK_PERIODS, MIN_BLOCKS, circulation_blocks
+
+__all__ = ["MIN_CIRCULATIONS", "SUMMARY_QUANTITIES", "Summary",
            "mean_interval", "difference_interval", "short_labels", "condition_differences",
            "summarize", "format_interval", "fmt_quantity", "DECIMALS"]
 
 #: Fewest circulations a mean or a difference is given an interval and a verdict from.
 MIN_CIRCULATIONS = 10
-
-#: Fewest circulations (per sample) for a BCa bootstrap interval; below: Student's t.
-BOOTSTRAP_MIN_N = 30
 
 #: Summarised quantities: column -> (name, display unit, scale from SI to the unit).
 #: Displayed with :data:`DECIMALS` decimals; drift and displacement signed (poleward +).
@@ -85,89 +87,95 @@ def _label_key(*labels):
     return tuple(zlib.crc32(str(label).encode()) for label in labels)
 
 
-def mean_interval(values, *, confidence=0.95, n_resamples=2000, seed=0, key=(0,),
-                  minimum=MIN_CIRCULATIONS) -> dict:
-    """Mean of ``values`` with its interval (BCa bootstrap, or t below 30 values).
+def mean_interval(values, *, blocks=None, confidence=0.95, n_resamples=2000, seed=0,
+                  key=(0,), minimum=MIN_CIRCULATIONS) -> dict:
+    """Mean of ``values`` with its interval: :func:`compare.stats.block_intervals`.
+
+    Parameters
+    ----------
+    values : array_like
+        One quantity of the circulations.
+    blocks : dict, optional
+        :func:`compare.stats.circulation_blocks` of the same circulations (start times,
+        runs, block length); None: independent values (each its own block).
 
     Returns
     -------
     dict
-        ``n, mean, low, high, method`` (``"BCa"``, ``"t"`` or ``"too few (n = .. < ..)"``;
-        ``low, high`` NaN then). ``key`` (ints) with ``seed`` seeds the resamples: equal
-        keys draw equal resamples.
+        ``n, mean, low, high, method`` (``"block bootstrap"``, ``"between runs"``, or why
+        there is none, e.g. ``"too few (n = .. < ..)"``; ``low, high`` NaN then), ``se``,
+        ``blocks``, ``runs``, ``dof``, ``block_s``. ``key`` (ints) with ``seed`` seeds the
+        resamples: equal keys draw equal resamples.
     """
-    from scipy import stats
+    from .stats import block_intervals
 
     v = np.asarray(values, float)
-    v = v[np.isfinite(v)]
-    n = int(v.size)
-    out = {"n": n, "mean": float(np.mean(v)) if n else math.nan, "low": math.nan,
-           "high": math.nan}
+    n = int(np.isfinite(v).sum())
+    r = block_intervals(v[None, :], **_block_args(blocks), n_resamples=n_resamples,
+                        confidence=confidence, rng=_rng(seed, key))[0]
+    out = {"n": n, "mean": r["mean"] if n else math.nan, "low": r["mean_ci_low"],
+           "high": r["mean_ci_high"], "method": r["interval"], "se": r["se"],
+           "blocks": r["blocks"], "runs": r["runs"], "dof": r["dof"],
+           "block_s": r["block_s"]}
     if n < max(minimum, 2):
-        return {**out, "method": _too_few(n, minimum)}
-    if np.ptp(v) == 0:
-        return {**out, "low": out["mean"], "high": out["mean"],
-                "method": "BCa" if n >= BOOTSTRAP_MIN_N else "t"}
-    if n < BOOTSTRAP_MIN_N:
-        half = stats.t.ppf(0.5 + confidence / 2, n - 1) * np.std(v, ddof=1) / math.sqrt(n)
-        return {**out, "low": float(out["mean"] - half), "high": float(out["mean"] + half),
-                "method": "t"}
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = stats.bootstrap((v,), np.mean, n_resamples=n_resamples,
-                              confidence_level=confidence, method="BCa", vectorized=True,
-                              rng=_rng(seed, key))
-    return {**out, "low": float(res.confidence_interval.low),
-            "high": float(res.confidence_interval.high), "method": "BCa"}
+        out.update(low=math.nan, high=math.nan, se=math.nan, dof=math.nan,
+                   method=_too_few(n, minimum))
+    elif not math.isfinite(out["low"]):
+        out.update(method=r["interval"] if r["interval"].startswith("too few")
+                   else f"too few blocks ({r['blocks']})")
+    return out
 
 
-def difference_interval(a, b, *, confidence=0.95, n_resamples=2000, seed=0, key=(0,),
+def _block_args(blocks):
+    blocks = blocks or {}
+    return {"times": blocks.get("times"), "runs": blocks.get("runs"),
+            "block_s": blocks.get("block_s")}
+
+
+def difference_interval(a, b, *, a_blocks=None, b_blocks=None, confidence=0.95,
+                        n_resamples=2000, seed=0, key=(0,),
                         minimum=MIN_CIRCULATIONS) -> dict:
-    """``mean(a) - mean(b)`` with its interval, Welch's and Mann-Whitney's p.
+    """``mean(a) - mean(b)`` with its interval: :func:`compare.stats.block_difference`.
 
-    BCa bootstrap (both samples resampled independently) when both hold at least
-    :data:`BOOTSTRAP_MIN_N` values, else Welch's t interval; nothing below ``minimum``.
+    Each case's mean and standard error from :func:`mean_interval` (its blocks), the
+    difference's t interval with Welch-Satterthwaite degrees of freedom; nothing below
+    ``minimum`` circulations or without an interval of each mean.
 
     Returns
     -------
     dict
-        ``n_a, n_b, difference, low, high, method, welch_p, mannwhitney_p``.
+        ``n_a, n_b, difference, low, high, method, dof, p`` (the block t test) and the
+        independence tests ``welch_p, mannwhitney_p`` (reported, not used for verdicts).
     """
     from scipy import stats
 
+    from .stats import block_difference
+
+    ra = mean_interval(a, blocks=a_blocks, confidence=confidence, n_resamples=n_resamples,
+                       seed=seed, key=(*key, 1), minimum=minimum)
+    rb = mean_interval(b, blocks=b_blocks, confidence=confidence, n_resamples=n_resamples,
+                       seed=seed, key=(*key, 2), minimum=minimum)
     a = np.asarray(a, float)
     b = np.asarray(b, float)
     a, b = a[np.isfinite(a)], b[np.isfinite(b)]
     na, nb = int(a.size), int(b.size)
     out = {"n_a": na, "n_b": nb,
            "difference": float(np.mean(a) - np.mean(b)) if na and nb else math.nan,
-           "low": math.nan, "high": math.nan, "welch_p": math.nan, "mannwhitney_p": math.nan}
+           "low": math.nan, "high": math.nan, "dof": math.nan, "p": math.nan,
+           "welch_p": math.nan, "mannwhitney_p": math.nan}
     if min(na, nb) < max(minimum, 2):
         return {**out, "method": _too_few(min(na, nb), minimum)}
-    va, vb = np.var(a, ddof=1) / na, np.var(b, ddof=1) / nb
-    if va + vb == 0:
-        same = out["difference"] == 0
-        return {**out, "low": out["difference"], "high": out["difference"],
-                "welch_p": 1.0 if same else 0.0, "mannwhitney_p": 1.0 if same else 0.0,
-                "method": "t"}
-    out["welch_p"] = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
-    out["mannwhitney_p"] = float(stats.mannwhitneyu(a, b, alternative="two-sided").pvalue)
-    if min(na, nb) < BOOTSTRAP_MIN_N:
-        dof = (va + vb) ** 2 / (va ** 2 / (na - 1) + vb ** 2 / (nb - 1))
-        half = stats.t.ppf(0.5 + confidence / 2, dof) * math.sqrt(va + vb)
-        return {**out, "low": float(out["difference"] - half),
-                "high": float(out["difference"] + half), "method": "t"}
-
-    def diff(x, y, axis=-1):
-        return np.mean(x, axis=axis) - np.mean(y, axis=axis)
-
-    with warnings.catch_warnings():
-        warnings.simplefilter("ignore")
-        res = stats.bootstrap((a, b), diff, n_resamples=n_resamples,
-                              confidence_level=confidence, method="BCa", vectorized=True,
-                              rng=_rng(seed, key))
-    return {**out, "low": float(res.confidence_interval.low),
-            "high": float(res.confidence_interval.high), "method": "BCa"}
+    if np.var(a) + np.var(b) > 0:
+        out["welch_p"] = float(stats.ttest_ind(a, b, equal_var=False).pvalue)
+        out["mannwhitney_p"] = float(stats.mannwhitneyu(a, b, alternative="two-sided").pvalue)
+    if not (math.isfinite(ra["low"]) and math.isfinite(rb["low"])):
+        bad = ra if not math.isfinite(ra["low"]) else rb
+        return {**out, "method": bad["method"]}
+    d = block_difference({"mean": ra["mean"], "se": ra["se"], "dof": ra["dof"]},
+                         {"mean": rb["mean"], "se": rb["se"], "dof": rb["dof"]}, confidence)
+    return {**out, "low": d["ci_low"], "high": d["ci_high"], "dof": d["dof"], "p": d["p"],
+            "method": ra["method"] if ra["method"] == rb["method"]
+            else f"{ra['method']} / {rb['method']}"}
 
 
 def short_labels(metadata: dict) -> dict:
@@ -317,18 +325,22 @@ class Summary:
 
     def method_text(self) -> str:
         """How the intervals were computed, one paragraph."""
-        return (f"Intervals are {self.confidence:.0%} intervals of the mean. With at least "
-                f"{BOOTSTRAP_MIN_N} circulations: bias-corrected and accelerated (BCa) "
-                f"bootstrap, scipy.stats.bootstrap, {self.n_resamples} resamples, seed "
-                f"{self.seed}; with {self.minimum} to {BOOTSTRAP_MIN_N - 1}: Student's t "
-                f"interval (Welch's for a difference), since the bootstrap's intervals are "
-                f"too narrow at small n. Below {self.minimum} circulations no interval and "
-                f"no verdict are given (\"too few\"). A difference agrees when its interval "
+        return (f"Intervals are {self.confidence:.0%} intervals of the mean that include the "
+                f"realisation scatter: the circulations of each run (file) are resampled by a "
+                f"circular block bootstrap over time blocks of {BLOCK_PERIODS:g} median "
+                f"circulation periods ({self.n_resamples} resamples, seed {self.seed}), and "
+                f"the interval is the mean +- Student's t with K - 1 degrees of freedom "
+                f"times that standard error, K the number of whole blocks; a case of several "
+                f"runs uses the larger of that and the spread of its run means (runs - 1 "
+                f"degrees of freedom). Fewer than {MIN_BLOCKS} blocks in a single run, or "
+                f"fewer than {self.minimum} circulations: no interval and no verdict "
+                f"(\"too few\"). A difference adds the standard errors in quadrature "
+                f"(Welch-Satterthwaite degrees of freedom) and agrees when its interval "
                 f"holds 0.")
 
     def console_lines(self) -> list[str]:
         """The summary as console text: the same numbers as the report's table."""
-        lines = [f"per-circulation means, {self.confidence:.0%} intervals "
+        lines = [f"per-circulation means, {self.confidence:.0%} block-bootstrap intervals "
                  "(drift, displacement in mm; period in s):"]
         width = max([len(str(v)) for v in self.cases["short"]] + [4]) if len(self.cases) \
             else 4
@@ -336,7 +348,11 @@ class Summary:
             parts = [f"{name} " + fmt_quantity(q, r[q], r[q + "_low"], r[q + "_high"],
                                                 r[q + "_method"])
                      for q, name in ((q, v[0]) for q, v in SUMMARY_QUANTITIES.items())]
-            lines.append(f"  {r['short']:<{width}}  n = {r['n']:<4} " + "; ".join(parts))
+            dof = r.get("drift_m_dof", math.nan)
+            blocks = (f" ({r.get('blocks', 0)} blocks, {r.get('runs', 1)} run(s), dof "
+                      f"{dof:.3g})") if math.isfinite(dof) else ""
+            lines.append(f"  {r['short']:<{width}}  n = {r['n']:<4} " + "; ".join(parts)
+                         + blocks)
         for (kind, a, b), group in self.comparisons.groupby(["kind", "short_a", "short_b"],
                                                              sort=False):
             verdicts = "; ".join(f"{SUMMARY_QUANTITIES[r['quantity']][0]} {r['verdict']}"
@@ -367,13 +383,15 @@ def summarize(circulations: pd.DataFrame, metadata: dict, pairs: list[dict], *,
         g = groups.get(label)
         row = {"case": label, "short": labels[label], "source": meta.source,
                "wall_kind": meta.wall_kind, "n": 0 if g is None else len(g)}
+        blocks = None if g is None else circulation_blocks(g)
         for q in SUMMARY_QUANTITIES:
             values = [] if g is None else g[q].to_numpy(float)
-            r = mean_interval(values, confidence=confidence, n_resamples=n_resamples,
-                              seed=seed, key=(1, *_label_key(label)),
-                              minimum=minimum)
+            r = mean_interval(values, blocks=blocks, confidence=confidence,
+                              n_resamples=n_resamples, seed=seed,
+                              key=(1, *_label_key(label)), minimum=minimum)
             row.update({q: r["mean"], f"{q}_low": r["low"], f"{q}_high": r["high"],
-                        f"{q}_method": r["method"]})
+                        f"{q}_method": r["method"], f"{q}_dof": r["dof"]})
+        row.update(blocks=r["blocks"], runs=r["runs"], block_s=r["block_s"])
         rows.append(row)
     comp = []
     for pair in pairs:
@@ -385,6 +403,8 @@ def summarize(circulations: pd.DataFrame, metadata: dict, pairs: list[dict], *,
         for q in SUMMARY_QUANTITIES:
             r = difference_interval([] if ga is None else ga[q].to_numpy(float),
                                     [] if gb is None else gb[q].to_numpy(float),
+                                    a_blocks=None if ga is None else circulation_blocks(ga),
+                                    b_blocks=None if gb is None else circulation_blocks(gb),
                                     confidence=confidence, n_resamples=n_resamples,
                                     seed=seed, key=(2, *_label_key(a, b)),
                                     minimum=minimum)
@@ -394,6 +414,7 @@ def summarize(circulations: pd.DataFrame, metadata: dict, pairs: list[dict], *,
                                              confidence),
                          "conditions": "; ".join(words)})
     columns = ["kind", "a", "b", "short_a", "short_b", "quantity", "n_a", "n_b", "difference",
-               "low", "high", "method", "welch_p", "mannwhitney_p", "verdict", "conditions"]
+               "low", "high", "method", "dof", "p", "welch_p", "mannwhitney_p", "verdict",
+               "conditions"]
     return Summary(pd.DataFrame(rows), pd.DataFrame(comp, columns=columns), labels, minimum,
                    confidence, n_resamples, seed)

@@ -20,7 +20,7 @@ import pandas as pd
 
 from .power import separation_counts, serial_correlation, single_tracer_power
 from .selection import StartSelection, tracer_rows
-from .stats import describe_sample, two_sample
+from .stats import circulation_blocks, describe_sample, two_sample
 
 __all__ = ["tracer_depths", "tracer_experiment"]
 
@@ -159,13 +159,16 @@ def tracer_experiment(circ: pd.DataFrame, cases, selection: StartSelection, rng,
                              "distinct_tracks": int(g["track"].nunique()),
                              "share_of_starts_in_range": float(of_case[in_x].sum()
                                                                / max(of_case.sum(), 1)),
-                             **describe_sample(g[q], n_resamples=n_resamples, rng=rng)})
+                             **describe_sample(g[q], blocks=circulation_blocks(g),
+                                               n_resamples=n_resamples, rng=rng)})
         for n in cases[1:]:
             for q in ("drift_m", "displacement_m"):
-                a, b = pools[(who, cases[0])][q], pools[(who, n)][q]
-                if len(a) >= 2 and len(b) >= 2:
+                ga, gb = pools[(who, cases[0])], pools[(who, n)]
+                if len(ga) >= 2 and len(gb) >= 2:
                     diffs.append({"particles": who, "a": cases[0], "b": n, "quantity": q,
-                                  **two_sample(a, b, n_resamples=n_resamples, rng=rng)})
+                                  **two_sample(ga[q], gb[q], a_blocks=circulation_blocks(ga),
+                                               b_blocks=circulation_blocks(gb),
+                                               n_resamples=n_resamples, rng=rng)})
     power = single_tracer_power(circ[tracer], cases, x_only, rng, counts=counts)
     if len(power):
         power = power.merge(_tracking_time(circ, tracer, in_x, power), on="b", how="left")

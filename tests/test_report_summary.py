@@ -9,8 +9,8 @@ import pytest
 
 from compare.kinematic import kinematic_metadata, kinematic_track
 from compare.report import ReportOptions, build_report
-from compare.summary import (BOOTSTRAP_MIN_N, condition_differences, difference_interval,
-                             mean_interval, short_labels)
+from compare.summary import (condition_differences, difference_interval, mean_interval,
+                             short_labels)
 from compare.tracks import CASE_FIELDS, load_circulations
 
 from test_compare_report import write_cases
@@ -64,9 +64,12 @@ def test_too_few_below_the_minimum(report):
     with_few = comp[(comp["short_b"] == few[0]) | (comp["short_a"] == few[0])]
     assert len(with_few) and all(v.startswith("too few") for v in with_few["verdict"])
     assert with_few["low"].isna().all()
-    # cases with 12 circulations do get intervals and verdicts (t intervals below 30)
+    # cases with 12 circulations over about 6 periods (2 tracers of one file) hold 2 whole
+    # blocks of 2 periods: a block-bootstrap interval with 1 degree of freedom
     full = cases[cases["n"] >= 10]
-    assert (full["drift_m_method"] == "t").all() and full["drift_m_low"].notna().all()
+    assert (full["drift_m_method"] == "block bootstrap").all()
+    assert full["drift_m_low"].notna().all() and (full["drift_m_dof"] >= 1).all()
+    assert (full["runs"] == 1).all() and (full["blocks"] >= 2).all()
 
 
 def test_console_and_report_show_the_same_interval(report):
@@ -110,17 +113,21 @@ def test_short_labels_and_differences():
                                            "rotation rate: 15 rpm vs 30 rpm"]
 
 
-def test_interval_kinds_cover():
-    """t below 30 values, BCa from 30 on; both cover a normal mean about 95 % of the time."""
+def test_interval_covers_and_states_its_blocks():
+    """Independent values (no start times): each its own block, t with n - 1 degrees of
+    freedom, covering a normal mean about 95 % of the time; a difference and "too few".
+
+    (Before the block statistic the summary used t below 30 values and BCa from 30 on.)"""
     rng = np.random.default_rng(3)
-    for n, method in ((12, "t"), (BOOTSTRAP_MIN_N, "BCa")):
+    for n in (12, 30):
         hits = 0
         for i in range(200):
             r = mean_interval(rng.normal(1.0, 2.0, n), n_resamples=500, seed=i)
-            assert r["method"] == method
+            assert r["method"] == "block bootstrap" and r["blocks"] == n and r["dof"] == n - 1
             hits += r["low"] <= 1.0 <= r["high"]
         assert 0.88 <= hits / 200 <= 0.99
     d = difference_interval(rng.normal(1, 1, 40), rng.normal(0, 1, 40), seed=1)
-    assert d["method"] == "BCa" and d["low"] > 0 and d["welch_p"] < 0.01
+    assert d["method"] == "block bootstrap" and d["low"] > 0 and d["p"] < 0.01
+    assert d["dof"] == pytest.approx(78, abs=4)
     assert difference_interval([1.0, 2.0], rng.normal(0, 1, 40))["method"] == \
         "too few (n = 2 < 10)"
