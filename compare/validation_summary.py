@@ -12,7 +12,7 @@ import numpy as np
 
 from .power import MIN_POOL
 
-__all__ = ["summary_markdown", "markdown"]
+__all__ = ["summary_markdown", "markdown", "mean_path_intervals"]
 
 
 def _ci_text(row, scale=1.0) -> str:
@@ -46,42 +46,51 @@ def markdown(df, digits=4, index=False) -> str:
 _UNITS = {"drift_m": ("mm", 1e3), "displacement_m": ("mm", 1e3), "period_s": ("s", 1.0)}
 
 
+def _blocks_text(row) -> str:
+    """``K blocks of L s, R run(s), dof D`` (or why there is no interval)."""
+    if "blocks" not in row or not np.isfinite(row.get("dof", np.nan)):
+        return str(row.get("interval", "")) or "nan"
+    return (f"{int(row['blocks'])} of {_fmt(row['block_s'], 1, 3)} s, {int(row['runs'])} "
+            f"run(s), dof {_fmt(row['dof'], 1, 3)}")
+
+
 def _samples_lines(near_wall) -> list:
-    out = ["## Per case (mean [95 % CI], n)", "",
-           "| case | starts | quantity | n | mean | 95 % CI | median | std |",
-           "|---|---|---|---|---|---|---|---|"]
+    out = ["## Per case (mean [95 % block-bootstrap CI], n)", "",
+           "| case | starts | quantity | n | mean | 95 % CI | blocks | median | std |",
+           "|---|---|---|---|---|---|---|---|---|"]
     for _, r in near_wall.iterrows():
         u, s = _UNITS[r["quantity"]]
         out.append(f"| {r['case']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
                    f"{int(r['count'])} | {_fmt(r['mean'], s)} | {_ci_text(r, s)} | "
-                   f"{_fmt(r['median'], s)} | {_fmt(r['std'], s)} |")
+                   f"{_blocks_text(r)} | {_fmt(r['median'], s)} | {_fmt(r['std'], s)} |")
     return out
 
 
 def _differences_lines(differences) -> list:
-    out = ["## Smooth minus rough (bootstrap 95 % CI, Welch p)", "",
-           "| a - b | starts | quantity | difference | 95 % CI | Welch p | ratio a / b |",
-           "|---|---|---|---|---|---|---|"]
+    out = ["## Smooth minus rough (95 % block-bootstrap CI, its t test's p and dof)", "",
+           "| a - b | starts | quantity | difference | 95 % CI | p | dof | ratio a / b |",
+           "|---|---|---|---|---|---|---|---|"]
     for _, r in differences.iterrows():
         u, s = _UNITS[r["quantity"]]
         ratio = r["mean_a"] / r["mean_b"] if r["mean_b"] else np.nan
         out.append(f"| {r['a']} - {r['b']} | {r['starts']} | {r['quantity'][:-2]} [{u}] | "
                    f"{_fmt(r['difference'], s)} | [{_fmt(r['ci_low'], s)}, "
-                   f"{_fmt(r['ci_high'], s)}] | {_fmt(r['welch_p'], 1, 2)} | "
-                   f"{_fmt(ratio, 1, 3)} |")
+                   f"{_fmt(r['ci_high'], s)}] | {_fmt(r.get('p', np.nan), 1, 2)} | "
+                   f"{_fmt(r.get('dof', np.nan), 1, 3)} | {_fmt(ratio, 1, 3)} |")
     return out
 
 
 def _binned_lines(tables) -> list:
     cols = ["case", "bin_low_m", "bin_high_m", "quantity", "count", "mean", "mean_ci_low",
-            "mean_ci_high"]
+            "mean_ci_high", "blocks", "dof"]
     out = ["## Near-wall drift and displacement by start |x|", ""]
     bx, depth = tables["by_start_x"], tables.get("by_start_depth")
     if len(bx):
-        out.append(markdown(bx[bx["quantity"] != "period_s"][cols]))
+        out.append(markdown(bx[bx["quantity"] != "period_s"][[c for c in cols if c in bx]]))
     if depth is not None and len(depth):
         out += ["", "## Drift and displacement by start depth (starts at |x| ~ 0.03 m)", "",
-                markdown(depth[depth["quantity"] != "period_s"][cols])]
+                markdown(depth[depth["quantity"] != "period_s"][[c for c in cols
+                                                                 if c in depth]])]
     return out
 
 
@@ -90,19 +99,37 @@ def _power_and_fold_lines(tables) -> list:
            markdown(tables["single_tracer"], 3), "",
            "## Folding check (x < 0 minus x > 0, near-wall starts)", ""]
     if len(tables["fold_check"]):
-        out.append(markdown(tables["fold_check"][["case", "quantity", "n_a", "n_b",
-                                                  "difference", "ci_low", "ci_high",
-                                                  "welch_p"]], 3))
+        fold = tables["fold_check"]
+        out.append(markdown(fold[[c for c in ("case", "quantity", "n_a", "n_b", "difference",
+                                              "ci_low", "ci_high", "p", "dof")
+                                  if c in fold]], 3))
+    return out
+
+
+def mean_path_intervals(mt, confidence=0.95):
+    """95 % t intervals of the mean paths' drift and displacement: ``value +- t(K - 1) se``
+    over the ``blocks_complete`` time blocks (K < 2: none). Columns added:
+    ``<q>_ci_low_m, <q>_ci_high_m`` and ``dof``."""
+    from scipy import stats
+
+    out = mt.copy()
+    dof = out["blocks_complete"].astype(float) - 1
+    t = np.where(dof >= 1, stats.t.ppf(0.5 + confidence / 2, np.maximum(dof, 1)), np.nan)
+    for q in ("drift", "displacement"):
+        out[f"{q}_ci_low_m"] = out[f"{q}_m"] - t * out[f"{q}_se_m"]
+        out[f"{q}_ci_high_m"] = out[f"{q}_m"] + t * out[f"{q}_se_m"]
+    out["dof"] = dof
     return out
 
 
 def _mean_path_lines(tables) -> list:
-    mt = tables["mean_trajectories"][["case", "series", "start_abs_x_m",
-                                       "start_wall_distance_m", "drift_m", "drift_se_m",
-                                       "displacement_m", "displacement_se_m", "period_s",
-                                       "blocks_complete"]]
+    mt = mean_path_intervals(tables["mean_trajectories"])[
+        ["case", "series", "start_abs_x_m", "start_wall_distance_m", "drift_m", "drift_se_m",
+         "drift_ci_low_m", "drift_ci_high_m", "displacement_m", "displacement_se_m",
+         "period_s", "blocks_complete", "dof"]]
     return ["", "## Mean trajectories through the mean velocity field (the paper's "
-            "measure; starts below the axis, folded; s.e. over time blocks)", "",
+            "measure; starts below the axis, folded; s.e. over time blocks, 95 % t "
+            "interval with blocks - 1 dof)", "",
             markdown(mt, 3), "", markdown(tables["mean_trajectory_differences"], 3), "",
             "## Flowing-layer thickness (v_y = 0 to the 0.3 solid-fraction surface, "
             "vertical; the paper's Fig. 13)", "", markdown(tables["layer_thickness"], 4)]

@@ -13,6 +13,7 @@ import sys
 from pathlib import Path
 from types import SimpleNamespace
 
+import pandas as pd
 import pytest
 
 from tumblerlab.app.pipelines import validation as vp
@@ -178,6 +179,13 @@ def test_smoke_run_writes_every_table_and_figure(smoke):
         assert (out / "figures" / f"{fig}.png").exists(), fig
     summary = (out / "summary.md").read_text()
     assert "Smooth minus rough" in summary and "k_n_pair_2mm_n_m" in summary
+    assert "block-bootstrap" in summary
+    # the per-circulation table a later session restates intervals from, compressed
+    circ = pd.read_csv(out / "tables" / "circulations.csv.gz")
+    assert list(circ.columns) == list(vp.CIRCULATION_TABLE_COLUMNS)
+    assert set(circ["case"]) <= {"smooth", "rough6"}      # 0.2 s: few or no circulations
+    assert circ["start_time_s"].notna().all() and set(circ["run"]) <= {"smooth.h5",
+                                                                       "rough6.h5"}
     r = tables["runs"].set_index("case")
     assert list(r.index) == ["smooth", "rough6"]
     # a tenth of the beds tracked, and the tracer

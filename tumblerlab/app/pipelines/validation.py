@@ -574,6 +574,7 @@ def analyse(out_dir: Path, runs: dict, settings: ValidationSettings | None = Non
     tables["runs"] = _run_facts(info, names, data, circ, near, settings, wall_s_record)
     tables["paper_consistency"] = pd.DataFrame([paper_consistency()])
     write_tables(out_dir, tables)
+    write_circulations(out_dir, circ)
     (out_dir / "summary.md").write_text(summary_markdown(tables, names))
     if figures:
         make_figures(tables, names, out_dir / "figures", paths,
@@ -587,6 +588,31 @@ def write_tables(out_dir: Path, tables: dict):
     tdir.mkdir(parents=True, exist_ok=True)
     for k, v in tables.items():
         v.to_csv(tdir / f"{k}.csv", index=False, float_format="%.6g")
+
+
+#: Columns of ``tables/circulations.csv.gz``: what restating an interval needs (the run,
+#: the start time for the time blocks, the start for the selections, the quantities).
+CIRCULATION_TABLE_COLUMNS = ("case", "run", "track", "start_time_s", "start_x_m",
+                             "start_abs_x_m", "start_depth_m", "start_wall_distance_m",
+                             "drift_m", "displacement_m", "period_s")
+
+
+def write_circulations(out_dir: Path, circ: pd.DataFrame) -> Path:
+    """The steady window's complete circulations as ``out_dir/tables/circulations.csv.gz``.
+
+    One row per circulation (:data:`CIRCULATION_TABLE_COLUMNS`; ``run`` is the run file's
+    name), gzip-compressed, 6 significant digits: small enough to commit, so that the
+    block-bootstrap intervals (:func:`compare.stats.block_intervals`) and any later
+    statistic can be recomputed without the runs.
+    """
+    tdir = Path(out_dir) / "tables"
+    tdir.mkdir(parents=True, exist_ok=True)
+    table = circ.assign(run=[Path(str(f)).name for f in circ["file"]])
+    path = tdir / "circulations.csv.gz"
+    table[list(CIRCULATION_TABLE_COLUMNS)].to_csv(path, index=False, float_format="%.6g",
+                                                  compression={"method": "gzip",
+                                                               "mtime": 0})
+    return path
 
 
 def angle_table(runs: dict, spin_up_s: float, window_end_s=math.inf, *, seed=2015,
