@@ -242,3 +242,23 @@ def test_the_script_says_what_is_wrong_in_one_line(tmp_path):
                           "--analyse", "--no-progress"], capture_output=True, text=True)
     assert got.returncode == 2 and "needs the smooth case" in got.stderr
     assert got.stderr.count("\n") == 1
+
+
+def test_decidable_by_n_is_the_normal_theory_of_independent_circulations():
+    """Large N: half-width 1.96 s / sqrt(N / f) and detectable difference (1.96 + 0.84)
+    se (the normal-theory 80 % power); small N: wider (Student's t), none below 2."""
+    t = vp.decidable_by_n(6e-3, 5e-3, 1.0, 1.75, n_values=(1, 5, 100_000))
+    big = t.iloc[2]
+    assert big["half_width_a_m"] == pytest.approx(1.96 * 6e-3 / math.sqrt(1e5), rel=1e-3)
+    assert big["half_width_b_m"] == pytest.approx(1.96 * 5e-3 / math.sqrt(1e5 / 1.75),
+                                                  rel=1e-3)
+    se = math.sqrt(36e-6 / 1e5 + 25e-6 * 1.75 / 1e5)
+    assert big["min_detectable_difference_m"] == pytest.approx(2.8016 * se, rel=2e-3)
+    assert t.iloc[1]["half_width_a_m"] > 2.776 * 6e-3 / math.sqrt(5) * 0.999   # t(4)
+    assert math.isnan(t.iloc[0]["min_detectable_difference_m"])
+
+
+def test_whole_blocks_of_a_window():
+    assert vp.whole_blocks(1.5, 10.0, 2.5) == 1          # 6 s of starts, blocks of 5 s
+    assert vp.whole_blocks(1.5, 60.0, 2.0) == 14
+    assert vp.whole_blocks(1.0, 6.0, 3.1) == 0

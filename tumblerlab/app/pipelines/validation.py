@@ -35,7 +35,8 @@ from tumblerlab.errors import TumblerError
 __all__ = ["ANALYSIS_OPTIONS", "PAPER", "ValidationSettings", "CaseRun", "CaseInterrupted",
            "load_manifest", "save_manifest", "writer_alive", "case_finished", "run_cases",
            "finished_runs", "paper_consistency", "case_runs", "bed_frames", "case_surface",
-           "analyse", "angle_table"]
+           "analyse", "angle_table", "write_circulations", "CIRCULATION_TABLE_COLUMNS",
+           "DECIDABLE_N", "decidable_by_n", "whole_blocks"]
 
 #: How circulations are found, the same for every case. A fixed-bed sample moves at less
 #: than half the wall speed relative to the solid body, measured from position differences
@@ -645,3 +646,67 @@ def angle_table(runs: dict, spin_up_s: float, window_end_s=math.inf, *, seed=201
                           **two_sample(samples[n][key], samples[first][key],
                                        n_resamples=n_resamples, rng=rng)})
     return pd.DataFrame(rows), pd.DataFrame(diffs)
+
+
+# ------------------------------------------------- what the committed tables can decide
+
+#: Circulations per wall of the table "what a lab recording of N circulations can decide".
+DECIDABLE_N = (5, 7, 10, 20, 50, 100)
+
+
+def _t(p, dof):
+    from scipy import stats
+
+    return float(stats.t.ppf(p, dof)) if dof >= 1 else math.nan
+
+
+def decidable_by_n(std_a_m, std_b_m, inflation_a=1.0, inflation_b=1.0, *,
+                   n_values=DECIDABLE_N, confidence=0.95, power=0.8) -> pd.DataFrame:
+    """Half-widths and the smallest detectable difference of N circulations per wall.
+
+    A recording of N successive circulations of one tracer with per-circulation standard
+    deviation ``s`` and serial-correlation inflation ``f`` ((1 + rho) / (1 - rho),
+    :func:`compare.power.serial_correlation`) holds ``N / f`` independent ones. The
+    ``confidence`` half-width of its mean is ``t(n_eff - 1) s / sqrt(n_eff)``; the smallest
+    difference of two walls' means that a two-sided test at ``1 - confidence`` detects
+    with probability ``power`` is ``(t(1 - alpha / 2) + t(power)) se`` with ``se^2 =
+    s_a^2 f_a / N + s_b^2 f_b / N`` and Welch-Satterthwaite degrees of freedom.
+
+    Returns
+    -------
+    pandas.DataFrame
+        Per N: ``n_per_wall, n_eff_a, n_eff_b, half_width_a_m, half_width_b_m,
+        difference_se_m, dof, min_detectable_difference_m`` (NaN below 2 independent
+        circulations).
+    """
+    rows = []
+    for n in n_values:
+        na, nb = n / inflation_a, n / inflation_b
+        va, vb = std_a_m ** 2 / na, std_b_m ** 2 / nb
+        ok = na >= 2 and nb >= 2
+        dof = (va + vb) ** 2 / (va ** 2 / (na - 1) + vb ** 2 / (nb - 1)) if ok else math.nan
+        se = math.sqrt(va + vb)
+        half = 0.5 + confidence / 2
+        rows.append({"n_per_wall": n, "n_eff_a": na, "n_eff_b": nb,
+                     "half_width_a_m": _t(half, na - 1) * math.sqrt(va) if na >= 2
+                     else math.nan,
+                     "half_width_b_m": _t(half, nb - 1) * math.sqrt(vb) if nb >= 2
+                     else math.nan,
+                     "difference_se_m": se, "dof": dof,
+                     "min_detectable_difference_m": (_t(half, dof) + _t(power, dof)) * se
+                     if ok else math.nan})
+    return pd.DataFrame(rows)
+
+
+def whole_blocks(window_start_s, window_end_s, period_s, block_periods=None) -> int:
+    """Whole time blocks a run's steady window gives :func:`compare.stats.block_intervals`.
+
+    Circulations start from ``window_start_s`` and end by ``window_end_s``, so their starts
+    span about ``window_end_s - window_start_s - period_s``; a block is ``block_periods``
+    (:data:`compare.stats.BLOCK_PERIODS`) periods long.
+    """
+    from compare.stats import BLOCK_PERIODS
+
+    block = (block_periods or BLOCK_PERIODS) * period_s
+    span = max(window_end_s - window_start_s - period_s, 0.0)
+    return int(math.floor(span / block + 1e-9))
