@@ -54,6 +54,16 @@ def test_float32_corrector_matches_float64_reference(polarity, with_flat):
                                    ref.binned_attenuation(raw, b), atol=2e-5)
 
 
+def test_filter2d_response_equals_match_template():
+    rng = np.random.default_rng(3)
+    for d_px, shape in ((4.5, (300, 211)), (9.0, (97, 120))):
+        filt = MatchedFilter(d_px)
+        img = rng.normal(0.0, 1.0, shape).astype(np.float32)
+        fast, ref = filt.response(img), filt.response_reference(img)
+        assert fast.shape == ref.shape
+        np.testing.assert_allclose(fast, ref, atol=2e-5)
+
+
 def test_subsampled_noise_matches_reference_and_truth():
     """On a filtered white-noise frame the response's noise is known: 1 (unit-norm template)."""
     rng = np.random.default_rng(11)
@@ -83,14 +93,14 @@ def recording(tmp_path_factory):
 def _track(rec, d, name, reference):
     from tracking.pipeline import track
 
-    old = Corrector.default_dtype, MatchedFilter.reference_noise
+    old = Corrector.default_dtype, MatchedFilter.reference
     Corrector.default_dtype = np.float64 if reference else np.float32
-    MatchedFilter.reference_noise = reference
+    MatchedFilter.reference = reference
     try:
         return track(rec.stack, d / "geom.toml", d / f"{name}.h5", flat=rec.flat, dark=rec.dark,
                      progress=False)
     finally:
-        Corrector.default_dtype, MatchedFilter.reference_noise = old
+        Corrector.default_dtype, MatchedFilter.reference = old
 
 
 def test_fast_path_tracks_like_the_reference_on_independent_frames(recording):

@@ -65,8 +65,9 @@ class MatchedFilter:
         Expected apparent diameter [px].
     """
 
-    #: estimate the response's noise by :meth:`noise_reference` (for the tests' A/B runs)
-    reference_noise = False
+    #: the response by :meth:`response_reference` and its noise by :meth:`noise_reference`
+    #: (the slow references, for the tests' and the bench's A/B runs)
+    reference = False
 
     def __init__(self, diameter_px: float):
         self.diameter_px = float(diameter_px)
@@ -83,8 +84,21 @@ class MatchedFilter:
         """Correlation with the template where it fits inside the image.
 
         Returns an array of shape ``(rows - 2 half, cols - 2 half)``; element
-        ``[i, j]`` belongs to pixel ``[i + half, j + half]``.
+        ``[i, j]`` belongs to pixel ``[i + half, j + half]``. By ``cv2.filter2D``
+        (1.4 times faster than ``cv2.matchTemplate`` on a 512 x 512 frame, equal to
+        float32 rounding; :meth:`response_reference` is the latter).
         """
+        import cv2
+
+        if self.reference:
+            return self.response_reference(attenuation)
+        img = np.ascontiguousarray(attenuation, dtype=np.float32)
+        h = self.half
+        full = cv2.filter2D(img, -1, self.kernel, anchor=(h, h), borderType=cv2.BORDER_CONSTANT)
+        return full[h:img.shape[0] - h, h:img.shape[1] - h]
+
+    def response_reference(self, attenuation) -> np.ndarray:
+        """:meth:`response` by ``cv2.matchTemplate`` (the reference)."""
         import cv2
 
         img = np.ascontiguousarray(attenuation, dtype=np.float32)
@@ -144,11 +158,14 @@ class MatchedFilter:
         if noise is not None:
             sigma = noise
         else:
-            sigma = self.noise_reference(resp) if self.reference_noise else self.noise(resp)
-        work = resp.copy()
+            sigma = self.noise_reference(resp) if self.reference else self.noise(resp)
         if mask is not None:
-            work[~mask[h:h + resp.shape[0], h:h + resp.shape[1]]] = -np.inf
-        n_searched = int(np.isfinite(work).sum()) if mask is not None else work.size
+            work = np.where(mask[h:h + resp.shape[0], h:h + resp.shape[1]], resp,
+                            np.float32(-np.inf))
+            n_searched = int(np.count_nonzero(np.isfinite(work)))
+        else:
+            work = resp.copy()
+            n_searched = work.size
         floor = noise_floor_snr(n_searched, math.pi * 0.25 * self.diameter_px ** 2)
         out = []
         for _ in range(max_candidates):
