@@ -8,7 +8,9 @@ memory-mapped by the reader). In one run it measures:
 1. ``tracking.track`` end to end (read, correct, detect, fit, link, solid-body stage,
    write) of this tree and, with ``--baseline-tree DIR``, of another checkout (e.g. the
    commit before a change), alternately, each in its own process after a warm-up run:
-   median frames/s of ``--repeats`` runs and the ratio of the medians;
+   median frames/s of ``--repeats`` runs and the ratio of the medians, and the CPU time
+   per frame (all threads of the process: on a loaded machine the steadier measure of
+   the work, since wall time there depends on what else runs);
 2. trackpy ``batch`` (``locate`` with ``invert=True, topn=1``, numba engine) + ``link``
    on the first ``--trackpy-frames`` raw frames of the same file;
 3. where the time goes: one cProfile'd run of this tree, its time per stage, and the bytes
@@ -69,11 +71,11 @@ import json, sys, time
 from tracking.pipeline import track
 stack, geom, out, flat, dark = sys.argv[1:6]
 track(stack, geom, out + ".warm.h5", flat=flat, dark=dark, progress=False)
-t0 = time.perf_counter()
+t0, c0 = time.perf_counter(), time.process_time()
 res = track(stack, geom, out, flat=flat, dark=dark, progress=False)
-dt = time.perf_counter() - t0
+dt, cpu = time.perf_counter() - t0, time.process_time() - c0
 import tracking
-print(json.dumps(dict(seconds=dt, frames=res.n_frames, found=res.n_found,
+print(json.dumps(dict(seconds=dt, cpu_seconds=cpu, frames=res.n_frames, found=res.n_found,
                       tree=tracking.__file__)))
 """
 
@@ -202,6 +204,7 @@ def main(argv=None):
                          "of a commit keeps others' uncommitted edits out)")
     ap.add_argument("--seconds", type=float, default=12.0)
     ap.add_argument("--no-profile", dest="profile", action="store_false")
+    ap.add_argument("--profile-only", action="store_true", help=argparse.SUPPRESS)
     args = ap.parse_args(argv)
     from bench_tracking_independent import _recording, _trackpy
 
@@ -210,6 +213,16 @@ def main(argv=None):
     rargs = argparse.Namespace(reuse=args.reuse, bead_mm=2.0, seconds=args.seconds,
                                shape=[1024, 1024], pixel_mm=0.35)
     rec, d, t_render = _recording(15.0, "top", rargs, out)
+    if args.profile_only:
+        from tracking.geometry import Geometry
+
+        g = Geometry.from_toml(d / "geom.toml")
+        import tracking
+
+        print(json.dumps(dict(profile=profile_run(rec, d), profiled_tree=tracking.__file__,
+                              unit_costs=unit_costs(rec, float(g.apparent_diameter_px(
+                                  g.source_to_axis_m)))), default=float))
+        return 0
     report = dict(machine=f"{os.cpu_count()} CPUs visible, NUMBA_NUM_THREADS="
                           f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}",
                   recording=str(rec.stack), render_s=t_render,
@@ -222,15 +235,20 @@ def main(argv=None):
         for name, tree in (trees if k % 2 == 0 else trees[::-1]):
             row = _timed_run(tree, rec, d, f"{name.replace(' ', '_')}{k}")
             runs[name].append(row)
-            print(f"{name}: {row['frames'] / row['seconds']:.2f} frames/s "
+            print(f"{name}: {row['frames'] / row['seconds']:.2f} frames/s, "
+                  f"{1e3 * row['cpu_seconds'] / row['frames']:.1f} CPU-ms per frame "
                   f"(found {row['found']}/{row['frames']}; load {row['load_average'][0]:.2f})",
                   flush=True)
     med = {name: statistics.median(r["frames"] / r["seconds"] for r in rows)
            for name, rows in runs.items()}
+    cpu = {name: statistics.median(1e3 * r["cpu_seconds"] / r["frames"] for r in rows)
+           for name, rows in runs.items()}
     report["track_runs"] = runs
+    report["track_cpu_ms_per_frame_median"] = cpu
     report["track_frames_per_s_median"] = med
     if args.baseline_tree:
         report["ratio_this_over_baseline"] = med["this tree"] / med["baseline"]
+        report["cpu_ratio_baseline_over_this"] = cpu["baseline"] / cpu["this tree"]
     from tracking.geometry import Geometry
 
     g = Geometry.from_toml(d / "geom.toml")
@@ -243,8 +261,13 @@ def main(argv=None):
         print(f"trackpy: {tp_row['frames_per_s']:.2f} frames/s over {tp_row['n']} frames "
               f"(found {tp_row['found']}, lateral {tp_row['lateral_rms_px']:.3f} px)", flush=True)
     if args.profile:
-        report["profile"] = profile_run(rec, d)
-        report["unit_costs"] = unit_costs(rec, d_mid)
+        # in a process importing the timed tree (this process imports the working tree)
+        env = dict(os.environ, PYTHONPATH=str(Path(args.tree).resolve()))
+        got = subprocess.run([sys.executable, __file__, "--profile-only", "--keep", str(out),
+                              "--reuse"], env=env, capture_output=True, text=True, check=False)
+        if got.returncode != 0:
+            raise SystemExit(f"profile run failed:\n{got.stderr[-3000:]}")
+        report.update(json.loads(got.stdout.strip().splitlines()[-1]))
     print(json.dumps(report, indent=1, default=float))
     (out / "bench_tracking_speed.json").write_text(json.dumps(report, indent=1, default=float))
     return 0
