@@ -297,8 +297,9 @@ class Summary:
     ----------
     cases : pandas.DataFrame
         One row per case (in the report's order): ``case`` (full label), ``short``,
-        ``source``, ``wall_kind``, ``n`` and per quantity ``<q>``, ``<q>_low``,
-        ``<q>_high``, ``<q>_method`` (SI units).
+        ``source``, ``wall_kind``, ``n``, ``blocks``, ``runs``, ``block_s`` and per
+        quantity ``<q>``, ``<q>_low``, ``<q>_high``, ``<q>_method``, ``<q>_dof`` (SI
+        units).
     comparisons : pandas.DataFrame
         One row per compared pair and quantity: ``kind`` ("smooth - rough",
         "experiment - simulation"), ``a``, ``b``, ``short_a``, ``short_b``, ``quantity``,

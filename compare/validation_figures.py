@@ -16,6 +16,7 @@ from pathlib import Path
 import numpy as np
 
 from .power import MIN_POOL
+from .validation_summary import mean_path_intervals
 
 __all__ = ["CASE_COLOURS", "make_figures", "by_x_figure", "surface_figure", "power_figure",
            "separation_figure", "topography_figure", "mean_trajectory_figure"]
@@ -204,14 +205,15 @@ def mean_trajectory_figure(table, paths, names, colours, path: Path):
         axes[0].legend(fontsize=7)
     for ax, q in zip(axes[1:], ("drift", "displacement")):
         for n in names:
-            r = table[(table["case"] == n) & (table["series"] == "x")]
+            r = mean_path_intervals(table[(table["case"] == n) & (table["series"] == "x")])
+            err = np.vstack([r[f"{q}_m"] - r[f"{q}_ci_low_m"], r[f"{q}_ci_high_m"] - r[f"{q}_m"]])
             ax.errorbar(r["start_abs_x_m"] * 100, r[f"{q}_m"] * 1e3,
-                        yerr=2 * r[f"{q}_se_m"] * 1e3, fmt="o-", ms=3, capsize=2,
-                        color=colours[n], label=n)
+                        yerr=np.where(np.isfinite(err), err, 0.0) * 1e3, fmt="o-", ms=3,
+                        capsize=2, color=colours[n], label=n)
         ax.axhline(0, color="0.6", lw=0.6)
         ax.set_xlabel("start |x0| [cm]")
         ax.set_ylabel(f"{q} [mm] (poleward +)")
-        ax.set_title(f"mean-path {q}, +- 2 s.e. (blocks)", fontsize=9)
+        ax.set_title(f"mean-path {q}, 95 % t over time blocks", fontsize=9)
     axes[1].legend(fontsize=7)
     fig.tight_layout()
     fig.savefig(path)
