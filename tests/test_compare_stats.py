@@ -133,3 +133,28 @@ def test_case_statistics_without_circulations_has_the_columns():
     empty = stats.case_statistics(pd.DataFrame(), n_resamples=200)
     assert list(empty.columns) == list(full.columns) and len(empty) == 0
     assert len(empty[empty["binning"] == "all"]) == 0
+
+
+def test_circulation_tables_use_the_block_statistic_with_runs():
+    """With start times and files, every interval of case_statistics and compare_pairs is
+    the block statistic: blocks of 2 median periods per run, runs counted by file."""
+    rng = np.random.default_rng(9)
+    frames = []
+    for case, drift in (("A", 1e-3), ("B", 3e-3)):
+        for run in ("r1.h5", "r2.h5", "r3.h5"):
+            f = circ_frame(rng, case, 200, drift + rng.normal(0, 0.2e-3))
+            f["start_time_s"] = np.sort(rng.uniform(0, 60, 200))   # periods about 2.1 s
+            f["file"] = f"{case}/{run}"
+            frames.append(f)
+    circ = pd.concat(frames, ignore_index=True)
+    table = stats.case_statistics(circ, binned=False, n_resamples=300, rng=0)
+    row = table[(table["case"] == "A") & (table["quantity"] == "drift_m")].iloc[0]
+    assert row["runs"] == 3 and row["block_s"] == pytest.approx(
+        2 * np.median(circ.loc[circ["case"] == "A", "period_s"]))
+    assert row["blocks"] == 3 * 14 and row["interval"] in ("block bootstrap", "between runs")
+    assert row["dof"] in (3 * 14 - 3, 2)
+    pair = [{"kind": "smooth - rough", "a": "A", "b": "B", "note": ""}]
+    res = stats.compare_pairs(circ, pair, n_resamples=300, rng=1)
+    drift = res[res["quantity"] == "drift_m"].iloc[0]
+    assert drift["ci_low"] < drift["difference"] < drift["ci_high"] < 0
+    assert "block t p" in drift["verdict"] and drift["runs_a"] == 3
