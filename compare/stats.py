@@ -249,7 +249,11 @@ def block_intervals(matrix, *, times=None, runs=None, block_s=None, n_resamples=
     weights, run_means, run_se, blocks = [], [], [], 0
     for i in ids:
         sel = r == i
-        se, kb = _run_block_se(m[:, sel], t[sel], block, n_resamples, rng)
+        if times is None:       # every value its own block: the plain bootstrap, faster
+            reps = _bootstrap_stats(m[:, sel], "mean", n_resamples, rng)
+            se, kb = np.std(reps, axis=-1, ddof=1), int(sel.sum())
+        else:
+            se, kb = _run_block_se(m[:, sel], t[sel], block, n_resamples, rng)
         weights.append(sel.sum() / n)
         run_means.append(m[:, sel].mean(axis=1))
         run_se.append(se)
