@@ -53,8 +53,7 @@ STAGES = {
     "model fits (fit_batch)": [("_refine_kernels.py", "fit_batch")],
     "whole-frame searches (_full_search, incl. their fits)": [("pipeline.py", "_full_search")],
     "matched filter (search)": [("detect.py", "search")],
-    "  of it cv2.matchTemplate": [("~", "<built-in method cv2.matchTemplate>"),
-                                  ("~", "<matchTemplate>")],
+    "  of it the correlation (cv2)": [("~", "<matchTemplate>"), ("~", "<filter2D>")],
     "  of it noise estimate": [("detect.py", "noise")],
     "window correction (transmission)": [("preprocess.py", "transmission")],
     "whole-frame binned attenuation": [("preprocess.py", "binned_attenuation")],
@@ -140,6 +139,14 @@ def profile_run(rec, d):
 
     track(rec.stack, d / "geom.toml", d / "prof_warm.h5", flat=rec.flat, dark=rec.dark,
           progress=False)
+    from tracking.refine import SphereFitter
+
+    fit, n_fitted = SphereFitter.fit, [0]
+
+    def counting_fit(self, data, *a, **kw):
+        n_fitted[0] += len(data)
+        return fit(self, data, *a, **kw)
+    SphereFitter.fit = counting_fit
     pr = cProfile.Profile()
     with _CountingReads(TiffStack) as reads:
         t0 = time.perf_counter()
@@ -148,9 +155,12 @@ def profile_run(rec, d):
                     progress=False)
         pr.disable()
         dt = time.perf_counter() - t0
+    SphereFitter.fit = fit
     st = pstats.Stats(pr)
     n = res.n_frames
-    return dict(seconds=dt, frames=n, stages_s=_stage_times(st),
+    stages = _stage_times(st)
+    return dict(seconds=dt, frames=n, stages_s=stages, windows_fitted=n_fitted[0],
+                fit_ms_per_window=1e3 * stages["model fits (fit_batch)"] / max(n_fitted[0], 1),
                 whole_frame_reads=reads.frames, window_reads=reads.windows,
                 bytes_read_per_frame=reads.bytes / n,
                 mb_per_s_at_300=reads.bytes / n * 300 / 1e6,
@@ -172,12 +182,14 @@ def unit_costs(rec, d_mid, n=40):
         for name, dtype in (("float32", np.float32), ("float64 reference", np.float64)):
             corr = Corrector(src.shape, flat, dark, dtype=dtype)
             filt, wfilt = MatchedFilter(0.5 * d_mid), MatchedFilter(d_mid)
+            # the reference row: float64 correction, strided binning, matchTemplate, stride-2 noise
+            filt.reference = wfilt.reference = dtype == np.float64
             whole, win = [], []
             for i in range(n):
                 t0 = time.perf_counter()
                 att = corr.binned_attenuation(np.asarray(src.read(i)), 2)
                 resp = filt.response(att)
-                (filt.noise if dtype == np.float32 else filt.noise_reference)(resp)
+                (filt.noise_reference if filt.reference else filt.noise)(resp)
                 whole.append(time.perf_counter() - t0)
                 t0 = time.perf_counter()
                 raw = src.read_window(i, 400, 480, 400, 480)
@@ -219,9 +231,12 @@ def main(argv=None):
         g = Geometry.from_toml(d / "geom.toml")
         import tracking
 
-        print(json.dumps(dict(profile=profile_run(rec, d), profiled_tree=tracking.__file__,
-                              unit_costs=unit_costs(rec, float(g.apparent_diameter_px(
-                                  g.source_to_axis_m)))), default=float))
+        row = dict(profile=profile_run(rec, d), profiled_tree=tracking.__file__)
+        from tracking.preprocess import Corrector
+
+        if hasattr(Corrector, "default_dtype"):   # a tree before the float32 path has no A/B
+            row["unit_costs"] = unit_costs(rec, float(g.apparent_diameter_px(g.source_to_axis_m)))
+        print(json.dumps(row, default=float))
         return 0
     report = dict(machine=f"{os.cpu_count()} CPUs visible, NUMBA_NUM_THREADS="
                           f"{os.environ.get('NUMBA_NUM_THREADS', 'default')}",
