@@ -19,9 +19,11 @@ Usage::
     python bench/bench_tracking_independent.py [--rates 15 30] [--seconds 20]
         [--shape 720 720] [--pixel-mm 0.5] [--bead-mm 2] [--trackpy-frames 60] [--keep DIR]
         [--no-warm-up] [--side-rates 30] [--repeats 3] [--reuse] [--no-qa]
-        [--sampled-reference]
+        [--sampled-reference] [--samples] [--only-samples] [--samples-dir DIR]
 
-``--side-rates`` adds side-view recordings (depth along the axis: not calibrated by the
+``--samples`` also tracks the bundled recordings ``data_samples/xray_{smooth,rough}.tif``
+against their truth (``truth_*.h5``, ``truth_*_circulations.csv``), with the demo's
+circulation options. ``--side-rates`` adds side-view recordings (depth along the axis: not calibrated by the
 rotation, every sample flagged); ``--keep DIR --reuse`` tracks again the recordings
 rendered into ``DIR`` by an earlier run (the truth is pickled beside them).
 """
@@ -167,6 +169,11 @@ def run_rate(rate, args, out, view="top"):
     def rms(a):
         return float(np.sqrt(np.mean(a ** 2))) * 1e3 if len(a) else math.nan
     e3 = np.linalg.norm(err, axis=1)
+    layer = found & ~fixed
+
+    def ratios(sel):
+        return [float(np.sqrt(np.mean((err[sel, k] / sig[sel, k]) ** 2))) if sel.any()
+                else math.nan for k in range(3)]
     circ_found, circ_true, drift_err, statuses = _circulation_check(res, rec)
     np.save(d / "truth_mid_positions.npy", truth)
     (d / "truth_circulations.json").write_text(json.dumps(rec.circulations))
@@ -182,6 +189,14 @@ def run_rate(rate, args, out, view="top"):
                depth_rms_fixed_bed_mm=rms(err[fixed, depth_k]),
                sigma_ratio=[float(np.sqrt(np.mean((err[ok, k] / sig[ok, k]) ** 2)))
                             for k in range(3)],
+               found_in_layer_n=f"{int(found[~rec.in_bed].sum())} of {int((~rec.in_bed).sum())}",
+               rms_xyz_all_found_mm=[rms(err[found, k]) for k in range(3)],
+               rms_xyz_fixed_bed_mm=[rms(err[fixed, k]) for k in range(3)],
+               rms_xyz_layer_mm=[rms(err[layer, k]) for k in range(3)],
+               sigma_ratio_fixed_bed=ratios(fixed),
+               sigma_ratio_layer=ratios(layer),
+               sigma_ratio_layer_unflagged=ratios(layer & ~low),
+               unflagged_layer=int(np.sum(layer & ~low)),
                sigma_ratio_all_found=[
                    float(np.sqrt(np.mean((err[found, k] / sig[found, k]) ** 2)))
                    for k in range(3)],
@@ -202,6 +217,65 @@ def run_rate(rate, args, out, view="top"):
         row["trackpy"] = _trackpy(rec, min(args.trackpy_frames, len(found)),
                                   float(np.nanmedian(c["apparent_diameter_px"])))
     return row
+
+
+def run_sample(wall, out, here=None):
+    """Track a bundled sample recording against its truth (``data_samples/`` or ``here``)."""
+    import pandas as pd
+
+    from compare import CirculationOptions, track_circulations
+    from tracking.pipeline import track
+    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE, read_track
+
+    here = Path(here) if here else Path(__file__).resolve().parents[1] / "data_samples"
+    t0 = time.perf_counter()
+    res = track(here / f"xray_{wall}.tif", here / f"geometry_{wall}.toml",
+                out / f"sample_{wall}.h5", flat=here / f"xray_{wall}_flat.tif",
+                dark=here / f"xray_{wall}_dark.tif", progress=False)
+    t_track = time.perf_counter() - t0
+    c = res.columns
+    truth = read_track(here / f"truth_{wall}.h5", "tracer").data
+    err = np.column_stack([c[k] - np.asarray(truth[k]) for k in "xyz"])
+    sig = np.column_stack([c["sigma_" + k] for k in "xyz"])
+    found = np.isfinite(c["x"])
+    low = (np.asarray(c["flags"]) & FLAG_LOW_CONFIDENCE) > 0
+    fixed = c["fixed_bed"] > 0
+
+    def rms(sel):
+        return [float(np.sqrt(np.mean(err[sel, k] ** 2))) * 1e3 if sel.any() else math.nan
+                for k in range(3)]
+
+    def ratios(sel):
+        return [float(np.sqrt(np.mean((err[sel, k] / sig[sel, k]) ** 2))) if sel.any()
+                else math.nan for k in range(3)]
+    opts = CirculationOptions(smoothing_s=0.1, bed_tolerance_m_s=0.12)
+    table = track_circulations(read_track(res.path, "tracer"), opts).table
+    done = table[table["status"].isin(["complete", "gap"])] if "status" in table else table
+    true_c = pd.read_csv(here / f"truth_{wall}_circulations.csv")
+    true_c = true_c[true_c["status"] == "complete"]
+    found_c, drift_err = 0, []
+    for _, row in done.iterrows():
+        dt = np.abs(true_c["start_time_s"].to_numpy() - float(row["start_time_s"]))
+        if len(dt) and dt.min() < 0.3:
+            k = int(np.argmin(dt))
+            found_c += 1
+            drift_err.append(float(row["drift_m"]) - float(true_c["drift_m"].iloc[k]))
+    seg_om = [s["omega_rad_s"] for s in res.solid.segments] if res.solid else []
+    return dict(sample=wall, frames=len(found), found=int(found.sum()),
+                flagged=int((found & low).sum()), fixed_bed_frames=int(fixed.sum()),
+                segments=len(seg_om),
+                segment_omega_over_wall=[round(o / res.geometry.omega_rad_s, 3) for o in seg_om],
+                rms_xyz_all_found_mm=rms(found), rms_xyz_unflagged_mm=rms(found & ~low),
+                rms_xyz_fixed_bed_mm=rms(fixed), rms_xyz_elsewhere_mm=rms(found & ~fixed),
+                sigma_ratio_all_found=ratios(found), sigma_ratio_fixed_bed=ratios(fixed),
+                sigma_ratio_elsewhere=ratios(found & ~fixed),
+                circulations_found=found_c, circulations_true=int(len(true_c)),
+                circulation_status=table["status"].value_counts().to_dict()
+                if "status" in table else {},
+                drift_err_median_mm=(float(np.median(np.abs(drift_err))) * 1e3
+                                     if drift_err else math.nan),
+                track_frames_per_s=len(found) / t_track, load_average=os.getloadavg(),
+                warnings=res.warnings)
 
 
 def main(argv=None):
@@ -226,10 +300,23 @@ def main(argv=None):
                          "(the reference the line tables replace)")
     ap.add_argument("--no-qa", dest="qa", action="store_false",
                     help="leave out the QA figure and movie (timed with the first run)")
+    ap.add_argument("--samples", action="store_true",
+                    help="also track data_samples/xray_{smooth,rough}.tif against their truth")
+    ap.add_argument("--only-samples", action="store_true",
+                    help="track only the bundled samples")
+    ap.add_argument("--samples-dir", metavar="DIR",
+                    help="where the samples are (default data_samples/)")
     args = ap.parse_args(argv)
     out = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_trk_ind_"))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
+    if args.samples or args.only_samples:
+        for wall in ("smooth", "rough"):
+            row = run_sample(wall, out, args.samples_dir)
+            rows.append(row)
+            print(json.dumps(row, indent=1, default=float), flush=True)
+    if args.only_samples:
+        args.rates, args.side_rates = [], []
     for view, rate in [("top", r) for r in args.rates] + [("side", r) for r in args.side_rates]:
         row = run_rate(rate, args, out, view)
         rows.append(row)

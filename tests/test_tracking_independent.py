@@ -217,3 +217,52 @@ def test_fit_on_radiosphere_projections_with_its_motion_displacements():
     assert out["sharp"][0] < 0.1 and abs(out["sharp"][1] - 1) < 0.02
     assert out["smeared"][0] < 0.15 and abs(out["smeared"][1] - 1) < 0.03
     assert out["smeared"][2] > out["smeared"][1] + 0.05      # without the model: too large
+
+
+def test_flowing_layer_frames_found_at_15fps_with_honest_depth(top15):
+    """The layer's frames, smeared over several diameters, are found by the passage search
+    (exit, straight run, entry); none far off unflagged; depth carried across the layer."""
+    rec, res, _ = top15
+    err, sig, found, low = _errors(res, rec)
+    layer = ~rec.in_bed
+    assert layer.sum() >= 8
+    assert found[layer].mean() >= 0.9
+    assert found.mean() >= 0.97
+    ok = found & ~low
+    assert np.max(np.linalg.norm(err[ok], axis=1)) < 5e-3
+    # depth over the path from the first segment to the last (the layer's included); before
+    # and after them depth is the size's, and flagged
+    segs = res.solid.segments
+    inner = np.zeros(len(found), bool)
+    inner[segs[0]["first_frame"]:segs[-1]["last_frame"] + 1] = True
+    assert np.sqrt(np.mean(err[found & inner, 2] ** 2)) < 2.5e-3
+    assert low[found & ~inner].all()
+    lay = found & layer
+    assert np.sqrt(np.mean(err[lay, 2] ** 2)) < 6e-3
+    ratio = math.sqrt(np.mean((err[lay, 2] / sig[lay, 2]) ** 2))
+    assert 0.5 < ratio < 2.0, ratio
+    assert res.calibration["layer_passages_detected"] >= 1
+
+
+def test_slipping_bed_is_found_with_its_own_rate(tmp_path):
+    """A bed turning at 0.65 of the wall's rate (a smooth wall): the segments are found
+    with their own fitted rate, written per segment in the track file, and the fixed bed's
+    depth is the rotation's, not the size's."""
+    scene = xt.TruthScene(bed_slip=0.65)
+    rec = xt.render_recording(tmp_path, camera=_camera(), scene=scene, rate_hz=15.0,
+                              n_frames=120, rng=4)
+    (tmp_path / "geom.toml").write_text(xt.geometry_toml(rec))
+    res = track(rec.stack, tmp_path / "geom.toml", tmp_path / "t.h5", flat=rec.flat,
+                dark=rec.dark, progress=False)
+    err, sig, found, low = _errors(res, rec)
+    assert len(res.solid.segments) >= 1
+    fixed = res.columns["fixed_bed"] > 0
+    assert fixed[rec.in_bed].mean() >= 0.7
+    om_true = scene.omega_rad_s * scene.bed_slip
+    for s in res.solid.segments:
+        assert abs(s["omega_rad_s"] - om_true) < 0.05 * om_true, s["omega_rad_s"]
+    assert np.sqrt(np.mean(err[fixed, 2] ** 2)) < 0.5e-3
+    tr = read_track(res.path, "tracer")
+    rates = np.asarray(tr.meta.extra["segment_omega_rad_s"])
+    assert len(rates) == len(res.solid.segments)
+    assert np.all(np.abs(rates - om_true) < 0.05 * om_true)

@@ -433,12 +433,7 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     else:
         _, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
         if info["fraction"] < 0.2:
-            c = 60 / (2 * math.pi)
-            cands = om * np.array([1 / c, c, 1 / (2 * math.pi), 2 * math.pi, 0.5, 2.0])
-            frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
-            j = int(np.argmax(frac))
-            if frac[j] > max(0.3, 2 * info["fraction"]):
-                check_omega(om, float(cands[j]), where)
+            _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where)
     solid, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
     cal.update(solid_fraction=info["fraction"], solid_window_frames=info["window_frames"],
                solid_chi2_reference=info["chi2_reference"])
@@ -461,6 +456,8 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
             for a, b, f in segs]
     segs = [(a, b, f) for a, b, f in segs if b - a >= min_frames]
     if not segs:
+        if omega_rad_s is not None:     # no rigid segment at all: is the rate the wrong one?
+            _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where)
         res.sigma_depth_m = np.hypot(res.sigma_depth_m, size_systematic * np.nan_to_num(w))
         cal["size_systematic_rel"] = size_systematic
         return res
@@ -531,12 +528,19 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
         wt = 1 / s_w[a:b] ** 2
         res.segments.append(dict(first_frame=int(a), last_frame=int(b - 1), x0_m=f["x0_m"],
                                  rho_m=f["rho_m"], phi0_rad=f["phi0_rad"], t_ref_s=f["t_ref_s"],
-                                 omega_rad_s=f["omega_rad_s"], rms_uv_px=f["rms_uv_px"],
+                                 omega_rad_s=f["omega_rad_s"],
+                                 omega_err_rad_s=f["omega_err_rad_s"], rms_uv_px=f["rms_uv_px"],
                                  reduced_chi2=f["reduced_chi2"],
                                  depth_bias_m=float(np.sum(wt * d) / np.sum(wt))))
+    # the lateral errors' scale: the image residuals about the rotation, from frame to
+    # frame (half the mean square of their differences), so that a bed creeping slowly off
+    # the rigid rotation -- real motion, not an error of the position -- does not count
+    hf = [0.5 * np.diff(r, axis=0) ** 2 for r in r_img if len(r) >= 6]
+    hf = np.concatenate(hf) if hf else np.concatenate(r_img) ** 2
     r_img = np.concatenate(r_img)
     dof_frac = max(1 - 4 * len(segs) / max(r_img.size, 1), 0.5)
-    cal["sigma_uv_scale"] = float(max(1.0, np.sqrt(np.mean(r_img ** 2) / dof_frac)))
+    cal["sigma_uv_scale"] = float(max(1.0, np.sqrt(min(np.mean(r_img ** 2),
+                                                       np.mean(hf)) / dof_frac)))
     ld, ls, linfo = layer_depth(g, t, uv, w_cal, s_cal, res.segment, seg_points)
     use = np.isfinite(ld) & ~res.in_fixed_bed & valid
     res.depth_m[use] = ld[use]
@@ -551,6 +555,20 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     cal.update(dip_scale_m=linfo["dip_scale_m"], n_layer_runs=linfo["n_runs"],
                omega_used_rad_s=om_bed)
     return res
+
+
+def _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, fraction, where):
+    """Try ``60/2pi``, ``2pi`` and 2 times larger and smaller rates than the given one;
+    one that puts far more frames in rigid motion is an error naming both
+    (:func:`tracking.motion.check_omega`)."""
+    from .motion import check_omega, scan_omega
+
+    c = 60 / (2 * math.pi)
+    cands = om * np.array([1 / c, c, 1 / (2 * math.pi), 2 * math.pi, 0.5, 2.0])
+    frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
+    j = int(np.argmax(frac))
+    if frac[j] > max(0.3, 2 * fraction):
+        check_omega(om, float(cands[j]), where)
 
 
 def _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, omega, *, tol=3.0, floor_px=0.2):

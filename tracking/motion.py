@@ -205,10 +205,58 @@ def solid_body_windows(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_
     return starts, red, pts
 
 
+def _below_surface(geometry, pts, margin_m=3e-3):
+    """Points (m, 3) below the steepest free surface the fill allows (all when the case
+    gives no fill fraction): the fixed bed lies under the surface, so a rigid point above
+    it is the flowing layer's motion fitted by a point mirrored through the axis."""
+    from tumblerlab.sphere import fill_level_z
+
+    fill = geometry.case.get("fill_fraction")
+    if not fill:
+        return np.ones(len(pts), bool)
+    h = fill_level_z(float(fill), geometry.tumbler_radius_m)
+    limit = h + np.abs(pts[:, 1]) * math.tan(math.radians(50)) + margin_m
+    return pts[:, 2] < limit
+
+
+def _consistent_windows(t, starts, pts, good, L, omega, jump_m):
+    """Windows whose fitted point, turned to the next (or previous) window's time, lands
+    within ``jump_m`` of that window's point.
+
+    A short window fits some rigid rotation almost anywhere -- a flowing tracer running
+    against the bed's direction fits the point mirrored below the axis -- but the points of
+    consecutive windows of one rigid segment are one point turning; a window straddling
+    the bed and the layer is not. The distance is taken across the axis (``y, z``).
+    """
+    n = len(starts)
+    ok = np.zeros(n, bool)
+    if n == 0:
+        return ok
+    tc = np.array([t[s:s + L].mean() for s in starts])
+    idx = np.flatnonzero(good)
+    for a, b in zip(idx[:-1], idx[1:]):
+        if starts[b] - starts[a] > 2:
+            continue
+        phi = omega * (tc[b] - tc[a])
+        c, s_ = math.cos(phi), math.sin(phi)
+        p = pts[a]
+        q = np.array([p[0], c * p[1] - s_ * p[2], s_ * p[1] + c * p[2]])
+        # across the axis only: along it a side view's depth is the size's, noisy
+        if np.linalg.norm(q[1:] - pts[b, 1:]) < jump_m:
+            ok[a] = ok[b] = True
+    return ok
+
+
 def solid_body_frames(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m,
                       sigma_prior_m, valid, omega_rad_s, *, window_rad=0.25, chi2_factor=10.0,
-                      floor_px=0.2, window_frames=None):
+                      floor_px=0.2, window_frames=None, jump_m=None):
     """Frames in solid-body motion, from the image path alone (see module notes).
+
+    A window counts when its image residuals are within ``chi2_factor`` of the
+    track's median, its point lies inside the tumbler and below the steepest free
+    surface (:func:`_below_surface`), and it agrees with a
+    neighbouring window's point turned to that window's time within ``jump_m``
+    (default a tenth of the radius; :func:`_consistent_windows`).
 
     Returns
     -------
@@ -234,10 +282,14 @@ def solid_body_frames(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m
         return solid, info
     r_max = geometry.tumbler_radius_m - 0.5 * geometry.tracer_diameter_m
     inside = np.linalg.norm(pts, axis=1) < r_max + 2e-3
+    inside &= _below_surface(geometry, pts)
     if not inside.any():
         return solid, info
     ref = float(max(np.median(red[inside]), 1.0))
     good = inside & (red < chi2_factor * ref)
+    if jump_m is None:
+        jump_m = 0.1 * geometry.tumbler_radius_m
+    good &= _consistent_windows(t, starts, pts, good, L, omega_rad_s, jump_m)
     for s in starts[good]:
         solid[s:s + L] = True
     solid &= np.asarray(valid, bool)
@@ -327,7 +379,13 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False):
         _, w2 = g.project(model(sol.x - dp))
         jw[:, k] = (w1 - w2) / (2 * dp[k])
     s_wfit = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jw, cov, jw), 0))
-    # creep and rattle about the circle are seen laterally; taken as large along the depth
+    # creep and rattle about the circle are seen laterally; taken as large along the depth.
+    # (A textured bed's measurement noise, larger than the fit's own errors, counts here
+    # too, though the depth is the arc's and that noise is in the covariance already: the
+    # depth errors are then conservative, about twice the actual ones at 15 frames/s on the
+    # independent bench. Counting only the residuals' slow part -- the frame-to-frame
+    # differences taken as noise -- halved that, but missed a rattle that is independent
+    # from frame to frame, 2.6 times, in tests/test_tracking.py; not done.)
     lateral_px = np.sqrt(np.maximum(np.mean((uvp - uv) ** 2) - np.mean(s_uv ** 2), 0.0))
     s_dev = lateral_px * g.pixel_size_m * wp / g.source_to_detector_m
     out = dict(x0_m=float(sol.x[0]), rho_m=float(abs(sol.x[1])), phi0_rad=float(sol.x[2]),
@@ -465,7 +523,8 @@ def check_omega(given, estimate, where):
     if given is None or not np.isfinite(estimate) or estimate <= 0:
         return
     ratio = given / estimate
-    if ratio > 1.6 or ratio < 1 / 1.6:
+    # the bed may turn slower than the wall (a smooth wall: down to 0.4 times), not faster
+    if ratio > 2.6 or ratio < 1 / 1.6:
         hint = ""
         if abs(ratio - 60 / (2 * math.pi)) / (60 / (2 * math.pi)) < 0.15:
             hint = " (rpm written as rad/s?)"
@@ -476,3 +535,181 @@ def check_omega(given, estimate, where):
         raise TumblerError(f"{where}: omega_rad_s = {given:.4g} rad/s but the recording's fixed "
                            f"bed turns at {estimate:.4g} rad/s ({estimate * 60 / (2 * math.pi):.3g}"
                            f" rpm){hint}; fix [tumbler] omega_rad_s or rotation_rate_rpm")
+
+
+def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip_px,
+                      t_query_s, *, max_speed_m_s=None):
+    """Image paths of a passage of the flowing layer, for a grid of exits, entries and dips.
+
+    The tracer follows segment ``a``'s rotation until ``t_exit``, runs straight and at
+    constant speed to segment ``b``'s rotation at ``t_entry`` (in 3-D, projected), dipping
+    by ``dip_px`` (a perpendicular image offset, ``sin(pi f)`` along the run), and follows
+    ``b`` from then on.
+
+    Parameters
+    ----------
+    arc_a, arc_b : dict
+        Segments (``x0_m, rho_m, phi0_rad, t_ref_s, omega_rad_s``).
+    t_exit_s, t_entry_s, dip_px : ndarray
+        Grid axes; every combination is one candidate.
+    t_query_s : ndarray (q,)
+        Times at which the path is wanted.
+    max_speed_m_s : float, optional
+        Combinations whose straight run is faster are left out (e.g. ``2 sqrt(g R)``).
+
+    Returns
+    -------
+    uv : ndarray (m, q, 2)
+        Image positions of the ``m`` kept combinations.
+    combos : ndarray (m, 3)
+        Their ``t_exit, t_entry, dip_px``.
+    ends : ndarray (m, 2, 3)
+        The 3-D exit and entry points [m].
+    """
+    g = geometry
+    tq = np.asarray(t_query_s, float)
+
+    def arc(s, tt):
+        phi = s["phi0_rad"] + s["omega_rad_s"] * (np.asarray(tt, float) - s["t_ref_s"])
+        return _circle(s["x0_m"], s["rho_m"], phi)
+    te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
+                             np.asarray(dip_px, float), indexing="ij")
+    te, tn, dp = te.ravel(), tn.ravel(), dp.ravel()
+    keep = tn > te + 1e-6
+    pe, pn = arc(arc_a, te), arc(arc_b, tn)
+    if max_speed_m_s is not None:
+        keep &= np.linalg.norm(pn - pe, axis=1) <= max_speed_m_s * np.maximum(tn - te, 1e-9)
+    te, tn, dp, pe, pn = te[keep], tn[keep], dp[keep], pe[keep], pn[keep]
+    m, q = len(te), len(tq)
+    f = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)      # (m, q)
+    line = pe[:, None, :] + f[..., None] * (pn - pe)[:, None, :]
+    uv_line, _ = g.project(line.reshape(-1, 3))
+    uv_line = uv_line.reshape(m, q, 2)
+    ue, _ = g.project(pe)
+    un, _ = g.project(pn)
+    d = un - ue
+    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(*d.T), 1e-9)[:, None]
+    uv_line = uv_line + (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
+    uv_a, _ = g.project(arc(arc_a, tq))
+    uv_b, _ = g.project(arc(arc_b, tq))
+    before = tq[None, :] < te[:, None]
+    after = tq[None, :] > tn[:, None]
+    uv = np.where(before[..., None], uv_a[None], np.where(after[..., None], uv_b[None], uv_line))
+    return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
+
+
+def sample_response(resp, origin_rc, uv_px):
+    """Bilinear samples of a response map at image positions ``uv_px`` (..., 2).
+
+    ``resp[i, j]`` belongs to pixel ``(row, col) = origin_rc + (i, j)``; outside the map
+    the value is the map's minimum.
+    """
+    r = np.asarray(uv_px[..., 1], float) - origin_rc[0]
+    c = np.asarray(uv_px[..., 0], float) - origin_rc[1]
+    rows, cols = resp.shape
+    inside = (r >= 0) & (r <= rows - 1) & (c >= 0) & (c <= cols - 1)
+    r = np.clip(r, 0, rows - 1.000001)
+    c = np.clip(c, 0, cols - 1.000001)
+    i, j = np.floor(r).astype(int), np.floor(c).astype(int)
+    fr, fc = r - i, c - j
+    v = (resp[i, j] * (1 - fr) * (1 - fc) + resp[i + 1, j] * fr * (1 - fc)
+         + resp[i, j + 1] * (1 - fr) * fc + resp[i + 1, j + 1] * fr * fc)
+    return np.where(inside, v, float(np.min(resp)))
+
+
+def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, passages,
+                  w_size, s_size, *, dip_m, use_size=None, sigma_ends_m=None):
+    """Depth across the flowing layer from passages found by their smears (see pipeline).
+
+    Each passage leaves segment ``a``'s rotation at ``t_exit`` and joins ``b``'s at
+    ``t_entry`` on a straight run (``exit_m`` to ``entry_m``). A frame between them whose
+    mid-exposure time falls on the run gets the point of the run nearest its measured ray,
+    read along the ray; one still on an arc (before the exit, after the entry) the arc's
+    point. The tracer runs below the free surface, so below the run: its depth is
+    ``w_run + D sin(pi f)`` (``f`` the fraction of the run), one dip ``D`` for the
+    recording, estimated from the size depths of the layer frames (inverse-variance)
+    with the prior ``D = dip_m / 2 +- dip_m / sqrt(12)`` (anywhere from 0 to ``dip_m``).
+    The error adds the dip's error times ``sin(pi f)``, the distance between ray and run,
+    the ends' own depth errors and 0.3 mm.
+
+    Parameters
+    ----------
+    use_size : ndarray of bool (n,), optional
+        Frames whose size depth may estimate the dip (default: every finite one).
+    sigma_ends_m : list of (float, float), optional
+        Per passage, the depth errors of the segments at its exit and entry (the run's
+        ends are known no better; e.g. along the axis in a side view), interpolated
+        linearly along the run (their systematic part is common).
+
+    Returns
+    -------
+    depth_m, sigma_depth_m : ndarray (n,)
+        NaN outside the passages.
+    transition : ndarray of bool (n,)
+        Frames whose exposure holds the exit or the entry (not wholly in the fixed bed).
+    info : dict
+        ``dip_m`` and ``dip_err_m`` (the estimate), ``n_size`` (frames used).
+    """
+    g = geometry
+    n = len(t_s)
+    t = np.asarray(t_s, float)
+    uv = np.asarray(uv_px, float)
+    dep, sig = np.full(n, np.nan), np.full(n, np.nan)
+    w_run, shape, dev_run = np.full(n, np.nan), np.zeros(n), np.zeros(n)
+    s_end = np.zeros(n)
+    trans = np.zeros(n, bool)
+    src = g.source_position_m
+    for j, p in enumerate(passages):
+        la, fb = p["frames"]
+        te, tn = p["t_exit_s"], p["t_entry_s"]
+        sa, sb = sigma_ends_m[j] if sigma_ends_m is not None else (0.0, 0.0)
+        idx = np.arange(la, fb + 1)
+        s0 = np.asarray(frame_start_s, float)[idx]
+        hold = ((s0 < te) & (te < s0 + exposure_s)) | ((s0 < tn) & (tn < s0 + exposure_s))
+        trans[idx[hold]] = True
+        inner = (idx > la) & (idx < fb)
+        idx = idx[(inner | hold) & np.isfinite(uv[idx, 0])]
+        if not len(idx):
+            continue
+        d = g.deproject(uv[idx], np.ones(len(idx))) - src         # ray: S + w d
+        e, nn = np.asarray(p["exit_m"], float), np.asarray(p["entry_m"], float)
+        for k, i in enumerate(idx):
+            if te <= t[i] <= tn:
+                # closest approach of the ray and the run E + f (N - E)
+                u_ = nn - e
+                a11, a12, a22 = d[k] @ d[k], -(d[k] @ u_), u_ @ u_
+                b1, b2 = d[k] @ (e - src), -(u_ @ (e - src))
+                det = a11 * a22 - a12 * a12
+                f = float(np.clip((a11 * b2 - a12 * b1) / det, 0.0, 1.0)) if det > 0 else 0.5
+                q = e + f * u_
+                shape[i] = math.sin(math.pi * f)
+                s_end[i] = (1 - f) * sa + f * sb      # a systematic part is common to both
+            else:
+                arc = p["seg_a"] if t[i] < te else p["seg_b"]
+                phi = arc["phi0_rad"] + arc["omega_rad_s"] * (t[i] - arc["t_ref_s"])
+                q = np.array([arc["x0_m"], arc["rho_m"] * math.cos(phi),
+                              arc["rho_m"] * math.sin(phi)])
+                s_end[i] = sa if t[i] < te else sb
+            wk = float((q - src) @ d[k] / (d[k] @ d[k]))
+            w_run[i] = wk
+            dev_run[i] = float(np.linalg.norm(src + wk * d[k] - q))
+    have = np.isfinite(w_run)
+    ws = np.asarray(w_size, float)
+    ss = np.asarray(s_size, float)
+    ok = have & np.isfinite(ws) & np.isfinite(ss) & (ss > 0) & (shape > 0.2)
+    if use_size is not None:
+        ok &= np.asarray(use_size, bool)
+    # the dip: prior (uniform on [0, dip_m]) and the size depths' offsets below the run
+    # (deeper from the source: + along the beam for a top view's downward beam)
+    # the depth's share of a downward dip (1 in a top view, 0 looking along the axis)
+    down = -float(g.beam[2])
+    a0, s_a0 = 0.5 * dip_m, dip_m / math.sqrt(12.0)
+    x = down * shape
+    s_tot = np.hypot(ss[ok], dev_run[ok])
+    num = a0 / s_a0 ** 2 + np.sum(x[ok] * (ws[ok] - w_run[ok]) / s_tot ** 2)
+    den = 1.0 / s_a0 ** 2 + np.sum(x[ok] ** 2 / s_tot ** 2)
+    dip, dip_err = num / den, 1.0 / math.sqrt(den)
+    dep[have] = w_run[have] + dip * x[have]
+    sig[have] = np.sqrt((dip_err * x[have]) ** 2 + dev_run[have] ** 2 + s_end[have] ** 2
+                        + 0.3e-3 ** 2)
+    return dep, sig, trans, dict(dip_m=float(dip), dip_err_m=float(dip_err), n_size=int(ok.sum()))

@@ -101,6 +101,11 @@ class TrackOptions:
     size_systematic : float
         Relative systematic error of the apparent size where the fixed bed
         cannot calibrate it (see :func:`tracking.correct.solid_body_depth`).
+    layer_dip_max_m : float or None
+        Deepest the tracer runs below the straight run from the fixed bed's exit
+        to its next entry (a prior, uniform from 0; refined by the size depths);
+        default four bed-particle diameters (a flowing layer is some ten thick),
+        8 mm when the case does not give them.
     track_name : str
     """
 
@@ -119,6 +124,7 @@ class TrackOptions:
     max_speed_m_s: float = 1.5
     max_sigma_depth_m: float = 2e-3
     size_systematic: float = 0.02
+    layer_dip_max_m: float | None = None
     track_name: str = "tracer"
 
 
@@ -201,6 +207,10 @@ class _Run:
         self.smear = np.zeros((n, 2))
         self.low = np.zeros(n, bool)
         self.chi2_ref = None
+        #: flowing-layer passages searched between segments (:meth:`recover_layer`)
+        self.layer_passages = []
+        #: frames placed by a passage's model alone (no fit held): not used by the fixed bed
+        self.from_passage = np.zeros(n, bool)
         self.fitter = self._make_fitter(geometry)
         d_min, d_max = geometry.diameter_range_px()
         if "opaque_diameter_m" in geometry.unspecified:
@@ -560,6 +570,171 @@ class _Run:
                 self.smear[i] = sm
                 n_rec += 1
         return n_rec
+
+    def recover_layer(self, seg_a, seg_b, la, fb, max_speed_m_s, n_sub=12):
+        """Look for the tracer across the flowing layer between two fixed-bed segments.
+
+        The passage is one straight run at constant speed from segment ``a``'s
+        rotation (left at ``t_exit``) to segment ``b``'s (joined at ``t_entry``),
+        dipping below the chord (:func:`tracking.motion.layer_trail_paths`). Every
+        combination of exit, entry and dip on a grid (run no faster than
+        ``max_speed_m_s``) predicts each frame's smear; its score is the sum over the
+        frames ``la..fb`` of the matched filter's response averaged along the
+        predicted smear (the response to the smeared shadow, by linearity), in units
+        of that average's noise. The best combination's smears start the
+        exposure-model fits of the lost frames. A second combination, as good within
+        ``0.9`` of the score but placing some frame a diameter away, makes the
+        passage ambiguous: its frames are kept flagged low-confidence.
+
+        Returns
+        -------
+        n_recovered : int
+        info : dict or None
+            ``score``, ``second_score`` (a distinct combination), ``t_exit_s``,
+            ``t_entry_s``, ``dip_px``, ``exit_m``, ``entry_m``, ``frames``.
+        """
+        from .motion import layer_trail_paths, sample_response
+
+        g = self.g
+        period = 1.0 / self.rate
+        T = self.exposure_frames * period
+        s = self.frame_start_s
+        frames = np.arange(la, fb + 1)
+        lost = [int(i) for i in frames if not np.isfinite(self.uv[i, 0]) and not self.unreadable[i]]
+        if not lost:
+            return 0, None
+        sub = (np.arange(n_sub) + 0.5) / n_sub
+        tq = np.concatenate([s[frames][:, None] + T * sub[None, :],
+                             s[frames][:, None] + T * np.array([0.0, 0.5, 1.0])[None, :]], axis=1)
+        nq = tq.shape[1]
+        t_exit = np.linspace(s[la] + 0.5 * T, s[lost[0]] + T, 13)
+        t_entry = np.linspace(s[lost[-1]], s[fb] + 0.5 * T, 13)
+        m_px = g.source_to_detector_m / g.source_to_axis_m / g.pixel_size_m
+        d_max = 6e-3 * m_px
+        dips = np.linspace(-d_max, d_max, 2 * int(math.ceil(d_max / max(self.d_mid / 3, 1))) + 1)
+        uv, combos, ends = layer_trail_paths(g, seg_a, seg_b, t_exit, t_entry, dips,
+                                             tq.ravel(), max_speed_m_s=max_speed_m_s)
+        if not len(combos):
+            return 0, None
+        uv = uv.reshape(len(combos), len(frames), nq, 2)
+        h = self.filter.half
+        score = np.zeros(len(combos))
+        per_frame = np.zeros((len(combos), len(frames)))
+        for k, i in enumerate(frames):
+            pts = uv[:, k, :n_sub]
+            lo = np.floor(np.nanmin(pts.reshape(-1, 2), axis=0)).astype(int) - h - 3
+            hi = np.ceil(np.nanmax(pts.reshape(-1, 2), axis=0)).astype(int) + h + 4
+            c0, r0 = max(lo[0], 0), max(lo[1], 0)
+            c1, r1 = min(hi[0], self.cols), min(hi[1], self.rows)
+            if c1 - c0 < 2 * h + 4 or r1 - r0 < 2 * h + 4:
+                continue
+            try:
+                raw = self.src.read_window(int(i), r0, r1, c0, c1)
+            except FrameReadError:
+                continue
+            t, _ = self.corr.transmission(raw, r0, c0)
+            resp = self.filter.response(-np.log(np.clip(t, 1e-4, None)))
+            sigma = self.filter.noise(resp)
+            length = np.hypot(*(uv[:, k, -1] - uv[:, k, -3]).T)
+            n_eff = np.maximum(1.0, length / self.d_mid)
+            per_frame[:, k] = (np.mean(sample_response(resp, (r0 + h, c0 + h), pts), axis=1)
+                               / sigma * np.sqrt(n_eff))
+        # the frames of the gap only: the segments' own frames lie on their arcs for (nearly)
+        # every combination and would weigh a smear's length, not its place
+        per_frame[:, 0] = per_frame[:, -1] = 0.0
+        score = per_frame.sum(axis=1)
+        best = int(np.argmax(score))
+        lost_k = np.array([int(np.flatnonzero(frames == i)[0]) for i in lost])
+        mids = uv[:, lost_k, -2]                                  # (m, n_lost, 2)
+        smear = uv[best, lost_k, -1] - uv[best, lost_k, -3]
+        # a distinct solution: some frame a smear or more (and two diameters) from the best
+        # one's -- not the same passage a little earlier or later -- scoring within two
+        # standard deviations of the lost frames' sum (unit noise per frame)
+        dist = np.hypot(*(mids - mids[best][None]).transpose(2, 0, 1))        # (m, n_lost)
+        far = np.any(dist > np.maximum(2 * self.d_mid, 0.75 * np.hypot(*smear.T))[None], axis=1)
+        second = float(score[far].max()) if far.any() else -np.inf
+        ambiguous = score[best] - second < 2.0 * math.sqrt(len(lost))
+        snr_lost = per_frame[best, lost_k]
+        detected = float(np.sum(snr_lost) / math.sqrt(len(lost))) >= self.opt.min_snr_predicted
+        # the combinations weighted by their likelihood: for a shadow of SNR a_k in frame k,
+        # log L = sum_k a_k z_k (z the matched filter's SNR at the combination's smear), a_k
+        # taken as the best combination's; the spread of the mid-exposure positions so
+        # weighted is the model's own error
+        loglik = per_frame @ np.maximum(per_frame[best], 0.0)
+        wts = np.exp(loglik - loglik[best])
+        spread = np.sqrt(np.sum(wts[:, None, None] * (mids - mids[best][None]) ** 2, axis=0)
+                         / np.sum(wts))
+        spread = np.maximum(spread, 0.1 * self.d_mid)
+        info = dict(score=float(score[best]), second_score=second, t_exit_s=float(combos[best, 0]),
+                    t_entry_s=float(combos[best, 1]), dip_px=float(combos[best, 2]),
+                    exit_m=ends[best, 0], entry_m=ends[best, 1], frames=(int(la), int(fb)),
+                    ambiguous=bool(ambiguous), detected=bool(detected),
+                    frame_snr=snr_lost.tolist(), lost=lost, uv_lost=mids[best],
+                    seg_a=seg_a, seg_b=seg_b, uv_model=uv[best, :, -2],
+                    smear_model=uv[best, :, -1] - uv[best, :, -3], spread=spread)
+        if not detected:
+            return 0, info
+        # a fit must stay within three of the passage's own errors (a bead beside the
+        # smear pulls a weak fit off the line)
+        radius = 3.0 * np.hypot(*spread.T) + 1.0
+        fitted = self._fit_predicted(lost, mids[best], smear, radius, snr=snr_lost,
+                                     min_snr=2.0)
+        n = len(fitted)
+        r_med = float(np.nanmedian(self.radius))
+        for k, i in enumerate(lost):
+            if i in fitted:
+                continue
+            # no fit holds: the passage's own position, flagged, with its spread as error
+            self.uv[i] = mids[best][k]
+            self.radius[i] = r_med
+            self.err[i] = np.nan
+            self.err[i, :2] = spread[k]
+            self.err[i, 2] = r_med                      # the size says nothing here
+            self.chi2[i] = np.nan
+            self.snr[i] = snr_lost[k]
+            self.smear[i] = smear[k]
+            self.low[i] = True
+            self.from_passage[i] = True
+            n += 1
+        if ambiguous:
+            self.low[lost] = True
+        return n, info
+
+    def _fit_predicted(self, frames, uv_pred, smear, radius_px, snr, min_snr):
+        """Fit frames at predicted positions with predicted smears (no detection step);
+        keep the fits that hold and stay within ``radius_px``. Returns the frames kept."""
+        ref = self.chi2_ref if self.chi2_ref is not None else float(np.nanmedian(self.chi2))
+        todo = []
+        for k, i in enumerate(frames):
+            if snr[k] < min_snr or not self._inside(uv_pred[k]):
+                continue
+            try:
+                todo.append((int(i), k, self._fit_window(int(i), uv_pred[k])))
+            except FrameReadError:
+                self.unreadable[i] = True
+        if not todo:
+            return set()
+        data = np.stack([w[2] for _, _, w in todo])
+        wbase = np.stack([w[3] for _, _, w in todo])
+        origins = np.array([[w[0], w[1]] for _, _, w in todo])
+        bg0 = np.array([self._background0(w[2]) for _, _, w in todo])
+        kk = [k for _, k, _ in todo]
+        r0 = np.full(len(todo), float(np.nanmedian(self.radius)))
+        res = self.fitter.fit(data, wbase, origins, uv_pred[kk], r0, bg0, smear[kk])
+        fitted = set()
+        for j, (i, k, win) in enumerate(todo):
+            if (res.status[j] == FIT_OK and self._inside(res.uv_px[j])
+                    and res.chi2[j] < self.opt.chi2_factor * ref
+                    and math.hypot(*(res.uv_px[j] - uv_pred[k])) <= radius_px[k]):
+                self.uv[i] = res.uv_px[j]
+                self.radius[i] = res.radius_px[j]
+                self.err[i] = res.err[j]
+                self.chi2[i] = res.chi2[j]
+                self.snr[i] = snr[k]
+                self.edge[i] = win[4]
+                self.smear[i] = smear[k]
+                fitted.add(i)
+        return fitted
 
     def fill_gaps(self, max_misses=2):
         """Close runs of lost frames from both sides by constant-velocity prediction.
@@ -968,7 +1143,7 @@ def _solid_body(run, g, options, calib, warnings):
     """
     from .correct import solid_body_depth
 
-    found = np.isfinite(run.uv[:, 0])
+    found = np.isfinite(run.uv[:, 0]) & ~run.from_passage
     sol = None
     for rounds in range(3 if options.estimate_axis else 1):
         cols, w_size, s_w_size = run.columns(run.n)
@@ -980,7 +1155,7 @@ def _solid_body(run, g, options, calib, warnings):
             n_rec = _recover_along_motion(run, g, sol)
             calib["recovered_along_motion"] = n_rec
             if n_rec:
-                found = np.isfinite(run.uv[:, 0])
+                found = np.isfinite(run.uv[:, 0]) & ~run.from_passage
                 cols, w_size, s_w_size = run.columns(run.n)
                 t = run.times()
                 sol = solid_body_depth(g, t, run.uv, run.err[:, :2], w_size, s_w_size, found,
@@ -1013,7 +1188,7 @@ def _solid_body(run, g, options, calib, warnings):
         run.g = g
         run.fitter = run._make_fitter(g)
         run.refit_exposure()
-        found = np.isfinite(run.uv[:, 0])
+        found = np.isfinite(run.uv[:, 0]) & ~run.from_passage
         cols, w_size, s_w_size = run.columns(run.n)
         sol = solid_body_depth(g, run.times(), run.uv, run.err[:, :2], w_size, s_w_size, found,
                                g.omega_rad_s, where=f"{run.src.path}",
@@ -1029,7 +1204,81 @@ def _solid_body(run, g, options, calib, warnings):
                             f"{g.opaque_diameter_m * 1e3:.3f} mm in {g.path} but the fixed bed "
                             f"says {d_est * 1e3:.3f} +- {d_err * 1e3:.3f} mm (depth from size is "
                             f"rescaled by the fixed bed's calibration)")
+    if sol is not None and sol.segments:
+        _apply_passages(run, g, sol, calib)
     return sol, g
+
+
+def _apply_passages(run, g, sol, calib):
+    """Depth of the flowing-layer frames from the passages found by their smears.
+
+    Frames whose exposure holds a passage's exit or entry leave the fixed bed
+    (:func:`tracking.motion.passage_depth`). The dip below the straight run is a
+    prior from 0 to ``TrackOptions.layer_dip_max_m`` (default four bed-particle
+    diameters, ``[case] bed_particle_diameter_m``; 8 mm without it), refined by the
+    size depths. A frame whose exposure holds the exit or the entry is flagged: its
+    mid-exposure point lies anywhere along its smear (lateral error ``|smear| /
+    sqrt(12)`` per coordinate added).
+    """
+    from .motion import passage_depth
+
+    passages = [p for p in run.layer_passages if p.get("detected")]
+    calib["layer_passages"] = len(run.layer_passages)
+    calib["layer_passages_detected"] = len(passages)
+    calib["layer_passages_ambiguous"] = int(sum(p["ambiguous"] for p in passages))
+    if not passages:
+        return
+    found = np.isfinite(run.uv[:, 0])
+    _, w_size, s_w_size = run.columns(run.n)
+    k = calib.get("size_depth_scale", 1.0)
+    w_cal = w_size * k
+    s_cal = np.hypot(s_w_size * k * calib.get("sigma_size_scale", 1.0),
+                     calib.get("size_systematic_rel", 0.02) * np.nan_to_num(w_cal))
+    bead = float(g.case.get("bed_particle_diameter_m") or 0.0)
+    dip = run.opt.layer_dip_max_m
+    if dip is None:
+        dip = 4.0 * bead if bead > 0 else 8e-3
+    s_fixed = sol.sigma_depth_m[sol.in_fixed_bed]
+    s_typ = float(np.nanmedian(s_fixed)) if s_fixed.size else 0.0
+
+    def s_at(i):
+        v = sol.sigma_depth_m[i] if sol.in_fixed_bed[i] else math.nan
+        return float(v) if np.isfinite(v) else s_typ
+    ends = [(s_at(p["frames"][0]), s_at(p["frames"][1])) for p in passages]
+    dep, sig, trans, pinfo = passage_depth(g, run.times(), run.uv,
+                                           run.exposure_frames / run.rate, run.frame_start_s,
+                                           passages, w_cal, s_cal, dip_m=dip,
+                                           use_size=found & ~run.from_passage,
+                                           sigma_ends_m=ends)
+    calib.update(layer_dip_estimate_m=pinfo["dip_m"], layer_dip_estimate_err_m=pinfo["dip_err_m"],
+                 layer_dip_size_frames=pinfo["n_size"])
+    # a transition frame's fit models a straight smear over an arc and a run, a layer
+    # frame's fit a smear along which it is poorly held: their lateral errors take in the
+    # distance to the passage's own position
+    fitted = found & ~run.from_passage
+    for p in passages:
+        la, fb = p["frames"]
+        idx = np.arange(la, fb + 1)
+        sel = fitted[idx] & (~sol.in_fixed_bed[idx] | trans[idx])
+        for i, uvm in zip(idx[sel], p["uv_model"][sel]):
+            run.err[i, :2] = np.hypot(run.err[i, :2], np.abs(run.uv[i] - uvm))
+        # a frame straddling the exit or the entry: anywhere along the passage's smear
+        for i, sm in zip(idx, p["smear_model"]):
+            if trans[i] and fitted[i]:
+                run.err[i, :2] = np.hypot(run.err[i, :2], np.maximum(
+                    np.abs(sm), np.abs(run.smear[i])) / math.sqrt(12.0))
+                run.low[i] = True
+    calib["layer_transition_frames"] = int(np.sum(trans & found))
+    # a position from the passage's model carries the model's own error, which the fixed
+    # bed's image residuals (``sigma_uv_scale``, applied to every fit) do not scale
+    run.err[run.from_passage, :2] /= max(calib.get("sigma_uv_scale", 1.0), 1.0)
+    use = np.isfinite(dep) & found & (~sol.in_fixed_bed | trans)
+    sol.depth_m[use] = dep[use]
+    sol.sigma_depth_m[use] = sig[use]
+    sol.in_fixed_bed[trans] = False
+    sol.segment[trans] = -1
+    sol.in_layer = use if sol.in_layer is None else (sol.in_layer | use)
+    calib.update(layer_frames_from_passages=int(use.sum()), layer_dip_prior_m=dip)
 
 
 def _recover_along_motion(run, g, sol, rounds=4):
@@ -1072,7 +1321,22 @@ def _recover_along_motion(run, g, sol, rounds=4):
         total += got
         if not got:
             break
-    # across the flowing layer: the chord from one segment's exit to the next one's entry
+    # across the flowing layer: one straight run from the exit to the next entry, searched
+    # along the predicted smears (all the passage's frames at once)
+    cap = 2.0 * math.sqrt(9.81 * g.tumbler_radius_m)
+    run.layer_passages = []
+    # measured across the beam only (a top or oblique view): looking along the axis the
+    # segments' ends are the size's and the search was not validated there
+    across = abs(g.beam[0]) < 0.5
+    for a, b in zip(segs[:-1], segs[1:]) if across else ():
+        if b["first_frame"] - a["last_frame"] < 2:
+            continue
+        got, info = run.recover_layer(a, b, a["last_frame"], b["first_frame"], cap)
+        total += got
+        if info is not None:
+            info["recovered"] = got
+            run.layer_passages.append(info)
+    # what is still lost: the chord from one segment's exit to the next one's entry
     for a, b in zip(segs[:-1], segs[1:]):
         la, fb = a["last_frame"], b["first_frame"]
         if fb - la < 2:
@@ -1094,4 +1358,15 @@ def _recover_along_motion(run, g, sol, rounds=4):
 
 
 def _record_solid(sol, calib):
+    """The fixed bed's estimates, and its segments as per-segment arrays (the bed's own
+    rate, which slips behind a smooth wall's, included) for the track file's ``extra``."""
     calib.update(n_fixed_bed_segments=len(sol.segments), **sol.calibration)
+    segs = sol.segments
+    calib.update(
+        segment_first_frame=np.array([s["first_frame"] for s in segs], np.int64),
+        segment_last_frame=np.array([s["last_frame"] for s in segs], np.int64),
+        segment_omega_rad_s=np.array([s["omega_rad_s"] for s in segs], float),
+        segment_omega_err_rad_s=np.array([s.get("omega_err_rad_s", math.nan) for s in segs],
+                                         float),
+        segment_rho_m=np.array([s["rho_m"] for s in segs], float),
+        segment_x0_m=np.array([s["x0_m"] for s in segs], float))

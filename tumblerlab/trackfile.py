@@ -798,5 +798,7 @@ def time_spans(path) -> dict[str, tuple[float, float, int]]:
 
 
 def metadata_to_json(meta: TrackMetadata) -> str:
-    """Metadata as pretty JSON (used by ``tumbler export``)."""
-    return json.dumps(dataclasses.asdict(meta), indent=2, default=str)
+    """Metadata as pretty JSON (used by ``tumbler export``); array attributes (e.g.
+    tracking's per-segment ``extra.segment_omega_rad_s``) as lists."""
+    return json.dumps(dataclasses.asdict(meta), indent=2,
+                      default=lambda v: v.tolist() if hasattr(v, "tolist") else str(v))
