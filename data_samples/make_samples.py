@@ -1,31 +1,32 @@
-"""Make the bundled sample recordings: run once, from the repository root.
+"""Make the bundled sample recordings, from the repository root.
 
-    python data_samples/make_samples.py [--work DIR] [--reuse]
+    python data_samples/make_samples.py [--work DIR] [--reuse] [NAME ...]
 
-For each wall (smooth, rough) it
+For each recording (:data:`RECORDINGS`; default all, or the ``NAME``\ s given) it
 
 1. runs the demo's own scene (``sim_<wall>.toml``) with another seed than the
-   demo's (:data:`CASES`) for :data:`DURATION_S` of rotation, long enough for
-   at least 12 complete circulations of its one tracer, recording the tracer
-   every 4 ms and a snapshot of every particle every 6 s (into ``--work``,
-   default ``data_samples/_work``, git-ignored; ``--reuse`` keeps a finished run);
-2. renders the tracer's simulated path as a top-view X-ray recording with the
+   demo's 7 (:data:`RUNS`), recording its tracers every 4 ms and snapshots of
+   every particle (into ``--work``, default ``data_samples/_work``, git-ignored;
+   ``--reuse`` keeps a finished run; one run serves several recordings);
+2. renders one tracer's simulated path as a top-view X-ray recording with the
    independent renderer ``tests/xray_truth.py`` (imported by path: it shares
-   no code with ``tracking``): a cone beam through every bead of the run's
-   middle snapshot (centres and radii as simulated, the free surface as the
-   simulation left it), the container's shell and the tracer (a glass shell
-   and a lead core, exact chords), the exposure lasting the whole frame and
-   integrated in intensity over 12 sub-samples of the path, 10 % scatter, a
-   flat-field gain gradient and pixel gain scatter, Poisson noise, 8 bit,
-   zlib-compressed multi-page TIFF with its flat and dark frames;
+   no code with ``tracking``): a cone beam through every bead of the run
+   (centres and radii as simulated, the free surface as the simulation left
+   it), the container's shell and the tracer (a glass shell and a lead core,
+   exact chords), the exposure lasting the whole frame and integrated in
+   intensity over 12 sub-samples of the path, 10 % scatter, a flat-field gain
+   gradient and pixel gain scatter, Poisson noise, 8 bit, zlib-compressed
+   multi-page TIFF with its flat and dark frames;
 3. writes the truth beside it: the simulated path at every frame's
-   mid-exposure (``truth_<wall>.h5``, the track format) and its circulations
-   (``truth_<wall>_circulations.csv``, from the 4 ms path, split with the demo's
+   mid-exposure (``truth_<name>.h5``, the track format) and its circulations
+   (``truth_<name>_circulations.csv``, from the 4 ms path, split with the demo's
    options for simulated tracks).
 
-The bed is static during a recording (one snapshot): its texture does not
-move with the tumbler as a real bed's does, which makes background
-subtraction easier than in a lab; the tracer moves exactly as simulated.
+The bed: ``rough`` (session 8) is one snapshot, static during the recording; the
+smooth recordings (session 9) use every snapshot of their run, one per 1/60 s
+(:class:`xray_truth.MovingBed`): the bed moves as simulated, its texture turning
+with the fixed bed and streaming down the flowing layer, smeared over each
+exposure, and the run's other tracers are drawn as ordinary beads.
 
 Everything is seeded: the renders are identical for a given run; the run
 itself is deterministic for a given seed and thread count (one thread here).
@@ -36,23 +37,40 @@ from __future__ import annotations
 import argparse
 import dataclasses
 import importlib.util
-import math
 import sys
 from pathlib import Path
-
-import numpy as np
 
 HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
-#: wall -> (seed of the experiment's run: not the demo scenes' 7, seed of the render)
-CASES = {"smooth": (101, 11), "rough": (102, 12)}
-#: Rotation simulated for each recording [s]: about 2 s per circulation at 30 rpm.
-DURATION_S = 19.0
+#: The simulation runs behind the recordings: the demo scene ``sim_<wall>.toml`` with
+#: another seed than the demo's 7, its tracers (bed-sized, density-matched), the time
+#: step (0: t_c / 50; "auto": the collision probe's, t_c / 30 here), the rotation time
+#: [s] and the snapshot interval [s]. ``rough`` is session 8's run; ``smooth_b``
+#: (session 9) replaced session 8's one-tracer smooth run (seed 101, 25 s, 10 complete
+#: circulations, too few): several tracers of one run, recorded one at a time, are
+#: several tracer runs of one case, as a lab records them.
+RUNS = {
+    "rough": dict(wall="rough", seed=102, time_step_s=0.0, duration_s=25.0,
+                  tracers=("tracer0",), snapshot_interval_s=6.0),
+    "smooth_b": dict(wall="smooth", seed=103, time_step_s="auto", duration_s=19.0,
+                     tracers=("tracer0", "tracer1", "tracer2", "tracer3"),
+                     snapshot_interval_s=1.0 / 60.0),
+}
+
+#: The recordings: name -> (run, tracer, seed of the render, moving bed, start [s]). The
+#: start is on the run's clock (time since rotation began); the recording's own clock
+#: (its frame times, its truth) starts at 0 there. The smooth recordings start once the
+#: bed has spun up from rest (it turns at 0.5-0.8 of the wall's rate from 0.3 s on).
+RECORDINGS = {
+    "rough": ("rough", "tracer0", 12, False, 0.0),
+    "smooth": ("smooth_b", "tracer0", 21, True, 1.0),
+    "smooth2": ("smooth_b", "tracer1", 22, True, 1.0),
+    "smooth3": ("smooth_b", "tracer2", 23, True, 1.0),
+}
+
 #: Track sampling of the run [s] (the renderer interpolates between samples).
 PATH_INTERVAL_S = 0.004
-#: Snapshot interval [s]: the render uses the middle snapshot's bed.
-SNAPSHOT_INTERVAL_S = 6.0
 
 #: The recording: 30 frames/s, exposure one frame period (a bed bead moves 5 mm during
 #: one exposure at the wall, a flowing one 10-20 mm); 96 x 96 px of 3.2 mm on the
@@ -77,22 +95,41 @@ def _xray_truth():
     return mod
 
 
-def simulate(wall: str, work: Path, reuse: bool) -> Path:
-    """Run the demo's scene for ``wall`` with the experiment's seed; return the output."""
-    from sim.scene import load_scene
-    from sim.tumbler import run_scene
+def _finished(out: Path, spec: dict) -> bool:
+    """Whether ``out`` holds a run whose tracers reach the spec's rotation time."""
+    from tumblerlab.trackfile import read_track
 
-    out = work / f"experiment_run_{wall}.h5"
-    if reuse and out.is_file() and not Path(str(out) + ".checkpoint").exists():
+    if not out.is_file():
+        return False
+    try:
+        t_end = float(read_track(out, spec["tracers"][0]).data["t"].max())
+    except Exception:                                   # unreadable or another run
+        return False
+    return t_end >= spec["duration_s"] - 1e-6
+
+
+def simulate(run_name: str, work: Path, reuse: bool) -> Path:
+    """Run the demo's scene for one entry of :data:`RUNS`; return the output."""
+    from sim.scene import resolve_scene
+    from sim.tumbler import run_scene
+    from tumblerlab import config
+
+    spec = RUNS[run_name]
+    out = work / f"experiment_run_{run_name}.h5"
+    if reuse and _finished(out, spec):
         return out
-    scene = load_scene(HERE / f"sim_{wall}.toml")
-    scene.seed = CASES[wall][0]
-    scene.output.tracer_interval_s = PATH_INTERVAL_S
-    scene.output.bed_track_fraction = 0.0
-    scene.output.snapshot_interval_s = SNAPSHOT_INTERVAL_S
+    path = HERE / f"sim_{spec['wall']}.toml"
+    _, data = config.read_toml(path, "scene file")
+    data["seed"] = spec["seed"]
+    data.setdefault("time", {})["time_step_s"] = spec["time_step_s"]
+    data["tracer"] = [dict(data["tracer"][0], name=name) for name in spec["tracers"]]
+    out_spec = data.setdefault("output", {})
+    out_spec.update(tracer_interval_s=PATH_INTERVAL_S, bed_track_fraction=0.0,
+                    snapshot_interval_s=spec["snapshot_interval_s"])
+    scene = resolve_scene(data, f"{path} (run {run_name})")
     for stale in (out, Path(str(out) + ".checkpoint")):
         stale.unlink(missing_ok=True)
-    run_scene(scene, out, duration_s=DURATION_S, threads=1, progress=True)
+    run_scene(scene, out, duration_s=spec["duration_s"], threads=1, progress=True)
     return out
 
 
@@ -103,8 +140,8 @@ def camera(xt):
                      principal_px=((cols - 1) / 2 + 1.2, (rows - 1) / 2 - 0.8))
 
 
-def render(wall: str, run: Path):
-    """Render the run's tracer path into ``xray_<wall>.tif``; write geometry and truth."""
+def render(name: str, run: Path):
+    """Render recording ``name`` into ``xray_<name>.tif``; write its geometry and truth."""
     import h5py
 
     from compare import track_circulations
@@ -112,59 +149,78 @@ def render(wall: str, run: Path):
     from tumblerlab.app.pipelines.options import circulation_options
     from tumblerlab.trackfile import read_track, write_track
 
+    run_name, tracer, render_seed, moving, start_s = RECORDINGS[name]
+    wall = RUNS[run_name]["wall"]
     xt = _xray_truth()
-    sim_track = read_track(run, "tracer0")
+    sim_track = read_track(run, tracer)
     meta = sim_track.meta
     data = sim_track.data
-    with h5py.File(run, "r") as f:
-        n_snap = len(f["sim"]["snapshots"]["t_s"])
-    bed, snap_t = xt.Bed.from_snapshot(run, index=n_snap // 2)
+    t = data["t"].to_numpy()
+    p = data[["x", "y", "z"]].to_numpy()
+    if moving:
+        bed = xt.MovingBed.from_run(run, skip_tracer_at_m=(t[0], p[0]))
+        bed_text = (f"the bed moving as simulated ({len(bed.t_s)} snapshots, "
+                    f"{bed.t_s[0]:g}-{bed.t_s[-1]:g} s)")
+    else:
+        with h5py.File(run, "r") as f:
+            n_snap = len(f["sim"]["snapshots"]["t_s"])
+        bed, snap_t = xt.Bed.from_snapshot(run, index=n_snap // 2)
+        bed_text = f"bed of the snapshot at {snap_t:g} s"
     scene = xt.TruthScene(radius_m=meta.tumbler_radius_m, fill=meta.fill_fraction,
                           bead_d_m=meta.bed_particle_diameter_m,
                           tracer_d_m=meta.tracer_diameter_m, core_d_m=CORE_D_M,
                           omega_rad_s=meta.omega_rad_s)
-    t = data["t"].to_numpy()
-    p = data[["x", "y", "z"]].to_numpy()
     path = xt.sampled_path(t, p, omega_rad_s=meta.omega_rad_s)
     rec = xt.render_recording(HERE, camera=camera(xt), scene=scene, rate_hz=FRAME_RATE_HZ,
-                              n_sub=N_SUB, rng=CASES[wall][1], bed=bed, path=path,
-                              bit_depth=8, name=f"xray_{wall}", compression="zlib")
+                              n_sub=N_SUB, rng=render_seed, bed=bed, path=path,
+                              t0_s=start_s, bit_depth=8, name=f"xray_{name}",
+                              compression="zlib")
     case = {"wall_particle_diameter_m": meta.wall_particle_diameter_m,
             "bed_particle_density_kg_m3": meta.bed_particle_density_kg_m3,
             "tracer_density_kg_m3": meta.tracer_density_kg_m3,
             "label": f"{wall} wall, sample recording"}
-    (HERE / f"geometry_{wall}.toml").write_text(xt.geometry_toml(rec, wall_kind=wall,
+    (HERE / f"geometry_{name}.toml").write_text(xt.geometry_toml(rec, wall_kind=wall,
                                                                  case=case))
-    # the truth: the simulated path at every frame's mid-exposure (the tracker's sample times)
-    t_mid = rec.t_s + 0.5 * rec.exposure_s
-    truth_meta = dataclasses.replace(meta, label=f"{wall} wall, sample recording (truth: simulated path)",
-                              producer=f"data_samples/make_samples.py (tumbler sim seed "
-                                       f"{CASES[wall][0]}, bed of the snapshot at "
-                                       f"{snap_t:g} s)") \
-
+    # the truth: the simulated path at every frame's mid-exposure (the tracker's sample
+    # times), on the recording's clock
+    t_mid = rec.t_s - start_s + 0.5 * rec.exposure_s
+    truth_meta = dataclasses.replace(
+        meta, label=f"{wall} wall, sample recording (truth: simulated path)",
+        producer=f"data_samples/make_samples.py (tumbler sim seed {RUNS[run_name]['seed']}, "
+                 f"track '{tracer}' from {start_s:g} s, {bed_text})")
     cols = {"t": t_mid, "x": rec.mid_positions_m[:, 0], "y": rec.mid_positions_m[:, 1],
             "z": rec.mid_positions_m[:, 2]}
-    write_track(HERE / f"truth_{wall}.h5", "tracer", cols, truth_meta)
+    write_track(HERE / f"truth_{name}.h5", "tracer", cols, truth_meta)
     # the demo's options for simulated tracks (the bed slips against the smooth wall)
     options, _ = circulation_options(DEMO_CIRCULATION, "demo options")
+    recorded = data[data["t"] >= start_s - 1e-9].reset_index(drop=True)
+    sim_track.data = recorded.assign(t=recorded["t"] - start_s)
     circ = track_circulations(sim_track, options).table
-    circ.to_csv(HERE / f"truth_{wall}_circulations.csv", index=False, float_format="%.9g")
+    circ.to_csv(HERE / f"truth_{name}_circulations.csv", index=False, float_format="%.9g")
     complete = int((circ["status"] == "complete").sum())
-    return len(rec.t_s), complete, rec.extra["n_beads"], snap_t
+    return len(rec.t_s), complete, rec.extra["n_beads"], bed_text
 
 
 def main(argv=None):
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("names", nargs="*", metavar="NAME",
+                    help=f"recordings to make (default all: {', '.join(RECORDINGS)})")
     ap.add_argument("--work", type=Path, default=HERE / "_work",
                     help="folder for the simulation runs (default data_samples/_work)")
     ap.add_argument("--reuse", action="store_true", help="keep finished runs in --work")
     args = ap.parse_args(argv)
+    unknown = sorted(set(args.names) - set(RECORDINGS))
+    if unknown:
+        ap.error(f"unknown recording {unknown[0]!r}: expected one of {', '.join(RECORDINGS)}")
     args.work.mkdir(parents=True, exist_ok=True)
-    for wall in CASES:
-        run = simulate(wall, args.work, args.reuse)
-        n, complete, beads, snap_t = render(wall, run)
-        print(f"{wall}: {n} frames, {complete} complete circulations in the truth, "
-              f"{beads} beads (snapshot at {snap_t:g} s)")
+    runs = {}
+    for name in args.names or RECORDINGS:
+        run_name = RECORDINGS[name][0]
+        if run_name not in runs:
+            runs[run_name] = simulate(run_name, args.work, args.reuse or run_name in runs)
+        n, complete, beads, bed_text = render(name, runs[run_name])
+        print(f"{name}: {n} frames, {complete} complete circulations in the truth, "
+              f"{beads} beads ({bed_text})", flush=True)
     total = sum(p.stat().st_size for p in HERE.iterdir() if p.is_file())
     print(f"data_samples/: {total / 1e6:.2f} MB in all")
 
