@@ -1,7 +1,8 @@
 """``tumbler demo`` on a quick setting: every stage, the report, the verdict logic.
 
 The quick setting tracks the first 60 frames (2 s) of each sample recording and runs each
-simulation for only 0.1 s of settling and 0.1 s of rotation, so the cases hold too few
+simulation for only 0.1 s of settling and 0.1 s of rotation, one job at a time (the
+demo's two-process pool is checked on its own), so the cases hold too few
 circulations for a verdict: what is checked is that every stage runs and reaches the
 report, that the tracking error against the stored truth is what the samples allow, and
 that the verdicts are set against what the samples were made to show. The whole demo's
@@ -40,6 +41,23 @@ def test_missing_samples_are_named(tmp_path):
         find_samples(tmp_path)
 
 
+def test_stage_pool_keeps_the_order_of_the_jobs():
+    import pickle
+    from types import SimpleNamespace
+
+    from sim.scene import load_scene
+    from tumblerlab.app.pipelines.demo import _map
+
+    assert _map(abs, [-3, 1, -2], 2) == [3, 1, 2]           # two spawned processes
+    assert _map(abs, [-3], 2) == [3]                        # one job: in this process
+    assert DemoSettings(samples_dir=SAMPLES, jobs=3).workers() == 3
+    # what a simulation job returns crosses the process boundary
+    scene = load_scene(SAMPLES / "sim_smooth.toml")
+    back = pickle.loads(pickle.dumps((scene, SimpleNamespace(results={"n_bed": 958},
+                                                             time_s=3.0))))
+    assert back[0] == scene and back[0].dt_s == pytest.approx(1e-3 / 30, rel=1e-12)
+
+
 class _Summary:
     def __init__(self, comparisons):
         self.comparisons = comparisons
@@ -70,17 +88,29 @@ def test_expected_verdicts_set_each_verdict_against_the_expectation():
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     settings = DemoSettings(samples_dir=find_samples(SAMPLES), sim_duration_s=0.1,
-                            settle_max_s=0.1, threads=1, progress=False, max_frames=60)
+                            settle_max_s=0.1, threads=1, progress=False, max_frames=60, jobs=1)
     return run_demo(out, settings, log=lambda *_: None)
 
 
+def test_samples_hold_several_smooth_recordings():
+    from tumblerlab.app.pipelines.demo import recordings
+
+    recs = recordings(SAMPLES)
+    assert recs == {"rough": "rough", "smooth": "smooth", "smooth2": "smooth",
+                    "smooth3": "smooth"}
+    # the smooth wall's recordings hold at least 20 true complete circulations together
+    complete = sum(int((pd.read_csv(SAMPLES / f"truth_{n}_circulations.csv")["status"]
+                        == "complete").sum()) for n, w in recs.items() if w == "smooth")
+    assert complete >= 20
+
+
 def test_demo_tracking_matches_truth(demo):
-    tr = demo.tracking.set_index("wall")
-    for wall in ("smooth", "rough"):
-        row = tr.loc[wall]
-        assert row["frames"] == 60 and row["found"] >= 0.9 * row["frames"]
+    tr = demo.tracking.set_index("recording")
+    assert set(tr.index) == {"smooth", "smooth2", "smooth3", "rough"}
+    for name, row in tr.iterrows():
+        assert row["frames"] == 60 and row["found"] >= 0.9 * row["frames"], name
         # 1.6 mm pixels at the axis, a 3.3 px core: lateral errors about a pixel
-        assert row["rms_x_mm"] < 3.0 and row["rms_y_mm"] < 3.0
+        assert row["rms_x_mm"] < 3.0 and row["rms_y_mm"] < 3.0, name
         assert math.isfinite(row["rms_z_mm"])
 
 

@@ -36,11 +36,17 @@ def _write(folder):
             write_track(folder / f"{source}_{wall}.h5", "tracer0", cols, meta)
 
 
+#: Fewer bootstrap resamples and no trajectory figure than the demo's, on both paths: what
+#: is compared is that the two paths give the same numbers, which holds at any setting.
+QUICK = {"n_resamples": 200, "segments_per_case": 0}
+
+
 def test_tutorial_command_reproduces_the_demo(tmp_path):
     tracks = tmp_path / "tracks"
     _write(tracks)
-    demo = demo_report(tracks, tmp_path / "demo", expected=True)
-    command = cli_equivalent(tracks, tmp_path / "cli")
+    demo = demo_report(tracks, tmp_path / "demo", expected=True, report=QUICK)
+    command = cli_equivalent(tracks, tmp_path / "cli", report=QUICK)
+    assert "--resamples 200" in command and "--segments 0" in command
     assert "--experiment-smoothing-s 0.1" in command and "--no-recorded-velocity" in command
     assert "--bed-tolerance-m-s 0.12" in command
     # the report's section of expected verdicts shows the summary's own verdicts

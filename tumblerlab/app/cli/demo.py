@@ -17,18 +17,26 @@ def register(sub):
                    help="sample folder (default ./data_samples, or the source tree's)")
     add_run_options(p, duration="simulated rotation time of each simulation [s] (default: "
                                 "the scene's)",
-                    threads="engine threads (default: all cores)")
+                    threads="engine threads of each simulation (default: 1 with --jobs 2 "
+                            "or more, else all cores)")
+    p.add_argument("--jobs", type=int, metavar="N",
+                   help="processes per stage: each recording and each simulation is one job "
+                        "(default 2, or 1 on a one-core machine); the stages' wall times "
+                        "are printed")
     add_progress(p)
     p.set_defaults(func=run)
 
 
 def run(args):
     from tumblerlab.app.pipelines.demo import DemoSettings, find_samples, run_demo
+    from tumblerlab.errors import TumblerError
 
     given = run_values(args)
+    if args.jobs is not None and args.jobs < 1:
+        raise TumblerError(f"--jobs {args.jobs}: expected a positive integer")
     settings = DemoSettings(samples_dir=find_samples(args.samples),
                             sim_duration_s=given.get("duration_s"), threads=given.get("threads"),
-                            progress=not args.no_progress)
+                            progress=not args.no_progress, jobs=args.jobs)
     result = run_demo(args.output, settings)
     print()
     for line in result.summary_lines():

@@ -1,8 +1,9 @@
 """``tumbler demo``: the whole validation, end to end, on the bundled samples.
 
-1. Track both sample X-ray recordings (smooth and rough wall) with
-   :func:`tracking.track`, and measure the tracking error against the truth
-   stored beside them (positions, and per-circulation drift and displacement).
+1. Track every sample X-ray recording (:func:`recordings`: three smooth-wall tracer
+   runs and one rough-wall run) with :func:`tracking.track`, and measure the tracking
+   error against the truth stored beside each (positions, and per-circulation drift
+   and displacement). A wall's recordings are pooled into one case.
    The recordings are rendered by an independent renderer from simulated
    paths of the demo's own two scenes, run with other seeds
    (``data_samples/make_samples.py``).
@@ -22,6 +23,9 @@ The comparison takes its options through the same builders as ``tumbler compare`
 ``tumbler compare OUT/tracks -o REPORT`` with the flags of :func:`cli_equivalent`
 writes the same numbers. The console's headline is the report's summary (one draw).
 
+Each stage runs its jobs (a recording, a simulation) in :attr:`DemoSettings.jobs`
+processes, two on a two-core machine; every stage's wall time is printed.
+
 The packages are used only through their public entry points and the track
 files they write.
 """
@@ -40,7 +44,8 @@ import pandas as pd
 
 from tumblerlab.errors import TumblerError
 
-__all__ = ["DemoSettings", "DemoResult", "find_samples", "run_demo", "tracking_error",
+__all__ = ["DemoSettings", "DemoResult", "find_samples", "recordings", "run_demo",
+           "tracking_error",
            "demo_report", "expected_verdicts", "EXPECTED_VERDICTS",
            "DEMO_CIRCULATION", "DEMO_REPORT", "cli_equivalent", "PAPER_COLLISION_TIME_S"]
 
@@ -49,9 +54,9 @@ __all__ = ["DemoSettings", "DemoResult", "find_samples", "run_demo", "tracking_e
 #: smoothed over 0.1 s (3 samples); the simulated beds of soft 8 mm beads rattle, so
 #: fixed bed and flowing layer are told from position differences (over the 0.05 s
 #: samples), not from the recorded velocities; and at 30 rpm the bed slips against the
-#: smooth wall (its fixed bed turns 20-40 % slower than the wall and rattles), so a
+#: smooth wall (its fixed bed turns slower than the wall, in stick-slip, and rattles), so a
 #: fixed-bed sample may move up to 0.12 m/s (0.55 omega R) relative to the solid body, not
-#: 0.2 omega R (with 0.09 m/s the smooth recording's truth splits into 4 complete
+#: 0.2 omega R (with 0.09 m/s session 8's smooth recording's truth split into 4 complete
 #: circulations and 2 with a missed start, with 0.12 m/s into 9).
 DEMO_CIRCULATION = {"experiment_smoothing_s": 0.1, "use_recorded_velocity": False,
                     "bed_tolerance_m_s": 0.12}
@@ -69,19 +74,27 @@ DEMO_REPORT = {"title": "tumblerlab demo: smooth and rough walls, X-ray samples 
 PAPER_COLLISION_TIME_S = 1e-4
 
 
-def cli_equivalent(tracks_dir, report_dir) -> str:
-    """The ``tumbler compare`` command that writes the demo's comparison."""
+def cli_equivalent(tracks_dir, report_dir, report=None) -> str:
+    """The ``tumbler compare`` command that writes the demo's comparison.
+
+    ``report`` overrides entries of :data:`DEMO_REPORT` (as :func:`demo_report` takes them).
+    """
     import shlex
 
     from tumblerlab.app.pipelines.options import CIRCULATION, REPORT, option_argv
 
     argv = ["tumbler", "compare", str(tracks_dir), "-o", str(report_dir),
-            *option_argv(CIRCULATION, DEMO_CIRCULATION), *option_argv(REPORT, DEMO_REPORT)]
+            *option_argv(CIRCULATION, DEMO_CIRCULATION),
+            *option_argv(REPORT, {**DEMO_REPORT, **(report or {})})]
     return shlex.join(argv)
 
 WALLS = ("smooth", "rough")
-SAMPLE_FILES = ("xray_{w}.tif", "xray_{w}_flat.tif", "xray_{w}_dark.tif", "geometry_{w}.toml",
-                "truth_{w}.h5", "truth_{w}_circulations.csv", "sim_{w}.toml")
+#: The files of one recording ``n`` (``geometry_<n>.toml`` names it; its ``[case]`` table's
+#: ``wall_kind`` says which wall): a wall may have several recordings (several tracer runs
+#: of one case), pooled into one case by the comparison.
+RECORDING_FILES = ("xray_{n}.tif", "xray_{n}_flat.tif", "xray_{n}_dark.tif", "geometry_{n}.toml",
+                   "truth_{n}.h5", "truth_{n}_circulations.csv")
+SCENE_FILE = "sim_{w}.toml"
 
 
 @dataclass
@@ -103,6 +116,11 @@ class DemoSettings:
     max_frames : int, optional
         Track only the first frames of each recording (a quick run; the whole
         recording by default).
+    jobs : int, optional
+        Processes per stage: each recording, and each simulation, is one job
+        (default: 2, or 1 on a one-core machine). With more than one, each
+        simulation runs on one engine thread unless ``threads`` says otherwise,
+        and the stages show no progress bars.
     """
 
     samples_dir: Path
@@ -111,6 +129,15 @@ class DemoSettings:
     threads: int | None = None
     progress: bool = True
     max_frames: int | None = None
+    jobs: int | None = None
+
+    def workers(self) -> int:
+        """Processes per stage (see ``jobs``)."""
+        import os
+
+        if self.jobs is not None:
+            return max(1, int(self.jobs))
+        return min(2, os.cpu_count() or 1)
 
 
 @dataclass
@@ -129,10 +156,11 @@ class DemoResult:
     def summary_lines(self) -> list[str]:
         lines = [f"report: {self.report_html}", "", "tracking error against the stored truth:"]
         for _, r in self.tracking.iterrows():
-            lines.append(f"  {r['wall']:>6}: found {r['found']}/{r['frames']} frames; RMS x "
-                         f"{r['rms_x_mm']:.2f} mm, y {r['rms_y_mm']:.2f} mm, z (depth) "
-                         f"{r['rms_z_mm']:.2f} mm; drift error {r['drift_rmse_mm']:.2f} mm "
-                         f"over {r['circulations_matched']} circulations")
+            lines.append(f"  {r['recording']:>8}: found {r['found']}/{r['frames']} frames; RMS "
+                         f"x {r['rms_x_mm']:.2f} mm, y {r['rms_y_mm']:.2f} mm, z (depth) "
+                         f"{r['rms_z_mm']:.2f} mm; {r['circulations_found']} complete "
+                         f"circulations (truth {r['circulations_true']}); drift error "
+                         f"{r['drift_rmse_mm']:.2f} mm over {r['circulations_matched']} matched")
         lines.append("")
         if self.summary is not None:                  # the report's own table, one draw
             lines += self.summary.console_lines()
@@ -147,15 +175,44 @@ class DemoResult:
         return lines
 
 
+def recordings(samples_dir) -> dict:
+    """The sample recordings of a folder: name -> wall kind, in name order.
+
+    A recording ``n`` is a ``geometry_<n>.toml`` whose ``[case]`` table names
+    ``wall_kind``; its other files are :data:`RECORDING_FILES`.
+    """
+    from tumblerlab.config import read_toml
+
+    out = {}
+    for geo in sorted(Path(samples_dir).glob("geometry_*.toml")):
+        wall = read_toml(geo, "sample geometry")[1].get("case", {}).get("wall_kind")
+        if wall in WALLS:
+            out[geo.stem[len("geometry_"):]] = wall
+    return out
+
+
+def _missing(folder: Path) -> list:
+    """The sample files ``folder`` lacks (every recording's, a scene and a recording per wall)."""
+    if not folder.is_dir():
+        return [str(folder / SCENE_FILE.format(w=WALLS[0]))]
+    recs = recordings(folder)
+    missing = [str(folder / f.format(n=n)) for n in recs for f in RECORDING_FILES
+               if not (folder / f.format(n=n)).is_file()]
+    missing += [str(folder / SCENE_FILE.format(w=w)) for w in WALLS
+                if not (folder / SCENE_FILE.format(w=w)).is_file()]
+    missing += [str(folder / f"geometry_<name>.toml with wall_kind = \"{w}\"") for w in WALLS
+                if w not in recs.values()]
+    return missing
+
+
 def find_samples(samples_dir=None) -> Path:
     """The samples folder: the one given, else ``./data_samples``, else the source tree's."""
     candidates = [Path(samples_dir)] if samples_dir else [
         Path.cwd() / "data_samples", Path(__file__).resolve().parents[2] / "data_samples"]
     for cand in candidates:
-        if all((cand / f.format(w=w)).is_file() for f in SAMPLE_FILES for w in WALLS):
+        if not _missing(cand):
             return cand
-    missing = [str(candidates[0] / f.format(w=w)) for f in SAMPLE_FILES for w in WALLS
-               if not (candidates[0] / f.format(w=w)).is_file()]
+    missing = _missing(candidates[0])
     raise TumblerError(f"sample files not found (looked in {', '.join(map(str, candidates))}; "
                        f"missing e.g. {missing[0]}); run from the repository root or give "
                        f"--samples DIR")
@@ -211,44 +268,83 @@ def _first_frames(stack: Path, n: int, out: Path) -> Path:
     return out
 
 
-def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
+def _map(fn, jobs: list, workers: int) -> list:
+    """``[fn(j) for j in jobs]``, in ``workers`` processes (spawned) when more than one."""
+    workers = min(workers, len(jobs))
+    if workers <= 1:
+        return [fn(j) for j in jobs]
+    import multiprocessing
+    from concurrent.futures import ProcessPoolExecutor
+
+    with ProcessPoolExecutor(workers, mp_context=multiprocessing.get_context("spawn")) as pool:
+        return list(pool.map(fn, jobs))
+
+
+def _track_one(job: dict) -> dict:
+    """Track one recording (one job of :func:`_track_recordings`)."""
     from tracking import track
 
-    results = {}
-    for wall in WALLS:
-        stack = samples / f"xray_{wall}.tif"
+    res = track(job["stack"], job["geometry"], job["out"], qa_dir=job["qa_dir"],
+                flat=job["flat"], dark=job["dark"], progress=job["progress"])
+    return {"path": Path(res.path), "frames_per_s": res.frames_per_s}
+
+
+def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
+    """Track every recording of ``samples``: name -> (wall, result of :func:`_track_one`)."""
+    recs = recordings(samples)
+    jobs = []
+    for name, wall in recs.items():
+        stack = samples / f"xray_{name}.tif"
         if settings.max_frames:
             work = tracks_dir.parent / "recordings"
             work.mkdir(exist_ok=True)
             stack = _first_frames(stack, settings.max_frames, work / stack.name)
-        log(f"[track] {wall}: {stack.name}" + (f" (first {settings.max_frames} frames)"
-                                                 if settings.max_frames else ""))
-        res = track(stack, samples / f"geometry_{wall}.toml",
-                    tracks_dir / f"experiment_{wall}.h5", qa_dir=tracks_dir / f"qa_{wall}",
-                    flat=samples / f"xray_{wall}_flat.tif",
-                    dark=samples / f"xray_{wall}_dark.tif", progress=settings.progress)
-        results[wall] = res
-    return results
+        log(f"[track] {name} ({wall} wall): {stack.name}" + (
+            f" (first {settings.max_frames} frames)" if settings.max_frames else ""))
+        jobs.append({"stack": stack, "geometry": samples / f"geometry_{name}.toml",
+                     "out": tracks_dir / f"experiment_{name}.h5",
+                     "qa_dir": tracks_dir / f"qa_{name}",
+                     "flat": samples / f"xray_{name}_flat.tif",
+                     "dark": samples / f"xray_{name}_dark.tif",
+                     "progress": settings.progress and settings.workers() == 1})
+    results = _map(_track_one, jobs, settings.workers())
+    return {name: (wall, res) for (name, wall), res in zip(recs.items(), results)}
 
 
-def _run_simulations(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
+def _simulate_one(job: dict):
+    """Run one of the demo's simulations (one job of :func:`_run_simulations`)."""
+    from types import SimpleNamespace
+
     from sim.scene import load_scene
     from sim.tumbler import run_scene
 
-    out = {}
+    scene = load_scene(job["scene"])
+    if job["settle_max_s"] is not None:
+        scene.settle.max_duration_s = min(scene.settle.max_duration_s, job["settle_max_s"])
+    duration = job["duration_s"] or scene.time.duration_s
+    path = job["out"]
+    for stale in (path, Path(str(path) + ".checkpoint")):
+        stale.unlink(missing_ok=True)
+    res = run_scene(scene, path, duration_s=duration, threads=job["threads"],
+                    progress=job["progress"])
+    return scene, SimpleNamespace(results=dict(res.results), time_s=res.time_s)
+
+
+def _run_simulations(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
+    """Run both scenes: wall -> (scene, run summary)."""
+    workers = settings.workers()
+    threads = settings.threads if settings.threads is not None else (1 if workers > 1
+                                                                      else None)
+    jobs = []
     for wall in WALLS:
-        scene = load_scene(samples / f"sim_{wall}.toml")
-        if settings.settle_max_s is not None:
-            scene.settle.max_duration_s = min(scene.settle.max_duration_s, settings.settle_max_s)
-        duration = settings.sim_duration_s or scene.time.duration_s
-        log(f"[sim] {wall}: {scene.title} for {duration:g} s of rotation")
-        path = tracks_dir / f"simulation_{wall}.h5"
-        for stale in (path, Path(str(path) + ".checkpoint")):
-            stale.unlink(missing_ok=True)
-        res = run_scene(scene, path, duration_s=duration, threads=settings.threads,
-                        progress=settings.progress)
-        out[wall] = (scene, res)
-    return out
+        log(f"[sim] {wall}: {SCENE_FILE.format(w=wall)}, " + (
+            f"{settings.sim_duration_s:g} s of rotation" if settings.sim_duration_s
+            else "the scene's rotation time"))
+        jobs.append({"scene": samples / SCENE_FILE.format(w=wall),
+                     "settle_max_s": settings.settle_max_s, "duration_s": settings.sim_duration_s,
+                     "out": tracks_dir / f"simulation_{wall}.h5", "threads": threads,
+                     "progress": settings.progress and workers == 1})
+    return dict(zip(WALLS, _map(_simulate_one, jobs, workers)))
 
 
 def _scale_down_section(samples: Path, sims) -> tuple:
@@ -260,6 +356,7 @@ def _scale_down_section(samples: Path, sims) -> tuple:
                      "wall bead d (mm)": f"{scene.wall_particle_diameter_m * 1e3:g}",
                      "bed particles": res.results.get("n_bed", "?"),
                      "collision time (s)": f"{scene.contact.collision_time_s:g}",
+                     "time step (s)": f"{scene.dt_s:.3g}",
                      "omega (rad/s)": f"{scene.tumbler.omega_rad_s:.3g}",
                      "omega (rpm)": f"{scene.tumbler.omega_rad_s * 60 / (2 * math.pi):.3g}",
                      "Froude number": f"{scene.tumbler.omega_rad_s ** 2 * scene.tumbler.radius_m / 9.81:.2g}",
@@ -283,7 +380,7 @@ def _scale_down_section(samples: Path, sims) -> tuple:
         "angle and circulation period by amounts that `tumbler study` measures; (4) the "
         "demo's simulations rotate a few seconds from a freshly settled bed, before the flow "
         "is fully steady, and give one or two circulations per tagged particle, where the "
-        "recordings' runs rotate for 25 s; (5) the rough wall's particles are at the scene's "
+        "recordings' runs rotate for 16 s (smooth, three tracers) and 25 s (rough); (5) the rough wall's particles are at the scene's "
         "bound of 6 mm. The demo therefore shows that the tool chain recovers a known flow "
         "from X-ray recordings, not that the simulation reproduces the paper's experiment; "
         "that validation is bench/validate_paper.py.")
@@ -402,20 +499,23 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
     log(f"[track] done in {timings['tracking']:.1f} s")
 
     rows = []
-    for wall, res in tracked.items():
-        exp_track = read_track(res.path, "tracer")
-        truth = read_track(samples / f"truth_{wall}.h5")
-        truth_circ = pd.read_csv(samples / f"truth_{wall}_circulations.csv")
+    for name, (wall, res) in tracked.items():
+        exp_track = read_track(res["path"], "tracer")
+        truth = read_track(samples / f"truth_{name}.h5")
+        truth_circ = pd.read_csv(samples / f"truth_{name}_circulations.csv")
+        truth_circ = truth_circ[truth_circ["status"] == "complete"]
         circ = track_circulations(exp_track, experiment_options).table
         circ = circ[circ["status"] == "complete"]
         err = tracking_error(exp_track.data, truth.data, circ, truth_circ)
-        rows.append({"wall": wall, "found": err["found"], "frames": err["frames"],
+        rows.append({"recording": name, "wall": wall, "found": err["found"],
+                     "frames": err["frames"], "circulations_found": len(circ),
+                     "circulations_true": len(truth_circ),
                      **{f"rms_{c}_mm": 1e3 * err[f"rms_{c}_m"] for c in "xyz"},
                      **{f"bias_{c}_mm": 1e3 * err[f"bias_{c}_m"] for c in "xyz"},
                      "drift_rmse_mm": 1e3 * err["drift_rmse_m"],
                      "displacement_rmse_mm": 1e3 * err["displacement_rmse_m"],
                      "circulations_matched": err["circulations_matched"],
-                     "frames_per_s": res.frames_per_s})
+                     "frames_per_s": res["frames_per_s"]})
     tracking_table = pd.DataFrame(rows)
     tracking_table.to_csv(out / "tracking_error.csv", index=False, float_format="%.6g")
 
@@ -447,20 +547,23 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
                       expected=expected)
 
 
-def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=(), expected=False):
+def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=(), expected=False,
+                report=None):
     """The demo's comparison of the track files in ``tracks_dir``: a ``ReportResult``.
 
     Options from :data:`DEMO_CIRCULATION` and :data:`DEMO_REPORT` through the builders
     ``tumbler compare`` uses, the folder read as the command reads it: the command of
     :func:`cli_equivalent` writes the same numbers (without ``caveats``, ``appendix``).
     ``expected`` adds the section of the verdicts against :data:`EXPECTED_VERDICTS`
-    first among the appendix sections.
+    first among the appendix sections. ``report`` overrides entries of
+    :data:`DEMO_REPORT` (keyed as ``tumbler compare``'s flags, e.g. ``n_resamples``);
+    give :func:`cli_equivalent` the same.
     """
     from compare import build_report, load_circulations
     from tumblerlab.app.pipelines.options import circulation_options, report_options
 
     options, experiment_options = circulation_options(DEMO_CIRCULATION, "demo options")
-    ropts = report_options(DEMO_REPORT)
+    ropts = report_options({**DEMO_REPORT, **(report or {})})
     data = load_circulations([tracks_dir], options, experiment_options=experiment_options,
                              segments_per_case=ropts.segments_per_case, rng=ropts.seed)
     if expected:
@@ -484,13 +587,17 @@ def _summary(data, ropts):
 
 def _tracking_section(tracking_table: pd.DataFrame) -> tuple:
     """The report section (title, text, table) of the tracking error against the truth."""
-    table = tracking_table[["wall", "found", "frames", "rms_x_mm", "rms_y_mm", "rms_z_mm",
+    table = tracking_table[["recording", "wall", "found", "frames", "rms_x_mm", "rms_y_mm",
+                            "rms_z_mm", "circulations_found", "circulations_true",
                             "drift_rmse_mm", "displacement_rmse_mm", "circulations_matched"]]
     table = table.rename(columns={
+        "circulations_found": "complete circulations", "circulations_true": "in the truth",
         "rms_x_mm": "RMS x (mm)", "rms_y_mm": "RMS y (mm)", "rms_z_mm": "RMS z, depth (mm)",
         "drift_rmse_mm": "drift RMS error (mm)",
         "displacement_rmse_mm": "displacement RMS error (mm)",
         "circulations_matched": "circulations matched"})
     return ("Tracking error against the stored truth",
-            "Positions matched by sample time; drift and displacement matched per "
-            "circulation.", table)
+            "One row per recording (a wall's recordings are pooled into one case). Positions "
+            "matched by sample time; drift and displacement matched per circulation (a true "
+            "complete circulation to the tracked one starting nearest it, within a quarter "
+            "period).", table)
