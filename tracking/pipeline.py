@@ -664,7 +664,10 @@ class _Run:
         wts = np.exp(loglik - loglik[best])
         spread = np.sqrt(np.sum(wts[:, None, None] * (mids - mids[best][None]) ** 2, axis=0)
                          / np.sum(wts))
-        spread = np.maximum(spread, 0.1 * self.d_mid)
+        # at least a tenth of a diameter, and half a step of the exit/entry grid along the
+        # smear (the grid's own resolution)
+        step = float(t_exit[1] - t_exit[0]) / max(T, 1e-9)
+        spread = np.maximum(spread, np.hypot(0.1 * self.d_mid, 0.5 * step * np.abs(smear)))
         info = dict(score=float(score[best]), second_score=second, t_exit_s=float(combos[best, 0]),
                     t_entry_s=float(combos[best, 1]), dip_px=float(combos[best, 2]),
                     exit_m=ends[best, 0], entry_m=ends[best, 1], frames=(int(la), int(fb)),
