@@ -292,7 +292,7 @@ def _track_one(job: dict) -> dict:
 def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
     """Track every recording of ``samples``: name -> (wall, result of :func:`_track_one`)."""
     recs = recordings(samples)
-    jobs = []
+    jobs, with_qa = [], set()
     for name, wall in recs.items():
         stack = samples / f"xray_{name}.tif"
         if settings.max_frames:
@@ -303,10 +303,13 @@ def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, l
             f" (first {settings.max_frames} frames)" if settings.max_frames else ""))
         jobs.append({"stack": stack, "geometry": samples / f"geometry_{name}.toml",
                      "out": tracks_dir / f"experiment_{name}.h5",
-                     "qa_dir": tracks_dir / f"qa_{name}",
+                     # QA figure and movie of each wall's first recording (a movie costs
+                     # as much as tracking 60 frames)
+                     "qa_dir": None if wall in with_qa else tracks_dir / f"qa_{name}",
                      "flat": samples / f"xray_{name}_flat.tif",
                      "dark": samples / f"xray_{name}_dark.tif",
                      "progress": settings.progress and settings.workers() == 1})
+        with_qa.add(wall)
     results = _map(_track_one, jobs, settings.workers())
     return {name: (wall, res) for (name, wall), res in zip(recs.items(), results)}
 
@@ -379,7 +382,8 @@ def _scale_down_section(samples: Path, sims) -> tuple:
         f"{ratio} times larger (still a few per cent of d) and changes the free-surface "
         "angle and circulation period by amounts that `tumbler study` measures; (4) the "
         "demo's simulations rotate a few seconds from a freshly settled bed, before the flow "
-        "is fully steady, and give one or two circulations per tagged particle, where the "
+        "is fully steady, and give one or two circulations per tagged particle (half the bed "
+        "is tagged), where the "
         "recordings' runs rotate for 16 s (smooth, three tracers) and 25 s (rough); (5) the rough wall's particles are at the scene's "
         "bound of 6 mm. The demo therefore shows that the tool chain recovers a known flow "
         "from X-ray recordings, not that the simulation reproduces the paper's experiment; "
