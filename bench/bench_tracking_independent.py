@@ -20,6 +20,7 @@ Usage::
         [--shape 720 720] [--pixel-mm 0.5] [--bead-mm 2] [--trackpy-frames 60] [--keep DIR]
         [--no-warm-up] [--side-rates 30] [--repeats 3] [--reuse] [--no-qa]
         [--sampled-reference] [--samples] [--only-samples] [--samples-dir DIR]
+        [--sample-names smooth rough]
 
 ``--samples`` also tracks the bundled recordings ``data_samples/xray_{smooth,rough}.tif``
 against their truth (``truth_*.h5``, ``truth_*_circulations.csv``), with the demo's
@@ -306,12 +307,14 @@ def main(argv=None):
                     help="track only the bundled samples")
     ap.add_argument("--samples-dir", metavar="DIR",
                     help="where the samples are (default data_samples/)")
+    ap.add_argument("--sample-names", nargs="+", default=["smooth", "rough"],
+                    help="which samples (xray_<name>.tif, geometry_<name>.toml, truth_<name>.h5)")
     args = ap.parse_args(argv)
     out = Path(args.keep) if args.keep else Path(tempfile.mkdtemp(prefix="bench_trk_ind_"))
     out.mkdir(parents=True, exist_ok=True)
     rows = []
     if args.samples or args.only_samples:
-        for wall in ("smooth", "rough"):
+        for wall in args.sample_names:
             row = run_sample(wall, out, args.samples_dir)
             rows.append(row)
             print(json.dumps(row, indent=1, default=float), flush=True)
