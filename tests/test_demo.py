@@ -1,8 +1,9 @@
 """``tumbler demo`` on a quick setting: every stage, the report, the verdict logic.
 
 The quick setting tracks the first 60 frames (2 s) of each sample recording and runs each
-simulation for only 0.1 s of settling and 0.1 s of rotation, one job at a time (the
-demo's two-process pool is checked on its own), so the cases hold too few
+simulation for only 0.1 s of settling and 0.1 s of rotation with 5 % of the bed tagged
+(each tagged bead costs its own HDF5 group to write and read), without QA figures, one job
+at a time (the demo's two-process pool is checked on its own), so the cases hold too few
 circulations for a verdict: what is checked is that every stage runs and reaches the
 report, that the tracking error against the stored truth is what the samples allow, and
 that the verdicts are set against what the samples were made to show. The whole demo's
@@ -88,7 +89,8 @@ def test_expected_verdicts_set_each_verdict_against_the_expectation():
 def demo(tmp_path_factory):
     out = tmp_path_factory.mktemp("demo")
     settings = DemoSettings(samples_dir=find_samples(SAMPLES), sim_duration_s=0.1,
-                            settle_max_s=0.1, threads=1, progress=False, max_frames=60, jobs=1)
+                            settle_max_s=0.1, threads=1, progress=False, max_frames=60, jobs=1,
+                            bed_track_fraction=0.05, qa=False)
     return run_demo(out, settings, log=lambda *_: None)
 
 
@@ -143,7 +145,12 @@ def test_demo_writes_report_and_simulations(demo):
     saved = json.loads((demo.out_dir / "demo_summary.json").read_text())
     assert len(saved["expected_verdicts"]) == len(exp)
     assert set(saved["timings_s"]) == {"tracking", "simulation", "compare"}
+    from tumblerlab.trackfile import list_tracks
+
     for wall in ("smooth", "rough"):
+        beds = [n for n in list_tracks(demo.out_dir / "tracks" / f"simulation_{wall}.h5")
+                if n.startswith("bed_")]
+        assert 0.03 * 958 < len(beds) < 0.08 * 958           # bed_track_fraction = 0.05
         sim = read_track(demo.out_dir / "tracks" / f"simulation_{wall}.h5", "tracer0")
         assert sim.meta.source == "simulation" and sim.meta.wall_kind == wall
         assert len(sim.data) >= 2 and math.isfinite(sim.data["x"].iloc[-1])

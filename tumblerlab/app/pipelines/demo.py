@@ -121,6 +121,10 @@ class DemoSettings:
         (default: 2, or 1 on a one-core machine). With more than one, each
         simulation runs on one engine thread unless ``threads`` says otherwise,
         and the stages show no progress bars.
+    bed_track_fraction : float, optional
+        Share of the bed whose paths the simulations write (default: the scenes').
+    qa : bool
+        Write the QA figure and movie of each wall's first recording.
     """
 
     samples_dir: Path
@@ -130,6 +134,8 @@ class DemoSettings:
     progress: bool = True
     max_frames: int | None = None
     jobs: int | None = None
+    bed_track_fraction: float | None = None
+    qa: bool = True
 
     def workers(self) -> int:
         """Processes per stage (see ``jobs``)."""
@@ -305,7 +311,8 @@ def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, l
                      "out": tracks_dir / f"experiment_{name}.h5",
                      # QA figure and movie of each wall's first recording (a movie costs
                      # as much as tracking 60 frames)
-                     "qa_dir": None if wall in with_qa else tracks_dir / f"qa_{name}",
+                     "qa_dir": None if wall in with_qa or not settings.qa
+                     else tracks_dir / f"qa_{name}",
                      "flat": samples / f"xray_{name}_flat.tif",
                      "dark": samples / f"xray_{name}_dark.tif",
                      "progress": settings.progress and settings.workers() == 1})
@@ -324,6 +331,8 @@ def _simulate_one(job: dict):
     scene = load_scene(job["scene"])
     if job["settle_max_s"] is not None:
         scene.settle.max_duration_s = min(scene.settle.max_duration_s, job["settle_max_s"])
+    if job["bed_track_fraction"] is not None:
+        scene.output.bed_track_fraction = float(job["bed_track_fraction"])
     duration = job["duration_s"] or scene.time.duration_s
     path = job["out"]
     for stale in (path, Path(str(path) + ".checkpoint")):
@@ -345,6 +354,7 @@ def _run_simulations(samples: Path, tracks_dir: Path, settings: DemoSettings, lo
             else "the scene's rotation time"))
         jobs.append({"scene": samples / SCENE_FILE.format(w=wall),
                      "settle_max_s": settings.settle_max_s, "duration_s": settings.sim_duration_s,
+                     "bed_track_fraction": settings.bed_track_fraction,
                      "out": tracks_dir / f"simulation_{wall}.h5", "threads": threads,
                      "progress": settings.progress and workers == 1})
     return dict(zip(WALLS, _map(_simulate_one, jobs, workers)))
