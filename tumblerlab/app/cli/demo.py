@@ -7,10 +7,12 @@ from .options import add_output, add_progress, add_run_options, run_values
 
 def register(sub):
     p = sub.add_parser("demo", help="run the whole validation on the bundled samples",
-                       description="Track the two sample X-ray recordings (smooth and rough "
-                                   "wall), run the two matching (scaled-down) simulations, "
-                                   "split every path into circulations and write the "
-                                   "comparison report; print its path and headline numbers.")
+                       description="Track the sample X-ray recordings (three tracer runs "
+                                   "against the smooth wall, one against the rough wall), "
+                                   "run the two matching (scaled-down) simulations, split "
+                                   "every path into circulations (a wall's recordings pooled "
+                                   "into one case) and write the comparison report; print "
+                                   "its path, headline numbers and each stage's time.")
     add_output(p, "folder", "output folder (default demo-out)", metavar="OUT", required=False,
                default="demo-out")
     p.add_argument("--samples", metavar="DIR",
