@@ -532,15 +532,13 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
                                  omega_err_rad_s=f["omega_err_rad_s"], rms_uv_px=f["rms_uv_px"],
                                  reduced_chi2=f["reduced_chi2"],
                                  depth_bias_m=float(np.sum(wt * d) / np.sum(wt))))
-    # the lateral errors' scale: the image residuals about the rotation, from frame to
-    # frame (half the mean square of their differences), so that a bed creeping slowly off
-    # the rigid rotation -- real motion, not an error of the position -- does not count
-    hf = [0.5 * np.diff(r, axis=0) ** 2 for r in r_img if len(r) >= 6]
-    hf = np.concatenate(hf) if hf else np.concatenate(r_img) ** 2
+    # the lateral errors' scale: the image residuals about the rotation. (Their
+    # frame-to-frame part alone -- so that a creeping bed's real motion would not count --
+    # was tried: at 60 frames/s the texture's error is correlated from frame to frame and
+    # that scale came out too small, actual / reported 1.57; not kept.)
     r_img = np.concatenate(r_img)
     dof_frac = max(1 - 4 * len(segs) / max(r_img.size, 1), 0.5)
-    cal["sigma_uv_scale"] = float(max(1.0, np.sqrt(min(np.mean(r_img ** 2),
-                                                       np.mean(hf)) / dof_frac)))
+    cal["sigma_uv_scale"] = float(max(1.0, np.sqrt(np.mean(r_img ** 2) / dof_frac)))
     ld, ls, linfo = layer_depth(g, t, uv, w_cal, s_cal, res.segment, seg_points)
     use = np.isfinite(ld) & ~res.in_fixed_bed & valid
     res.depth_m[use] = ld[use]

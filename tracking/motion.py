@@ -628,7 +628,8 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
     point. The tracer runs below the free surface, so below the run: its depth is
     ``w_run + D sin(pi f)`` (``f`` the fraction of the run), one dip ``D`` for the
     recording, estimated from the size depths of the layer frames (inverse-variance)
-    with the prior ``D = dip_m / 2 +- dip_m / sqrt(12)`` (anywhere from 0 to ``dip_m``).
+    with the prior ``D = dip_m / 2 +- dip_m / sqrt(12)`` (anywhere from 0 to ``dip_m``);
+    its error is kept at least the prior's (passages dip each their own way).
     The error adds the dip's error times ``sin(pi f)``, the distance between ray and run,
     the ends' own depth errors and 0.3 mm.
 
@@ -708,7 +709,9 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
     s_tot = np.hypot(ss[ok], dev_run[ok])
     num = a0 / s_a0 ** 2 + np.sum(x[ok] * (ws[ok] - w_run[ok]) / s_tot ** 2)
     den = 1.0 / s_a0 ** 2 + np.sum(x[ok] ** 2 / s_tot ** 2)
-    dip, dip_err = num / den, 1.0 / math.sqrt(den)
+    # the sizes move the dip's estimate, never narrow it below the prior's width: each
+    # passage dips its own way (a single dip for all is the model's simplification)
+    dip, dip_err = num / den, max(1.0 / math.sqrt(den), s_a0)
     dep[have] = w_run[have] + dip * x[have]
     sig[have] = np.sqrt((dip_err * x[have]) ** 2 + dev_run[have] ** 2 + s_end[have] ** 2
                         + 0.3e-3 ** 2)

@@ -103,7 +103,7 @@ class TrackOptions:
         cannot calibrate it (see :func:`tracking.correct.solid_body_depth`).
     layer_dip_max_m : float or None
         Deepest the tracer runs below the straight run from the fixed bed's exit
-        to its next entry (a prior, uniform from 0; refined by the size depths);
+        to its next entry (a prior, uniform from 0; not refined by the data);
         default four bed-particle diameters (a flowing layer is some ten thick),
         8 mm when the case does not give them.
     track_name : str
@@ -602,13 +602,18 @@ class _Run:
         frames = np.arange(la, fb + 1)
         lost = [int(i) for i in frames if not np.isfinite(self.uv[i, 0]) and not self.unreadable[i]]
         if not lost:
+            # nothing to look for: the layer's depth stays the chord-and-size one. (Fitting
+            # the passage anyway carried the depth at 60 frames/s, 22 -> 0.7 mm RMS on the
+            # independent bench, but on the forward model's sharp frames, whose sizes are
+            # good, it was worse than the size: 0.33 -> 0.78 mm; not kept.)
             return 0, None
+        ref = lost
         sub = (np.arange(n_sub) + 0.5) / n_sub
         tq = np.concatenate([s[frames][:, None] + T * sub[None, :],
                              s[frames][:, None] + T * np.array([0.0, 0.5, 1.0])[None, :]], axis=1)
         nq = tq.shape[1]
-        t_exit = np.linspace(s[la] + 0.5 * T, s[lost[0]] + T, 13)
-        t_entry = np.linspace(s[lost[-1]], s[fb] + 0.5 * T, 13)
+        t_exit = np.linspace(s[la] + 0.5 * T, s[ref[0]] + T, 13)
+        t_entry = np.linspace(s[ref[-1]], s[fb] + 0.5 * T, 13)
         m_px = g.source_to_detector_m / g.source_to_axis_m / g.pixel_size_m
         d_max = 6e-3 * m_px
         dips = np.linspace(-d_max, d_max, 2 * int(math.ceil(d_max / max(self.d_mid / 3, 1))) + 1)
@@ -644,7 +649,7 @@ class _Run:
         per_frame[:, 0] = per_frame[:, -1] = 0.0
         score = per_frame.sum(axis=1)
         best = int(np.argmax(score))
-        lost_k = np.array([int(np.flatnonzero(frames == i)[0]) for i in lost])
+        lost_k = np.array([int(np.flatnonzero(frames == i)[0]) for i in ref])
         mids = uv[:, lost_k, -2]                                  # (m, n_lost, 2)
         smear = uv[best, lost_k, -1] - uv[best, lost_k, -3]
         # a distinct solution: some frame a smear or more (and two diameters) from the best
@@ -653,9 +658,9 @@ class _Run:
         dist = np.hypot(*(mids - mids[best][None]).transpose(2, 0, 1))        # (m, n_lost)
         far = np.any(dist > np.maximum(2 * self.d_mid, 0.75 * np.hypot(*smear.T))[None], axis=1)
         second = float(score[far].max()) if far.any() else -np.inf
-        ambiguous = score[best] - second < 2.0 * math.sqrt(len(lost))
+        ambiguous = score[best] - second < 2.0 * math.sqrt(len(ref))
         snr_lost = per_frame[best, lost_k]
-        detected = float(np.sum(snr_lost) / math.sqrt(len(lost))) >= self.opt.min_snr_predicted
+        detected = float(np.sum(snr_lost) / math.sqrt(len(ref))) >= self.opt.min_snr_predicted
         # the combinations weighted by their likelihood: for a shadow of SNR a_k in frame k,
         # log L = sum_k a_k z_k (z the matched filter's SNR at the combination's smear), a_k
         # taken as the best combination's; the spread of the mid-exposure positions so
@@ -1218,10 +1223,10 @@ def _apply_passages(run, g, sol, calib):
     Frames whose exposure holds a passage's exit or entry leave the fixed bed
     (:func:`tracking.motion.passage_depth`). The dip below the straight run is a
     prior from 0 to ``TrackOptions.layer_dip_max_m`` (default four bed-particle
-    diameters, ``[case] bed_particle_diameter_m``; 8 mm without it), refined by the
-    size depths. A frame whose exposure holds the exit or the entry is flagged: its
-    mid-exposure point lies anywhere along its smear (lateral error ``|smear| /
-    sqrt(12)`` per coordinate added).
+    diameters, ``[case] bed_particle_diameter_m``; 8 mm without it); the layer
+    frames' sizes are not used for it (smeared, they are biased). A frame whose
+    exposure holds the exit or the entry is flagged: its mid-exposure point lies
+    anywhere along its smear (lateral error ``|smear| / sqrt(12)`` per coordinate).
     """
     from .motion import passage_depth
 
@@ -1251,7 +1256,7 @@ def _apply_passages(run, g, sol, calib):
     dep, sig, trans, pinfo = passage_depth(g, run.times(), run.uv,
                                            run.exposure_frames / run.rate, run.frame_start_s,
                                            passages, w_cal, s_cal, dip_m=dip,
-                                           use_size=found & ~run.from_passage,
+                                           use_size=np.zeros(run.n, bool),   # prior only
                                            sigma_ends_m=ends)
     calib.update(layer_dip_estimate_m=pinfo["dip_m"], layer_dip_estimate_err_m=pinfo["dip_err_m"],
                  layer_dip_size_frames=pinfo["n_size"])
