@@ -378,6 +378,8 @@ def _scale_down_section(samples: Path, sims) -> tuple:
     ratio = " or ".join(f"{t / PAPER_COLLISION_TIME_S:.3g}" for t in sorted(t_c))
     scene = next(iter(sims.values()))[0]
     d_ratio = scene.tumbler.radius_m * 2 / scene.bed.diameter_m
+    rotation_s = min(res.time_s for _, res in sims.values())
+    tagged = scene.output.bed_track_fraction
     text = (
         "The paper's experiment (d'Ortona et al. 2015) turns a 14 cm sphere 30 % full of 2 mm "
         "glass beads at 6.5 rpm. To finish in minutes on two cores, the demo's two scenes "
@@ -391,9 +393,9 @@ def _scale_down_section(samples: Path, sims) -> tuple:
         f"{ratio} times the paper's {PAPER_COLLISION_TIME_S:g} s makes overlaps about "
         f"{ratio} times larger (still a few per cent of d) and changes the free-surface "
         "angle and circulation period by amounts that `tumbler study` measures; (4) the "
-        "demo's simulations rotate a few seconds from a freshly settled bed, before the flow "
-        "is fully steady, and give one or two circulations per tagged particle (half the bed "
-        "is tagged), where the "
+        f"demo's simulations rotate {rotation_s:g} s from a freshly settled bed, the spin-up "
+        f"included, with {tagged:g} of the bed tagged, so their intervals rest on few time "
+        "blocks (the table of cases gives how many), where the "
         "recordings' runs rotate for 16 s (smooth, three tracers) and 25 s (rough); (5) the rough wall's particles are at the scene's "
         "bound of 6 mm. The demo therefore shows that the tool chain recovers a known flow "
         "from X-ray recordings, not that the simulation reproduces the paper's experiment; "
