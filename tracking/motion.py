@@ -88,6 +88,13 @@ def _circle(x0, rho, phi):
                     axis=-1)
 
 
+def segment_point(seg, t_s):
+    """3-D point(s) [m] of a fixed-bed segment (``x0_m, rho_m, phi0_rad, t_ref_s,
+    omega_rad_s``) at time(s) ``t_s``: shape ``(..., 3)``."""
+    phi = seg["phi0_rad"] + seg["omega_rad_s"] * (np.asarray(t_s, float) - seg["t_ref_s"])
+    return _circle(seg["x0_m"], seg["rho_m"], phi)
+
+
 def solid_body_windows(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m,
                        sigma_prior_m, valid, omega_rad_s, window_frames, *, iterations=10,
                        max_missing=None):
@@ -569,9 +576,7 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     g = geometry
     tq = np.asarray(t_query_s, float)
 
-    def arc(s, tt):
-        phi = s["phi0_rad"] + s["omega_rad_s"] * (np.asarray(tt, float) - s["t_ref_s"])
-        return _circle(s["x0_m"], s["rho_m"], phi)
+    arc = segment_point
     te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
                              np.asarray(dip_px, float), indexing="ij")
     te, tn, dp = te.ravel(), tn.ravel(), dp.ravel()
@@ -686,10 +691,7 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
                 shape[i] = math.sin(math.pi * f)
                 s_end[i] = (1 - f) * sa + f * sb      # a systematic part is common to both
             else:
-                arc = p["seg_a"] if t[i] < te else p["seg_b"]
-                phi = arc["phi0_rad"] + arc["omega_rad_s"] * (t[i] - arc["t_ref_s"])
-                q = np.array([arc["x0_m"], arc["rho_m"] * math.cos(phi),
-                              arc["rho_m"] * math.sin(phi)])
+                q = segment_point(p["seg_a"] if t[i] < te else p["seg_b"], t[i])
                 s_end[i] = sa if t[i] < te else sb
             wk = float((q - src) @ d[k] / (d[k] @ d[k]))
             w_run[i] = wk

@@ -1297,7 +1297,7 @@ def _recover_along_motion(run, g, sol, rounds=4):
     next one's entry (a wider search: the tracer dips below it). Repeated while
     frames are recovered (each found frame lengthens the segment's reach).
     """
-    from .correct import _circle
+    from .motion import segment_point
 
     n = run.n
     t = run.times()
@@ -1316,9 +1316,8 @@ def _recover_along_motion(run, g, sol, rounds=4):
             if not cand:
                 continue
             tt = run.frame_start_s[cand] + 0.5 * run.exposure_frames / run.rate
-            p = (s["x0_m"], s["rho_m"], s["phi0_rad"], om)
-            uv, _ = g.project(_circle(p, tt, s["t_ref_s"], om))
-            uv1, _ = g.project(_circle(p, tt + 1e-3, s["t_ref_s"], om))
+            uv, _ = g.project(segment_point(s, tt))
+            uv1, _ = g.project(segment_point(s, tt + 1e-3))
             frames += cand
             uvs.append(uv)
             smears.append((uv1 - uv) / 1e-3 * run.exposure_frames / run.rate)
@@ -1351,8 +1350,7 @@ def _recover_along_motion(run, g, sol, rounds=4):
             continue
         ends = []
         for s, i in ((a, la), (b, fb)):
-            ends.append(_circle((s["x0_m"], s["rho_m"], s["phi0_rad"], s["omega_rad_s"]),
-                                np.array([t[i]]), s["t_ref_s"], s["omega_rad_s"])[0])
+            ends.append(segment_point(s, t[i]))
         fr = np.arange(la + 1, fb)
         f = (t[fr] - t[la]) / (t[fb] - t[la])
         pts = ends[0] + f[:, None] * (ends[1] - ends[0])
