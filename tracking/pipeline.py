@@ -623,7 +623,6 @@ class _Run:
             return 0, None
         uv = uv.reshape(len(combos), len(frames), nq, 2)
         h = self.filter.half
-        score = np.zeros(len(combos))
         per_frame = np.zeros((len(combos), len(frames)))
         for k, i in enumerate(frames):
             pts = uv[:, k, :n_sub]
@@ -637,8 +636,7 @@ class _Run:
                 raw = self.src.read_window(int(i), r0, r1, c0, c1)
             except FrameReadError:
                 continue
-            t, _ = self.corr.transmission(raw, r0, c0)
-            resp = self.filter.response(-np.log(np.clip(t, 1e-4, None)))
+            resp = self.filter.response(self.corr.attenuation(raw, r0, c0))
             sigma = self.filter.noise(resp)
             length = np.hypot(*(uv[:, k, -1] - uv[:, k, -3]).T)
             n_eff = np.maximum(1.0, length / self.d_mid)
