@@ -171,8 +171,7 @@ def difference_interval(a, b, *, a_blocks=None, b_blocks=None, confidence=0.95,
     if not (math.isfinite(ra["low"]) and math.isfinite(rb["low"])):
         bad = ra if not math.isfinite(ra["low"]) else rb
         return {**out, "method": bad["method"]}
-    d = block_difference({"mean": ra["mean"], "se": ra["se"], "dof": ra["dof"]},
-                         {"mean": rb["mean"], "se": rb["se"], "dof": rb["dof"]}, confidence)
+    d = block_difference(ra, rb, confidence)
     return {**out, "low": d["ci_low"], "high": d["ci_high"], "dof": d["dof"], "p": d["p"],
             "method": ra["method"] if ra["method"] == rb["method"]
             else f"{ra['method']} / {rb['method']}"}
