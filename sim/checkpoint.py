@@ -19,6 +19,13 @@ refused with one line naming the checkpoint file, instead of resuming into a
 silently different run. Format 2 (no digest) is still read; a version-1
 checkpoint (its loop state a JSON ``loop`` dataset) is refused with a one-line
 message.
+
+The engine's arrays are stored compressed (HDF5 gzip with the byte shuffle filter,
+:data:`COMPRESSION`), so that a checkpoint can be committed and carried to another
+machine (``tumbler sim SCENE -o PART2.h5 --continue-from CHECKPOINT``); compression is
+transparent to readers and to the digest, which is taken over the values as read back.
+:func:`file_sha256` is the SHA-256 of the file's bytes (what ``sha256sum`` prints), which
+a part continued from the checkpoint records in its provenance.
 """
 
 from __future__ import annotations
@@ -34,7 +41,8 @@ from tumblerlab.outputs import write_error
 
 from .state import RunState
 
-__all__ = ["checkpoint_path", "save_checkpoint", "load_checkpoint", "content_digest"]
+__all__ = ["checkpoint_path", "save_checkpoint", "load_checkpoint", "content_digest",
+           "file_sha256", "COMPRESSION"]
 
 FORMAT_NAME = "tumblerlab-sim-checkpoint"
 FORMAT_VERSION = 3
@@ -42,6 +50,10 @@ FORMAT_VERSION = 3
 READ_VERSIONS = (2, 3)
 #: Root attribute holding the content digest (not itself part of the digest).
 DIGEST_ATTR = "content_sha256"
+#: HDF5 filters of the engine's arrays (gzip level 4 after the byte shuffle); arrays of
+#: fewer than :data:`COMPRESS_MIN_ITEMS` items, and scalars, are stored plain.
+COMPRESSION = {"compression": "gzip", "compression_opts": 4, "shuffle": True}
+COMPRESS_MIN_ITEMS = 64
 
 
 def checkpoint_path(output_path) -> Path:
@@ -151,6 +163,15 @@ def _feed_value(h, value):
         h.update(arr.tobytes())
 
 
+def file_sha256(path) -> str:
+    """SHA-256 (hex) of a file's bytes, as ``sha256sum`` prints it."""
+    h = hashlib.sha256()
+    with open(path, "rb") as fh:
+        for block in iter(lambda: fh.read(1 << 20), b""):
+            h.update(block)
+    return h.hexdigest()
+
+
 def _remove(path):
     try:
         os.unlink(path)
@@ -179,7 +200,8 @@ def _write_value(group, key, value):
         ds.attrs["kind"] = "py_" + type(value).__name__
     else:
         arr = np.asarray(value)
-        ds = group.create_dataset(key, data=arr)
+        big = arr.ndim >= 1 and arr.size >= COMPRESS_MIN_ITEMS and arr.dtype.kind in "biuf"
+        ds = group.create_dataset(key, data=arr, **(COMPRESSION if big else {}))
         ds.attrs["kind"] = "array"
 
 

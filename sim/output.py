@@ -54,7 +54,7 @@ from tumblerlab.outputs import atomic_output
 from tumblerlab.trackfile import TrackMetadata, TrackWriter
 
 __all__ = ["RunOutput", "DIAGNOSTIC_COLUMNS", "TRACK_COLUMNS", "provenance", "read_results",
-           "read_diagnostics", "read_snapshot"]
+           "read_diagnostics", "read_snapshot", "join_parts", "part_info"]
 
 #: Diagnostics written over time, each a float64 (or int64) column.
 DIAGNOSTIC_COLUMNS = {
@@ -322,3 +322,275 @@ def _read(ds, path, index=()):
     except OSError as exc:
         raise TumblerError(f"{path}: dataset {ds.name}: file damaged (checksum mismatch or "
                            f"unreadable chunk: {' '.join(str(exc).split())})") from None
+
+
+# ------------------------------------------------------------------ a run in parts
+
+def part_info(path) -> dict:
+    """What a run file says about its place in a run split into parts.
+
+    Returns
+    -------
+    dict
+        ``number`` (1 for a run started from its scene), ``run_id``, ``phase``,
+        ``step`` and ``t_s`` of the checkpoint it continued from (absent for part 1),
+        ``continued_from`` (the checkpoint's file name, SHA-256 and part), and
+        ``scene_toml``.
+    """
+    import h5py
+
+    path = Path(path)
+    try:
+        with h5py.File(path, "r") as f:
+            if "sim" not in f or "tracks" not in f:
+                raise TumblerError(f"{path}: not a tumblerlab sim run (no /sim or /tracks)")
+            results = json.loads(f["sim"].attrs["results"])
+            scene_toml = f["sim"].attrs["scene_toml"]
+    except OSError as exc:
+        raise TumblerError(f"{path}: unreadable run file ({' '.join(str(exc).split())})") \
+            from None
+    info = dict(results.get("part") or {"number": 1})
+    info["run_id"] = results.get("run_id")
+    info["scene_toml"] = scene_toml if isinstance(scene_toml, str) else scene_toml.decode()
+    return info
+
+
+def join_parts(parts, out_path) -> dict:
+    """Stitch a run split into parts (``tumbler sim --continue-from``) into one run file.
+
+    Each part ``k + 1`` holds the samples after the step of the checkpoint it continued
+    from; part ``k`` may hold more (it ran on after that checkpoint was copied), and those
+    are dropped, so every track, the diagnostics and the snapshots run on one continuous
+    time axis and a circulation that spans a boundary is kept whole. Checked, each failure
+    one line naming the file: one scene (all but the rotation time), consecutive part
+    numbers of one run, no sample missing at a boundary (part ``k`` must reach the
+    checkpoint's step on every schedule), the same particle table. The joined file is
+    written atomically (nothing is left on a failure); its ``/sim`` results are the last
+    part's, with the list of parts (``results["parts"]``).
+
+    Parameters
+    ----------
+    parts : sequence of str or Path
+        The part files in order (part numbers consecutive, e.g. 1, 2, 3).
+    out_path : str or Path
+        The joined run file (replaced whole if it exists).
+
+    Returns
+    -------
+    dict
+        ``parts`` (per part: file, number, first step, samples kept), ``n_tracks``,
+        ``t_end_s``.
+
+    Raises
+    ------
+    TumblerError
+        If the parts do not form one run.
+    """
+    import h5py
+
+    from .build import physics_key
+    from .scene import parse_scene
+
+    parts = [Path(p) for p in parts]
+    if len(parts) < 2:
+        raise TumblerError("--join: give at least two part files, in order")
+    infos = [part_info(p) for p in parts]
+    scenes = [parse_scene(i["scene_toml"], str(p)) for i, p in zip(infos, parts)]
+    _check_chain(parts, infos, scenes, physics_key)
+    cuts = [int(i["step"]) if i.get("phase") == "rotate" else -1 for i in infos[1:]]
+    cuts.append(None)                                  # the last part: everything
+    starts = [int(i["step"]) if i.get("phase") == "rotate" else -1 for i in infos]
+    periods = _track_periods(scenes[-1])
+    handles = [h5py.File(p, "r") for p in parts]
+    try:
+        names = _track_names(handles)
+        report = {"parts": [], "n_tracks": len(names), "t_end_s": float("nan")}
+        with atomic_output(Path(out_path)) as tmp:
+            _write_joined(tmp, parts, handles, names, cuts, starts, periods, report)
+            _copy_sim(tmp, parts, handles, infos, cuts, scenes[-1].dt_s, report)
+    finally:
+        for f in handles:
+            f.close()
+    return report
+
+
+def _check_chain(parts, infos, scenes, physics_key):
+    key = physics_key(scenes[0])
+    for k, (p, info, sc) in enumerate(zip(parts, infos, scenes)):
+        if physics_key(sc) != key:
+            raise TumblerError(f"{p}: a part of another scene than {parts[0]} (only the "
+                               f"rotation time may differ between parts)")
+        if k == 0:
+            continue
+        prev, prev_info = parts[k - 1], infos[k - 1]
+        number = int(info.get("number", 1))
+        if number != int(prev_info.get("number", 1)) + 1 or "continued_from" not in info:
+            raise TumblerError(f"{p}: part {number}, but it follows {prev} (part "
+                               f"{prev_info.get('number', 1)}): give the parts in order, "
+                               f"each the continuation of the one before")
+        rid, prev_rid = info.get("run_id"), prev_info.get("run_id")
+        if prev_rid is not None and rid != prev_rid:
+            raise TumblerError(f"{p}: continues run {rid}, but {prev} is of run {prev_rid}")
+
+
+def _track_periods(scene) -> dict:
+    """Sampling period [steps] of tracer and bed-particle tracks."""
+    from .triggers import interval_steps
+
+    dt, o = scene.dt_s, scene.output
+    return {"tracer": interval_steps(o.tracer_interval_s, dt),
+            "bed": interval_steps(o.bed_track_interval_s, dt),
+            "snapshot": interval_steps(o.snapshot_interval_s, dt)
+            if o.snapshot_interval_s > 0 else None}
+
+
+def _track_names(handles) -> list:
+    names = []
+    for f in handles:
+        for name in f["tracks"].keys():
+            if name not in names:
+                names.append(name)
+    return names
+
+
+def _kept_rows(frames, cut, start, period, where, nxt):
+    """Rows of a part's track up to step ``cut`` (all if None), the part starting after
+    step ``start``; a sample missing before the cut is an error."""
+    if cut is None:
+        return len(frames)
+    n = int(np.searchsorted(frames, cut, side="right"))
+    due = (cut // period) * period if cut >= 0 else -1     # the last sample before the cut
+    if due > start and (n == 0 or int(frames[n - 1]) < due):
+        last = f"ends at step {int(frames[n - 1])}" if n else "has no sample"
+        raise TumblerError(f"{where} {last}, but {nxt} continues from the checkpoint at "
+                           f"step {cut}: samples up to step {due} are missing (this part's "
+                           f"file is older than that checkpoint)")
+    return n
+
+
+def _write_joined(tmp, parts, handles, names, cuts, starts, periods, report):
+    file_meta = TrackMetadata.from_attrs(dict(handles[-1].attrs), f"{parts[-1]}: metadata")
+    kept = [0] * len(parts)
+    with TrackWriter(tmp, "w", file_metadata=file_meta) as w:
+        batch = {}
+        for name in names:
+            period = periods["tracer" if not name.startswith("bed_") else "bed"]
+            cols, meta = None, None
+            for k, f in enumerate(handles):
+                if name not in f["tracks"]:
+                    continue
+                g = f["tracks"][name]
+                n = int(g.attrs["n_samples"])
+                where = f"{parts[k]}: track {name}"
+                frames = _read(g["frame"], parts[k], slice(0, n))
+                nxt = parts[k + 1] if k + 1 < len(parts) else None
+                n = _kept_rows(frames, cuts[k], starts[k], period, where, nxt)
+                data = {c: _read(g[c], parts[k], slice(0, n)) for c in g.keys()}
+                if meta is None:
+                    meta = {a: v for a, v in g.attrs.items() if a != "n_samples"}
+                    cols = [c for c in g.keys() if c not in ("t", "x", "y", "z")]
+                    w.create_track(name, meta, columns=cols, flush=False,
+                                   chunk_samples=g["t"].chunks[0])
+                batch.setdefault(name, []).append(data)
+                kept[k] += n
+            if len(batch) >= 2000:
+                _append_batch(w, batch)
+        _append_batch(w, batch)
+    for k, p in enumerate(parts):
+        report["parts"].append({"file": str(p), "samples_kept": kept[k]})
+
+
+def _append_batch(w, batch):
+    joined = {name: {c: np.concatenate([d[c] for d in pieces]) for c in pieces[0]}
+              for name, pieces in batch.items()}
+    w.append_many({n: cols for n, cols in joined.items() if len(cols["t"])})
+    batch.clear()
+
+
+def _copy_sim(tmp, parts, handles, infos, cuts, dt_s, report):
+    """``/sim`` of the joined file: the last part's attributes, the parts' diagnostics and
+    snapshots cut at the boundaries, the particle table (the same in every part)."""
+    import h5py
+
+    last = handles[-1]["sim"]
+    with h5py.File(tmp, "a") as out:
+        g = out.create_group("sim")
+        for a in ("scene_toml", "title"):
+            g.attrs[a] = last.attrs[a]
+        results = json.loads(last.attrs["results"])
+        results["parts"] = [dict({k: v for k, v in i.items() if k != "scene_toml"},
+                                 file=Path(p).name) for p, i in zip(parts, infos)]
+        g.attrs["results"] = json.dumps(results)
+        prov = g.create_group("provenance")
+        for a, v in last["provenance"].attrs.items():
+            prov.attrs[a] = v
+        prov.attrs["joined_from"] = json.dumps([Path(p).name for p in parts])
+        _join_diagnostics(g, parts, handles, infos, dt_s)
+        _join_snapshots(g, parts, handles, cuts)
+        _copy_particles(g, parts, handles)
+        if "t_s" in g["diagnostics"] and len(g["diagnostics"]["t_s"]):
+            report["t_end_s"] = float(g["diagnostics"]["t_s"][-1])
+
+
+def _join_diagnostics(g, parts, handles, infos, dt_s):
+    """The parts' diagnostics rows, each part's cut after the step the next continued
+    from (settling rows: ``t_s`` is the settling time; rotation rows: the rotation's)."""
+    d = g.create_group("diagnostics")
+    pieces = {name: [] for name in DIAGNOSTIC_COLUMNS}
+    for k, f in enumerate(handles):
+        src = f["sim"]["diagnostics"]
+        cols = {name: _read(src[name], parts[k]) for name in DIAGNOSTIC_COLUMNS}
+        keep = np.ones(len(cols["t_s"]), bool)
+        if k + 1 < len(handles):
+            nxt = infos[k + 1]
+            if nxt.get("phase") == "rotate":
+                t_cut, phase = float(nxt["t_s"]), 1
+            else:
+                t_cut, phase = int(nxt.get("step", 0)) * dt_s, 0
+            keep = (cols["phase"] < phase) | ((cols["phase"] == phase)
+                                              & (cols["t_s"] <= t_cut + dt_s / 2))
+        for name in DIAGNOSTIC_COLUMNS:
+            pieces[name].append(cols[name][keep])
+    for name, dtype in DIAGNOSTIC_COLUMNS.items():
+        d.create_dataset(name, data=np.concatenate(pieces[name]).astype(dtype),
+                         maxshape=(None,), chunks=(1024,), fletcher32=True)
+
+
+def _join_snapshots(g, parts, handles, cuts):
+    names = ("t_s", "step", "positions_m", "velocities_m_s", "angular_velocities_rad_s")
+    pieces = {n: [] for n in names}
+    for k, f in enumerate(handles):
+        s = f["sim"].get("snapshots")
+        if s is None or "t_s" not in s:
+            continue
+        step = _read(s["step"], parts[k])
+        keep = step <= cuts[k] if cuts[k] is not None else np.ones(len(step), bool)
+        idx = np.flatnonzero(keep)
+        for n in names:
+            pieces[n].append(_read(s[n], parts[k], slice(0, len(step)))[idx])
+    if not any(len(p) for p in pieces["t_s"]):
+        return
+    s = g.create_group("snapshots")
+    for n in names:
+        a = np.concatenate(pieces[n])
+        s.create_dataset(n, data=a, maxshape=(None,) + a.shape[1:],
+                         chunks=(256,) if a.ndim == 1 else (1,) + a.shape[1:],
+                         fletcher32=True)
+
+
+def _copy_particles(g, parts, handles):
+    table = None
+    for k, f in enumerate(handles):
+        p = f["sim"].get("particles")
+        if p is None:
+            continue
+        mine = {n: _read(p[n], parts[k]) for n in p.keys()}
+        if table is None:
+            table, first = mine, parts[k]
+        elif any(not np.array_equal(table[n], mine.get(n)) for n in table):
+            raise TumblerError(f"{parts[k]}: its particle table differs from {first}'s: not "
+                               f"parts of one run")
+    if table is not None:
+        gp = g.create_group("particles")
+        for n, a in table.items():
+            gp.create_dataset(n, data=a, fletcher32=True)

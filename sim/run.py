@@ -5,6 +5,9 @@ Loop order of :class:`Run` (all schedules in whole time steps)::
     lock OUT (OUT.lock: pid, host); a second writer is refused
     if resuming: load the checkpoint (engine state + RunState), check the scene,
                  cut the output back to the checkpoint's counts
+    if continuing from another checkpoint (a new part): load and check it as for a
+                 resume, create OUT (atomically) as the run's next part, starting at
+                 the checkpoint's step; its provenance names the checkpoint's SHA-256
     else:        build the bed (sim.build), then create OUT (atomically)
     for phase in (settle, rotate):
         operations = the phase's triggered writers (and the settling test)
@@ -27,6 +30,11 @@ steps so that a signal is honoured within about a second. These steps depend onl
 the scene, so a resumed run makes the same sequence of engine calls as an uninterrupted
 one and, at the same thread count, reproduces it bit for bit.
 
+Parts: a run continued with :meth:`Run.continue_from` is split into output files
+(parts 1, 2, ...), each holding the samples after the checkpoint it started from;
+:func:`sim.output.join_parts` stitches them into one run file, equal to the unsplit
+run's at the same thread count on one machine.
+
 Failures end in one line (:class:`~tumblerlab.errors.TumblerError`): an engine
 instability is restated in the scene's keys (:func:`explain_instability`); a failed
 write (disk full) names the last good checkpoint.
@@ -38,6 +46,7 @@ import math
 import re
 import signal
 import time
+import uuid
 from dataclasses import dataclass, field
 from pathlib import Path
 
@@ -47,7 +56,7 @@ from tumblerlab.errors import TumblerError
 from tumblerlab.outputs import OutputWriteError, write_error
 
 from . import build
-from .checkpoint import checkpoint_path, load_checkpoint, save_checkpoint
+from .checkpoint import checkpoint_path, file_sha256, load_checkpoint, save_checkpoint
 from .fill import draw_diameters, measure_fill, settle_time_floor_s
 from .observables import SteadyDetector
 from .output import RunOutput, provenance
@@ -175,6 +184,7 @@ class Run:
             "n_bed_nominal": bed.n_bed_nominal, "n_tracers": len(sc.tracers),
             "packing_fraction_assumed": sc.bed.packing_fraction,
             "dt_s": self.dt, "threads": self.threads,
+            "run_id": uuid.uuid4().hex, "part": {"number": 1},
         })
         choice = sc.time_step_choice
         if choice is not None:        # [time] time_step_s = "auto": what chose dt
@@ -232,6 +242,69 @@ class Run:
         if state.phase == "rotate":
             self.steady = SteadyDetector.from_state(state.steady)
         return self._main(first_checkpoint=False)
+
+    def continue_from(self, source) -> RunResult:
+        """Continue the run of another checkpoint into a new output file: its next part.
+
+        The output starts empty at the checkpoint's step (the checkpoint's own output,
+        which may be on another machine, is not needed); its provenance and results name
+        the checkpoint's SHA-256 and the part number, so that
+        :func:`sim.output.join_parts` can check the chain. The run continues as a
+        ``--resume`` would, bit for bit at the same thread count on one machine.
+
+        Parameters
+        ----------
+        source : Path
+            The checkpoint (any name: a committed copy of ``RUN.h5.checkpoint``).
+        """
+        source = Path(source)
+        if not source.is_file():
+            raise TumblerError(f"--continue-from {source}: no such checkpoint file")
+        if source.resolve() == self.ckpt_path.resolve():
+            raise TumblerError(f"--continue-from {source}: that is the checkpoint of the "
+                               f"output {self.out_path} itself; continue it with --resume")
+        engine_state, state = load_checkpoint(source)
+        if not self._same_scene(state.scene_key):
+            raise TumblerError(f"{source}: the checkpoint belongs to a different scene than "
+                               f"'{self.scene.title}'; continue it with the scene its run "
+                               f"started with (only --duration may change)")
+        sha = file_sha256(source)
+        self.state, self.results = state, state.results
+        self.wall_before_s = float(self.results.get("wall_s", 0.0))
+        before = self.results.get("part", {"number": 1})
+        omega = 0.0 if state.phase == "settle" else self.scene.tumbler.omega_rad_s
+        self.engine = self.api.Engine.from_state(engine_state, self.law, self._walls(omega),
+                                                 threads=self.threads)
+        t_s = float(self.engine.time_s) if state.phase == "rotate" else 0.0
+        self.results["run_id"] = self.results.get("run_id") or f"sha256:{sha}"
+        self.results["part"] = {
+            "number": int(before["number"]) + 1, "phase": state.phase, "step": int(state.step),
+            "t_s": t_s, "wall_s_before": self.wall_before_s,
+            "continued_from": {"checkpoint": source.name, "checkpoint_sha256": sha,
+                               "part": int(before["number"])}}
+        if state.threads != self.threads:
+            self.results.setdefault("notes", []).append(
+                f"part {before['number'] + 1} continued with threads={self.threads} "
+                f"(checkpoint: {state.threads}); the continuation is not bit-identical")
+        sc = self.scene
+        scene_toml = scene_to_toml(sc)
+        prov = dict(provenance(self.threads), part=int(before["number"]) + 1,
+                    continued_from_checkpoint_sha256=sha, continued_from_step=int(state.step),
+                    continued_from_phase=state.phase)
+        self.out = self._write(lambda: RunOutput.create(
+            self.out_path, build.track_metadata(sc, scene_toml), scene_toml, sc.title, prov),
+            self.out_path, "create the output")
+        if state.phase == "rotate":
+            st = state
+            is_tracer = np.zeros(len(st.radii_m), bool)
+            is_tracer[st.tracer_rows] = True
+            self._write(lambda: self.out.write_particles(
+                np.arange(len(st.radii_m)), st.radii_m, st.densities_kg_m3, is_tracer),
+                self.out_path, "write the output")
+            self._declare_tracks()
+            self.steady = SteadyDetector.from_state(state.steady)
+        self.last_good = (state.phase, state.step, t_s)
+        return self._main(first_checkpoint=True)
 
     # -------------------------------------------------------------- building helpers
     def _walls(self, omega):
@@ -401,6 +474,15 @@ class Run:
         st.bed_track_ids = build.choose_bed_tracks(sc, n, rb.tracer_rows)
         s = sc.steady
         self.steady = SteadyDetector(s.window_s, s.ke_rel_tol, s.angle_tol_rad)
+        self._declare_tracks()
+        now = Now(self.engine, 0)
+        for op in self._rotation_writers(bar=None):   # step 0 is on every schedule
+            op(now)
+        self._checkpoint()
+
+    def _declare_tracks(self):
+        """Declare the tracer and bed-particle tracks of the rotation in the output."""
+        sc, st = self.scene, self.state
         n_tr = sc.time.duration_s / sc.output.tracer_interval_s + 1
         n_bt = sc.time.duration_s / sc.output.bed_track_interval_s + 1
         for k, tr in enumerate(sc.tracers):
@@ -414,10 +496,6 @@ class Run:
                                                   float(st.densities_kg_m3[i]),
                                               "extra.particle_id": int(i)},
                                expected_samples=n_bt)
-        now = Now(self.engine, 0)
-        for op in self._rotation_writers(bar=None):   # step 0 is on every schedule
-            op(now)
-        self._checkpoint()
 
     def _rotation_writers(self, bar):
         sc, o, st = self.scene, self.scene.output, self.state

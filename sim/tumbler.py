@@ -45,7 +45,7 @@ __all__ = [
 
 def run_scene(scene: Scene | str | Path, output_path, *, duration_s=None, threads=None,
               resume=False, progress=True, api=None, stop_after_wall_s=None,
-              on_warning=None) -> RunResult:
+              on_warning=None, continue_from=None) -> RunResult:
     """Run a scene, writing ``output_path`` (and ``output_path.checkpoint``).
 
     Parameters
@@ -72,6 +72,9 @@ def run_scene(scene: Scene | str | Path, output_path, *, duration_s=None, thread
     on_warning : callable, optional
         Called with each warning (a result that may not serve: the bed did not settle,
         no tracer) as it arises; all are also in ``RunResult.warnings``.
+    continue_from : str or Path, optional
+        A checkpoint of this scene's run (any copy of it): write ``output_path`` as the
+        run's next part, from the checkpoint's step on (:meth:`sim.run.Run.continue_from`).
 
     Returns
     -------
@@ -103,4 +106,6 @@ def run_scene(scene: Scene | str | Path, output_path, *, duration_s=None, thread
     with OutputLock(output_path) as lock:
         run = Run(scene, output_path, threads, progress, api, stop_after_wall_s,
                   on_warning=on_warning, took_over=lock.took_over)
+        if continue_from is not None:
+            return run.continue_from(continue_from)
         return run.resume() if resume else run.start()

@@ -7,6 +7,9 @@ the time step, the steps, the memory and the wall time estimated from a short ti
 probe, and exits without running; every run prints the same lines first. A run shows a
 progress bar of simulated time, steps/s and ETA, writes periodic checkpoints next to the
 output (``RUN.h5.checkpoint``) and one on SIGINT/SIGTERM; ``--resume`` continues from it.
+``--continue-from CHECKPOINT -o PART2.h5`` continues the run of any copy of a checkpoint
+(one committed on another machine) into a new output file, the run's next part, and
+``--join PART1.h5 PART2.h5 ... -o RUN.h5`` stitches the parts into one run file.
 """
 
 from __future__ import annotations
@@ -29,6 +32,13 @@ def register(sub):
                     threads="engine threads (a resumed run is bit-identical at the same count)")
     p.add_argument("--resume", action="store_true",
                    help="continue from OUTPUT.checkpoint")
+    p.add_argument("--continue-from", metavar="CHECKPOINT",
+                   help="write -o as the next part of the run of CHECKPOINT (a copy of a "
+                        "RUN.h5.checkpoint, e.g. one committed on another machine), from its "
+                        "step on; join the parts with --join")
+    p.add_argument("--join", nargs="+", metavar="PART.h5",
+                   help="stitch the parts of a run (1, 2, ... in order) into one run file "
+                        "-o RUN.h5 for circulations and compare, and exit")
     p.add_argument("--example", action="store_true",
                    help="print the commented default scene (the paper's case: hours of "
                         "wall time) and exit")
@@ -86,6 +96,8 @@ def run(args):
             print(f"tumbler sim: warning: {line}", file=sys.stderr)
         print(matched.text, end="")
         return 0
+    if args.join:
+        return _join(args)
     if not args.scene:
         raise TumblerError("give a scene file (tumbler sim SCENE.toml -o RUN.h5), or --example")
     if args.to_liggghts:
@@ -94,9 +106,13 @@ def run(args):
         raise TumblerError("--from-run goes with --to-liggghts")
     if args.threads is not None and args.threads < 1:
         raise TumblerError(f"--threads {args.threads}: expected a positive integer")
+    if args.resume and args.continue_from:
+        raise TumblerError("--continue-from CHECKPOINT starts a new part; give it without "
+                           "--resume (which continues -o's own checkpoint)")
     if args.check:
-        if args.resume:
-            raise TumblerError("--check estimates a new run; give it without --resume")
+        if args.resume or args.continue_from:
+            raise TumblerError("--check estimates a new run; give it without --resume or "
+                               "--continue-from")
         for line in _preamble(load_scene(args.scene), args):
             print(line, flush=True)
         return 0
@@ -109,6 +125,8 @@ def run(args):
     from .options import check_output_free
 
     check_output_free(out, "sim")   # another run writing it: say so first
+    if args.continue_from and not Path(args.continue_from).is_file():
+        raise TumblerError(f"--continue-from {args.continue_from}: no such checkpoint file")
     if out.exists() and not args.resume:
         from sim.checkpoint import checkpoint_path
 
@@ -134,11 +152,17 @@ def run(args):
             tqdm.write(line, file=sys.stderr)
 
     result = run_scene(scene, out, duration_s=args.duration, threads=args.threads,
-                       resume=args.resume, progress=not args.no_progress, on_warning=warn)
+                       resume=args.resume, progress=not args.no_progress, on_warning=warn,
+                       continue_from=args.continue_from)
     for text in result.warnings:   # those of the run before a resume
         if text not in shown:
             warn(text)
     res = result.results
+    part = res.get("part", {})
+    if part.get("number", 1) > 1:
+        print(f"{out}: part {part['number']} of the run, from rotation step {part['step']} "
+              f"(t = {part['t_s']:.6g} s) of checkpoint sha256 "
+              f"{part['continued_from']['checkpoint_sha256']}", flush=True)
     if result.status == "interrupted":
         print(f"tumbler sim: interrupted ({res.get('interrupted_by')}) at rotation time "
               f"{result.time_s:.4g} s; checkpoint written. Continue with:\n"
@@ -167,6 +191,28 @@ def run(args):
               f"bed_track_fraction = {scene.output.bed_track_fraction:g}): nothing for "
               f"circulations or compare", file=sys.stderr)
         return 3
+    return 0
+
+
+def _join(args):
+    """``--join PART1.h5 PART2.h5 ... -o RUN.h5``: one run file from its parts."""
+    from pathlib import Path
+
+    from tumblerlab.errors import TumblerError
+
+    from sim.output import join_parts
+
+    if not args.output:
+        raise TumblerError("--join: give the joined run file with -o RUN.h5")
+    if args.scene:
+        raise TumblerError("--join stitches part files; give no scene file with it")
+    missing = [p for p in args.join if not Path(p).is_file()]
+    if missing:
+        raise TumblerError(f"--join {missing[0]}: no such file")
+    report = join_parts(args.join, args.output)
+    kept = ", ".join(f"{Path(p['file']).name} {p['samples_kept']:,}" for p in report["parts"])
+    print(f"{args.output}: {report['n_tracks']:,} tracks joined from {len(report['parts'])} "
+          f"parts (samples kept: {kept}); last diagnostics at t = {report['t_end_s']:.6g} s")
     return 0
 
 
