@@ -41,10 +41,19 @@ RHO = 1308.0
 RADIUS_M = 0.07
 
 
-def make_engine(bed, rough, frictionless, warmup, skin_d=None):
-    """Engine on the bed, turned ``warmup`` steps (one thread)."""
+def cut_ball(pos, vel, radii, n_keep):
+    """The ``n_keep`` particles nearest the bed's centroid: a piece of the same packing."""
+    d2 = np.sum((pos - pos.mean(axis=0)) ** 2, axis=1)
+    keep = np.sort(np.argsort(d2, kind="stable")[:n_keep])
+    return pos[keep], vel[keep], radii[keep]
+
+
+def make_engine(bed, rough, frictionless, warmup, skin_d=None, cut=None):
+    """Engine on the bed (or a ball of ``cut`` of its particles), turned ``warmup`` steps."""
     with np.load(bed) as f:
         pos, vel, radii = f["pos"], f["vel"], f["radii"]
+    if cut:
+        pos, vel, radii = cut_ball(pos, vel, radii, cut)
     mu = 0.0 if frictionless else 0.7
     law = ContactLaw(t_c_s=1e-4, restitution=0.87, mu_particle=mu, mu_wall=mu)
     omega = rpm_to_rad_s(15.0)
@@ -123,10 +132,15 @@ def main(argv=None):
     parser.add_argument("--rough", action="store_true")
     parser.add_argument("--frictionless", action="store_true")
     parser.add_argument("--skin-d", type=float, help="Verlet skin in mean diameters")
+    parser.add_argument("--cut", type=int,
+                        help="keep only this many particles, those nearest the bed's centroid "
+                             "(the same packing at a smaller size: does the cost per particle "
+                             "depend on N itself?)")
     parser.add_argument("--callgrind", action="store_true",
                         help="under callgrind: instrument only the counted calls (one repeat)")
     args = parser.parse_args(argv)
-    eng = make_engine(args.bed, args.rough, args.frictionless, args.warmup, args.skin_d)
+    eng = make_engine(args.bed, args.rough, args.frictionless, args.warmup, args.skin_d,
+                      args.cut)
     for kernel in ("drift", "pairs", "gather"):  # compile / load all before counting, so that
         pass_calls(eng, kernel)()                # runs with other --calls differ by the calls
     run = pass_calls(eng, args.kernel)
