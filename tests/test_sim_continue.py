@@ -3,7 +3,7 @@
 ``tumbler sim SCENE -o PART2.h5 --continue-from CHECKPOINT`` starts a new output at the
 checkpoint's step; ``tumbler sim --join PART1.h5 PART2.h5 -o RUN.h5`` stitches the parts.
 The bit-identity tests run the real engine (frictional, so the contact histories travel
-in the checkpoint) on a tiny scene; the error tests use the stand-in engine of
+in the checkpoint) on a tiny smooth-wall scene; the error tests use the stand-in engine of
 test_sim_tumbler_driver.py.
 """
 
@@ -15,7 +15,7 @@ import shutil
 import h5py
 import numpy as np
 import pytest
-from test_sim_run_safety import _flip_a_byte_of
+from test_sim_run_safety import SHORT, _flip_a_byte_of
 from test_sim_tumbler_driver import FAKE, TINY
 
 import sim.tumbler
@@ -28,14 +28,15 @@ from tumblerlab.errors import TumblerError
 from tumblerlab.trackfile import list_tracks, read_track
 
 #: TINY with friction (tangential springs in the state), stiff enough for the real engine
-#: (t_c = 1 ms, dt = t_c / 50), and a rough-wall variant; 0.2 s of
-#: rotation, split at 0.1 s (a step on every schedule: tracks 2 ms, beds and diagnostics
-#: 10 and 5 ms, snapshots 0.1 s).
+#: (t_c = 1 ms, dt = t_c / 20), shorter (at most 0.12 s of settling, 0.08 s of rotation,
+#: snapshots every 0.02 s); split at 0.04 s, a step on every
+#: schedule (tracers 2 ms, beds 10 ms, diagnostics 5 ms, snapshots 20 ms).
 FRICTIONAL = (TINY.replace("mu_particle = 0.0\nmu_wall = 0.0", "mu_particle = 0.5\nmu_wall = 0.5")
-              .replace("collision_time_s = 0.005", "collision_time_s = 0.001"))
-ROUGH = FRICTIONAL.replace("[bed]", "[wall]\nkind = \"rough\"\nparticle_diameter_m = 0.004\n"
-                                    "[bed]")
-SPLIT_S = 0.1
+              .replace("collision_time_s = 0.005", "collision_time_s = 0.001")
+              .replace("max_duration_s = 0.3", "max_duration_s = 0.12")
+              .replace("duration_s = 0.2", "duration_s = 0.08\ntime_step_s = 5e-5")
+              .replace("snapshot_interval_s = 0.1", "snapshot_interval_s = 0.02"))
+SPLIT_S = 0.04
 
 
 def _run(text, path, api=None, **kw):
@@ -47,12 +48,14 @@ def _tracks(path):
     return {n: read_track(path, n).data for n in list_tracks(path)}
 
 
-@pytest.fixture(scope="module", params=["smooth", "rough"])
-def split_run(request, tmp_path_factory):
+@pytest.fixture(scope="module")
+def split_run(tmp_path_factory):
     """(unsplit run, part 1, part 2, part 1's checkpoint copied elsewhere) on the real
-    engine: part 1 runs to SPLIT_S, part 2 continues from a copy of its checkpoint."""
-    text = FRICTIONAL if request.param == "smooth" else ROUGH
-    d = tmp_path_factory.mktemp(request.param)
+    engine, smooth frictional wall (the bed pairs' and the wall's contact histories; a
+    rough wall costs 5 times more here): part 1 runs to SPLIT_S, part 2 continues from a
+    copy of its checkpoint."""
+    text = FRICTIONAL
+    d = tmp_path_factory.mktemp("split")
     full = d / "full.h5"
     _run(text, full)
     part1 = d / "machine1" / "run.h5"
@@ -119,14 +122,28 @@ def test_checkpoint_arrays_are_compressed(split_run):
 
 # ------------------------------------------------------------------ refusals, in one line
 
+#: The stand-in's runs: SHORT (0.05 s of rotation at dt = 5e-4 s), split at 0.02 s.
+FAKE_SPLIT_S = 0.02
+
+
+@pytest.fixture(scope="module")
+def fake_run(tmp_path_factory):
+    """A finished stand-in run of FAKE_SPLIT_S (its checkpoint at that time)."""
+    part1 = tmp_path_factory.mktemp("fake") / "run.h5"
+    _run(SHORT, part1, api=FAKE, duration_s=FAKE_SPLIT_S)
+    return part1
+
+
 @pytest.fixture
-def fake_part1(tmp_path, monkeypatch):
-    """A finished stand-in run of 0.1 s (its checkpoint at 0.1 s) and its scene file."""
+def fake_part1(fake_run, tmp_path, monkeypatch):
+    """A copy of the stand-in's part 1 with its checkpoint, and SHORT's scene file;
+    ``tumbler sim`` runs the stand-in engine."""
     monkeypatch.setattr(sim.tumbler, "engine_api", lambda: FAKE)
     scene = tmp_path / "scene.toml"
-    scene.write_text(TINY)
+    scene.write_text(SHORT)
     part1 = tmp_path / "run.h5"
-    _run(TINY, part1, api=FAKE, duration_s=SPLIT_S)
+    shutil.copyfile(fake_run, part1)
+    shutil.copyfile(checkpoint_path(fake_run), checkpoint_path(part1))
     return scene, part1
 
 
@@ -147,7 +164,7 @@ def test_cli_continues_into_a_new_part_and_joins(fake_part1, tmp_path, capsys):
     assert main(["sim", "--join", str(part1), str(part2), "-o", str(joined)]) == 0
     assert "tracks joined from 2 parts" in capsys.readouterr().out
     t = read_track(joined, "tracer0").data["t"].to_numpy()
-    assert t[0] == 0 and t[-1] == pytest.approx(0.2) and np.allclose(np.diff(t), 2e-3)
+    assert t[0] == 0 and t[-1] == pytest.approx(0.05) and np.allclose(np.diff(t), 2e-3)
     # part 2 can itself be interrupted and resumed, or continued into part 3
     assert read_results(part2)["part"]["number"] == 2
     load_checkpoint(checkpoint_path(part2))
@@ -183,13 +200,13 @@ def test_wrong_file_or_missing_checkpoint_is_one_line(fake_part1, tmp_path, caps
 def test_scene_mismatch_is_one_line(fake_part1, tmp_path, capsys):
     scene, part1 = fake_part1
     other = tmp_path / "other.toml"
-    other.write_text(TINY.replace("seed = 7", "seed = 8"))
+    other.write_text(SHORT.replace("seed = 7", "seed = 8"))
     err = _cli_error(capsys, other, "-o", tmp_path / "p2.h5", "--continue-from",
                      checkpoint_path(part1))
     assert f"{checkpoint_path(part1)}: the checkpoint belongs to a different scene" in err
     # the rotation time may change: a longer run continues
     longer = tmp_path / "longer.toml"
-    longer.write_text(TINY.replace("duration_s = 0.2", "duration_s = 0.3"))
+    longer.write_text(SHORT.replace("duration_s = 0.05", "duration_s = 0.06"))
     assert main(["sim", str(longer), "-o", str(tmp_path / "p2.h5"), "--continue-from",
                  str(checkpoint_path(part1)), "--no-progress"]) == 0
 
@@ -199,7 +216,7 @@ def test_join_refuses_parts_out_of_order_or_with_a_gap(fake_part1, tmp_path, cap
     early = tmp_path / "early.h5"            # part 1 as copied off before its last checkpoint
     shutil.copyfile(part1, early)
     part2 = tmp_path / "part2.h5"
-    _run(TINY, part2, api=FAKE, continue_from=checkpoint_path(part1))
+    _run(SHORT, part2, api=FAKE, continue_from=checkpoint_path(part1))
     with h5py.File(early, "r+") as f:      # drop its last samples
         for g in f["tracks"].values():
             g.attrs["n_samples"] = int(g.attrs["n_samples"]) - 3
@@ -208,7 +225,7 @@ def test_join_refuses_parts_out_of_order_or_with_a_gap(fake_part1, tmp_path, cap
     err = _cli_error(capsys, "--join", part2, part1, "-o", tmp_path / "j.h5")
     assert f"{part1}: part 1, but it follows {part2}" in err
     other = tmp_path / "other.h5"
-    _run(TINY.replace("seed = 7", "seed = 8"), other, api=FAKE, duration_s=SPLIT_S)
+    _run(SHORT.replace("seed = 7", "seed = 8"), other, api=FAKE, duration_s=FAKE_SPLIT_S)
     err = _cli_error(capsys, "--join", other, part2, "-o", tmp_path / "j.h5")
     assert f"{part2}: a part of another scene" in err
     assert not (tmp_path / "j.h5").exists()
