@@ -219,6 +219,31 @@ def test_fit_on_radiosphere_projections_with_its_motion_displacements():
     assert out["smeared"][2] > out["smeared"][1] + 0.05      # without the model: too large
 
 
+def test_window_only_path_tracks_like_the_whole_frame_reference(top15, tmp_path):
+    """The default path (while lost, a whole-frame search every ``acquire_every_frames``
+    frames; one fit per frame, its smear from the detections on both sides) against the
+    reference (every lost frame searched whole, every frame refitted): the same frames
+    found, positions within 0.1 px (median 0.02 px), with far fewer whole-frame searches
+    and second fits."""
+    rec, res, d = top15
+    ref = track(rec.stack, d / "geom.toml", tmp_path / "ref.h5", flat=rec.flat, dark=rec.dark,
+                options=TrackOptions(acquire_every_frames=1, refit_smear_tol_px=0.0),
+                progress=False)
+    cw, cr = res.columns, ref.columns
+    fw, fr = np.isfinite(cw["u_px"]), np.isfinite(cr["u_px"])
+    assert fr.mean() >= 0.9
+    assert np.array_equal(fw, fr)
+    duv = np.hypot(cw["u_px"][fw] - cr["u_px"][fw], cw["v_px"][fw] - cr["v_px"][fw])
+    assert duv.max() < 0.1 and np.median(duv) < 0.02, (duv.max(), np.median(duv))
+    assert res.calibration["full_frame_searches"] < ref.calibration["full_frame_searches"]
+    assert res.calibration["exposure_refits"] < 0.5 * ref.calibration["exposure_refits"]
+    # and the fixed bed's depth is as good either way (top view: depth is z)
+    for r in (res, ref):
+        err, _, found, low = _errors(r, rec)
+        ok = found & ~low & (r.columns["fixed_bed"] > 0)
+        assert np.sqrt(np.mean(err[ok, 2] ** 2)) < 0.5e-3
+
+
 def test_flowing_layer_frames_found_at_15fps_with_honest_depth(top15):
     """The layer's frames, smeared over several diameters, are found by the passage search
     (exit, straight run, entry); none far off unflagged; depth carried across the layer."""

@@ -131,3 +131,21 @@ def test_the_fixture_exercises_the_binned_search(recording):
     rec, d = recording
     g = Geometry.from_toml(d / "geom.toml")
     assert g.apparent_diameter_px(g.source_to_axis_m) >= 8.0
+
+
+def test_projected_run_equals_projecting_each_point():
+    """The flowing-layer search projects its straight runs by their ends' images
+    (``motion._projected_run``); against projecting every 3-D point of the run, with
+    the principal point off the image centre."""
+    from tracking.geometry import paper_like_geometry
+    from tracking.motion import _projected_run
+
+    g = paper_like_geometry(principal_point_px=(400.0, 620.0))
+    rng = np.random.default_rng(4)
+    pe, pn = rng.uniform(-0.06, 0.06, (40, 3)), rng.uniform(-0.06, 0.06, (40, 3))
+    f = rng.uniform(0.0, 1.0, (40, 9))
+    ref, _ = g.project(pe[:, None, :] + f[..., None] * (pn - pe)[:, None, :])
+    ue, we = g.project(pe)
+    un, wn = g.project(pn)
+    np.testing.assert_allclose(_projected_run(g.principal_point, ue, we, un, wn, f), ref,
+                               rtol=0, atol=1e-9)

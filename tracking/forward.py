@@ -140,7 +140,7 @@ class Renderer:
         self._gain = self.settings.gain()
         g = geometry
         self._eu, self._ev, self._b = (np.ascontiguousarray(r) for r in g.basis)
-        self._s = np.ascontiguousarray(g.source_position_m)
+        self._s = np.array(g.source_position_m)   # a writable copy for the kernels
         self._pp = g.principal_point
         self._pix_over_sdd = g.pixel_size_m / g.source_to_detector_m
         self.gain_map = self._make_gain_map()

@@ -370,20 +370,26 @@ class Geometry:
         return _basis(tuple(float(c) for c in self.beam_direction), float(self.axis_angle_rad),
                       bool(self.image_mirrored))
 
-    @property
+    @functools.cached_property
     def principal_point(self) -> np.ndarray:
-        """``(u_p, v_p)`` [px] of the central ray."""
+        """``(u_p, v_p)`` [px] of the central ray (read-only; computed once: the geometry
+        is frozen and the projection reads it per point set)."""
         pp = self.centre_px if self.principal_point_px is None else self.principal_point_px
-        return np.asarray(pp, float)
+        out = np.array(pp, float)
+        out.flags.writeable = False
+        return out
 
-    @property
+    @functools.cached_property
     def source_position_m(self) -> np.ndarray:
-        """Source position ``S`` [m] in the tumbler frame, shape (3,)."""
+        """Source position ``S`` [m] in the tumbler frame, shape (3,) (read-only; computed
+        once, as :attr:`principal_point`)."""
         e_u, e_v, b = self.basis
         du = self.centre_px[0] - self.principal_point[0]
         dv = self.centre_px[1] - self.principal_point[1]
         scale = self.pixel_size_m * self.source_to_axis_m / self.source_to_detector_m
-        return -self.source_to_axis_m * b - scale * (du * e_u + dv * e_v)
+        out = -self.source_to_axis_m * b - scale * (du * e_u + dv * e_v)
+        out.flags.writeable = False
+        return out
 
     @property
     def outer_radius_m(self) -> float:

@@ -62,8 +62,8 @@ def local_velocity(values, valid, half=2, min_points=3):
     k = np.arange(-half, half + 1, dtype=float)
     wf = w.astype(float)
 
-    def conv(a, kern):
-        return np.convolve(a, kern[::-1], mode="same")
+    def conv(a, kern):   # centred sums over +-half ("same", also for n < 2 half + 1)
+        return np.convolve(a, kern[::-1], mode="full")[half:half + n]
     s0, s1, s2 = conv(wf, np.ones_like(k)), conv(wf, k), conv(wf, k * k)
     det = s0 * s2 - s1 * s1
     ok = (s0 >= min_points) & (det > 1e-9)
@@ -585,22 +585,40 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     if max_speed_m_s is not None:
         keep &= np.linalg.norm(pn - pe, axis=1) <= max_speed_m_s * np.maximum(tn - te, 1e-9)
     te, tn, dp, pe, pn = te[keep], tn[keep], dp[keep], pe[keep], pn[keep]
-    m, q = len(te), len(tq)
     f = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)      # (m, q)
-    line = pe[:, None, :] + f[..., None] * (pn - pe)[:, None, :]
-    uv_line, _ = g.project(line.reshape(-1, 3))
-    uv_line = uv_line.reshape(m, q, 2)
-    ue, _ = g.project(pe)
-    un, _ = g.project(pn)
+    ue, we = g.project(pe)
+    un, wn = g.project(pn)
+    uv = _projected_run(g.principal_point, ue, we, un, wn, f)
     d = un - ue
     nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(*d.T), 1e-9)[:, None]
-    uv_line = uv_line + (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
+    uv += (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
     uv_a, _ = g.project(arc(arc_a, tq))
     uv_b, _ = g.project(arc(arc_b, tq))
-    before = tq[None, :] < te[:, None]
-    after = tq[None, :] > tn[:, None]
-    uv = np.where(before[..., None], uv_a[None], np.where(after[..., None], uv_b[None], uv_line))
+    before = np.broadcast_to(tq[None, :] < te[:, None], f.shape)
+    after = np.broadcast_to(tq[None, :] > tn[:, None], f.shape)
+    uv[before] = np.broadcast_to(uv_a[None], uv.shape)[before]
+    uv[after] = np.broadcast_to(uv_b[None], uv.shape)[after]
     return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
+
+
+def _projected_run(pp, ue, we, un, wn, f):
+    """Image points (m, q, 2) of the 3-D points ``E + f (N - E)`` of ``m`` straight runs.
+
+    A cone-beam projection maps a straight line to a straight line, the point at
+    fraction ``f`` to the weighted mean of the ends' images (weights ``(1 - f) w_E``
+    and ``f w_N``, their depths along the beam): the same as projecting each point
+    (:meth:`Geometry.project`), without forming them.
+    """
+    a = (1.0 - f) * we[:, None]
+    b = f * wn[:, None]
+    inv = 1.0 / (a + b)
+    a *= inv
+    b *= inv
+    de, dn = ue - pp, un - pp
+    uv = np.empty(f.shape + (2,))
+    for c in range(2):
+        uv[..., c] = pp[c] + a * de[:, None, c] + b * dn[:, None, c]
+    return uv
 
 
 def sample_response(resp, origin_rc, uv_px):

@@ -106,6 +106,16 @@ class TrackOptions:
         to its next entry (a prior, uniform from 0; not refined by the data);
         default four bed-particle diameters (a flowing layer is some ten thick),
         8 mm when the case does not give them.
+    acquire_every_frames : int
+        While the tracer is lost (no prediction), the first pass searches the
+        frame whole only every this many frames; the frames between are left to
+        the stages after the pass (gap filling from both sides, the fixed bed's
+        rotation, the flowing-layer passages), which search windows only. 1
+        searches every lost frame whole (the reference path).
+    refit_smear_tol_px : float
+        The exposure refit (:meth:`_Run.refit_exposure`) keeps a frame's first
+        fit when the smear it was fitted with is within this of the smear of its
+        fitted neighbours' velocity; 0 refits every frame (the reference path).
     track_name : str
     """
 
@@ -125,6 +135,8 @@ class TrackOptions:
     max_sigma_depth_m: float = 2e-3
     size_systematic: float = 0.02
     layer_dip_max_m: float | None = None
+    acquire_every_frames: int = 4
+    refit_smear_tol_px: float = 0.5
     track_name: str = "tracer"
 
 
@@ -198,6 +210,11 @@ class _Run:
         #: frame -> (SNR, noise floor) of a detection refused as indistinct from noise
         self.noise_floor = {}
         self.uv = np.full((n, 2), np.nan)
+        #: the first pass's detections (matched-filter peaks) before their fit
+        self.uv_det = np.full((n, 2), np.nan)
+        #: first frame at which a lost tracer is searched for in the whole frame again
+        self.next_acquire = 0
+        self.refits = 0
         self.radius = np.full(n, np.nan)
         self.err = np.full((n, 10), np.nan)
         self.chi2 = np.full(n, np.nan)
@@ -381,9 +398,15 @@ class _Run:
             if pred is not None and self._inside(pred[0]):
                 cand, search = self._window_search(i, *pred)
             if cand is None:
-                self._full_search(i)
+                # lost: whole-frame search at once after a loss, then every
+                # ``acquire_every_frames`` frames until found again
+                if pred is None and i < self.next_acquire:
+                    return
+                if not self._full_search(i) and pred is None:
+                    self.next_acquire = i + max(int(self.opt.acquire_every_frames), 1)
                 return
             uv = np.array([cand.u, cand.v])
+            self.uv_det[i] = uv
             r0, c0, t, wbase, clipped = self._fit_window(i, uv, search)
             self.pending.append((i, r0, c0, t, wbase, uv, cand.snr, clipped,
                                  self.predicted_smear(i)))
@@ -391,24 +414,50 @@ class _Run:
         except FrameReadError:
             self.unreadable[i] = True
 
+    #: frames after a queued one whose detections its smear is estimated from (see flush)
+    SMEAR_LAG = 2
+
+    def _centred_smear(self, frames, fallback):
+        """Exposure smear [px] of queued frames from the velocity of a local linear fit
+        over +-``SMEAR_LAG`` frames of the detections and fits around each (the
+        neighbours on both sides, as the exposure refit takes them), else ``fallback``
+        (the velocity of the two frames before)."""
+        from .motion import local_velocity
+
+        lo, hi = max(frames[0] - self.SMEAR_LAG, 0), min(frames[-1] + self.SMEAR_LAG + 1, self.n)
+        pos = np.where(np.isfinite(self.uv[lo:hi]), self.uv[lo:hi], self.uv_det[lo:hi])
+        vel = local_velocity(pos, np.isfinite(pos[:, 0]), half=self.SMEAR_LAG)[
+            np.asarray(frames) - lo]
+        smear = vel * self.exposure_frames
+        bad = ~np.all(np.isfinite(smear), axis=1)
+        smear[bad] = fallback[bad]
+        return smear
+
     def flush(self, wait=False):
         """Send the queued windows to be fitted (in a worker thread, while the next
-        batch is detected); collect the batch sent before. ``wait`` collects all."""
-        if self.pending:
-            frames = [p[0] for p in self.pending]
-            data = np.stack([p[3] for p in self.pending])
-            wbase = np.stack([p[4] for p in self.pending])
-            origins = np.array([[p[1], p[2]] for p in self.pending])
-            uv0 = np.stack([p[5] for p in self.pending])
-            bg0 = np.array([self._background0(p[3]) for p in self.pending])
+        batch is detected); collect the batch sent before. ``wait`` collects all.
+
+        The last ``SMEAR_LAG`` frames stay queued (unless ``wait``): their smear is
+        taken from the detections on both sides, so the first fit is, for most
+        frames, the only one (:meth:`refit_exposure` keeps it)."""
+        send = self.pending
+        if not wait:
+            last = self.pending[-1][0] if self.pending else -1
+            send = [p for p in self.pending if p[0] < last - self.SMEAR_LAG + 1]
+        if send:
+            frames = [p[0] for p in send]
+            data = np.stack([p[3] for p in send])
+            wbase = np.stack([p[4] for p in send])
+            origins = np.array([[p[1], p[2]] for p in send])
+            uv0 = np.stack([p[5] for p in send])
+            bg0 = np.array([self._background0(p[3]) for p in send])
             r0 = np.full(len(frames), self.last_radius)
-            smear = np.stack([p[8] for p in self.pending])
+            smear = self._centred_smear(frames, np.stack([p[8] for p in send]))
             self.smear[frames] = smear
             fut = self.pool.submit(self.fitter.fit, data, wbase, origins, uv0, r0, bg0, smear)
             self._collect()
-            self._inflight = (fut, frames, [p[6] for p in self.pending],
-                              [p[7] for p in self.pending])
-            self.pending = []
+            self._inflight = (fut, frames, [p[6] for p in send], [p[7] for p in send])
+            self.pending = self.pending[len(send):]
         if wait:
             self._collect()
 
@@ -446,8 +495,10 @@ class _Run:
         here it is the local linear fit over +-2 frames. A frame lost in the
         first pass (a smeared shadow the static model did not hold) with found
         frames at most 4 apart around it is tried at the interpolated position;
-        it is accepted only with a matched-filter SNR of ``min_snr_window``. Returns
-        the number of frames recovered.
+        it is accepted only with a matched-filter SNR of ``min_snr_window``. A found
+        frame whose smear moves by less than ``refit_smear_tol_px`` keeps its fit
+        (the first pass took its smear from both sides already). Returns the number
+        of frames recovered.
         """
         from .motion import local_velocity
 
@@ -470,11 +521,13 @@ class _Run:
             vel[lo] = (self.uv[nf] - self.uv[pf]) / (nf - pf)[:, None]
             cand[lo] = True
         smear = np.nan_to_num(vel) * self.exposure_frames
-        frames = np.flatnonzero(cand)
+        keep = found & (np.hypot(*(smear - self.smear).T) < self.opt.refit_smear_tol_px)
+        new_chi2 = list(self.chi2[keep])
+        frames = np.flatnonzero(cand & ~keep)
+        self.refits += len(frames)
         r_start = float(np.median(self.radius[found]))
         ref = float(np.median(self.chi2[found]))
         recovered = 0
-        new_chi2 = []
         for b0 in range(0, len(frames), self.opt.batch_frames):
             fr, wins = [], []
             for i in frames[b0:b0 + self.opt.batch_frames]:
@@ -1103,8 +1156,9 @@ def _finish(run, g, options, calib, writer, out_path, meta):
         warnings.append(f"the tracer was found in only {n_found} of {n} frames")
     omega = g.omega_rad_s if g.omega_rad_s is not None else calib.get("omega_estimate_rad_s", 0.0)
     extra = {"stack": meta.extra["stack"], "depth_method": "size+solid_body" if solid else "size",
-             "n_frames": n, "n_found": n_found, "n_unreadable": int(run.unreadable.sum()),
-             "full_frame_searches": run.full_searches}
+             "n_frames": n, "n_found": n_found, "n_unreadable": int(run.unreadable.sum())}
+    # the work done: whole-frame searches (acquisition) and second fits (exposure refit)
+    calib.update(full_frame_searches=run.full_searches, exposure_refits=run.refits)
     extra.update({k: (float(v) if isinstance(v, (float, np.floating)) else v)
                   for k, v in calib.items() if v is not None and not (isinstance(v, float) and
                                                                       not math.isfinite(v))})
