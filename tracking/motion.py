@@ -156,24 +156,24 @@ def solid_body_windows(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_
            / np.sum(V * dt ** 2, axis=1)[:, None])
     depths = np.linspace(g.source_to_axis_m - g.tumbler_radius_m,
                          g.source_to_axis_m + g.tumbler_radius_m, 29)
-    best = np.full(m, np.inf)
-    p_init = np.zeros((m, 3))
     h = 1e-3
-    for d in depths:
-        P = g.deproject(uvc, np.full(m, d))
-        dP = np.zeros_like(P)
-        dP[:, 1], dP[:, 2] = -om * P[:, 2], om * P[:, 1]
-        up, _ = g.project(P + h * dP)
-        um, _ = g.project(P - h * dP)
-        vpred = (up - um) / (2 * h)
-        cost = np.sum(((vpred - vel) * np.sqrt(L)) ** 2 / np.mean(S, axis=1) ** 2, axis=1)
-        wprior = np.sum(W * V, axis=1) / nv
-        cost += ((d - wprior) / np.mean(SW, axis=1)) ** 2
-        better = cost < best
-        best[better] = cost[better]
-        p_init[better, 0] = P[better, 0]
-        p_init[better, 1] = np.hypot(P[better, 1], P[better, 2])
-        p_init[better, 2] = np.arctan2(P[better, 2], P[better, 1])
+    # every depth of the grid at once (axis 0), the first of equal costs kept
+    P = g.deproject(np.broadcast_to(uvc, (len(depths), m, 2)),
+                    np.broadcast_to(depths[:, None], (len(depths), m)))
+    dP = np.zeros_like(P)
+    dP[..., 1], dP[..., 2] = -om * P[..., 2], om * P[..., 1]
+    up, _ = g.project(P + h * dP)
+    um, _ = g.project(P - h * dP)
+    vpred = (up - um) / (2 * h)
+    cost = np.sum(((vpred - vel[None]) * np.sqrt(L)) ** 2
+                  / np.mean(S, axis=1)[None] ** 2, axis=2)
+    wprior = np.sum(W * V, axis=1) / nv
+    cost += ((depths[:, None] - wprior[None]) / np.mean(SW, axis=1)[None]) ** 2
+    cost = np.where(np.isnan(cost), np.inf, cost)
+    Pb = P[np.argmin(cost, axis=0), np.arange(m)]
+    p_init = np.column_stack([Pb[:, 0], np.hypot(Pb[:, 1], Pb[:, 2]),
+                              np.arctan2(Pb[:, 2], Pb[:, 1])])
+    p_init[~np.isfinite(cost).any(axis=0)] = 0.0
 
     def resid(p):
         pts = _circle(p[:, None, 0], p[:, None, 1], p[:, None, 2] + om * dt)
