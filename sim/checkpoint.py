@@ -259,8 +259,15 @@ def load_checkpoint(path):
                     f"{path}: a checkpoint of format {version} (this tumblerlab writes "
                     f"{FORMAT_VERSION}, with a versioned run state); it cannot be resumed: "
                     f"remove it and run the scene again without --resume")
-            state = RunState.read(f["run"], str(path))
-            engine = {k: _read_value(f["engine"][k]) for k in f["engine"].keys()}
+            try:
+                state = RunState.read(f["run"], str(path))
+                engine = {k: _read_value(f["engine"][k]) for k in f["engine"].keys()}
+            except OSError as exc:          # a compressed block that no longer decodes
+                raise TumblerError(
+                    f"{path}: the checkpoint is damaged (a compressed block does not decode: "
+                    f"{' '.join(str(exc).split())}; its content cannot match its SHA-256 "
+                    f"checksum); it cannot be resumed: remove it and run the scene again "
+                    f"without --resume") from None
             if version >= 3:
                 _check_digest(f, path)
     except OSError as exc:
