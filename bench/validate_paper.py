@@ -9,13 +9,15 @@ tracer depths, mean trajectories). This script holds the scales and the command 
 ::
 
     python bench/validate_paper.py --scale pilot -o OUT       # about 40 min on one core
-    python bench/validate_paper.py --scale full -o OUT --threads 16   # days of CPU
+    python bench/validate_paper.py --scale full -o OUT --threads 16   # days of CPU (2 mm)
     python bench/validate_paper.py --scale smoke -o OUT       # seconds: the plumbing
 
 Resumable: a case whose output is finished is not run again; an interrupted case (Ctrl-C,
 SIGTERM, a crash) resumes from its checkpoint (``OUT/<case>.h5.checkpoint``). The wall
 time of every session of every case is appended to ``OUT/manifest.json``. ``--analyse``
-only re-analyses what is there. Scenes: ``bench/validation_scenes/<scale>_<case>.toml``.
+only re-analyses what is there. Scenes: ``bench/validation_scenes/<scale>_<case>.toml``;
+the 2 mm scales (``full``, ``full22``: the paper's case, seeds 21 and 22; ``exp2mm``: the
+experiment's conditions) use the scenes of ``bench/paper_runs/``.
 
 Outputs (``OUT/``): ``<case>.h5`` (runs), ``manifest.json`` (run times, scenes, status),
 ``tables/*.csv`` and ``summary.md`` (the tables of docs/validation.md), ``figures/*.png``.
@@ -31,8 +33,12 @@ from pathlib import Path
 
 HERE = Path(__file__).resolve().parent
 SCENES = HERE / "validation_scenes"
+#: The 2 mm scenes of issue 21 (the paper's scale): one set, used by the full scales.
+PAPER_RUNS = HERE / "paper_runs"
 
-#: Cases per scale: (case name, scene file). The first case is the smooth reference.
+#: Cases per scale: (case name, scene file in SCENES, or in PAPER_RUNS for the 2 mm
+#: scales). The first case is the smooth reference. The 2 mm scales run for days: run them
+#: over sessions with ``tumbler sim --continue-from`` (docs/validation.md, section 13).
 SCALES = {
     "smoke": (("smooth", "smoke_smooth.toml"), ("rough6", "smoke_rough6.toml")),
     "pilot": (("smooth", "pilot_smooth.toml"), ("rough6", "pilot_rough6.toml"),
@@ -40,15 +46,19 @@ SCALES = {
     "mid": (("smooth", "mid_smooth.toml"), ("rough2", "mid_rough2.toml"),
             ("rough4", "mid_rough4.toml")),
     "exp": (("smooth", "exp_smooth.toml"), ("rough4", "exp_rough4.toml")),
-    "full": (("smooth", "full_smooth.toml"), ("rough2", "full_rough2.toml"),
-             ("rough4", "full_rough4.toml")),
+    "full": (("smooth", "paper_smooth_seed21.toml"), ("rough2", "paper_rough2_seed21.toml")),
+    "full22": (("smooth", "paper_smooth_seed22.toml"), ("rough2", "paper_rough2_seed22.toml")),
+    "exp2mm": (("smooth", "exp2mm_smooth.toml"), ("rough2", "exp2mm_rough2.toml")),
 }
+#: Scales whose scenes are in PAPER_RUNS.
+PAPER_SCALES = ("full", "full22", "exp2mm")
 
 #: Rotation time [s] discarded before circulations count, per scale, for every case (the
 #: run's own ``steady_time_s`` is reported, not used: with 965 beads it fires at random).
 #: The pilot's surface angle reaches its plateau within 0.5-1 s (0.5 s window means of the
 #: diagnostics), but its kinetic energy fluctuates by +-15 % between windows (965 beads).
-SPIN_UP_S = {"smoke": 0.5, "pilot": 1.0, "mid": 1.5, "exp": 2.0, "full": 3.0}
+SPIN_UP_S = {"smoke": 0.5, "pilot": 1.0, "mid": 1.5, "exp": 2.0, "full": 3.0, "full22": 3.0,
+             "exp2mm": 2.0}
 
 #: Near-wall selection per scale, where it differs from the paper's (|x| in 2.5-3.5 cm,
 #: within 1.5 bed diameters of the wall): the smoke scene's 3 cm sphere has no |x| = 3 cm.
@@ -57,7 +67,8 @@ SELECTIONS = {"smoke": {"abs_x_range_m": (0.0, 0.02), "wall_layers": 3.0}}
 
 def scale_cases(scale: str) -> list:
     """``[(case name, scene path), ...]`` of a scale, the smooth reference first."""
-    return [(name, SCENES / f) for name, f in SCALES[scale]]
+    folder = PAPER_RUNS if scale in PAPER_SCALES else SCENES
+    return [(name, folder / f) for name, f in SCALES[scale]]
 
 
 def settings_for(scale: str, args):
