@@ -75,6 +75,10 @@ PROBE_STEPS = 200
 #: neighbour list).
 PROBE_WARMUP_STEPS = 10
 
+#: HDF5 chunk of a track in a part continued from a checkpoint [samples] (the floor of
+#: :meth:`sim.output.RunOutput.add_track`; 3.2 s of a bed track at 20 Hz).
+PART_CHUNK_SAMPLES = 64
+
 #: Particle-steps per chunk of ``Engine.run``: bounds the delay before a
 #: signal is honoured (about a second at 10 million particle-steps per second).
 CHUNK_PARTICLE_STEPS = 10_000_000
@@ -301,7 +305,7 @@ class Run:
             self._write(lambda: self.out.write_particles(
                 np.arange(len(st.radii_m)), st.radii_m, st.densities_kg_m3, is_tracer),
                 self.out_path, "write the output")
-            self._declare_tracks()
+            self._declare_tracks(part_samples=PART_CHUNK_SAMPLES)
             self.steady = SteadyDetector.from_state(state.steady)
         self.last_good = (state.phase, state.step, t_s)
         return self._main(first_checkpoint=True)
@@ -480,11 +484,19 @@ class Run:
             op(now)
         self._checkpoint()
 
-    def _declare_tracks(self):
-        """Declare the tracer and bed-particle tracks of the rotation in the output."""
+    def _declare_tracks(self, part_samples=None):
+        """Declare the tracer and bed-particle tracks of the rotation in the output.
+
+        Their HDF5 chunks hold the whole rotation's samples (at most 4096), or
+        ``part_samples`` for a part continued from a checkpoint, which holds only a
+        session's stretch: with 61,586 tracked beds, chunks of a 25 s run's 501 samples
+        would reserve 2 GB for the first sample of each track.
+        """
         sc, st = self.scene, self.state
         n_tr = sc.time.duration_s / sc.output.tracer_interval_s + 1
         n_bt = sc.time.duration_s / sc.output.bed_track_interval_s + 1
+        if part_samples is not None:
+            n_tr, n_bt = min(n_tr, part_samples), min(n_bt, part_samples)
         for k, tr in enumerate(sc.tracers):
             self.out.add_track(tr.name, {"tracer_diameter_m": tr.diameter_m,
                                          "tracer_density_kg_m3": tr.density_kg_m3,
