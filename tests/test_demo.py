@@ -19,9 +19,9 @@ import pandas as pd
 import pytest
 
 from tumblerlab.trackfile import read_track
-from tumblerlab.app.pipelines.demo import (EXPECTED_VERDICTS, DemoSettings, expected_lines,
-                                           expected_verdicts, find_samples, run_demo,
-                                           tracking_error)
+from tumblerlab.app.pipelines.demo import (EXPECTATIONS, DemoSettings, expected_lines,
+                                           expected_verdicts, find_samples,
+                                           read_expectations, run_demo, tracking_error)
 
 SAMPLES = Path(__file__).resolve().parents[1] / "data_samples"
 
@@ -60,29 +60,75 @@ def test_stage_pool_keeps_the_order_of_the_jobs():
 
 
 class _Summary:
-    def __init__(self, comparisons):
+    def __init__(self, comparisons, cases=None):
         self.comparisons = comparisons
+        self.cases = cases if cases is not None else pd.DataFrame(
+            {"short": ["exp-smooth", "exp-rough", "sim-smooth", "sim-rough"],
+             "source": ["experiment", "experiment", "simulation", "simulation"]})
+
+
+def _expectations(rows):
+    return pd.DataFrame(rows, columns=["kind", "source", "quantity", "expected",
+                                       "truth_difference", "decides_at", "why"])
 
 
 def test_expected_verdicts_set_each_verdict_against_the_expectation():
-    rows = [("experiment - simulation", "exp-smooth", "sim-smooth", "drift_m", "agree"),
+    table = _expectations([
+        ("experiment - simulation", "both", "drift_m", "agree", 0.0, "", "same scene"),
+        ("smooth - rough", "simulation", "period_s", "differ", 0.6, "", "truth runs"),
+        ("smooth - rough", "simulation", "drift_m", "cannot decide", -5e-4, "40 s", "runs"),
+        ("smooth - rough", "experiment", "drift_m", "cannot decide", -5e-4, "900 circ", "r"),
+        ("smooth - rough", "experiment", "period_s", "differ", 0.6, "", "truth")])
+    rows = [("experiment - simulation", "exp-smooth", "sim-smooth", "drift_m", "agree", 1e-4),
             ("experiment - simulation", "exp-rough", "sim-rough", "drift_m",
-             "sim-rough larger by 1.2 mm"),
+             "sim-rough larger by 1.2 mm", -1.2e-3),
             ("smooth - rough", "sim-smooth", "sim-rough", "period_s",
-             "sim-smooth larger by 0.3 s"),
-            ("smooth - rough", "sim-smooth", "sim-rough", "drift_m", "no difference"),
-            ("smooth - rough", "exp-smooth", "exp-rough", "drift_m", "too few (n = 4 < 10)")]
-    comp = pd.DataFrame(rows, columns=["kind", "short_a", "short_b", "quantity", "verdict"])
-    table = expected_verdicts(_Summary(comp))
-    assert list(table["outcome"]) == ["agree", "differ", "differ", "agree", "too few"]
-    assert list(table["expected"]) == ["agree", "agree", "differ", "differ", "differ"]
-    assert list(table["as_expected"]) == ["yes", "no", "yes", "no", "no verdict"]
-    lines = expected_lines(table)
-    assert any("exp-smooth vs sim-smooth" in x and "(expected: agree)" in x for x in lines)
-    assert any("sim-smooth vs sim-rough" in x and "(expected: differ)" in x for x in lines)
-    assert lines[-1].strip() == ("as expected: 2 of 5; against it: 2; no verdict (too few): 1")
-    assert EXPECTED_VERDICTS == {"experiment - simulation": "agree", "smooth - rough": "differ"}
-    assert len(expected_verdicts(_Summary(pd.DataFrame()))) == 0
+             "sim-smooth larger by 0.3 s", 0.3),
+            ("smooth - rough", "sim-smooth", "sim-rough", "drift_m", "no difference", -4e-4),
+            ("smooth - rough", "exp-smooth", "exp-rough", "drift_m",
+             "exp-smooth larger by 4 mm", 4e-3),
+            ("smooth - rough", "exp-smooth", "exp-rough", "period_s", "exp-rough larger by "
+             "0.2 s", -0.2),
+            ("smooth - rough", "exp-smooth", "exp-rough", "displacement_m",
+             "too few (n = 4 < 10)", math.nan)]
+    comp = pd.DataFrame(rows, columns=["kind", "short_a", "short_b", "quantity", "verdict",
+                                       "difference"])
+    got = expected_verdicts(_Summary(comp), table)
+    assert list(got["outcome"]) == ["agree", "differ", "differ", "agree", "differ", "differ",
+                                    "too few"]
+    assert list(got["expected"]) == ["agree", "agree", "differ", "cannot decide",
+                                     "cannot decide", "differ", ""]
+    # "cannot decide" is met by no difference only; "differ" only with the truth's sign
+    assert list(got["as_expected"]) == ["yes", "no", "yes", "yes", "no", "no", "no verdict"]
+    assert got["expected_words"][3] == "cannot decide at this n (decides at 40 s)"
+    assert got["why"][2] == "truth runs"
+    lines = expected_lines(got)
+    assert any("drift" in x and "expected agree -> got agree: yes" in x for x in lines)
+    assert any("expected cannot decide at this n (decides at 900 circ) -> got exp-smooth "
+               "larger by 4 mm: no" in x for x in lines)
+    assert lines[-1].strip() == ("as expected: 3 of 7; against it: 3; no verdict (too few): 1")
+    assert EXPECTATIONS == {"agree": "agree", "differ": "differ", "cannot decide": "agree"}
+    assert len(expected_verdicts(_Summary(pd.DataFrame()), table)) == 0
+
+
+def test_bundled_expectations_cover_every_comparison_and_say_why(tmp_path):
+    from tumblerlab.errors import TumblerError
+
+    table = read_expectations(SAMPLES)
+    keys = set(zip(table["kind"], table["source"], table["quantity"]))
+    quantities = ("drift_m", "displacement_m", "period_s")
+    assert keys == ({("experiment - simulation", "both", q) for q in quantities}
+                    | {("smooth - rough", s, q) for s in ("experiment", "simulation")
+                       for q in quantities})
+    assert (table.loc[table["kind"] == "experiment - simulation", "expected"] == "agree").all()
+    sr = table[table["kind"] == "smooth - rough"]
+    assert sr["why"].str.len().min() > 20 and sr["truth_difference"].notna().all()
+    undecided = sr[sr["expected"] == "cannot decide"]
+    assert (undecided["decides_at"].str.len() > 0).all()
+    table.loc[0, "expected"] = "maybe"
+    table.to_csv(tmp_path / "expected_verdicts.csv", index=False)
+    with pytest.raises(TumblerError, match="field 'expected' is 'maybe'"):
+        read_expectations(tmp_path)
 
 
 @pytest.fixture(scope="module")
@@ -120,7 +166,7 @@ def test_demo_writes_report_and_simulations(demo):
     assert demo.report_html.is_file()
     text = demo.report_html.read_text()
     for title in ("Scale-down of the demo simulations", "Tracking error against the stored truth",
-                  "Verdicts against what the samples were made to show"):
+                  "Verdicts against the truth"):
         assert title in text
     # the scenes' t_c = 1e-3 s: 10 times the paper's
     assert "collision time 10 times the paper" in text and "20 times" not in text
@@ -139,9 +185,10 @@ def test_demo_writes_report_and_simulations(demo):
     exp = demo.expected
     assert len(exp) == len(demo.summary.comparisons) > 0
     assert list(exp["verdict"]) == list(demo.summary.comparisons["verdict"])
-    assert set(exp["kind"]) == set(EXPECTED_VERDICTS)
-    assert any("(expected: agree)" in x for x in lines)
-    assert any("(expected: differ)" in x for x in lines)
+    assert set(exp["kind"]) == {"experiment - simulation", "smooth - rough"}
+    assert (exp["expected"] != "").all()                 # the table covers every comparison
+    assert any("expected agree -> got" in x for x in lines)
+    assert any(x.strip().startswith("as expected:") for x in lines)
     saved = json.loads((demo.out_dir / "demo_summary.json").read_text())
     assert len(saved["expected_verdicts"]) == len(exp)
     assert set(saved["timings_s"]) == {"tracking", "simulation", "compare"}

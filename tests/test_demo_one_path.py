@@ -13,7 +13,7 @@ import pandas as pd
 from compare.kinematic import kinematic_metadata, kinematic_track
 from tumblerlab.app.cli import main
 from tumblerlab.app.pipelines.demo import (DEMO_CIRCULATION, cli_equivalent, demo_report,
-                                           expected_verdicts)
+                                           expected_verdicts, read_expectations)
 from tumblerlab.trackfile import write_track
 
 ROOT = __import__("pathlib").Path(__file__).resolve().parents[1]
@@ -44,15 +44,16 @@ QUICK = {"n_resamples": 200, "segments_per_case": 0}
 def test_tutorial_command_reproduces_the_demo(tmp_path):
     tracks = tmp_path / "tracks"
     _write(tracks)
-    demo = demo_report(tracks, tmp_path / "demo", expected=True, report=QUICK)
+    expectations = read_expectations(ROOT / "data_samples")
+    demo = demo_report(tracks, tmp_path / "demo", expected=expectations, report=QUICK)
     command = cli_equivalent(tracks, tmp_path / "cli", report=QUICK)
     assert "--resamples 200" in command and "--segments 0" in command
     assert "--experiment-smoothing-s 0.1" in command and "--no-recorded-velocity" in command
     assert "--bed-tolerance-m-s 0.12" in command
     # the report's section of expected verdicts shows the summary's own verdicts
     text = (tmp_path / "demo" / "report.html").read_text()
-    assert "Verdicts against what the samples were made to show" in text
-    for verdict in expected_verdicts(demo.summary)["verdict"]:
+    assert "Verdicts against the truth" in text
+    for verdict in expected_verdicts(demo.summary, expectations)["verdict"]:
         assert verdict in text
     assert main(shlex.split(command)[1:] + ["--no-progress"]) == 0
     for name in ("summary.csv", "summary_comparisons.csv"):

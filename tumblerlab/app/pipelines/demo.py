@@ -13,9 +13,11 @@
 3. Split every path into circulations and write the comparison report with
    :func:`compare.load_circulations` and :func:`compare.build_report`, with a
    section that states the scale-down and its cost in accuracy, and the
-   verdicts next to what the samples were made to show
-   (:data:`EXPECTED_VERDICTS`): experiment against simulation should agree
-   (the same scene), smooth against rough should differ.
+   verdicts next to what the truth says they should be
+   (:data:`EXPECTATIONS_FILE`, made by ``data_samples/make_expectations.py``):
+   experiment against simulation should agree (the same scene); smooth against rough
+   should differ where the truth resolves the difference at the demo's n, and cannot
+   be decided where it does not.
 
 The comparison takes its options through the same builders as ``tumbler compare``
 (:mod:`tumblerlab.app.pipelines.options`, from :data:`DEMO_CIRCULATION` and
@@ -45,8 +47,9 @@ import pandas as pd
 from tumblerlab.errors import TumblerError
 
 __all__ = ["DemoSettings", "DemoResult", "find_samples", "recordings", "run_demo",
-           "tracking_error",
-           "demo_report", "expected_verdicts", "EXPECTED_VERDICTS",
+           "tracking_error", "read_expectations",
+           "demo_report", "expected_verdicts", "expected_lines", "EXPECTATIONS_FILE",
+           "EXPECTATIONS",
            "DEMO_CIRCULATION", "DEMO_REPORT", "cli_equivalent", "PAPER_COLLISION_TIME_S"]
 
 #: The circulation options of the demo, keyed as ``tumbler compare``'s flags
@@ -61,10 +64,16 @@ __all__ = ["DemoSettings", "DemoResult", "find_samples", "recordings", "run_demo
 DEMO_CIRCULATION = {"experiment_smoothing_s": 0.1, "use_recorded_velocity": False,
                     "bed_tolerance_m_s": 0.12}
 
-#: What each comparison should say, by the way the samples were made: the recordings are
-#: the demo's own scenes run with other seeds (experiment against simulation: agree), and
-#: the two walls are two different scenes (smooth against rough: differ).
-EXPECTED_VERDICTS = {"experiment - simulation": "agree", "smooth - rough": "differ"}
+#: What each comparison should say, derived from the truth by
+#: ``data_samples/make_expectations.py`` (the truth paths behind the recordings and a
+#: truth run per wall, through compare's block intervals): one row per comparison kind,
+#: source and quantity, ``expected`` one of :data:`EXPECTATIONS`.
+EXPECTATIONS_FILE = "expected_verdicts.csv"
+#: The expectations, and the summary outcome that meets each: experiment against
+#: simulation should agree; smooth against rough should differ where the truth resolves
+#: the difference at the demo's n, and "cannot decide" (the interval holds 0: no
+#: difference) where it does not.
+EXPECTATIONS = {"agree": "agree", "differ": "differ", "cannot decide": "agree"}
 
 #: The report options of the demo, keyed as ``tumbler compare``'s flags.
 DEMO_REPORT = {"title": "tumblerlab demo: smooth and rough walls, X-ray samples and "
@@ -206,6 +215,8 @@ def _missing(folder: Path) -> list:
                if not (folder / f.format(n=n)).is_file()]
     missing += [str(folder / SCENE_FILE.format(w=w)) for w in WALLS
                 if not (folder / SCENE_FILE.format(w=w)).is_file()]
+    if not (folder / EXPECTATIONS_FILE).is_file():
+        missing.append(str(folder / EXPECTATIONS_FILE))
     missing += [str(folder / f"geometry_<name>.toml with wall_kind = \"{w}\"") for w in WALLS
                 if w not in recs.values()]
     return missing
@@ -396,7 +407,8 @@ def _scale_down_section(samples: Path, sims) -> tuple:
         f"demo's simulations rotate {rotation_s:g} s from a freshly settled bed, the spin-up "
         f"included, with {tagged:g} of the bed tagged, so their intervals rest on few time "
         "blocks (the table of cases gives how many), where the "
-        "recordings' runs rotate for 16 s (smooth, three tracers) and 25 s (rough); (5) the rough wall's particles are at the scene's "
+        "recordings' runs rotate for 19 s (smooth, three tracers) and 25 s (rough); (5) "
+        "the rough wall's particles are at the scene's "
         "bound of 6 mm. The demo therefore shows that the tool chain recovers a known flow "
         "from X-ray recordings, not that the simulation reproduces the paper's experiment; "
         "that validation is bench/validate_paper.py.")
@@ -409,11 +421,37 @@ DEMO_CAVEAT = (
     "an independent renderer (tests/xray_truth.py: every bead of a simulated bed, "
     "frame-long exposures, scatter, noise) from simulated tracer paths of the demo's own two "
     "scenes, run with other seeds (data_samples/README.md). So experiment against "
-    "simulation should agree and smooth against rough should differ (see 'Verdicts against "
-    "what the samples were made to show'); a verdict against that expectation points at "
-    "the tool chain (tracking, circulation splitting, statistics) or at too few "
-    "circulations, not at the physics. Both are scaled down from the paper's experiment "
+    "simulation should agree, and smooth against rough should differ where the truth "
+    "behind the samples resolves the difference at the demo's number of circulations "
+    "(see 'Verdicts against the truth': at this scale the walls' drifts hardly differ, "
+    "and the demo's few time blocks cannot decide most differences); a verdict against "
+    "that expectation points at the tool chain (tracking, circulation splitting, "
+    "statistics), not at the physics. Both are scaled down from the paper's experiment "
     "(8 mm beads, 30 rpm).")
+
+
+def read_expectations(samples_dir) -> pd.DataFrame:
+    """The expectations table of a samples folder (:data:`EXPECTATIONS_FILE`).
+
+    One row per ``kind`` ("smooth - rough", "experiment - simulation"), ``source``
+    ("experiment", "simulation"; "both" for experiment against simulation) and
+    ``quantity``: ``expected`` (a key of :data:`EXPECTATIONS`), ``truth_difference``
+    (SI), ``decides_at`` (the n that would decide) and ``why`` (the evidence).
+    """
+    path = Path(samples_dir) / EXPECTATIONS_FILE
+    try:
+        table = pd.read_csv(path, comment="#")
+    except (OSError, pd.errors.ParserError) as exc:
+        raise TumblerError(f"{path}: cannot read the expected verdicts ({exc})") from None
+    need = {"kind", "source", "quantity", "expected", "truth_difference", "decides_at", "why"}
+    if not need <= set(table.columns):
+        raise TumblerError(f"{path}: expected columns {', '.join(sorted(need))}; missing "
+                           f"{', '.join(sorted(need - set(table.columns)))}")
+    bad = sorted(set(table["expected"]) - set(EXPECTATIONS))
+    if bad:
+        raise TumblerError(f"{path}: field 'expected' is {bad[0]!r}; expected one of "
+                           f"{', '.join(EXPECTATIONS)}")
+    return table.fillna({"decides_at": "", "why": ""})
 
 
 def _outcome(verdict: str) -> str:
@@ -423,39 +461,86 @@ def _outcome(verdict: str) -> str:
     return "agree" if verdict in ("agree", "no difference") else "differ"
 
 
-def expected_verdicts(summary) -> pd.DataFrame:
-    """The summary's verdicts next to :data:`EXPECTED_VERDICTS`.
+def _pair_source(kind: str, short: str, sources: dict) -> str:
+    return "both" if kind == "experiment - simulation" else sources.get(short, "")
+
+
+def _expected_words(row: dict) -> str:
+    """The expectation in words: ``cannot decide`` names the n that would decide."""
+    pw = row.get("demo_power", math.nan)
+    power = f"power {pw:.2f}; " if isinstance(pw, float) and math.isfinite(pw) else ""
+    if row["expected"] == "cannot decide":
+        at = f"decides at {row['decides_at']}" if row["decides_at"] else ""
+        inner = (power + at).strip("; ")
+        return "cannot decide at this n" + (f" ({inner})" if inner else "")
+    if row["expected"] == "differ" and power:
+        return f"differ ({power.strip('; ')})"
+    return row["expected"]
+
+
+def _as_expected(outcome: str, expected: str, got_sign: float, truth_sign: float) -> str:
+    if outcome == "too few":
+        return "no verdict"
+    if expected not in EXPECTATIONS or outcome != EXPECTATIONS[expected]:
+        return "no"
+    if expected == "differ" and got_sign != truth_sign:
+        return "no"                                     # differs, the other way round
+    return "yes"
+
+
+def expected_verdicts(summary, expectations: pd.DataFrame) -> pd.DataFrame:
+    """The summary's verdicts next to what the truth says they should be.
+
+    Parameters
+    ----------
+    summary : compare.summary.Summary
+    expectations : pandas.DataFrame
+        :func:`read_expectations`.
 
     Returns
     -------
     pandas.DataFrame
         One row per compared pair and quantity: ``kind``, ``short_a``, ``short_b``,
         ``quantity``, ``verdict`` (the summary's words), ``outcome`` (``agree``,
-        ``differ`` or ``too few``), ``expected`` and ``as_expected`` ("yes", "no", or
-        "no verdict" for too few circulations).
+        ``differ`` or ``too few``), ``expected`` (a key of :data:`EXPECTATIONS`, "" where
+        the table has none), ``expected_words``, ``why`` and ``as_expected`` ("yes",
+        "no", or "no verdict" for too few circulations). A match is only the outcome
+        :data:`EXPECTATIONS` gives ("cannot decide" is met by no difference), and a
+        "differ" only with the truth's sign.
     """
     comp = summary.comparisons
     cols = ["kind", "short_a", "short_b", "quantity", "verdict", "outcome", "expected",
-            "as_expected"]
+            "expected_words", "why", "as_expected"]
     if comp is None or not len(comp):
         return pd.DataFrame(columns=cols)
-    out = comp[["kind", "short_a", "short_b", "quantity", "verdict"]].copy()
-    out["outcome"] = out["verdict"].map(_outcome)
-    out["expected"] = out["kind"].map(EXPECTED_VERDICTS)
-    out["as_expected"] = np.where(out["outcome"] == "too few", "no verdict",
-                                  np.where(out["outcome"] == out["expected"], "yes", "no"))
-    return out[cols].reset_index(drop=True)
+    sources = dict(zip(summary.cases["short"], summary.cases["source"]))
+    table = expectations.set_index(["kind", "source", "quantity"])
+    rows = []
+    for r in comp.to_dict("records"):
+        key = (r["kind"], _pair_source(r["kind"], r["short_a"], sources), r["quantity"])
+        e = table.loc[key].to_dict() if key in table.index else {
+            "expected": "", "decides_at": "", "why": "", "truth_difference": math.nan}
+        outcome = _outcome(r["verdict"])
+        rows.append({**{k: r[k] for k in cols[:5]}, "outcome": outcome,
+                     "expected": e["expected"],
+                     "expected_words": _expected_words(e) if e["expected"] else "none given",
+                     "why": e["why"],
+                     "as_expected": _as_expected(outcome, e["expected"],
+                                                 np.sign(r.get("difference", math.nan)),
+                                                 np.sign(e["truth_difference"]))})
+    return pd.DataFrame(rows, columns=cols)
 
 
 def expected_lines(expected: pd.DataFrame) -> list[str]:
-    """Console lines: each verdict with what it should say."""
+    """Console lines: each verdict, what the truth says it should be, and whether it is."""
     from compare.summary import SUMMARY_QUANTITIES
 
-    lines = ["verdicts against what the samples were made to show:"]
+    lines = ["verdicts against the truth (expected -> got):"]
     for (kind, a, b), group in expected.groupby(["kind", "short_a", "short_b"], sort=False):
-        parts = "; ".join(f"{SUMMARY_QUANTITIES[r['quantity']][0]} {r['verdict']}"
-                          for r in group.to_dict("records"))
-        lines.append(f"  {a} vs {b}: {parts} (expected: {EXPECTED_VERDICTS[kind]})")
+        lines.append(f"  {a} vs {b} ({kind}):")
+        for r in group.to_dict("records"):
+            lines.append(f"    {SUMMARY_QUANTITIES[r['quantity']][0]:<12} expected "
+                         f"{r['expected_words']} -> got {r['verdict']}: {r['as_expected']}")
     counts = expected["as_expected"].value_counts()
     lines.append(f"  as expected: {counts.get('yes', 0)} of {len(expected)}; against it: "
                  f"{counts.get('no', 0)}; no verdict (too few): {counts.get('no verdict', 0)}")
@@ -463,20 +548,26 @@ def expected_lines(expected: pd.DataFrame) -> list[str]:
 
 
 def _expected_section(expected: pd.DataFrame) -> tuple:
-    """The report section (title, text, table) of the verdicts against the expectation."""
+    """The report section (title, text, table) of the verdicts against the truth."""
     from compare.summary import SUMMARY_QUANTITIES
 
     table = expected.assign(quantity=expected["quantity"].map(
         lambda q: SUMMARY_QUANTITIES[q][0]))
-    table = table.rename(columns={"short_a": "a", "short_b": "b", "as_expected":
-                                  "as expected"})[["kind", "a", "b", "quantity", "verdict",
-                                                   "expected", "as expected"]]
-    text = ("The recordings are the demo's scenes run with other seeds, so experiment against "
-            "simulation is expected to agree (the same flow, sampled twice), and smooth "
-            "against rough to differ (two walls). 'No difference' where a difference is "
-            "expected can also mean that a recording's dozen circulations cannot resolve it: "
-            "see the intervals in the summary.")
-    return ("Verdicts against what the samples were made to show", text, table)
+    table = table.rename(columns={"short_a": "a", "short_b": "b", "expected_words":
+                                  "expected", "verdict": "got", "as_expected": "as expected",
+                                  "why": "evidence"})
+    table = table[["a", "b", "quantity", "expected", "got", "as expected", "evidence"]]
+    text = ("What each comparison should say is derived from the truth, not assumed "
+            f"(data_samples/{EXPECTATIONS_FILE}, made by data_samples/make_expectations.py): "
+            "experiment against simulation should agree (the recordings are the demo's "
+            "scenes with other seeds); smooth against rough should differ where the "
+            "truth's difference would be resolved (80 % power) at the demo's n: for the "
+            "recordings, the standard error of the true paths behind them; for the "
+            "simulations, a truth run per wall scaled to the demo's rotation time. Where "
+            "it would not, the expectation is 'cannot decide at this n' (met by no "
+            "difference), with the n that would decide. A match counts only when the "
+            "verdict is the expected one (a 'differ' with the truth's sign).")
+    return ("Verdicts against the truth", text, table)
 
 
 def _headline(summary) -> pd.DataFrame:
@@ -542,10 +633,11 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
 
     t0 = time.perf_counter()
     log("[compare] circulations and report")
+    expectations = read_expectations(samples)
     report = demo_report(tracks_dir, out / "report", caveats=(DEMO_CAVEAT,), appendix=(
         _tracking_section(tracking_table), _scale_down_section(samples, sims)),
-        expected=True)
-    expected = expected_verdicts(report.summary)
+        expected=expectations)
+    expected = expected_verdicts(report.summary, expectations)
     expected.to_csv(out / "expected_verdicts.csv", index=False)
     headline = _headline(report.summary)
     headline.to_csv(out / "headline.csv", index=False, float_format="%.6g")
@@ -563,15 +655,15 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
                       expected=expected)
 
 
-def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=(), expected=False,
+def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=(), expected=None,
                 report=None):
     """The demo's comparison of the track files in ``tracks_dir``: a ``ReportResult``.
 
     Options from :data:`DEMO_CIRCULATION` and :data:`DEMO_REPORT` through the builders
     ``tumbler compare`` uses, the folder read as the command reads it: the command of
     :func:`cli_equivalent` writes the same numbers (without ``caveats``, ``appendix``).
-    ``expected`` adds the section of the verdicts against :data:`EXPECTED_VERDICTS`
-    first among the appendix sections. ``report`` overrides entries of
+    ``expected`` (a :func:`read_expectations` table) adds the section of the verdicts
+    against the truth first among the appendix sections. ``report`` overrides entries of
     :data:`DEMO_REPORT` (keyed as ``tumbler compare``'s flags, e.g. ``n_resamples``);
     give :func:`cli_equivalent` the same.
     """
@@ -582,8 +674,9 @@ def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=(), expected=Fal
     ropts = report_options({**DEMO_REPORT, **(report or {})})
     data = load_circulations([tracks_dir], options, experiment_options=experiment_options,
                              segments_per_case=ropts.segments_per_case, rng=ropts.seed)
-    if expected:
-        appendix = (_expected_section(expected_verdicts(_summary(data, ropts))), *appendix)
+    if expected is not None:
+        appendix = (_expected_section(expected_verdicts(_summary(data, ropts), expected)),
+                    *appendix)
     ropts = dataclasses.replace(ropts, caveats=tuple(caveats), appendix=tuple(appendix))
     return build_report(data, report_dir, ropts)
 
