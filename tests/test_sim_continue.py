@@ -231,3 +231,23 @@ def test_join_refuses_parts_out_of_order_or_with_a_gap(fake_part1, tmp_path, cap
     assert not (tmp_path / "j.h5").exists()
     with pytest.raises(TumblerError, match="at least two part files"):
         join_parts([part1], tmp_path / "j.h5")
+
+
+def test_a_checkpoint_taken_while_settling_continues_into_a_part_that_rotates(tmp_path):
+    """Part 1 stops while the bed settles (no track yet); part 2 settles on, starts the
+    rotation and holds every track; joined, the run equals the unsplit one."""
+    full, part1, part2 = tmp_path / "full.h5", tmp_path / "p1.h5", tmp_path / "p2.h5"
+    _run(SHORT, full, api=FAKE)
+    res = _run(SHORT, part1, api=FAKE, stop_after_wall_s=0.0)
+    assert res.status == "interrupted" and load_checkpoint(checkpoint_path(part1))[1].phase \
+        == "settle"
+    assert list_tracks(part1) == []
+    assert _run(SHORT, part2, api=FAKE, continue_from=checkpoint_path(part1)).status == \
+        "finished"
+    assert part_info(part2)["phase"] == "settle"
+    joined = tmp_path / "joined.h5"
+    join_parts([part1, part2], joined)
+    a, b = _tracks(full), _tracks(joined)
+    assert set(a) == set(b) and all(np.array_equal(a[n].to_numpy(), b[n].to_numpy()) for n in a)
+    da, db = read_diagnostics(full), read_diagnostics(joined)
+    assert np.array_equal(da["t_s"], db["t_s"]) and np.array_equal(da["phase"], db["phase"])
