@@ -214,6 +214,9 @@ class _Run:
         self.uv_det = np.full((n, 2), np.nan)
         #: first frame at which a lost tracer is searched for in the whole frame again
         self.next_acquire = 0
+        #: the frame of the last acquisition by a whole-frame search while lost (unconfirmed)
+        self.acquired_at = -1
+        self.acquisitions_dropped = 0
         self.refits = 0
         self.radius = np.full(n, np.nan)
         self.err = np.full((n, 10), np.nan)
@@ -369,6 +372,24 @@ class _Run:
                 return True
         return False
 
+    def _drop_acquisition(self, i):
+        """Undo the acquisition of frame ``i`` that the next frame did not confirm.
+
+        A whole-frame search after frames left unsearched (``acquire_every_frames``)
+        may verify a bead-texture candidate; the tracer, once found, is found again
+        around its prediction in the next frame. When it is not, frame ``i`` is lost
+        again (the stages after the pass search it in windows, from both sides)."""
+        self.uv[i] = np.nan
+        self.radius[i] = np.nan
+        self.err[i] = np.nan
+        self.chi2[i] = np.nan
+        self.snr[i] = np.nan
+        self.edge[i] = False
+        self.smear[i] = 0.0
+        self.predictor.reset()
+        self.acquired_at = -1
+        self.acquisitions_dropped += 1
+
     # ------------------------------------------------------------- gating
     def _accept(self, res, k):
         if res.status[k] != FIT_OK:
@@ -398,12 +419,18 @@ class _Run:
             if pred is not None and self._inside(pred[0]):
                 cand, search = self._window_search(i, *pred)
             if cand is None:
+                if pred is not None and self.acquired_at == i - 1:
+                    self._drop_acquisition(i - 1)
                 # lost: whole-frame search at once after a loss, then every
                 # ``acquire_every_frames`` frames until found again
                 if pred is None and i < self.next_acquire:
                     return
-                if not self._full_search(i) and pred is None:
-                    self.next_acquire = i + max(int(self.opt.acquire_every_frames), 1)
+                found = self._full_search(i)
+                if pred is None:
+                    if found:
+                        self.acquired_at = i
+                    else:
+                        self.next_acquire = i + max(int(self.opt.acquire_every_frames), 1)
                 return
             uv = np.array([cand.u, cand.v])
             self.uv_det[i] = uv
@@ -420,8 +447,9 @@ class _Run:
     def _centred_smear(self, frames, fallback):
         """Exposure smear [px] of queued frames from the velocity of a local linear fit
         over +-``SMEAR_LAG`` frames of the detections and fits around each (the
-        neighbours on both sides, as the exposure refit takes them), else ``fallback``
-        (the velocity of the two frames before)."""
+        neighbours on both sides, as the exposure refit takes them); ``fallback`` (the
+        velocity of the two frames before) where that is unknown or differs from it by
+        more than half an apparent diameter per exposure."""
         from .motion import local_velocity
 
         lo, hi = max(frames[0] - self.SMEAR_LAG, 0), min(frames[-1] + self.SMEAR_LAG + 1, self.n)
@@ -429,7 +457,11 @@ class _Run:
         vel = local_velocity(pos, np.isfinite(pos[:, 0]), half=self.SMEAR_LAG)[
             np.asarray(frames) - lo]
         smear = vel * self.exposure_frames
+        # unknown, or far from the velocity of the frames before (a detection off the
+        # tracer among the neighbours, the tracer entering or leaving the bed): the latter
         bad = ~np.all(np.isfinite(smear), axis=1)
+        bad |= np.hypot(*np.nan_to_num(smear - fallback).T) > 0.5 * self.d_mid * max(
+            self.exposure_frames, 1e-9)
         smear[bad] = fallback[bad]
         return smear
 
@@ -1158,7 +1190,8 @@ def _finish(run, g, options, calib, writer, out_path, meta):
     extra = {"stack": meta.extra["stack"], "depth_method": "size+solid_body" if solid else "size",
              "n_frames": n, "n_found": n_found, "n_unreadable": int(run.unreadable.sum())}
     # the work done: whole-frame searches (acquisition) and second fits (exposure refit)
-    calib.update(full_frame_searches=run.full_searches, exposure_refits=run.refits)
+    calib.update(full_frame_searches=run.full_searches, exposure_refits=run.refits,
+                 acquisitions_unconfirmed=run.acquisitions_dropped)
     extra.update({k: (float(v) if isinstance(v, (float, np.floating)) else v)
                   for k, v in calib.items() if v is not None and not (isinstance(v, float) and
                                                                       not math.isfinite(v))})
