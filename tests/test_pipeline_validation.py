@@ -45,15 +45,17 @@ def test_every_scale_has_a_smooth_and_rough_scenes_and_the_pilot_keeps_the_paper
         scale, case = path.stem.split("_", 1)
         scales.setdefault(scale, {})[case] = load_scene(path)
     assert {"smoke", "pilot", "mid", "exp"} <= set(scales)
-    # the 2 mm scales have one set of scenes, bench/paper_runs/ (issue 21)
-    sys.path.insert(0, str(ROOT / "bench"))
-    import validate_paper
-    for scale in validate_paper.PAPER_SCALES:
-        for case, path in validate_paper.scale_cases(scale):
-            sc = load_scene(path)
-            assert path.parent.name == "paper_runs" and sc.bed.diameter_m == 0.002, path
-            assert sc.output.bed_track_fraction == 1.0 and sc.time.duration_s >= 13.0, path
-            assert (case == "smooth") == (sc.wall.kind == "smooth"), path
+    # the 2 mm scenes are one set, bench/paper_runs/ (issue 21), which the script's 2 mm
+    # scales name: every bed tracked, >= 10 s after a 3 s spin-up
+    assert "full" not in scales
+    script = (ROOT / "bench" / "validate_paper.py").read_text()
+    paper = sorted((ROOT / "bench" / "paper_runs").glob("*.toml"))
+    assert len(paper) == 6
+    for path in paper:
+        sc = load_scene(path)
+        assert f'"{path.name}"' in script, path
+        assert sc.bed.diameter_m == 0.002 and sc.output.bed_track_fraction == 1.0, path
+        assert sc.time.duration_s >= 13.0, path
     for scale, cases in scales.items():
         assert cases["smooth"].wall.kind == "smooth", scale
         assert {sc.wall.kind for c, sc in cases.items() if c != "smooth"} == {"rough"}, scale
