@@ -229,6 +229,8 @@ def test_join_refuses_parts_out_of_order_or_with_a_gap(fake_part1, tmp_path, cap
     err = _cli_error(capsys, "--join", other, part2, "-o", tmp_path / "j.h5")
     assert f"{part2}: a part of another scene" in err
     assert not (tmp_path / "j.h5").exists()
+    err = _cli_error(capsys, "--join", part1, part2, "-o", part2)
+    assert "is one of the parts" in err
     with pytest.raises(TumblerError, match="at least two part files"):
         join_parts([part1], tmp_path / "j.h5")
 

@@ -209,6 +209,9 @@ def _join(args):
     missing = [p for p in args.join if not Path(p).is_file()]
     if missing:
         raise TumblerError(f"--join {missing[0]}: no such file")
+    if any(Path(p).resolve() == Path(args.output).resolve() for p in args.join):
+        raise TumblerError(f"-o {args.output}: is one of the parts; give the joined run "
+                           f"another file")
     report = join_parts(args.join, args.output)
     kept = ", ".join(f"{Path(p['file']).name} {p['samples_kept']:,}" for p in report["parts"])
     print(f"{args.output}: {report['n_tracks']:,} tracks joined from {len(report['parts'])} "
