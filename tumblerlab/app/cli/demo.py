@@ -12,7 +12,10 @@ def register(sub):
                                    "run the two matching (scaled-down) simulations, split "
                                    "every path into circulations (a wall's recordings pooled "
                                    "into one case) and write the comparison report; print "
-                                   "its path, headline numbers and each stage's time.")
+                                   "its path, headline numbers, each verdict against what "
+                                   "the truth behind the samples says it should be "
+                                   "(data_samples/expected_verdicts.csv) and each stage's "
+                                   "time.")
     add_output(p, "folder", "output folder (default demo-out)", metavar="OUT", required=False,
                default="demo-out")
     p.add_argument("--samples", metavar="DIR",
