@@ -9,30 +9,32 @@ The evidence, all through ``compare.stats.block_intervals`` and ``block_differen
 (the intervals of ``tumbler compare``) and the demo's circulation options
 (``DEMO_CIRCULATION``):
 
-* **truth runs** (:data:`TRUTH_RUNS`): each demo scene (``sim_<wall>.toml``) run once more
-  with another seed for :data:`TRUTH_DURATION_S` of rotation, with the scene's share of
-  the bed tracked (into ``--work``, git-ignored; ``--reuse`` keeps finished runs). They
-  give the scenes' true smooth-minus-rough differences, with intervals;
+* **truth runs**, one per wall, circulations starting in the first :data:`SPINUP_S`
+  left out: rough, the demo's rough scene run with :data:`TRUTH_SEED` for
+  :data:`TRUTH_DURATION_S` with the scene's share of the bed tracked (into ``--work``,
+  git-ignored; ``--reuse`` keeps a finished run); smooth, every bed bead of the run behind
+  the smooth recordings (:data:`SMOOTH_RUN` of ``make_samples.py``, from its snapshots).
+  They give the scenes' smooth-minus-rough differences, with intervals;
 * **the recordings' truth**: ``truth_<name>_circulations.csv``, the circulations of the
   simulated paths behind the bundled recordings, pooled per wall as the demo pools the
-  tracked ones. They are what a perfect tracker would give at the recordings' n.
+  tracked ones: what a perfect tracker would give at the recordings' n.
 
-The expected verdict per quantity:
+The expected verdict per quantity (power: the t test's, noncentral t, of a 95 % interval
+excluding 0; :data:`POWER` required):
 
 * experiment against simulation: ``agree`` (the recordings are the demo's scenes run with
   other seeds);
-* smooth against rough, recordings: ``differ`` where the recordings' truth, at its own n,
-  resolves the difference (its 95 % interval excludes 0), else ``cannot decide``;
-* smooth against rough, simulations: the truth runs' difference and standard errors,
-  scaled to the demo's rotation time (a block standard error falls as one over the root
-  of the time, and the degrees of freedom are the demo's whole blocks less one):
-  ``differ`` where the difference would be resolved with :data:`POWER` probability at
-  the demo's rotation time, else ``cannot decide``.
+* smooth against rough, recordings: ``differ`` where the truth runs resolve the
+  difference and it has :data:`POWER` at the recordings' truth's standard error and
+  degrees of freedom, else ``cannot decide``;
+* smooth against rough, simulations: the same with the truth runs' standard errors scaled
+  to the demo's rotation time (a block standard error falls as one over the root of the
+  time; the degrees of freedom are the demo's whole blocks less one, Welch-Satterthwaite).
 
-``cannot decide`` comes with the n that would decide (:data:`POWER` probability of an
-interval that excludes 0, normal quantiles, the truth's standard error scaled as one
-over the root of n): circulations for the recordings, seconds of rotation for the
-simulations. A ``cannot decide`` verdict is met by "no difference".
+``cannot decide`` comes with the n that would decide (the smallest multiple with
+:data:`POWER`): more recordings like these (standard error over the root of the multiple,
+degrees of freedom times it), or seconds of rotation for the simulations. A ``cannot
+decide`` verdict is met by "no difference".
 """
 
 from __future__ import annotations
@@ -62,7 +64,7 @@ SNAPSHOT_STEP = 3
 #: Circulations starting before this [s] (the spin-up from rest) are left out of the truth.
 SPINUP_S = 1.0
 
-#: Wall of each bundled recording (``geometry_<name>.toml``'s ``[case]`` table).
+#: Power required for a 'differ', the confidence of every interval, the resamples and seed.
 POWER = 0.8
 CONFIDENCE = 0.95
 N_RESAMPLES = 2000
