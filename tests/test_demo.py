@@ -68,8 +68,10 @@ class _Summary:
 
 
 def _expectations(rows):
+    rows = [r if len(r) == 9 else (*r, math.nan, math.nan) for r in rows]
     return pd.DataFrame(rows, columns=["kind", "source", "quantity", "expected",
-                                       "truth_difference", "decides_at", "why"])
+                                       "truth_difference", "decides_at", "why",
+                                       "truth_ci_low", "truth_ci_high"])
 
 
 def test_expected_verdicts_set_each_verdict_against_the_expectation():
@@ -78,7 +80,10 @@ def test_expected_verdicts_set_each_verdict_against_the_expectation():
         ("smooth - rough", "simulation", "period_s", "differ", 0.6, "", "truth runs"),
         ("smooth - rough", "simulation", "drift_m", "cannot decide", -5e-4, "40 s", "runs"),
         ("smooth - rough", "experiment", "drift_m", "cannot decide", -5e-4, "900 circ", "r"),
-        ("smooth - rough", "experiment", "period_s", "differ", 0.6, "", "truth")])
+        ("smooth - rough", "experiment", "period_s", "differ", 0.6, "", "truth"),
+        # the truth resolves it (interval above 0), the demo's n has too little power
+        ("smooth - rough", "simulation", "displacement_m", "cannot decide", 3e-3, "15 s",
+         "runs", 2e-3, 4e-3)])
     rows = [("experiment - simulation", "exp-smooth", "sim-smooth", "drift_m", "agree", 1e-4),
             ("experiment - simulation", "exp-rough", "sim-rough", "drift_m",
              "sim-rough larger by 1.2 mm", -1.2e-3),
@@ -90,23 +95,27 @@ def test_expected_verdicts_set_each_verdict_against_the_expectation():
             ("smooth - rough", "exp-smooth", "exp-rough", "period_s", "exp-rough larger by "
              "0.2 s", -0.2),
             ("smooth - rough", "exp-smooth", "exp-rough", "displacement_m",
-             "too few (n = 4 < 10)", math.nan)]
+             "too few (n = 4 < 10)", math.nan),
+            ("smooth - rough", "sim-smooth", "sim-rough", "displacement_m",
+             "sim-smooth larger by 3 mm", 3e-3)]
     comp = pd.DataFrame(rows, columns=["kind", "short_a", "short_b", "quantity", "verdict",
                                        "difference"])
     got = expected_verdicts(_Summary(comp), table)
     assert list(got["outcome"]) == ["agree", "differ", "differ", "agree", "differ", "differ",
-                                    "too few"]
+                                    "too few", "differ"]
     assert list(got["expected"]) == ["agree", "agree", "differ", "cannot decide",
-                                     "cannot decide", "differ", ""]
-    # "cannot decide" is met by no difference only; "differ" only with the truth's sign
-    assert list(got["as_expected"]) == ["yes", "no", "yes", "yes", "no", "no", "no verdict"]
+                                     "cannot decide", "differ", "", "cannot decide"]
+    # "cannot decide" is met by no difference, and by a difference of the truth's sign
+    # only where the truth's interval excludes zero; "differ" only with the truth's sign
+    assert list(got["as_expected"]) == ["yes", "no", "yes", "yes", "no", "no", "no verdict",
+                                        "yes"]
     assert got["expected_words"][3] == "cannot decide at this n (decides at 40 s)"
     assert got["why"][2] == "truth runs"
     lines = expected_lines(got)
     assert any("drift" in x and "expected agree -> got agree: yes" in x for x in lines)
     assert any("expected cannot decide at this n (decides at 900 circ) -> got exp-smooth "
                "larger by 4 mm: no" in x for x in lines)
-    assert lines[-1].strip() == ("as expected: 3 of 7; against it: 3; no verdict (too few): 1")
+    assert lines[-1].strip() == ("as expected: 4 of 8; against it: 3; no verdict (too few): 1")
     assert EXPECTATIONS == {"agree": "agree", "differ": "differ", "cannot decide": "agree"}
     assert len(expected_verdicts(_Summary(pd.DataFrame()), table)) == 0
 

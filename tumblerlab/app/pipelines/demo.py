@@ -72,7 +72,8 @@ EXPECTATIONS_FILE = "expected_verdicts.csv"
 #: The expectations, and the summary outcome that meets each: experiment against
 #: simulation should agree; smooth against rough should differ where the truth resolves
 #: the difference at the demo's n, and "cannot decide" (the interval holds 0: no
-#: difference) where it does not.
+#: difference) where it does not; a difference with the truth's sign also meets "cannot
+#: decide" where the truth's own interval excludes zero (:func:`_as_expected`).
 EXPECTATIONS = {"agree": "agree", "differ": "differ", "cannot decide": "agree"}
 
 #: The report options of the demo, keyed as ``tumbler compare``'s flags.
@@ -478,9 +479,25 @@ def _expected_words(row: dict) -> str:
     return row["expected"]
 
 
-def _as_expected(outcome: str, expected: str, got_sign: float, truth_sign: float) -> str:
+def _truth_resolved(row: dict) -> bool:
+    """Whether the truth's own 95 % interval of the difference excludes zero."""
+    lo, hi = row.get("truth_ci_low", math.nan), row.get("truth_ci_high", math.nan)
+    return bool(np.isfinite(lo) and np.isfinite(hi) and (lo > 0.0 or hi < 0.0))
+
+
+def _as_expected(outcome: str, row: dict, got_sign: float) -> str:
+    """``yes`` when the outcome is what ``row`` (an expectation) predicts.
+
+    "cannot decide" (power below 80 % at the demo's n) is met by no difference, and
+    also by a difference with the truth's sign when the truth itself resolves one (the
+    demo then found, with less power, what is there); "differ" only with the truth's sign.
+    """
+    expected = row["expected"]
+    truth_sign = np.sign(row["truth_difference"])
     if outcome == "too few":
         return "no verdict"
+    if expected == "cannot decide" and outcome == "differ":
+        return "yes" if _truth_resolved(row) and got_sign == truth_sign else "no"
     if expected not in EXPECTATIONS or outcome != EXPECTATIONS[expected]:
         return "no"
     if expected == "differ" and got_sign != truth_sign:
@@ -505,8 +522,9 @@ def expected_verdicts(summary, expectations: pd.DataFrame) -> pd.DataFrame:
         ``differ`` or ``too few``), ``expected`` (a key of :data:`EXPECTATIONS`, "" where
         the table has none), ``expected_words``, ``why`` and ``as_expected`` ("yes",
         "no", or "no verdict" for too few circulations). A match is only the outcome
-        :data:`EXPECTATIONS` gives ("cannot decide" is met by no difference), and a
-        "differ" only with the truth's sign.
+        :data:`EXPECTATIONS` gives ("cannot decide" is met by no difference, or by a
+        difference with the truth's sign where the truth's interval excludes zero), and
+        a "differ" only with the truth's sign.
     """
     comp = summary.comparisons
     cols = ["kind", "short_a", "short_b", "quantity", "verdict", "outcome", "expected",
@@ -525,9 +543,8 @@ def expected_verdicts(summary, expectations: pd.DataFrame) -> pd.DataFrame:
                      "expected": e["expected"],
                      "expected_words": _expected_words(e) if e["expected"] else "none given",
                      "why": e["why"],
-                     "as_expected": _as_expected(outcome, e["expected"],
-                                                 np.sign(r.get("difference", math.nan)),
-                                                 np.sign(e["truth_difference"]))})
+                     "as_expected": _as_expected(outcome, e,
+                                                 np.sign(r.get("difference", math.nan)))})
     return pd.DataFrame(rows, columns=cols)
 
 
@@ -564,9 +581,10 @@ def _expected_section(expected: pd.DataFrame) -> tuple:
             "truth's difference would be resolved (80 % power) at the demo's n: for the "
             "recordings, the standard error of the true paths behind them; for the "
             "simulations, a truth run per wall scaled to the demo's rotation time. Where "
-            "it would not, the expectation is 'cannot decide at this n' (met by no "
-            "difference), with the n that would decide. A match counts only when the "
-            "verdict is the expected one (a 'differ' with the truth's sign).")
+            "it would not, the expectation is 'cannot decide at this n', with the n that "
+            "would decide: met by no difference, and by a difference with the truth's sign "
+            "where the truth's own interval excludes zero (found with less than 80 % "
+            "power). A 'differ' counts only with the truth's sign.")
     return ("Verdicts against the truth", text, table)
 
 
