@@ -46,6 +46,7 @@ import numpy as np
 import pandas as pd
 
 from .stats import BLOCK_PERIODS, MIN_BLOCKS, circulation_blocks
+from .tracks import case_tracer_diameter_m
 
 __all__ = ["MIN_CIRCULATIONS", "SUMMARY_QUANTITIES", "Summary",
            "mean_interval", "difference_interval", "short_labels", "condition_differences",
@@ -248,7 +249,10 @@ def condition_differences(ma, mb, *, skip=("source",), rel=0.02) -> list[str]:
     for name in _CONDITION_WORDS:
         if name in skip:
             continue
-        a, b = getattr(ma, name), getattr(mb, name)
+        if name == "tracer_diameter_m":   # a tagged bed particle is bed-sized, not its own
+            a, b = case_tracer_diameter_m(ma), case_tracer_diameter_m(mb)
+        else:
+            a, b = getattr(ma, name), getattr(mb, name)
         if isinstance(a, str):
             same = a == b
         else:

@@ -22,7 +22,8 @@ from tumblerlab.trackfile import TrackMetadata, iter_tracks, list_tracks
 from .circulations import (CIRCULATION_COLUMNS, STATUSES, CirculationOptions,
                            track_circulations)
 
-__all__ = ["CASE_FIELDS", "METADATA_COLUMNS", "case_key", "case_label", "CaseData",
+__all__ = ["CASE_FIELDS", "METADATA_COLUMNS", "case_key", "case_tracer_diameter_m",
+           "case_label", "CaseData",
            "load_circulations", "metadata_columns", "expand_paths", "alternative_tracks"]
 
 #: Metadata fields whose values define a case.
@@ -49,12 +50,18 @@ def case_key(meta: TrackMetadata) -> tuple:
     """
     out = []
     for name in CASE_FIELDS:
-        v = getattr(meta, name)
-        if name == "tracer_diameter_m" and \
-                abs(v / meta.bed_particle_diameter_m - 1) <= BED_SIZE_TOLERANCE:
-            v = meta.bed_particle_diameter_m
+        v = case_tracer_diameter_m(meta) if name == "tracer_diameter_m" else getattr(meta, name)
         out.append(float(f"{v:.6g}") if isinstance(v, float) else v)
     return tuple(out)
+
+
+def case_tracer_diameter_m(meta: TrackMetadata) -> float:
+    """The tracked particle's diameter as a case sees it [m]: the bed's mean diameter for
+    a bed particle (within :data:`BED_SIZE_TOLERANCE` of it), else its own."""
+    d = meta.tracer_diameter_m
+    if abs(d / meta.bed_particle_diameter_m - 1) <= BED_SIZE_TOLERANCE:
+        return meta.bed_particle_diameter_m
+    return d
 
 
 def case_label(meta: TrackMetadata) -> str:

@@ -111,6 +111,14 @@ def test_short_labels_and_differences():
     c.omega_rad_s = b.omega_rad_s * 2
     assert condition_differences(b, c) == ["wall bead diameter: 2.0 mm vs 6.0 mm",
                                            "rotation rate: 15 rpm vs 30 rpm"]
+    # tagged bed particles of a polydisperse bed (0.95-1.05 d) are bed-sized, whatever
+    # the first one's own diameter: no "tracer diameter" difference between two such cases
+    beds2 = kinematic_metadata(source="experiment", wall_kind="smooth")
+    beds2.tracer_diameter_m = beds2.bed_particle_diameter_m * 0.97
+    assert condition_differences(beds, beds2) == []
+    assert condition_differences(tracer, beds2) == [
+        f"tracer diameter: {tracer.tracer_diameter_m * 1e3:.1f} mm vs "
+        f"{beds2.bed_particle_diameter_m * 1e3:.1f} mm"]
 
 
 def test_interval_covers_and_states_its_blocks():
