@@ -439,9 +439,7 @@ def _track_periods(scene) -> dict:
 
     dt, o = scene.dt_s, scene.output
     return {"tracer": interval_steps(o.tracer_interval_s, dt),
-            "bed": interval_steps(o.bed_track_interval_s, dt),
-            "snapshot": interval_steps(o.snapshot_interval_s, dt)
-            if o.snapshot_interval_s > 0 else None}
+            "bed": interval_steps(o.bed_track_interval_s, dt)}
 
 
 def _track_names(handles) -> list:

@@ -576,12 +576,11 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     g = geometry
     tq = np.asarray(t_query_s, float)
 
-    arc = segment_point
     te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
                              np.asarray(dip_px, float), indexing="ij")
     te, tn, dp = te.ravel(), tn.ravel(), dp.ravel()
     keep = tn > te + 1e-6
-    pe, pn = arc(arc_a, te), arc(arc_b, tn)
+    pe, pn = segment_point(arc_a, te), segment_point(arc_b, tn)
     if max_speed_m_s is not None:
         keep &= np.linalg.norm(pn - pe, axis=1) <= max_speed_m_s * np.maximum(tn - te, 1e-9)
     te, tn, dp, pe, pn = te[keep], tn[keep], dp[keep], pe[keep], pn[keep]
@@ -592,8 +591,8 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     d = un - ue
     nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(*d.T), 1e-9)[:, None]
     uv += (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
-    uv_a, _ = g.project(arc(arc_a, tq))
-    uv_b, _ = g.project(arc(arc_b, tq))
+    uv_a, _ = g.project(segment_point(arc_a, tq))
+    uv_b, _ = g.project(segment_point(arc_b, tq))
     before = np.broadcast_to(tq[None, :] < te[:, None], f.shape)
     after = np.broadcast_to(tq[None, :] > tn[:, None], f.shape)
     uv[before] = np.broadcast_to(uv_a[None], uv.shape)[before]
