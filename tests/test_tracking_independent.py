@@ -244,6 +244,37 @@ def test_window_only_path_tracks_like_the_whole_frame_reference(top15, tmp_path)
         assert np.sqrt(np.mean(err[ok, 2] ** 2)) < 0.5e-3
 
 
+def test_cheap_post_pass_tracks_like_the_reference(top15, tmp_path):
+    """The stages after the pass made cheap (the flowing-layer passage searched coarse to
+    fine, the rigid-rotation fits with analytic Jacobians) against the reference
+    (``reference_post_pass``: the whole passage grid, finite-difference Jacobians), on
+    an independent recording with flowing-layer passages: the same frames found, the
+    same passages and segments, positions within 0.05 px and 0.1 mm (measured: equal
+    to 1e-8 px on the bench's recordings), in less CPU time."""
+    import time
+
+    rec, res, d = top15
+    c0 = time.process_time()
+    fast = track(rec.stack, d / "geom.toml", tmp_path / "fast.h5", flat=rec.flat,
+                 dark=rec.dark, progress=False)
+    c1 = time.process_time()
+    ref = track(rec.stack, d / "geom.toml", tmp_path / "ref.h5", flat=rec.flat, dark=rec.dark,
+                options=TrackOptions(reference_post_pass=True), progress=False)
+    c2 = time.process_time()
+    cf, cr = fast.columns, ref.columns
+    ff, fr = np.isfinite(cf["u_px"]), np.isfinite(cr["u_px"])
+    assert fr.mean() >= 0.9
+    assert np.array_equal(ff, fr)
+    assert ref.calibration["layer_passages_detected"] >= 1
+    for key in ("layer_passages", "layer_passages_detected", "n_fixed_bed_segments"):
+        assert fast.calibration[key] == ref.calibration[key], key
+    duv = np.hypot(cf["u_px"][ff] - cr["u_px"][ff], cf["v_px"][ff] - cr["v_px"][ff])
+    dxyz = np.linalg.norm(np.column_stack([cf[k][ff] - cr[k][ff] for k in "xyz"]), axis=1)
+    assert duv.max() < 0.05 and dxyz.max() < 1e-4, (duv.max(), dxyz.max())
+    assert np.array_equal(cf["fixed_bed"], cr["fixed_bed"])
+    assert c1 - c0 < c2 - c1, (c1 - c0, c2 - c1)
+
+
 def test_flowing_layer_frames_found_at_15fps_with_honest_depth(top15):
     """The layer's frames, smeared over several diameters, are found by the passage search
     (exit, straight run, entry); none far off unflagged; depth carried across the layer."""

@@ -362,7 +362,8 @@ def estimate_omega_from_positions(t_s, positions_m, valid):
 
 def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma_depth_m,
                      valid, omega_rad_s=None, *, min_angle_rad=0.25, trim_frames=1,
-                     size_systematic=0.02, where="<recording>") -> SolidBodyResult:
+                     size_systematic=0.02, where="<recording>",
+                     analytic=True) -> SolidBodyResult:
     """Depth of the whole path: fixed bed from its image path, flowing layer carried across.
 
     1. Solid-body frames from the image motion (:func:`tracking.motion.solid_body_frames`;
@@ -402,8 +403,20 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
         the plastic shell, the spectrum, the blur model).
     where : str
         Named in an error.
+    analytic : bool
+        The rigid-rotation fits with analytic Jacobians (``False``: finite
+        differences, the reference path of ``TrackOptions.reference_post_pass``).
     """
-    from .motion import check_omega, fit_arc, layer_depth, scan_omega, solid_body_frames
+    from functools import partial
+
+    from .motion import check_omega, layer_depth
+    from .motion import fit_arc as _fit_arc
+    from .motion import scan_omega as _scan_omega
+    from .motion import solid_body_frames as _solid_body_frames
+
+    fit_arc = partial(_fit_arc, analytic=analytic)
+    scan_omega = partial(_scan_omega, analytic=analytic)
+    solid_body_frames = partial(_solid_body_frames, analytic=analytic)
 
     g = geometry
     t = np.asarray(t_s, float)
@@ -433,7 +446,8 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     else:
         _, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
         if info["fraction"] < 0.2:
-            _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where)
+            _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where,
+                               analytic)
     solid, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
     cal.update(solid_fraction=info["fraction"], solid_window_frames=info["window_frames"],
                solid_chi2_reference=info["chi2_reference"])
@@ -450,14 +464,15 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
         if f is None or np.max(np.linalg.norm(f["points"], axis=1)) > r_lim:
             continue
         segs.append((a, b, f))
-    segs = _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, om)
+    segs = _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, om, analytic=analytic)
     # a frame next to a lost one may straddle the bed's exit or entry: not fixed bed
     segs = [(a + (a > 0 and not valid[a - 1]), b - (b < n and not valid[b]), f)
             for a, b, f in segs]
     segs = [(a, b, f) for a, b, f in segs if b - a >= min_frames]
     if not segs:
         if omega_rad_s is not None:     # no rigid segment at all: is the rate the wrong one?
-            _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where)
+            _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where,
+                               analytic)
         res.sigma_depth_m = np.hypot(res.sigma_depth_m, size_systematic * np.nan_to_num(w))
         cal["size_systematic_rel"] = size_systematic
         return res
@@ -555,7 +570,7 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     return res
 
 
-def _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, fraction, where):
+def _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, fraction, where, analytic=True):
     """Try ``60/2pi``, ``2pi`` and 2 times larger and smaller rates than the given one;
     one that puts far more frames in rigid motion is an error naming both
     (:func:`tracking.motion.check_omega`)."""
@@ -563,13 +578,14 @@ def _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, fraction, where):
 
     c = 60 / (2 * math.pi)
     cands = om * np.array([1 / c, c, 1 / (2 * math.pi), 2 * math.pi, 0.5, 2.0])
-    frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
+    frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands, analytic=analytic)
     j = int(np.argmax(frac))
     if frac[j] > max(0.3, 2 * fraction):
         check_omega(om, float(cands[j]), where)
 
 
-def _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, omega, *, tol=3.0, floor_px=0.2):
+def _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, omega, *, tol=3.0, floor_px=0.2,
+                   analytic=True):
     """Extend each segment over the neighbouring frames whose image follows its rotation.
 
     A frame joins when its image, and that of the frame beyond it, lie within
@@ -604,7 +620,7 @@ def _grow_segments(g, t, uv, s_uv, w, prior, valid, segs, omega, *, tol=3.0, flo
             b2 += 1
         if (a2, b2) != (a, b):
             f2 = fit_arc(g, t[a2:b2], uv[a2:b2], s_uv[a2:b2], w[a2:b2], prior[a2:b2], omega,
-                         fit_omega=np.isfinite(f["omega_err_rad_s"]))
+                         fit_omega=np.isfinite(f["omega_err_rad_s"]), analytic=analytic)
             if f2 is not None:
                 a, b, f = a2, b2, f2
         out.append((a, b, f))

@@ -95,9 +95,47 @@ def segment_point(seg, t_s):
     return _circle(seg["x0_m"], seg["rho_m"], phi)
 
 
+def project_jacobian(geometry: Geometry, points_m):
+    """Cone-beam projection and its derivative: ``uv`` (..., 2), ``w`` (...) and
+    ``d(u, v, w) / dP`` (..., 3, 3) [px/m, px/m, 1].
+
+    ``u = u0 + F (d . e_u) / (p w)``, ``w = d . b`` with ``d = P - S`` (``F`` the
+    source-to-detector distance, ``p`` the pixel size), so
+    ``du/dP = F / (p w) (e_u - (d . e_u) / w b)``, and likewise ``v``.
+    """
+    g = geometry
+    e_u, e_v, b = g.basis
+    d = np.asarray(points_m, float) - g.source_position_m
+    w = d @ b
+    k = g.source_to_detector_m / (w * g.pixel_size_m)
+    du, dv = d @ e_u, d @ e_v
+    pp = g.principal_point
+    uv = np.stack([pp[0] + du * k, pp[1] + dv * k], axis=-1)
+    jac = np.empty(d.shape[:-1] + (3, 3))
+    jac[..., 0, :] = k[..., None] * (e_u - (du / w)[..., None] * b)
+    jac[..., 1, :] = k[..., None] * (e_v - (dv / w)[..., None] * b)
+    jac[..., 2, :] = b
+    return uv, w, jac
+
+
+def arc_jacobian(geometry: Geometry, x0_m, rho_m, phi_rad):
+    """Projection of the arc points ``(x0, rho cos(phi), rho sin(phi))`` and the derivative
+    of ``(u, v, w)`` with respect to ``(x0, rho, phi)``: ``uv``, ``w``, ``jac (..., 3, 3)``
+    (a rate ``omega`` enters as ``dt`` times the ``phi`` column)."""
+    phi = np.asarray(phi_rad, float)
+    c, s = np.cos(phi), np.sin(phi)
+    uv, w, jp = project_jacobian(geometry, _circle(x0_m, rho_m, phi))
+    jac = np.empty_like(jp)
+    jac[..., 0] = jp[..., 0]
+    jac[..., 1] = jp[..., 1] * c[..., None] + jp[..., 2] * s[..., None]
+    jac[..., 2] = (np.asarray(rho_m, float) * 1.0)[..., None] * (
+        -jp[..., 1] * s[..., None] + jp[..., 2] * c[..., None])
+    return uv, w, jac
+
+
 def solid_body_windows(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m,
                        sigma_prior_m, valid, omega_rad_s, window_frames, *, iterations=10,
-                       max_missing=None):
+                       max_missing=None, analytic=True):
     """Fit every window of ``window_frames`` frames with a rigid rotation about the axis.
 
     Parameters
@@ -113,6 +151,9 @@ def solid_body_windows(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_
     max_missing : int, optional
         Invalid frames a window may hold (default a quarter), never its first
         or last.
+    analytic : bool
+        Levenberg-Marquardt steps with the analytic Jacobian (:func:`arc_jacobian`);
+        ``False`` takes forward differences (the reference, four projections a step).
 
     Returns
     -------
@@ -182,17 +223,26 @@ def solid_body_windows(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_
         r_w = (wm - W) / SW * V
         return np.concatenate([r_img, r_w], axis=1)
 
+    def jacobian(p):
+        _, _, jac = arc_jacobian(g, p[:, None, 0], p[:, None, 1], p[:, None, 2] + om * dt)
+        j_img = (jac[:, :, :2, :] / S[:, :, :, None] * V[:, :, None, None]).reshape(m, 2 * L, 3)
+        j_w = jac[:, :, 2, :] / SW[:, :, None] * V[:, :, None]
+        return np.concatenate([j_img, j_w], axis=1)
+
     p = p_init.copy()
     lam = np.full(m, 1e-3)
     r = resid(p)
     cost = np.sum(r * r, axis=1)
     steps = np.array([1e-5, 1e-5, 1e-5])
     for _ in range(iterations):
-        J = np.empty((m, r.shape[1], 3))
-        for k in range(3):
-            dp = np.zeros(3)
-            dp[k] = steps[k]
-            J[:, :, k] = (resid(p + dp) - r) / steps[k]
+        if analytic:
+            J = jacobian(p)
+        else:
+            J = np.empty((m, r.shape[1], 3))
+            for k in range(3):
+                dp = np.zeros(3)
+                dp[k] = steps[k]
+                J[:, :, k] = (resid(p + dp) - r) / steps[k]
         A = np.einsum("mik,mil->mkl", J, J)
         gvec = -np.einsum("mik,mi->mk", J, r)
         A_d = A + lam[:, None, None] * np.eye(3) * np.maximum(np.diagonal(A, axis1=1, axis2=2),
@@ -256,7 +306,7 @@ def _consistent_windows(t, starts, pts, good, L, omega, jump_m):
 
 def solid_body_frames(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m,
                       sigma_prior_m, valid, omega_rad_s, *, window_rad=0.25, chi2_factor=10.0,
-                      floor_px=0.2, window_frames=None, jump_m=None):
+                      floor_px=0.2, window_frames=None, jump_m=None, analytic=True):
     """Frames in solid-body motion, from the image path alone (see module notes).
 
     A window counts when its image residuals are within ``chi2_factor`` of the
@@ -281,7 +331,8 @@ def solid_body_frames(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m
     # a floor on the image errors: a textured bed moves fits by a few tenths of a pixel
     s_uv = np.hypot(np.asarray(sigma_uv_px, float), floor_px)
     starts, red, pts = solid_body_windows(geometry, t, uv_px, s_uv, depth_prior_m,
-                                          sigma_prior_m, valid, omega_rad_s, L)
+                                          sigma_prior_m, valid, omega_rad_s, L,
+                                          analytic=analytic)
     solid = np.zeros(n, bool)
     info = dict(window_frames=L, n_windows=int(len(starts)), chi2_reference=math.nan,
                 fraction=0.0)
@@ -306,7 +357,7 @@ def solid_body_frames(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_prior_m
 
 
 def scan_omega(geometry, t_s, uv_px, sigma_uv_px, depth_prior_m, sigma_prior_m, valid,
-               candidates_rad_s, max_frames=1500, window_s=0.8):
+               candidates_rad_s, max_frames=1500, window_s=0.8, analytic=True):
     """Fraction of frames in solid-body motion for each candidate rate (first frames only).
 
     Every candidate is tried on windows of the same duration ``window_s`` (a
@@ -325,19 +376,22 @@ def scan_omega(geometry, t_s, uv_px, sigma_uv_px, depth_prior_m, sigma_prior_m, 
                                         np.asarray(sigma_uv_px)[sl],
                                         np.asarray(depth_prior_m)[sl],
                                         np.asarray(sigma_prior_m)[sl], np.asarray(valid)[sl],
-                                        om, window_frames=L)
+                                        om, window_frames=L, analytic=analytic)
         out.append(info["fraction"])
     return np.asarray(out)
 
 
-def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False):
+def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False, *,
+            analytic=True):
     """Fit one segment's rigid rotation ``(x0, rho, phi0[, omega])`` to its image path.
 
     The image residuals are weighted by ``s_uv`` raised to their own scatter
     (the bed creeps, the tracer rattles); ``w, s_w`` enter as a prior on the
     depth. Returns a dict (``x0_m, rho_m, phi0_rad, t_ref_s, omega_rad_s,
     omega_err_rad_s, rms_uv_px, reduced_chi2, depth_fit, sigma_depth_fit,
-    points``) or ``None`` when the fit is singular.
+    points``) or ``None`` when the fit is singular. ``analytic`` gives the
+    least-squares fit and the depth errors the analytic Jacobian
+    (:func:`arc_jacobian`); ``False`` is the reference (finite differences).
     """
     from scipy.optimize import least_squares
 
@@ -348,7 +402,7 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False):
     tc = float(np.mean(t))
     # start from the windows' depth-by-velocity: the depth whose rotation matches the path
     _, _, pts = solid_body_windows(g, t, uv, s_uv, w, s_w * 10, np.ones(nf, bool), omega,
-                                   min(nf, max(5, nf)))
+                                   min(nf, max(5, nf)), analytic=analytic)
     if len(pts) == 0:
         return None
     p_c = pts[0]
@@ -364,11 +418,25 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False):
         uvp, wp = g.project(model(p))
         return np.concatenate([((uvp - uv) / s_img).ravel(), (wp - w) / s_w])
 
+    def param_jac(p):
+        """d(u, v, w) / d(x0, rho, phi0[, omega]), (nf, 3, n_p)."""
+        om = p[3] if fit_omega else omega
+        _, _, jac = arc_jacobian(g, p[0], p[1], p[2] + om * (t - t_ref))
+        if fit_omega:
+            jac = np.concatenate([jac, jac[..., 2:3] * (t - t_ref)[:, None, None]], axis=2)
+        return jac
+
+    def jac_resid(p, s_img):
+        jac = param_jac(p)
+        return np.concatenate([(jac[:, :2, :] / s_img[:, :, None]).reshape(2 * nf, -1),
+                               jac[:, 2, :] / s_w[:, None]])
+
     s_eff = np.maximum(s_uv, 1e-3)
-    sol = least_squares(resid, p0, args=(s_eff,), method="lm")
+    jac_opt = jac_resid if analytic else "2-point"
+    sol = least_squares(resid, p0, jac=jac_opt, args=(s_eff,), method="lm")
     rms = np.sqrt(np.mean(((resid(sol.x, s_eff)[:2 * nf]).reshape(-1, 2) * s_eff) ** 2, axis=0))
     s_eff = np.maximum(s_eff, rms[None, :])
-    sol = least_squares(resid, sol.x, args=(s_eff,), method="lm")
+    sol = least_squares(resid, sol.x, jac=jac_opt, args=(s_eff,), method="lm")
     r = resid(sol.x, s_eff)
     dof = max(len(r) - len(sol.x), 1)
     red = float(np.sum(r ** 2) / dof)
@@ -378,13 +446,16 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False):
         return None
     pts = model(sol.x)
     uvp, wp = g.project(pts)
-    jw = np.empty((nf, len(sol.x)))
-    for k in range(len(sol.x)):
-        dp = np.zeros(len(sol.x))
-        dp[k] = 1e-6 * max(abs(sol.x[k]), 1e-3)
-        _, w1 = g.project(model(sol.x + dp))
-        _, w2 = g.project(model(sol.x - dp))
-        jw[:, k] = (w1 - w2) / (2 * dp[k])
+    if analytic:
+        jw = param_jac(sol.x)[:, 2, :]
+    else:
+        jw = np.empty((nf, len(sol.x)))
+        for k in range(len(sol.x)):
+            dp = np.zeros(len(sol.x))
+            dp[k] = 1e-6 * max(abs(sol.x[k]), 1e-3)
+            _, w1 = g.project(model(sol.x + dp))
+            _, w2 = g.project(model(sol.x - dp))
+            jw[:, k] = (w1 - w2) / (2 * dp[k])
     s_wfit = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jw, cov, jw), 0))
     # creep and rattle about the circle are seen laterally; taken as large along the depth.
     # (A textured bed's measurement noise, larger than the fit's own errors, counts here
@@ -573,17 +644,26 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     ends : ndarray (m, 2, 3)
         The 3-D exit and entry points [m].
     """
-    g = geometry
-    tq = np.asarray(t_query_s, float)
-
     te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
                              np.asarray(dip_px, float), indexing="ij")
-    te, tn, dp = te.ravel(), tn.ravel(), dp.ravel()
+    return layer_trail_combos(geometry, arc_a, arc_b, te.ravel(), tn.ravel(), dp.ravel(),
+                              t_query_s, max_speed_m_s=max_speed_m_s)
+
+
+def layer_trail_combos(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip_px,
+                       t_query_s, *, max_speed_m_s=None, return_kept=False):
+    """:func:`layer_trail_paths` for a list of combinations ``(t_exit_s[k], t_entry_s[k],
+    dip_px[k])`` (1-D arrays of one length) instead of a grid; the same returns, and with
+    ``return_kept`` the indices of the combinations kept."""
+    g = geometry
+    tq = np.asarray(t_query_s, float)
+    te, tn, dp = (np.asarray(a, float) for a in (t_exit_s, t_entry_s, dip_px))
     keep = tn > te + 1e-6
     pe, pn = segment_point(arc_a, te), segment_point(arc_b, tn)
     if max_speed_m_s is not None:
         keep &= np.linalg.norm(pn - pe, axis=1) <= max_speed_m_s * np.maximum(tn - te, 1e-9)
     te, tn, dp, pe, pn = te[keep], tn[keep], dp[keep], pe[keep], pn[keep]
+    kept = np.flatnonzero(keep)
     f = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)      # (m, q)
     ue, we = g.project(pe)
     un, wn = g.project(pn)
@@ -597,6 +677,8 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     after = np.broadcast_to(tq[None, :] > tn[:, None], f.shape)
     uv[before] = np.broadcast_to(uv_a[None], uv.shape)[before]
     uv[after] = np.broadcast_to(uv_b[None], uv.shape)[after]
+    if return_kept:
+        return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1), kept
     return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
 
 
