@@ -13,8 +13,9 @@ memory-mapped by the reader). In one run it measures:
    the work, since wall time there depends on what else runs);
 2. trackpy ``batch`` (``locate`` with ``invert=True, topn=1``, numba engine) + ``link``
    on the first ``--trackpy-frames`` raw frames of the same file;
-3. where the time goes: one cProfile'd run of this tree, its time per stage, and the bytes
-   read from the recording per frame (what 300 frames/s would read per second);
+3. where the time goes: one cProfile'd run of this tree (process CPU time), its CPU
+   seconds and CPU-ms per frame per stage, and the bytes read from the recording per
+   frame (what 300 frames/s would read per second);
 4. the unit costs of the two paths per frame: a whole-frame read + binned attenuation
    (the search path) against one window read + correction (the window path).
 
@@ -48,7 +49,9 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 #: cProfile entries (file suffix, function) summed into each stage; cumulative times,
-#: so a stage includes what it calls (the stages overlap where one calls another)
+#: so a stage includes what it calls (the stages overlap where one calls another; an
+#: entry listed twice where one calls the other, e.g. layer_trail_paths -> _combos, is
+#: counted twice)
 STAGES = {
     "model fits (fit_batch)": [("_refine_kernels.py", "fit_batch")],
     "whole-frame searches (_full_search, incl. their fits)": [("pipeline.py", "_full_search")],
@@ -57,8 +60,23 @@ STAGES = {
     "  of it noise estimate": [("detect.py", "noise")],
     "window correction (transmission)": [("preprocess.py", "transmission")],
     "whole-frame binned attenuation": [("preprocess.py", "binned_attenuation")],
+    "first pass (step + flush: window searches and fits)": [("pipeline.py", "step"),
+                                                             ("pipeline.py", "flush")],
     "after the pass (_finish: exposure refit, gaps, solid body)": [("pipeline.py", "_finish")],
     "  of it solid-body stage": [("pipeline.py", "_solid_body")],
+    "    of it fixed-bed segments (solid_body_depth)": [("correct.py", "solid_body_depth")],
+    "      of them segment fits (fit_arc)": [("motion.py", "fit_arc")],
+    "      of them rigid windows (solid_body_windows, incl. in fit_arc)": [
+        ("motion.py", "solid_body_windows")],
+    "    of it flowing-layer passages (recover_layer, incl. their fits)": [
+        ("pipeline.py", "recover_layer")],
+    "      of them the passage grid (_passage_search; absent before)": [
+        ("pipeline.py", "_passage_search")],
+    "      of them straight-run paths (layer_trail_paths/_combos)": [
+        ("motion.py", "layer_trail_paths"), ("motion.py", "layer_trail_combos")],
+    "    of it predicted-position fits (recover_predicted)": [
+        ("pipeline.py", "recover_predicted")],
+    "  of it gap filling": [("pipeline.py", "fill_gaps")],
     "  of it exposure refit": [("pipeline.py", "refit_exposure")],
     "setup (outline, polarity, flat/dark)": [("calibrate.py", "estimate_outline"),
                                              ("calibrate.py", "estimate_polarity"),
@@ -147,19 +165,24 @@ def profile_run(rec, d):
         n_fitted[0] += len(data)
         return fit(self, data, *a, **kw)
     SphereFitter.fit = counting_fit
-    pr = cProfile.Profile()
+    # process CPU time (all threads: the fit worker's time shows in the stage waiting for
+    # it), the steadier measure on a shared machine
+    pr = cProfile.Profile(time.process_time)
     with _CountingReads(TiffStack) as reads:
         t0 = time.perf_counter()
+        c0 = time.process_time()
         pr.enable()
         res = track(rec.stack, d / "geom.toml", d / "prof.h5", flat=rec.flat, dark=rec.dark,
                     progress=False)
         pr.disable()
-        dt = time.perf_counter() - t0
+        dt, cpu = time.perf_counter() - t0, time.process_time() - c0
     SphereFitter.fit = fit
     st = pstats.Stats(pr)
     n = res.n_frames
     stages = _stage_times(st)
-    return dict(seconds=dt, frames=n, stages_s=stages, windows_fitted=n_fitted[0],
+    return dict(seconds=dt, cpu_seconds=cpu, frames=n, stages_cpu_s=stages,
+                stages_cpu_ms_per_frame={k: 1e3 * v / n for k, v in stages.items()},
+                windows_fitted=n_fitted[0],
                 fit_ms_per_window=1e3 * stages["model fits (fit_batch)"] / max(n_fitted[0], 1),
                 whole_frame_reads=reads.frames, window_reads=reads.windows,
                 bytes_read_per_frame=reads.bytes / n,

@@ -443,12 +443,10 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
         cands = best * np.geomspace(0.8, 1.25, 7)
         frac = scan_omega(g, t, uv, s_uv, w, prior, valid, cands)
         om = float(cands[int(np.argmax(frac))])
-    else:
-        _, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
-        if info["fraction"] < 0.2:
-            _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where,
-                               analytic)
     solid, info = solid_body_frames(g, t, uv, s_uv, w, prior, valid, om)
+    if omega_rad_s is not None and info["fraction"] < 0.2:
+        _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, info["fraction"], where,
+                           analytic)
     cal.update(solid_fraction=info["fraction"], solid_window_frames=info["window_frames"],
                solid_chi2_reference=info["chi2_reference"])
     dt = float(np.median(np.diff(t))) if n > 1 else 1.0
