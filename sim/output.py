@@ -4,12 +4,16 @@ Layout
 ------
 ::
 
-    /                      the track file's root (tumblerlab.trackfile, format v1):
-                           attrs = the tracer's TrackMetadata (source = "simulation")
-    /tracks/<tracer name>  tracer paths: t [s] (time since rotation began),
-                           x, y, z [m], vx, vy, vz [m/s], frame (= step)
-    /tracks/bed_<id>       paths of the chosen bed particles (same columns; their
-                           tracer_diameter_m / tracer_density_kg_m3 are the particle's)
+    /                      the track file's root (tumblerlab.trackfile, format 3):
+                           attrs = the case's TrackMetadata (source = "simulation")
+    /sets/tracers          the tracers' paths, one track set (names sorted):
+                           t [s] (time since rotation began) and frame (= step), shared;
+                           x, y, z [m], vx, vy, vz [m/s], one column per tracer;
+                           per tracer: tracer_diameter_m, tracer_density_kg_m3,
+                           extra.particle_id (its row)
+    /sets/beds             the chosen bed particles' paths (bed_<id>), the same columns
+    /tracks                empty (a run begun before format 3 kept one group per track
+                           there, and goes on doing so when resumed)
     /sim                   attrs: scene_toml (the fully resolved scene), title,
                            results (JSON: particle counts, settling, fill reached,
                            steady-flow time, wall geometry, ...)
@@ -51,7 +55,8 @@ import numpy as np
 from tumblerlab._version import __version__
 from tumblerlab.errors import TumblerError
 from tumblerlab.outputs import atomic_output
-from tumblerlab.trackfile import TrackMetadata, TrackWriter
+from tumblerlab.trackfile import REQUIRED_COLUMNS, TrackMetadata, TrackWriter, \
+    committed_counts, list_sets, read_set
 
 __all__ = ["RunOutput", "DIAGNOSTIC_COLUMNS", "TRACK_COLUMNS", "provenance", "read_results",
            "read_diagnostics", "read_snapshot", "join_parts", "part_info"]
@@ -102,8 +107,9 @@ class RunOutput:
 
     def __init__(self, path):
         self.path = Path(path)
-        self._tracks: dict[str, list] = {}
-        self._new_tracks: dict[str, dict] = {}
+        self._sets: dict[str, list] = {}          # set name -> buffered samples
+        self._set_names: dict[str, list] = {}     # set name -> its track names
+        self._new_sets: dict[str, tuple] = {}
         self._diag: list[tuple] = []
         self._snaps: list[tuple] = []
 
@@ -142,20 +148,25 @@ class RunOutput:
         """Reopen an output file to continue it (after :meth:`truncate`)."""
         return cls(path)
 
-    def add_track(self, name: str, overrides: dict | None = None, expected_samples=None):
-        """Declare a track; it is created in the file at the next flush.
+    def add_track_set(self, set_name: str, names, per_track: dict, expected_samples=None):
+        """Declare a set of tracks sampled together; it is created at the next flush.
 
-        ``expected_samples`` sizes the HDF5 chunks (64 to 4096 samples), so that
-        thousands of short bed-particle tracks do not each reserve 4096 rows.
+        Parameters
+        ----------
+        set_name : str
+            ``"tracers"`` or ``"beds"``.
+        names : sequence of str
+            Track names, sorted (the order of the rows given to :meth:`add_samples`).
+        per_track : dict
+            Metadata that differs between the tracks (one value per track), e.g.
+            ``tracer_diameter_m``; the rest is the file's.
+        expected_samples : int, optional
+            Sizes the HDF5 chunks along time (64 to 4096 samples).
         """
         chunk = None if expected_samples is None else \
             int(min(4096, max(64, int(expected_samples))))
-        self._new_tracks[name] = (dict(overrides or {}), chunk)
-        self._tracks.setdefault(name, [])
-
-    def declare_existing_track(self, name: str):
-        """A track already in the file (after resume)."""
-        self._tracks.setdefault(name, [])
+        self._new_sets[set_name] = (list(names), dict(per_track), chunk)
+        self._sets.setdefault(set_name, [])
 
     def write_particles(self, ids, radii_m, densities_kg_m3, is_tracer):
         """Write the particle table of the rotating phase (once)."""
@@ -170,13 +181,12 @@ class RunOutput:
                 g.create_dataset(name, data=np.asarray(arr), fletcher32=True)
 
     # ------------------------------------------------------------ buffering
-    def add_samples(self, names, t_s: float, step: int, positions_m, velocities_m_s):
-        """Buffer one sample of several tracks (rows of ``positions_m`` in ``names`` order)."""
-        p = np.asarray(positions_m, float)
-        v = np.asarray(velocities_m_s, float)
-        for k, name in enumerate(names):
-            self._tracks[name].append((t_s, step, p[k, 0], p[k, 1], p[k, 2],
-                                       v[k, 0], v[k, 1], v[k, 2]))
+    def add_samples(self, set_name: str, names, t_s: float, step: int, positions_m,
+                    velocities_m_s):
+        """Buffer one sample of a set's tracks (rows of ``positions_m`` in ``names`` order)."""
+        self._sets.setdefault(set_name, []).append(
+            (float(t_s), int(step), np.array(positions_m, float), np.array(velocities_m_s, float)))
+        self._set_names[set_name] = names
 
     def add_diagnostics(self, **row):
         """Buffer one diagnostics row (every column of :data:`DIAGNOSTIC_COLUMNS`)."""
@@ -192,21 +202,8 @@ class RunOutput:
         """Write everything buffered (and the results summary) to the file."""
         import h5py
 
-        if self._new_tracks or any(self._tracks.values()):
-            with TrackWriter(self.path, "a") as w:
-                for name, (overrides, chunk) in self._new_tracks.items():
-                    w.create_track(name, overrides, columns=TRACK_COLUMNS, flush=False,
-                                   chunk_samples=chunk)
-                self._new_tracks = {}
-                batch = {}
-                for name, rows in self._tracks.items():
-                    if not rows:
-                        continue
-                    a = np.array(rows, dtype=float)
-                    batch[name] = dict(t=a[:, 0], frame=a[:, 1].astype(np.int64), x=a[:, 2],
-                                       y=a[:, 3], z=a[:, 4], vx=a[:, 5], vy=a[:, 6], vz=a[:, 7])
-                    self._tracks[name] = []
-                w.append_many(batch)  # two flushes for all tracks, crash-consistent
+        if self._new_sets or any(self._sets.values()):
+            self._flush_sets()
         with h5py.File(self.path, "a") as f:
             g = f["sim"]
             if self._diag:
@@ -245,32 +242,56 @@ class RunOutput:
                 g.attrs["results"] = json.dumps(results)
             f.flush()
 
+    def _flush_sets(self):
+        """Create the declared sets, then append each set's buffered samples (committed
+        set by set, each crash-consistent: :meth:`tumblerlab.trackfile.TrackWriter.append_set`).
+
+        A run whose output began before track sets (format 2: one group per track) goes
+        on writing its groups when resumed.
+        """
+        with TrackWriter(self.path, "a") as w:
+            for name, (names, per_track, chunk) in self._new_sets.items():
+                w.create_set(name, names, per_track=per_track, columns=TRACK_COLUMNS,
+                             shared_columns=("frame",), chunk_samples=chunk)
+            self._new_sets = {}
+            in_file = set(w.set_names())
+            for name, rows in self._sets.items():
+                if not rows:
+                    continue
+                t = np.array([r[0] for r in rows])
+                frame = np.array([r[1] for r in rows], np.int64)
+                p = np.stack([r[2] for r in rows])          # (k, m, 3)
+                v = np.stack([r[3] for r in rows])
+                if name in in_file:
+                    w.append_set(name, t=t, frame=frame, x=p[:, :, 0], y=p[:, :, 1],
+                                 z=p[:, :, 2], vx=v[:, :, 0], vy=v[:, :, 1], vz=v[:, :, 2])
+                else:                                        # a format-2 run, resumed
+                    w.append_many({n: dict(t=t, frame=frame, x=p[:, j, 0], y=p[:, j, 1],
+                                           z=p[:, j, 2], vx=v[:, j, 0], vy=v[:, j, 1],
+                                           vz=v[:, j, 2])
+                                   for j, n in enumerate(self._set_names[name])})
+                self._sets[name] = []
+
     def counts(self) -> dict:
-        """Committed samples: per track, diagnostics rows, snapshots (call after flush)."""
+        """Committed samples: per set (and per track stored alone), diagnostics rows,
+        snapshots (call after flush)."""
         import h5py
 
+        counts = committed_counts(self.path)
         with h5py.File(self.path, "r") as f:
-            tracks = {name: int(grp.attrs["n_samples"]) for name, grp in f["tracks"].items()}
             g = f["sim"]
             n_diag = int(g["diagnostics"]["t_s"].shape[0])
             n_snap = int(g["snapshots"]["t_s"].shape[0]) if "snapshots" in g and \
                 "t_s" in g["snapshots"] else 0
-        return {"tracks": tracks, "diagnostics": n_diag, "snapshots": n_snap}
+        return {**counts, "diagnostics": n_diag, "snapshots": n_snap}
 
     def truncate(self, counts: dict):
-        """Cut the file back to ``counts`` (from a checkpoint); drop newer tracks."""
+        """Cut the file back to ``counts`` (from a checkpoint); drop newer tracks and sets."""
         import h5py
 
+        with TrackWriter(self.path, "a") as w:
+            w.truncate(counts)
         with h5py.File(self.path, "a") as f:
-            for name in list(f["tracks"].keys()):
-                grp = f["tracks"][name]
-                if name not in counts["tracks"]:
-                    del f["tracks"][name]
-                    continue
-                n = int(counts["tracks"][name])
-                for col in grp.keys():
-                    grp[col].resize((n,))
-                grp.attrs["n_samples"] = n
             g = f["sim"]
             for ds in g["diagnostics"].values():
                 ds.resize((int(counts["diagnostics"]),))
@@ -278,8 +299,7 @@ class RunOutput:
                 for ds in g["snapshots"].values():
                     ds.resize((int(counts["snapshots"]),) + ds.shape[1:])
             f.flush()
-        self._tracks = {name: [] for name in counts["tracks"]}
-        self._new_tracks = {}
+        self._sets, self._new_sets = {}, {}
 
 
 def read_results(path) -> dict:
@@ -403,10 +423,9 @@ def join_parts(parts, out_path) -> dict:
     periods = _track_periods(scenes[-1])
     handles = [h5py.File(p, "r") for p in parts]
     try:
-        names = _track_names(handles)
-        report = {"parts": [], "n_tracks": len(names), "t_end_s": float("nan")}
+        report = {"parts": [], "n_tracks": 0, "t_end_s": float("nan")}
         with atomic_output(Path(out_path)) as tmp:
-            _write_joined(tmp, parts, handles, names, cuts, starts, periods, report)
+            _write_joined(tmp, parts, handles, cuts, starts, periods, report)
             _copy_sim(tmp, parts, handles, infos, cuts, scenes[-1].dt_s, report)
     finally:
         for f in handles:
@@ -442,13 +461,20 @@ def _track_periods(scene) -> dict:
             "bed": interval_steps(o.bed_track_interval_s, dt)}
 
 
-def _track_names(handles) -> list:
-    names = []
-    for f in handles:
-        for name in f["tracks"].keys():
-            if name not in names:
-                names.append(name)
-    return names
+def _set_list(parts) -> list:
+    """The parts' track sets, in first-seen order; a part that keeps tracks alone (one
+    group per track, written before format 3) is refused."""
+    sets = []
+    for p in parts:
+        alone = committed_counts(p)["tracks"]
+        if alone:
+            raise TumblerError(f"{p}: its tracks are stored one group per track (written "
+                               f"before track-file format 3): --join needs parts with track "
+                               f"sets; continue that run with --resume instead")
+        for set_name in list_sets(p):
+            if set_name not in sets:
+                sets.append(set_name)
+    return sets
 
 
 def _kept_rows(frames, cut, start, period, where, nxt):
@@ -466,43 +492,47 @@ def _kept_rows(frames, cut, start, period, where, nxt):
     return n
 
 
-def _write_joined(tmp, parts, handles, names, cuts, starts, periods, report):
+def _write_joined(tmp, parts, handles, cuts, starts, periods, report):
     file_meta = TrackMetadata.from_attrs(dict(handles[-1].attrs), f"{parts[-1]}: metadata")
     kept = [0] * len(parts)
+    sets = _set_list(parts)
     with TrackWriter(tmp, "w", file_metadata=file_meta) as w:
-        batch = {}
-        for name in names:
-            period = periods["tracer" if not name.startswith("bed_") else "bed"]
-            cols, meta = None, None
-            for k, f in enumerate(handles):
-                if name not in f["tracks"]:
-                    continue
-                g = f["tracks"][name]
-                n = int(g.attrs["n_samples"])
-                where = f"{parts[k]}: track {name}"
-                frames = _read(g["frame"], parts[k], slice(0, n))
-                nxt = parts[k + 1] if k + 1 < len(parts) else None
-                n = _kept_rows(frames, cuts[k], starts[k], period, where, nxt)
-                data = {c: _read(g[c], parts[k], slice(0, n)) for c in g.keys()}
-                if meta is None:
-                    meta = {a: v for a, v in g.attrs.items() if a != "n_samples"}
-                    cols = [c for c in g.keys() if c not in ("t", "x", "y", "z")]
-                    w.create_track(name, meta, columns=cols, flush=False,
-                                   chunk_samples=g["t"].chunks[0])
-                batch.setdefault(name, []).append(data)
-                kept[k] += n
-            if len(batch) >= 2000:
-                _append_batch(w, batch)
-        _append_batch(w, batch)
+        for set_name in sets:
+            report["n_tracks"] += _join_set(w, set_name, parts, cuts, starts, periods, kept)
     for k, p in enumerate(parts):
         report["parts"].append({"file": str(p), "samples_kept": kept[k]})
 
 
-def _append_batch(w, batch):
-    joined = {name: {c: np.concatenate([d[c] for d in pieces]) for c in pieces[0]}
-              for name, pieces in batch.items()}
-    w.append_many({n: cols for n, cols in joined.items() if len(cols["t"])})
-    batch.clear()
+def _join_set(w, set_name, parts, cuts, starts, periods, kept):
+    """One track set of the joined file: each part's rows up to its cut, in order;
+    returns its number of tracks."""
+    period = periods["tracer" if set_name == "tracers" else "bed"]
+    pieces, first = [], None
+    for k, p in enumerate(parts):
+        if set_name not in list_sets(p):
+            continue
+        ts = read_set(p, set_name)
+        if first is None:
+            first = (p, ts)
+        elif ts.names != first[1].names:
+            raise TumblerError(f"{p}: set '{set_name}' tracks other particles than in "
+                               f"{first[0]}: not parts of one run")
+        nxt = parts[k + 1] if k + 1 < len(parts) else None
+        n = _kept_rows(ts.shared["frame"], cuts[k], starts[k], period,
+                       f"{p}: set '{set_name}'", nxt)
+        pieces.append({**{c: a[:n] for c, a in ts.shared.items()},
+                       **{c: a[:n] for c, a in ts.columns.items()}})
+        kept[k] += n * len(ts.names)
+    p, ts = first
+    n_total = sum(len(piece["t"]) for piece in pieces)
+    w.create_set(set_name, ts.names, ts.metadata, ts.per_track,
+                 columns=[c for c in [*ts.shared, *ts.columns] if c not in REQUIRED_COLUMNS],
+                 shared_columns=[c for c in ts.shared if c != "t"],
+                 chunk_samples=int(min(4096, max(64, n_total))))
+    for piece in pieces:
+        if len(piece["t"]):
+            w.append_set(set_name, **piece)
+    return len(ts.names)
 
 
 def _copy_sim(tmp, parts, handles, infos, cuts, dt_s, report):

@@ -75,8 +75,8 @@ PROBE_STEPS = 200
 #: neighbour list).
 PROBE_WARMUP_STEPS = 10
 
-#: HDF5 chunk of a track in a part continued from a checkpoint [samples] (the floor of
-#: :meth:`sim.output.RunOutput.add_track`; 3.2 s of a bed track at 20 Hz).
+#: HDF5 chunk along time of a part continued from a checkpoint [samples] (the floor of
+#: :meth:`sim.output.RunOutput.add_track_set`; 3.2 s of a bed track at 20 Hz).
 PART_CHUNK_SAMPLES = 64
 
 #: Particle-steps per chunk of ``Engine.run``: bounds the delay before a
@@ -485,38 +485,49 @@ class Run:
         self._checkpoint()
 
     def _declare_tracks(self, part_samples=None):
-        """Declare the tracer and bed-particle tracks of the rotation in the output.
+        """Declare the tracer and bed-particle track sets of the rotation in the output.
 
         Their HDF5 chunks hold the whole rotation's samples (at most 4096), or
         ``part_samples`` for a part continued from a checkpoint, which holds only a
-        session's stretch: with 61,586 tracked beds, chunks of a 25 s run's 501 samples
-        would reserve 2 GB for the first sample of each track.
+        session's stretch.
         """
-        sc, st = self.scene, self.state
+        sc = self.scene
         n_tr = sc.time.duration_s / sc.output.tracer_interval_s + 1
         n_bt = sc.time.duration_s / sc.output.bed_track_interval_s + 1
         if part_samples is not None:
             n_tr, n_bt = min(n_tr, part_samples), min(n_bt, part_samples)
-        for k, tr in enumerate(sc.tracers):
-            self.out.add_track(tr.name, {"tracer_diameter_m": tr.diameter_m,
-                                         "tracer_density_kg_m3": tr.density_kg_m3,
-                                         "extra.particle_id": int(st.tracer_rows[k])},
-                               expected_samples=n_tr)
-        for i in st.bed_track_ids:
-            self.out.add_track(_bed_name(i), {"tracer_diameter_m": float(2 * st.radii_m[i]),
-                                              "tracer_density_kg_m3":
-                                                  float(st.densities_kg_m3[i]),
-                                              "extra.particle_id": int(i)},
-                               expected_samples=n_bt)
+        for set_name, expected in (("tracers", n_tr), ("beds", n_bt)):
+            names, rows = self._tracked(set_name)
+            if names:
+                self.out.add_track_set(set_name, names, self._per_track(rows),
+                                       expected_samples=expected)
+
+    def _tracked(self, set_name):
+        """Names (sorted) and engine rows of the tracers' or the tracked beds' tracks."""
+        sc, st = self.scene, self.state
+        if set_name == "tracers":
+            pairs = [(tr.name, int(row)) for tr, row in zip(sc.tracers, st.tracer_rows)]
+        else:
+            pairs = [(_bed_name(i), int(i)) for i in st.bed_track_ids]
+        pairs.sort()
+        return [n for n, _ in pairs], np.array([r for _, r in pairs], np.int64)
+
+    def _per_track(self, rows) -> dict:
+        """The metadata that differs between tracked particles: size, density, row."""
+        st = self.state
+        return {"tracer_diameter_m": 2.0 * np.asarray(st.radii_m)[rows],
+                "tracer_density_kg_m3": np.asarray(st.densities_kg_m3)[rows],
+                "extra.particle_id": np.asarray(rows, np.int64)}
 
     def _rotation_writers(self, bar):
-        sc, o, st = self.scene, self.scene.output, self.state
-        ops = [PathWriter(Periodic.from_interval(o.tracer_interval_s, self.dt), self.out,
-                          [tr.name for tr in sc.tracers], st.tracer_rows)]
-        if len(st.bed_track_ids):
-            ops.append(PathWriter(Periodic.from_interval(o.bed_track_interval_s, self.dt),
-                                  self.out, [_bed_name(i) for i in st.bed_track_ids],
-                                  st.bed_track_ids))
+        o, st = self.scene.output, self.state
+        ops = []
+        for set_name, interval_s in (("tracers", o.tracer_interval_s),
+                                     ("beds", o.bed_track_interval_s)):
+            names, rows = self._tracked(set_name)
+            if names:
+                ops.append(PathWriter(Periodic.from_interval(interval_s, self.dt), self.out,
+                                      set_name, names, rows))
         if o.snapshot_interval_s > 0:
             ops.append(SnapshotWriter(Periodic.from_interval(o.snapshot_interval_s, self.dt),
                                       self.out))

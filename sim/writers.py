@@ -62,28 +62,31 @@ def bed_rms_speed_m_s(velocities_m_s, tracer_rows) -> float:
 
 
 class PathWriter:
-    """Samples the paths of some particles (tracers, or chosen bed particles).
+    """Samples the paths of some particles (the tracers, or the chosen bed particles).
 
     Parameters
     ----------
     trigger : Trigger
     output : sim.output.RunOutput
+    set_name : str
+        The output's track set (``"tracers"`` or ``"beds"``).
     names : list of str
-        Track names, one per row.
+        Track names, sorted, one per row.
     rows : array_like of int
         Engine rows of the particles, in ``names`` order.
     """
 
-    def __init__(self, trigger: Trigger, output, names, rows):
+    def __init__(self, trigger: Trigger, output, set_name, names, rows):
         self.trigger = trigger
         self.output = output
+        self.set_name = set_name
         self.names = list(names)
         self.rows = np.asarray(rows, np.int64)
 
     def __call__(self, now: Now):
         if self.names:
-            self.output.add_samples(self.names, now.t_s, now.step, now.positions_m[self.rows],
-                                    now.velocities_m_s[self.rows])
+            self.output.add_samples(self.set_name, self.names, now.t_s, now.step,
+                                    now.positions_m[self.rows], now.velocities_m_s[self.rows])
 
 
 class SnapshotWriter:

@@ -11,6 +11,7 @@ from __future__ import annotations
 
 import hashlib
 import shutil
+from pathlib import Path
 
 import h5py
 import numpy as np
@@ -20,12 +21,14 @@ from test_sim_tumbler_driver import FAKE, TINY
 
 import sim.tumbler
 from sim.checkpoint import COMPRESSION, checkpoint_path, load_checkpoint
-from sim.output import join_parts, part_info, read_diagnostics, read_results
+from compare.kinematic import kinematic_metadata
+from sim.output import TRACK_COLUMNS, RunOutput, join_parts, part_info, provenance, \
+    read_diagnostics, read_results
 from sim.scene import parse_scene
 from sim.tumbler import run_scene
 from tumblerlab.app.cli import main
 from tumblerlab.errors import TumblerError
-from tumblerlab.trackfile import list_tracks, read_track
+from tumblerlab.trackfile import TrackWriter, list_sets, list_tracks, read_track
 
 #: TINY with friction (tangential springs in the state), stiff enough for the real engine
 #: (t_c = 1 ms, dt = t_c / 20), shorter (at most 0.12 s of settling, 0.08 s of rotation,
@@ -218,10 +221,10 @@ def test_join_refuses_parts_out_of_order_or_with_a_gap(fake_part1, tmp_path, cap
     part2 = tmp_path / "part2.h5"
     _run(SHORT, part2, api=FAKE, continue_from=checkpoint_path(part1))
     with h5py.File(early, "r+") as f:      # drop its last samples
-        for g in f["tracks"].values():
+        for g in f["sets"].values():
             g.attrs["n_samples"] = int(g.attrs["n_samples"]) - 3
     err = _cli_error(capsys, "--join", early, part2, "-o", tmp_path / "j.h5")
-    assert f"{early}: track" in err and "are missing" in err
+    assert f"{early}: set '" in err and "are missing" in err
     err = _cli_error(capsys, "--join", part2, part1, "-o", tmp_path / "j.h5")
     assert f"{part1}: part 1, but it follows {part2}" in err
     other = tmp_path / "other.h5"
@@ -253,3 +256,37 @@ def test_a_checkpoint_taken_while_settling_continues_into_a_part_that_rotates(tm
     assert set(a) == set(b) and all(np.array_equal(a[n].to_numpy(), b[n].to_numpy()) for n in a)
     da, db = read_diagnostics(full), read_diagnostics(joined)
     assert np.array_equal(da["t_s"], db["t_s"]) and np.array_equal(da["phase"], db["phase"])
+
+
+def test_join_refuses_a_part_that_keeps_tracks_alone(fake_part1, tmp_path, capsys):
+    """A part written before track sets (one group per track) is refused in one line."""
+    scene, part1 = fake_part1
+    part2 = tmp_path / "part2.h5"
+    _run(SHORT, part2, api=FAKE, continue_from=checkpoint_path(part1))
+    with TrackWriter(part1, "a") as w:
+        w.create_track("bed_9999999", {"tracer_diameter_m": 2e-3})
+        w.append("bed_9999999", t=[0.0], x=[0.0], y=[0.0], z=[0.0])
+    err = _cli_error(capsys, "--join", part1, part2, "-o", tmp_path / "j.h5")
+    assert f"{part1}: its tracks are stored one group per track" in err
+    assert not (tmp_path / "j.h5").exists()
+
+
+def test_a_run_begun_before_track_sets_goes_on_writing_its_groups(tmp_path):
+    """Resumed, a format-2 output (one group per track) is appended to as it was."""
+    text = (Path(__file__).resolve().parents[1] / "data_samples" / "sim_smooth.toml").read_text()
+    path = tmp_path / "old.h5"
+    out = RunOutput.create(path, kinematic_metadata(), text, "old", provenance())
+    names = ["bed_0000003", "bed_0000007"]
+    with TrackWriter(path, "a") as w:                 # as the format-2 writer left it
+        for name in names:
+            w.create_track(name, {"tracer_diameter_m": 8e-3}, columns=TRACK_COLUMNS)
+    out = RunOutput.open_existing(path)
+    out.truncate({"tracks": {n: 0 for n in names}, "diagnostics": 0, "snapshots": 0})
+    rng = np.random.default_rng(3)
+    for k in range(4):
+        out.add_samples("beds", names, 0.05 * k, 5000 * k, rng.uniform(-0.01, 0.01, (2, 3)),
+                        rng.normal(size=(2, 3)))
+    out.flush({})
+    assert list_sets(path) == {}
+    assert [len(read_track(path, n).data) for n in names] == [4, 4]
+    assert read_track(path, names[1]).data["frame"].tolist() == [0, 5000, 10000, 15000]

@@ -210,8 +210,10 @@ def test_run_finishes_and_writes_tracks_readable_by_trackfile(tiny_run):
     bt = read_track(path, bed[0])
     assert len(bt.data) == 21
     with h5py.File(path, "r") as f:   # chunks sized to the run, not 4096 rows per column
-        assert f["tracks"][bed[0]]["t"].chunks == (64,)
-        assert f["tracks"]["tracer0"]["t"].chunks == (101,)
+        assert f["sets"]["beds"]["t"].chunks == (64,)
+        assert f["sets"]["tracers"]["t"].chunks == (101,)
+        assert f["sets"]["beds"]["x"].shape == (21, len(bed))     # one dataset per column
+        assert len(f["tracks"]) == 0
     assert bt.meta.tracer_diameter_m == pytest.approx(2 * read_snapshot(path, 0)["radii_m"][
         bt.meta.extra["particle_id"]])
 

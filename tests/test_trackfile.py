@@ -230,13 +230,13 @@ def _flip_byte(path, offset):
         fh.write(bytes([byte[0] ^ 0x10]))
 
 
-def test_every_dataset_is_checksummed_in_format_2(tmp_path):
+def test_every_dataset_is_checksummed_since_format_2(tmp_path):
     path = tmp_path / "c.h5"
     cols = sample_columns(30)
     cols["flags"] = np.zeros(30, np.uint8)
     tf.write_track(path, "tracer", cols, make_meta())
     with h5py.File(path, "r") as f:
-        assert f.attrs["format_version"] == 2 == tf.FORMAT_VERSION
+        assert f.attrs["format_version"] == 3 == tf.FORMAT_VERSION
         names = []
         f.visititems(lambda n, o: names.append(n) if isinstance(o, h5py.Dataset) else None)
         assert sorted(names) == [f"tracks/tracer/{c}" for c in ("flags", "t", "x", "y", "z")]

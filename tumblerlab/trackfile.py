@@ -5,19 +5,32 @@ This is the one data contract between the packages: :mod:`tracking` and
 other engines' output into it. The layout is documented in
 ``docs/trackfile.md`` and versioned by :data:`FORMAT_VERSION`.
 
-Layout (version 2)
+Layout (version 3)
 ------------------
 ::
 
     /                          attrs: format = "tumblerlab-track",
-                                      format_version = 2,
+                                      format_version = 3,
                                       + file-level metadata (defaults for every track)
-    /tracks/<name>/            group, attrs: per-track metadata (overrides the file's),
-                                      n_samples = samples committed so far
+    /tracks/<name>/            a track stored alone: group, attrs: per-track metadata
+                                      (overrides the file's), n_samples = samples committed
     /tracks/<name>/t           float64 (n,)  time [s], strictly increasing
     /tracks/<name>/x, y, z     float64 (n,)  position [m], tumbler frame
     /tracks/<name>/<optional>  see OPTIONAL_COLUMNS, or a float column with a
                                       ``unit`` attribute
+    /sets/<set>/               tracks sampled at one set of times (a simulation's
+                                      tracked particles): attrs: metadata shared by the
+                                      set's tracks, n_samples
+    /sets/<set>/names          bytes (m,)  the tracks' names, strictly increasing
+    /sets/<set>/t              float64 (n,)  time [s], shared
+    /sets/<set>/x, y, z        float64 (n, m)  position [m]; column j is track j's
+    /sets/<set>/<optional>     (n,) shared by the set (e.g. frame) or (n, m)
+    /sets/<set>/meta/<field>   (m,)  metadata that differs between the set's tracks
+
+Every reader (:func:`read_track`, :func:`iter_tracks`, :func:`list_tracks`,
+:func:`time_spans`) returns a set's tracks exactly as tracks stored alone: a set is a
+storage layout, not a different kind of track. A file of 61,586 tracked beds writes one
+dataset per column instead of 61,586 groups (26 kB of HDF5 overhead each).
 
 Datasets are chunked and resizable; :class:`TrackWriter` appends in chunks
 and flushes after each append, then raises ``n_samples``. A reader trusts
@@ -27,7 +40,8 @@ leaves a readable file holding every committed sample.
 Version 2 adds integrity: every dataset carries an HDF5 fletcher32 checksum and
 the file is written with HDF5 1.8+ object headers, which checksum the metadata
 (attributes) too, so a flipped bit anywhere is an error on reading, not a
-silently different number. Version 1 files (no checksums) are still read.
+silently different number. Version 1 files (no checksums) and version 2 files (no
+sets) are still read.
 
 Positions may be NaN only where ``flags`` has the :data:`FLAG_LOST` bit; a
 finite position must lie within the tumbler radius plus
@@ -73,12 +87,17 @@ __all__ = [
     "iter_tracks",
     "read_metadata",
     "time_spans",
+    "TrackSet",
+    "list_sets",
+    "read_set",
+    "committed_counts",
 ]
 
 FORMAT_NAME = "tumblerlab-track"
-FORMAT_VERSION = 2
-#: Versions this module reads: 1 (no checksums) and 2 (fletcher32 on every dataset).
-READABLE_VERSIONS = (1, 2)
+FORMAT_VERSION = 3
+#: Versions this module reads: 1 (no checksums), 2 (fletcher32 on every dataset) and
+#: 3 (track sets: many tracks of one time base, one 2-D dataset per column).
+READABLE_VERSIONS = (1, 2, 3)
 #: A finite position must satisfy ``|p| <= (1 + RADIUS_MARGIN_FRACTION) * tumbler_radius_m``:
 #: a tracked position may scatter past the wall by its measurement error (a few mm in a
 #: tumbler of several cm), a simulated one by a wall-particle radius; a sample beyond this
@@ -111,6 +130,8 @@ OPTIONAL_COLUMNS = {
 
 _NAME_RE = re.compile(r"^[A-Za-z0-9_.\-]+$")
 _CHUNK = 4096
+#: Target size of one HDF5 chunk of a track set's 2-D column [bytes].
+_SET_CHUNK_BYTES = 1 << 20
 
 
 @dataclass
@@ -379,6 +400,7 @@ class TrackWriter:
         self._columns: dict[str, tuple] = {}
         self._groups: dict = {}
         self._last_t: dict[str, float] = {}
+        self._members: dict | None = None
         self._file.flush()
 
     def __enter__(self):
@@ -421,31 +443,13 @@ class TrackWriter:
         """
         _check_name(name)
         tracks = self._tracks
-        if name in tracks:
+        if name in tracks or name in self._set_members():
             raise TrackFileError(f"{self.path}: track '{name}' already exists")
-        column_units = dict(column_units or {})
-        spec = {}
-        for col in REQUIRED_COLUMNS:
-            spec[col] = (np.float64, _REQUIRED_UNITS[col])
-        for col in columns:
-            if col in REQUIRED_COLUMNS:
-                continue
-            if col in OPTIONAL_COLUMNS:
-                spec[col] = OPTIONAL_COLUMNS[col]
-            elif col in column_units:
-                _check_name(col)
-                spec[col] = (np.float64, column_units[col])
-            else:
-                raise TrackFileError(f"{self.path}: track '{name}': column '{col}' is not a "
-                                     f"known optional column and has no unit in column_units")
+        where = f"{self.path}: track '{name}'"
+        spec = _column_spec(columns, column_units, where)
+        attrs = self._override_attrs(metadata, where)
+        TrackMetadata.from_attrs({**self._root_attrs, **attrs}, where)
         group = tracks.create_group(name)
-        if isinstance(metadata, TrackMetadata):
-            attrs = metadata.validate(f"{self.path}: track '{name}'").to_attrs()
-        else:
-            attrs = dict(metadata or {})
-        effective = dict(self._root_attrs)
-        effective.update(attrs)
-        TrackMetadata.from_attrs(effective, f"{self.path}: track '{name}'")
         for key, value in attrs.items():
             group.attrs[key] = value
         group.attrs["n_samples"] = 0
@@ -522,7 +526,7 @@ class TrackWriter:
         if np.any(~np.isfinite(t)) or np.any(np.diff(t) <= 0) or (last is not None and t[0] <= last):
             raise TrackFileError(f"{self.path}: track '{name}': 't' must be finite and strictly "
                                  f"increasing across appends")
-        self._check_inside(name, group, arrays, t, n_old)
+        self._check_inside(f"track '{name}'", group, arrays, t, n_old)
         for col, arr in arrays.items():
             ds = group[col]
             ds.resize((n_old + n_new,))
@@ -530,11 +534,12 @@ class TrackWriter:
         self._last_t[name] = float(t[-1])
         return n_new
 
-    def _check_inside(self, name, group, arrays, t, n_old):
+    def _check_inside(self, what, group, arrays, t, n_old, set_group=None):
         """Refuse samples beyond the tumbler radius plus the reader's margin, before writing.
 
         The same limit as the reader's (:data:`RADIUS_MARGIN_FRACTION`), so nothing is
         written that would be refused when read. NaN positions (lost samples) pass.
+        ``what`` names the track, or the set ``set_group`` whose 2-D columns are checked.
         """
         radius = group.attrs.get("tumbler_radius_m", self._root_attrs.get("tumbler_radius_m"))
         try:
@@ -546,11 +551,14 @@ class TrackWriter:
             r = np.sqrt(x * x + y * y + z * z)
             outside = r > limit
         if np.any(outside):
-            i = int(np.argmax(outside))
+            idx = tuple(int(v) for v in np.argwhere(outside)[0])
+            i = idx[0]
+            if set_group is not None:
+                what = f"{what}, track '{_set_names(set_group, what)[idx[1]]}'"
             raise TrackFileError(
-                f"{self.path}: track '{name}': sample {n_old + i} (t = {t[i]:g} s) at "
-                f"({x[i]:.6g}, {y[i]:.6g}, {z[i]:.6g}) m lies {r[i]:.6g} m from the centre, "
-                f"outside the tumbler (tumbler_radius_m = {float(radius):g} m + "
+                f"{self.path}: {what}: sample {n_old + i} (t = {t[i]:g} s) at "
+                f"({x[idx]:.6g}, {y[idx]:.6g}, {z[idx]:.6g}) m lies {r[idx]:.6g} m from the "
+                f"centre, outside the tumbler (tumbler_radius_m = {float(radius):g} m + "
                 f"{RADIUS_MARGIN_FRACTION:.0%}); {int(outside.sum())} sample(s) outside, "
                 f"nothing written: a wrong unit or a wrong radius")
 
@@ -562,6 +570,247 @@ class TrackWriter:
             except KeyError:
                 raise TrackFileError(f"{self.path}: no track '{name}'; create it first") from None
         return group
+
+
+    def _override_attrs(self, metadata, where) -> dict:
+        """Metadata given as a TrackMetadata (validated) or as a mapping of overrides."""
+        if isinstance(metadata, TrackMetadata):
+            return metadata.validate(where).to_attrs()
+        return dict(metadata or {})
+
+    def _set_members(self) -> dict:
+        """Track name -> set name, over the sets in the file (read once)."""
+        if self._members is None:
+            self._members = {}
+            for set_name, g in self._file.get("sets", {}).items():
+                for n in _set_names(g, f"{self.path}: set '{set_name}'"):
+                    self._members[n] = set_name
+        return self._members
+
+    # ------------------------------------------------------------ track sets
+    def create_set(self, name: str, track_names, metadata: TrackMetadata | Mapping | None = None,
+                   per_track: Mapping[str, np.ndarray] | None = None, columns=(),
+                   shared_columns=(), column_units: Mapping[str, str] | None = None, *,
+                   chunk_samples: int | None = None):
+        """Create an empty set of tracks sampled at the same times.
+
+        A set stores each column as one 2-D dataset, ``(n_samples, n_tracks)``, so a
+        simulation that tracks tens of thousands of particles writes one dataset per
+        column instead of a group per particle; every reader of this module returns a
+        set's tracks exactly as it returns tracks stored alone.
+
+        Parameters
+        ----------
+        name : str
+            Set name (letters, digits, ``_ . -``).
+        track_names : sequence of str
+            The tracks, strictly increasing (sorted, unique), none already in the file.
+        metadata : TrackMetadata or mapping, optional
+            Metadata shared by the set's tracks (overrides the file's).
+        per_track : mapping of str to array_like, optional
+            Metadata fields that differ between tracks, one value per track in
+            ``track_names`` order (e.g. ``{"tracer_diameter_m": d}``); override the
+            set's. Numeric, or ``extra.<key>`` strings.
+        columns : sequence of str
+            Optional columns beyond t, x, y, z, as for :meth:`create_track`.
+        shared_columns : sequence of str
+            Those of ``columns`` that hold one value per sample for the whole set
+            (e.g. ``frame``, the simulation step); stored 1-D like ``t``.
+        column_units : mapping, optional
+            Unit of each extra column.
+        chunk_samples : int, optional
+            HDF5 chunk length along time (default 4096); the chunk spans as many
+            tracks as keep it near 1 MB.
+        """
+        _check_name(name)
+        where = f"{self.path}: set '{name}'"
+        sets = self._file.require_group("sets")
+        if name in sets:
+            raise TrackFileError(f"{where} already exists")
+        names = [_check_name(n) for n in track_names]
+        if not names:
+            raise TrackFileError(f"{where}: a set needs at least one track")
+        if any(a >= b for a, b in zip(names, names[1:])):
+            raise TrackFileError(f"{where}: track names must be strictly increasing "
+                                 f"(sorted and unique)")
+        existing = set(self._tracks.keys())
+        taken = [n for n in names if n in existing or n in self._set_members()]
+        if taken:
+            raise TrackFileError(f"{where}: track '{taken[0]}' already exists")
+        spec = _column_spec(columns, column_units, where)
+        shared = {"t", *shared_columns}
+        if not shared <= set(spec) or shared & {"x", "y", "z"}:
+            raise TrackFileError(f"{where}: shared columns {sorted(shared - {'t'})} must be "
+                                 f"optional columns of the set")
+        attrs = self._override_attrs(metadata, where)
+        per_track = _per_track_columns(per_track, len(names), where)
+        _validate_set_metadata({**self._root_attrs, **attrs}, per_track, names, where)
+        group = sets.create_group(name)
+        self._file.attrs["format_version"] = FORMAT_VERSION   # a reader without sets refuses
+        for key, value in attrs.items():
+            group.attrs[key] = value
+        group.attrs["n_samples"] = 0
+        width = max(len(n) for n in names)
+        group.create_dataset("names", data=np.array(names, dtype=f"S{width}"),
+                             fletcher32=True)
+        meta = group.create_group("meta")
+        for key, values in per_track.items():
+            meta.create_dataset(key, data=values, fletcher32=True)
+        c = int(chunk_samples or _CHUNK)
+        c_tracks = max(1, min(len(names), _SET_CHUNK_BYTES // (8 * c)))
+        for col, (dtype, unit) in spec.items():
+            if col in shared:
+                ds = group.create_dataset(col, shape=(0,), maxshape=(None,), dtype=dtype,
+                                          chunks=(c,), fletcher32=True)
+            else:
+                ds = group.create_dataset(col, shape=(0, len(names)),
+                                          maxshape=(None, len(names)), dtype=dtype,
+                                          chunks=(c, c_tracks), fletcher32=True)
+            ds.attrs["unit"] = unit
+        for n in names:
+            self._set_members()[n] = name
+        self._file.flush()
+
+    def append_set(self, name: str, **columns):
+        """Append samples to every track of a set and commit them (two flushes).
+
+        ``t`` and the set's shared columns are 1-D, ``(k,)``; every other column is
+        ``(k, n_tracks)``, column ``j`` the samples of the set's track ``j``.
+        """
+        where = f"{self.path}: set '{name}'"
+        try:
+            group = self._file["sets"][name]
+        except KeyError:
+            raise TrackFileError(f"{where} does not exist; create it first") from None
+        n_tracks = len(group["names"])
+        expected = [c for c in group.keys() if c not in ("names", "meta")]
+        missing = [c for c in expected if c not in columns]
+        unknown = [c for c in columns if c not in expected]
+        if missing or unknown:
+            raise TrackFileError(f"{where}: append needs exactly the columns {sorted(expected)}; "
+                                 f"missing {missing}, unknown {unknown}")
+        arrays = {c: np.asarray(v) for c, v in columns.items()}
+        t = np.atleast_1d(arrays["t"]).astype(float)
+        k = t.size
+        for col, a in arrays.items():
+            shape = (k,) if group[col].ndim == 1 else (k, n_tracks)
+            if a.shape != shape:
+                raise TrackFileError(f"{where}: column '{col}' has shape {a.shape}; expected "
+                                     f"{shape}")
+        if k == 0:
+            return
+        n_old = _n_samples(group.attrs, where)
+        last = float(group["t"][n_old - 1]) if n_old else None
+        if np.any(~np.isfinite(t)) or np.any(np.diff(t) <= 0) or \
+                (last is not None and t[0] <= last):
+            raise TrackFileError(f"{where}: 't' must be finite and strictly increasing "
+                                 f"across appends")
+        self._check_inside(f"set '{name}'", group, arrays, t, n_old, set_group=group)
+        for col, a in arrays.items():
+            ds = group[col]
+            ds.resize((n_old + k,) + ds.shape[1:])
+            ds[n_old:] = a.astype(ds.dtype, copy=False)
+        self._file.flush()
+        group.attrs["n_samples"] = n_old + k
+        self._file.flush()
+
+    def set_names(self) -> list[str]:
+        """Names of the track sets in the file."""
+        return sorted(self._file.get("sets", {}).keys())
+
+    def truncate(self, counts: Mapping):
+        """Cut the file back to committed counts (:func:`committed_counts`).
+
+        Tracks and sets absent from ``counts`` are deleted; the others keep their first
+        ``n`` samples. Used by a simulation resumed from a checkpoint.
+        """
+        keep_tracks = dict(counts.get("tracks", {}))
+        keep_sets = dict(counts.get("sets", {}))
+        for name in list(self._tracks.keys()):
+            if name not in keep_tracks:
+                del self._tracks[name]
+                continue
+            group, n = self._tracks[name], int(keep_tracks[name])
+            for col in group.keys():
+                group[col].resize((n,))
+            group.attrs["n_samples"] = n
+        sets = self._file.get("sets", {})
+        for name in list(sets.keys()):
+            if name not in keep_sets:
+                del sets[name]
+                continue
+            group, n = sets[name], int(keep_sets[name])
+            for col in group.keys():
+                if col not in ("names", "meta"):
+                    group[col].resize((n,) + group[col].shape[1:])
+            group.attrs["n_samples"] = n
+        self._groups, self._last_t, self._columns, self._members = {}, {}, {}, None
+        self._file.flush()
+
+
+def _column_spec(columns, column_units, where) -> dict:
+    """Dtype and unit of t, x, y, z and each optional column."""
+    column_units = dict(column_units or {})
+    spec = {col: (np.float64, _REQUIRED_UNITS[col]) for col in REQUIRED_COLUMNS}
+    for col in columns:
+        if col in REQUIRED_COLUMNS:
+            continue
+        if col in OPTIONAL_COLUMNS:
+            spec[col] = OPTIONAL_COLUMNS[col]
+        elif col in column_units:
+            _check_name(col)
+            spec[col] = (np.float64, column_units[col])
+        else:
+            raise TrackFileError(f"{where}: column '{col}' is not a known optional column "
+                                 f"and has no unit in column_units")
+    return spec
+
+
+def _per_track_columns(per_track, n_tracks, where) -> dict:
+    """Per-track metadata as 1-D arrays of length ``n_tracks``, checked."""
+    out = {}
+    for key, values in (per_track or {}).items():
+        a = np.asarray(values)
+        if a.shape != (n_tracks,):
+            raise TrackFileError(f"{where}: per-track metadata '{key}' has shape {a.shape}; "
+                                 f"expected ({n_tracks},), one value per track")
+        if a.dtype.kind == "U":
+            a = a.astype("S")
+        if a.dtype.kind not in "biufS":
+            raise TrackFileError(f"{where}: per-track metadata '{key}' has dtype {a.dtype}; "
+                                 f"expected numbers or strings")
+        out[key] = a
+    return out
+
+
+def _validate_set_metadata(attrs, per_track, names, where):
+    """Every track's effective metadata must validate.
+
+    The rules are bounds and equalities on each field, so the tracks holding each
+    per-track field's smallest and largest value (a NaN is the smallest: ``argmin``
+    finds it) and each distinct string decide them all; those are validated in full.
+    """
+    rows = {0}
+    for values in per_track.values():
+        if values.dtype.kind == "S":
+            rows.update(np.unique(values, return_index=True)[1].tolist())
+        else:
+            rows.update((int(np.argmin(values)), int(np.argmax(values))))
+    for j in sorted(rows):
+        row = {k: _scalar(v[j]) for k, v in per_track.items()}
+        TrackMetadata.from_attrs({**attrs, **row}, f"{where}: track '{names[j]}'")
+
+
+def _set_names(group, where) -> list[str]:
+    """The track names of a set, checked."""
+    if "names" not in group:
+        raise TrackFileError(f"{where}: dataset 'names' is missing")
+    try:
+        raw = group["names"][()]
+    except OSError as exc:
+        raise TrackFileError(f"{where}: dataset 'names' cannot be read (file damaged: "
+                             f"{_reason(exc)})") from None
+    return [n.decode() if isinstance(n, bytes) else str(n) for n in np.atleast_1d(raw)]
 
 
 def write_track(path, name: str, data, metadata: TrackMetadata, mode: str = "w",
@@ -597,30 +846,55 @@ def _check_format(f, path):
         raise TrackFileError(f"{path}: group '/tracks' is missing")
 
 
+def _catalog(f, path) -> dict:
+    """Track name -> the name of the set holding it (None for a track stored alone)."""
+    catalog = {name: None for name in f["tracks"].keys()}
+    for set_name, group in f.get("sets", {}).items():
+        for name in _set_names(group, f"{path}: set '{set_name}'"):
+            if name in catalog:
+                other = "a track group" if catalog[name] is None else f"set '{catalog[name]}'"
+                raise TrackFileError(f"{path}: track '{name}' is stored twice, in set "
+                                     f"'{set_name}' and in {other} (file damaged)")
+            catalog[name] = set_name
+    return catalog
+
+
 def list_tracks(path) -> list[str]:
-    """Names of the tracks in a file, in creation-independent sorted order."""
+    """Names of the tracks in a file (alone or in sets), in sorted order."""
     with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
-        return sorted(f["tracks"].keys())
+        return sorted(_catalog(f, path))
+
+
+def list_sets(path) -> dict[str, list[str]]:
+    """The file's track sets: set name -> its track names (empty for a file without)."""
+    with _open(path, "r") as f, _damage_as_error(path):
+        _check_format(f, path)
+        return {name: _set_names(g, f"{path}: set '{name}'")
+                for name, g in sorted(f.get("sets", {}).items())}
 
 
 def read_metadata(path, name: str | None = None) -> TrackMetadata:
     """Metadata of one track (default: the only or first track)."""
     with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
-        name = _pick(f, path, name)
+        catalog = _catalog(f, path)
+        name = _pick(catalog, path, name)
+        if catalog[name] is not None:
+            return _SetReader(f, path, catalog[name], dict(f.attrs)).metadata(name)
         attrs = dict(f.attrs)
         attrs.update(f["tracks"][name].attrs)
+        attrs.pop("n_samples", None)
         return TrackMetadata.from_attrs(attrs, f"{path}: track '{name}'")
 
 
-def _pick(f, path, name):
-    names = sorted(f["tracks"].keys())
+def _pick(catalog, path, name):
+    names = sorted(catalog)
     if not names:
         raise TrackFileError(f"{path}: the file holds no tracks")
     if name is None:
         return names[0]
-    if name not in f["tracks"]:
+    if name not in catalog:
         raise TrackFileError(f"{path}: no track '{name}' (tracks: {', '.join(names[:10])}"
                              f"{', ...' if len(names) > 10 else ''})")
     return name
@@ -662,6 +936,32 @@ def _read_column(ds, n, where, col):
         raise TrackFileError(f"{where}: column '{col}' cannot be read ({_reason(exc)})") from None
 
 
+def _check_column(group, col, n, where, ndim=(1,)):
+    """The dataset of column ``col``: present, of an allowed rank, long enough, right dtype."""
+    if col not in group:
+        raise TrackFileError(f"{where}: required column '{col}' is missing")
+    ds = group[col]
+    if not hasattr(ds, "dtype"):
+        raise TrackFileError(f"{where}: '{col}' is a group, expected a column")
+    if ds.ndim not in ndim:
+        raise TrackFileError(f"{where}: column '{col}' must be {' or '.join(f'{d}-D' for d in ndim)}; "
+                             f"has shape {ds.shape}")
+    if ds.shape[0] < n:
+        raise TrackFileError(f"{where}: column '{col}' holds {ds.shape[0]} samples but "
+                             f"n_samples says {n} (file damaged)")
+    expected_dtype = OPTIONAL_COLUMNS.get(col, (np.float64, None))[0]
+    kind = np.dtype(expected_dtype).kind
+    if ds.dtype.kind != kind and not (kind in "iu" and ds.dtype.kind in "iu"):
+        raise TrackFileError(f"{where}: column '{col}' has dtype {ds.dtype}, expected "
+                             f"{np.dtype(expected_dtype)}")
+    return ds
+
+
+def _unit(ds) -> str:
+    unit = ds.attrs.get("unit", "")
+    return unit.decode() if isinstance(unit, bytes) else str(unit)
+
+
 def _read_group(f, path, name, file_attrs=None) -> Track:
     group = f["tracks"][name]
     where = f"{path}: track '{name}'"
@@ -672,30 +972,142 @@ def _read_group(f, path, name, file_attrs=None) -> Track:
     meta = TrackMetadata.from_attrs({k: v for k, v in attrs.items() if k != "n_samples"}, where)
     data, units = {}, {}
     for col in list(REQUIRED_COLUMNS) + sorted(set(group.keys()) - set(REQUIRED_COLUMNS)):
-        if col not in group:
-            raise TrackFileError(f"{where}: required column '{col}' is missing")
-        ds = group[col]
-        if not hasattr(ds, "dtype"):
-            raise TrackFileError(f"{where}: '{col}' is a group, expected a column")
-        if ds.ndim != 1:
-            raise TrackFileError(f"{where}: column '{col}' must be 1-D; has shape {ds.shape}")
-        if ds.shape[0] < n:
-            raise TrackFileError(f"{where}: column '{col}' holds {ds.shape[0]} samples but "
-                                 f"n_samples says {n} (file damaged)")
-        expected_dtype = OPTIONAL_COLUMNS.get(col, (np.float64, None))[0]
-        kind = np.dtype(expected_dtype).kind
-        if ds.dtype.kind != kind and not (kind in "iu" and ds.dtype.kind in "iu"):
-            raise TrackFileError(f"{where}: column '{col}' has dtype {ds.dtype}, expected "
-                                 f"{np.dtype(expected_dtype)}")
+        ds = _check_column(group, col, n, where)
         data[col] = _read_column(ds, n, where, col)
-        unit = ds.attrs.get("unit", "")
-        units[col] = unit.decode() if isinstance(unit, bytes) else str(unit)
+        units[col] = _unit(ds)
     _validate_samples(data, where, meta)
     return Track(name=name, data=pd.DataFrame(data), meta=meta, units=units)
 
 
-def _validate_samples(data, where, meta=None):
-    t = data["t"]
+class _SetReader:
+    """Reads the tracks of one set, a block of tracks at a time.
+
+    The shared columns (``t`` and e.g. ``frame``) are read once; the 2-D columns in
+    blocks of whole chunks across tracks, so iterating over a set of tens of thousands of
+    tracks reads each chunk once.
+    """
+
+    #: A block's size: about this many values per 2-D column.
+    BLOCK_VALUES = 1 << 20
+
+    def __init__(self, f, path, set_name, file_attrs):
+        group = f["sets"][set_name]
+        self.path, self.where = path, f"{path}: set '{set_name}'"
+        self.names = _set_names(group, self.where)
+        self.index = {name: j for j, name in enumerate(self.names)}
+        set_attrs = dict(group.attrs)
+        self.n = _n_samples(set_attrs, self.where)
+        set_attrs.pop("n_samples")
+        self.attrs = {**dict(file_attrs), **set_attrs}
+        m = len(self.names)
+        self.per_track = {}
+        for key, ds in group.get("meta", {}).items():
+            if ds.shape != (m,):
+                raise TrackFileError(f"{self.where}: per-track metadata '{key}' has shape "
+                                     f"{ds.shape}; expected ({m},) (file damaged)")
+            self.per_track[key] = _read_column(ds, m, self.where, f"meta/{key}")
+        cols = [c for c in group.keys() if c not in ("names", "meta")]
+        self.shared, self.wide, self.units = {}, {}, {}
+        for col in list(REQUIRED_COLUMNS) + sorted(set(cols) - set(REQUIRED_COLUMNS)):
+            ndim = (1,) if col == "t" else (2,) if col in ("x", "y", "z") else (1, 2)
+            ds = _check_column(group, col, self.n, self.where, ndim)
+            if ds.ndim == 2 and ds.shape[1] != m:
+                raise TrackFileError(f"{self.where}: column '{col}' has {ds.shape[1]} tracks; "
+                                     f"expected {m} (file damaged)")
+            self.units[col] = _unit(ds)
+            if ds.ndim == 1:
+                self.shared[col] = _read_column(ds, self.n, self.where, col)
+            else:
+                self.wide[col] = ds
+        width = next(iter(self.wide.values())).chunks[1] if self.wide else 1
+        self.block_tracks = max(width, self.BLOCK_VALUES // max(self.n, 1) // width * width)
+        self._block = (0, 0, {})
+        row0 = {key: _scalar(values[0]) for key, values in self.per_track.items()}
+        self.base = TrackMetadata.from_attrs({**self.attrs, **row0},
+                                             f"{path}: track '{self.names[0]}'")
+        _validate_times(self.shared["t"], self.where)
+
+    def metadata(self, name) -> TrackMetadata:
+        """The track's metadata: the set's, updated with its per-track fields."""
+        j = self.index[name]
+        changes, extra = {}, None
+        for key, values in self.per_track.items():
+            if key.startswith("extra."):
+                extra = dict(self.base.extra) if extra is None else extra
+                extra[key[6:]] = _scalar(values[j])
+            elif key in _METADATA_FIELDS:
+                changes[key] = _scalar(values[j])
+        if extra is not None:
+            changes["extra"] = extra
+        meta = dataclasses.replace(self.base, **changes)
+        return meta.validate(f"{self.path}: track '{name}'") if changes else meta
+
+    def track(self, name, whole_block=True) -> Track:
+        """One track, validated; its block of tracks read (and kept) if not yet."""
+        j = self.index[name]
+        j0, j1, block = self._block
+        if not j0 <= j < j1:
+            j0 = j - j % self.block_tracks if whole_block else j
+            j1 = min(len(self.names), j0 + self.block_tracks) if whole_block else j + 1
+            block = {col: self._read_block(ds, col, j0, j1) for col, ds in self.wide.items()}
+            self._validate_block(block, j0)
+            self._block = (j0, j1, block)
+        data = {col: self.shared[col] if col in self.shared
+                else np.ascontiguousarray(block[col][:, j - j0]) for col in self.units}
+        return Track(name=name, data=pd.DataFrame(data, copy=False),
+                     meta=self.metadata(name), units=dict(self.units))
+
+    def _read_block(self, ds, col, j0, j1):
+        try:
+            return ds[:self.n, j0:j1]
+        except OSError as exc:
+            raise TrackFileError(f"{self.where}: column '{col}', tracks {self.names[j0]}.."
+                                 f"{self.names[j1 - 1]} cannot be read (file damaged: "
+                                 f"{_reason(exc)})") from None
+
+    def _validate_block(self, block, j0):
+        """Positions of a block of tracks: NaN only where lost, inside the tumbler."""
+        t = self.shared["t"]
+        flags = block.get("flags", self.shared.get("flags"))
+        lost = np.zeros((self.n, 1), bool) if flags is None else \
+            (np.asarray(flags).astype(np.int64) & FLAG_LOST) != 0
+        if lost.ndim == 1:
+            lost = lost[:, None]
+        for col in ("x", "y", "z"):
+            bad = ~np.isfinite(block[col]) & ~lost
+            if np.any(bad):
+                i, k = (int(v) for v in np.argwhere(bad)[0])
+                raise TrackFileError(f"{self.path}: track '{self.names[j0 + k]}': column "
+                                     f"'{col}' is NaN at sample {i} (t = {t[i]:g} s) without "
+                                     f"the 'lost' flag")
+        limit = (1.0 + RADIUS_MARGIN_FRACTION) * self.base.tumbler_radius_m
+        x, y, z = block["x"], block["y"], block["z"]
+        with np.errstate(invalid="ignore"):
+            r = np.sqrt(x * x + y * y + z * z)
+            outside = r > limit
+        if np.any(outside):
+            i, k = (int(v) for v in np.argwhere(outside)[0])
+            raise TrackFileError(
+                f"{self.path}: track '{self.names[j0 + k]}': sample {i} (t = {t[i]:g} s): "
+                f"the position ({x[i, k]:.6g}, {y[i, k]:.6g}, {z[i, k]:.6g}) m lies "
+                f"{r[i, k]:.6g} m from the centre, outside the tumbler (tumbler_radius_m = "
+                f"{self.base.tumbler_radius_m:g} m + {RADIUS_MARGIN_FRACTION:.0%}); "
+                f"{int(outside.sum())} sample(s) outside: a damaged sample, a wrong unit "
+                f"or a wrong radius")
+
+
+_METADATA_FIELDS = {f.name for f in dataclasses.fields(TrackMetadata)} - {"extra"}
+
+
+def _scalar(value):
+    """A stored value as a Python scalar (bytes decoded)."""
+    if isinstance(value, bytes):
+        return value.decode()
+    return value.item() if isinstance(value, np.generic) else value
+
+
+def _validate_times(t, where):
+    """Times must be finite and strictly increasing."""
     if np.any(~np.isfinite(t)):
         i = int(np.argmax(~np.isfinite(t)))
         raise TrackFileError(f"{where}: column 't' is {t[i]} at sample {i}; expected finite "
@@ -704,6 +1116,11 @@ def _validate_samples(data, where, meta=None):
         i = int(np.argmax(np.diff(t) <= 0))
         raise TrackFileError(f"{where}: column 't' is not strictly increasing at sample {i + 1} "
                              f"({t[i]:.9g} s, then {t[i + 1]:.9g} s)")
+
+
+def _validate_samples(data, where, meta=None):
+    t = data["t"]
+    _validate_times(t, where)
     lost = np.zeros(t.shape, bool)
     if "flags" in data:
         lost = (data["flags"].astype(np.int64) & FLAG_LOST) != 0
@@ -742,19 +1159,35 @@ def read_track(path, name: str | None = None) -> Track:
     """
     with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
-        return _read_group(f, path, _pick(f, path, name))
+        catalog = _catalog(f, path)
+        name = _pick(catalog, path, name)
+        if catalog[name] is not None:
+            reader = _SetReader(f, path, catalog[name], dict(f.attrs))
+            return reader.track(name, whole_block=False)
+        return _read_group(f, path, name)
 
 
 def iter_tracks(path) -> Iterator[Track]:
-    """Yield every track of a file in name order, one at a time."""
+    """Yield every track of a file in name order, one at a time.
+
+    Tracks stored in sets are read a block of tracks at a time (a few tens of MB), so
+    a file of tens of thousands of tracks streams without holding them all.
+    """
     with _open(path, "r") as f:
         with _damage_as_error(path):
             _check_format(f, path)
             file_attrs = dict(f.attrs)          # read once, not once per track
-            names = sorted(f["tracks"].keys())
-        for name in names:
+            catalog = _catalog(f, path)
+        readers = {}
+        for name in sorted(catalog):
+            set_name = catalog[name]
             with _damage_as_error(path, f"{path}: track '{name}'"):
-                track = _read_group(f, path, name, file_attrs)
+                if set_name is None:
+                    track = _read_group(f, path, name, file_attrs)
+                else:
+                    if set_name not in readers:
+                        readers[set_name] = _SetReader(f, path, set_name, file_attrs)
+                    track = readers[set_name].track(name)
             yield track
 
 
@@ -763,13 +1196,20 @@ def read_tracks(path) -> dict[str, Track]:
     return {tr.name: tr for tr in iter_tracks(path)}
 
 
+def _span(ds, n, where):
+    first, last = (float(ds[0]), float(ds[n - 1])) if n else (math.nan, math.nan)
+    if n and not (math.isfinite(first) and math.isfinite(last) and first <= last):
+        raise TrackFileError(f"{where}: column 't' runs from {first} to {last} s")
+    return first, last, n
+
+
 def time_spans(path) -> dict[str, tuple[float, float, int]]:
     """First and last time [s] and sample count of every track, without reading the tracks.
 
-    Reads two values per track, so it answers "how far did this run get" without reading
-    the samples (4.5 s for a file of 7,698 tracks of 81 samples, where reading them all
-    takes about 40 s); the samples themselves are not validated (use :func:`read_track`
-    for that).
+    Reads two values per track (per set for the tracks of a set), so it answers "how far
+    did this run get" without reading the samples (4.5 s for a file of 7,698 tracks of 81
+    samples stored alone, where reading them all takes about 40 s); the samples themselves
+    are not validated (use :func:`read_track` for that).
 
     Returns
     -------
@@ -780,21 +1220,81 @@ def time_spans(path) -> dict[str, tuple[float, float, int]]:
     spans = {}
     with _open(path, "r") as f, _damage_as_error(path):
         _check_format(f, path)
-        for name in sorted(f["tracks"].keys()):
-            group = f["tracks"][name]
+        for name, group in f["tracks"].items():
             where = f"{path}: track '{name}'"
             n = _n_samples(group.attrs, where)
-            if "t" not in group:
-                raise TrackFileError(f"{where}: required column 't' is missing")
-            ds = group["t"]
-            if ds.ndim != 1 or ds.shape[0] < n:
-                raise TrackFileError(f"{where}: column 't' holds {ds.shape} samples but "
-                                     f"n_samples says {n} (file damaged)")
-            first, last = (float(ds[0]), float(ds[n - 1])) if n else (math.nan, math.nan)
-            if n and not (math.isfinite(first) and math.isfinite(last) and first <= last):
-                raise TrackFileError(f"{where}: column 't' runs from {first} to {last} s")
-            spans[name] = (first, last, n)
-    return spans
+            spans[name] = _span(_check_column(group, "t", n, where), n, where)
+        for set_name, group in f.get("sets", {}).items():
+            where = f"{path}: set '{set_name}'"
+            n = _n_samples(group.attrs, where)
+            span = _span(_check_column(group, "t", n, where), n, where)
+            for name in _set_names(group, where):
+                spans[name] = span
+    return dict(sorted(spans.items()))
+
+
+@dataclass
+class TrackSet:
+    """A set's tracks as arrays (for programs that handle them together).
+
+    Attributes
+    ----------
+    name : str
+    names : list of str
+        The tracks, in column order.
+    metadata : dict
+        The set's metadata attributes (overrides of the file's).
+    per_track : dict of str to ndarray
+        Metadata that differs between tracks, ``(m,)`` each.
+    shared : dict of str to ndarray
+        ``t`` [s] and the shared optional columns, ``(n,)`` each.
+    columns : dict of str to ndarray
+        ``x``, ``y``, ``z`` [m] and the other columns, ``(n, m)`` each.
+    units : dict
+        Unit of every column.
+    """
+
+    name: str
+    names: list
+    metadata: dict
+    per_track: dict
+    shared: dict
+    columns: dict
+    units: dict
+
+
+def read_set(path, name: str) -> TrackSet:
+    """Read and validate one track set whole (see :func:`list_sets`)."""
+    with _open(path, "r") as f, _damage_as_error(path):
+        _check_format(f, path)
+        if name not in f.get("sets", {}):
+            raise TrackFileError(f"{path}: no track set '{name}' (sets: "
+                                 f"{', '.join(sorted(f.get('sets', {}).keys())) or 'none'})")
+        reader = _SetReader(f, path, name, dict(f.attrs))
+        columns = {col: reader._read_block(ds, col, 0, len(reader.names))
+                   for col, ds in reader.wide.items()}
+        reader._validate_block(columns, 0)
+        metadata = {k: v for k, v in f["sets"][name].attrs.items() if k != "n_samples"}
+        return TrackSet(name=name, names=reader.names, metadata=metadata,
+                        per_track=reader.per_track, shared=reader.shared, columns=columns,
+                        units=reader.units)
+
+
+def committed_counts(path) -> dict:
+    """Samples committed per track stored alone and per set.
+
+    Returns
+    -------
+    dict
+        ``{"tracks": {name: n}, "sets": {set name: n}}``: what
+        :meth:`TrackWriter.truncate` cuts a file back to.
+    """
+    with _open(path, "r") as f, _damage_as_error(path):
+        _check_format(f, path)
+        return {"tracks": {name: _n_samples(g.attrs, f"{path}: track '{name}'")
+                           for name, g in f["tracks"].items()},
+                "sets": {name: _n_samples(g.attrs, f"{path}: set '{name}'")
+                         for name, g in f.get("sets", {}).items()}}
 
 
 def metadata_to_json(meta: TrackMetadata) -> str:
