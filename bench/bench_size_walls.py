@@ -20,15 +20,16 @@ Three measurements, each in child processes of this command:
   is built in one process and the three passes of a step (drift at dt = 0, pair pass, gather
   and kick: ``bench_kernels.pass_calls``; frozen state, no rebuild) are called in turn, engine
   after engine, ``--rounds`` times; each round's CPU time (``time.process_time``) and wall time
-  per particle-step is divided by the single tumbler's of the same round, and medians with
-  quartiles are printed, with listed pairs, bed-bed and wall contacts per particle;
+  per particle-step is divided by the single tumbler's of the same round (each round calls
+  the engines in its own random order), and medians with quartiles are printed, with listed
+  pairs, bed-bed and wall contacts per particle;
 * **peak memory** (one child per size and wall): the engine built from the checkpoint's
   state and stepped ``--mem-steps`` real steps (``Engine.run``, the paper's law, 15 rpm), then
   the child's ``VmHWM`` (peak resident set) from ``/proc/self/status``, against a baseline
   child (imports, kernels loaded, a 500-particle engine stepped);
 * **the 0.25 mm rough wall** (``--fine``, one child): ``sim.roughwall``'s 1.1-million-particle
-  wall of the 14 cm sphere, the smooth unit's bed (7,698 beds of 4 mm) stepped against it
-  (peak memory, cost per step); then, in one process, that engine against one whose wall
+  wall of the 14 cm sphere, a small bed (``--fine-bed`` beds of the smooth unit nearest the
+  sphere's lowest point) stepped against it (peak memory, cost per step); then, in one process, that engine against one whose wall
   is only the patch of the same wall particles within ``--patch-m`` of the bed, interleaved:
   rebuilds (``Engine._rebuild``, i.e. the wall grid's cell lookup) and frozen steps, per bed
   particle. If the lookup scaled with the wall's particle count, the full wall would cost more
@@ -177,8 +178,10 @@ def interleave(calls_of, rounds, budget):
     steps = [max(2, int(round(budget / n))) for n, _ in calls_of]
     cpu = np.empty((rounds, len(calls_of)))
     wall = np.empty_like(cpu)
-    for r in range(rounds):
-        for e, (n, calls) in enumerate(calls_of):
+    rng = np.random.default_rng(0)
+    for r in range(rounds):   # each round in its own order: no engine always first
+        for e in rng.permutation(len(calls_of)):
+            n, calls = calls_of[e]
             c0, w0 = time.process_time(), time.perf_counter()
             for _ in range(steps[e]):
                 for call in calls:
@@ -235,6 +238,10 @@ def job_fine(args, job):
     state = read_state(args.smooth)
     scene = scene_of(scene_path(args, "smooth"))
     omega, radius = scene.tumbler.omega_rad_s, scene.tumbler.radius_m
+    if args.fine_bed:   # the beds nearest the sphere's lowest point: a small patch of wall
+        low = np.argsort(np.sum((state["pos"] - [0.0, 0.0, -radius]) ** 2, axis=1))
+        keep = np.sort(low[:args.fine_bed])
+        state = dict(state, **{k: state[k][keep] for k in ("pos", "vel", "angv", "rad", "rho")})
     t0 = time.perf_counter()
     centres = rough_wall_centres(radius, FINE_WALL_D_M, bed_radius_m=float(state["rad"].min()))
     gen_s = time.perf_counter() - t0
@@ -323,7 +330,7 @@ def print_timing(res, memory):
     print(f"\n### Interleaved, {t} thread{'s' if t > 1 else ''}, {res['rounds']} rounds "
           f"(load average {res['load'][0]:.2f} -> {res['load'][1]:.2f})\n")
     print("| wall | system | beds | wall particles | listed pairs, bed-bed contacts, wall "
-          "contacts per bed | M particle-steps per CPU-s | CPU ns per particle-step | "
+          "contacts per bed | M particle-steps per CPU-s (per wall-s) | CPU ns per particle-step | "
           "cost / 1 copy's, same round | cost / 1 copy's without wall contacts | "
           "peak memory [MiB] (above baseline) |")
     print("| --- | --- | --- | --- | --- | --- | --- | --- | --- | --- |")
@@ -333,7 +340,8 @@ def print_timing(res, memory):
         mem = memory.get(f"{row['wall']}:{row['k']}") if "no wall" not in row["label"] else None
         mem_s = f"{mem['peak_mib']:.0f} (+{mem['peak_mib'] - base:.0f})" if mem else ""
         print(f"| {row['wall']} | {row['label']} | {row['n_bed']:,} | {row['n_wall']:,} | "
-              f"{pp[0]:.2f}, {pp[1]:.2f}, {pp[2]:.3f} | {1e3 / row['cpu_ns']:.2f} | "
+              f"{pp[0]:.2f}, {pp[1]:.2f}, {pp[2]:.3f} | {1e3 / row['cpu_ns']:.2f} "
+              f"({1e3 / row['wall_ns']:.2f}) | "
               f"{row['cpu_ns']:.0f} | {q(row['ratio'])} | {q(row['ratio_like'])} | {mem_s} |")
 
 
@@ -347,12 +355,16 @@ def main(argv=None):
     parser.add_argument("--copies", type=int, nargs="+", default=[1, 3, 8, 32])
     parser.add_argument("--spacing-m", type=float, default=0.2)
     parser.add_argument("--threads", type=int, nargs="*", default=[1])
-    parser.add_argument("--rounds", type=int, default=7)
-    parser.add_argument("--particle-steps", type=float, default=2e6,
+    parser.add_argument("--rounds", type=int, default=21)
+    parser.add_argument("--particle-steps", type=float, default=7e5,
                         help="particle-steps per engine and round")
     parser.add_argument("--mem-steps", type=int, default=20)
     parser.add_argument("--fine", action="store_true", help="also the 0.25 mm wall")
-    parser.add_argument("--patch-m", type=float, default=0.004)
+    parser.add_argument("--patch-m", type=float, default=0.004,
+                        help="the patch: wall particles this close to a bed centre [m]")
+    parser.add_argument("--fine-bed", type=int, default=2000,
+                        help="beds against the 0.25 mm wall: those nearest its lowest point "
+                             "(0: the whole bed)")
     parser.add_argument("--no-memory", action="store_true")
     parser.add_argument("--json", help="write every result here")
     parser.add_argument("--job", help=argparse.SUPPRESS)
