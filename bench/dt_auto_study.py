@@ -23,10 +23,9 @@ sys.path.insert(0, str(Path(__file__).resolve().parents[1]))   # the tree, not a
 
 
 def _scene_tracers(path):
-    import h5py
+    from tumblerlab.trackfile import list_tracks
 
-    with h5py.File(path, "r") as f:
-        return sorted(k for k in f["tracks"].keys() if not k.startswith("bed_"))
+    return [k for k in list_tracks(path) if not k.startswith("bed_")]
 
 
 def main(argv=None):

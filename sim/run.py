@@ -487,13 +487,15 @@ class Run:
     def _declare_tracks(self, part_samples=None):
         """Declare the tracer and bed-particle track sets of the rotation in the output.
 
-        Their HDF5 chunks hold the whole rotation's samples (at most 4096), or
+        The tracers' HDF5 chunks hold the whole rotation's samples (at most 4096), or
         ``part_samples`` for a part continued from a checkpoint, which holds only a
-        session's stretch.
+        session's stretch. The beds' hold at most :data:`PART_CHUNK_SAMPLES` along time
+        (and as many beds as make 1 MB): chunks of a 25 s run's 501 samples would
+        reserve 1.5 GB for the first sample of 61,586 beds, whatever the run's length.
         """
         sc = self.scene
         n_tr = sc.time.duration_s / sc.output.tracer_interval_s + 1
-        n_bt = sc.time.duration_s / sc.output.bed_track_interval_s + 1
+        n_bt = min(sc.time.duration_s / sc.output.bed_track_interval_s + 1, PART_CHUNK_SAMPLES)
         if part_samples is not None:
             n_tr, n_bt = min(n_tr, part_samples), min(n_bt, part_samples)
         for set_name, expected in (("tracers", n_tr), ("beds", n_bt)):
