@@ -245,12 +245,13 @@ def test_window_only_path_tracks_like_the_whole_frame_reference(top15, tmp_path)
 
 
 def test_cheap_post_pass_tracks_like_the_reference(top15, tmp_path):
-    """The stages after the pass made cheap (the flowing-layer passage searched coarse to
-    fine, the rigid-rotation fits with analytic Jacobians) against the reference
-    (``reference_post_pass``: the whole passage grid, finite-difference Jacobians), on
-    an independent recording with flowing-layer passages: the same frames found, the
-    same passages and segments, positions within 0.05 px and 0.1 mm (measured: equal
-    to 1e-8 px on the bench's recordings), in less CPU time."""
+    """The stages after the pass made cheap (the flowing-layer passage grid's paths and
+    scores by numba kernels, the rigid-rotation fits with analytic Jacobians) against the
+    reference (``reference_post_pass``: numpy arrays, finite-difference Jacobians), on an
+    independent recording with flowing-layer passages: the same frames found, the same
+    passages, segments and flags, positions within 0.05 px and 0.1 mm and errors within
+    1 % (measured on the bench's recordings: positions equal to 1e-8 px, errors to 2e-8
+    relative), in less CPU time."""
     import time
 
     rec, res, d = top15
@@ -272,6 +273,10 @@ def test_cheap_post_pass_tracks_like_the_reference(top15, tmp_path):
     dxyz = np.linalg.norm(np.column_stack([cf[k][ff] - cr[k][ff] for k in "xyz"]), axis=1)
     assert duv.max() < 0.05 and dxyz.max() < 1e-4, (duv.max(), dxyz.max())
     assert np.array_equal(cf["fixed_bed"], cr["fixed_bed"])
+    assert np.array_equal(cf["flags"], cr["flags"])
+    for k in ("sigma_x", "sigma_y", "sigma_z"):
+        rel = np.abs(cf[k][ff] - cr[k][ff]) / cr[k][ff]
+        assert rel.max() < 0.01, (k, rel.max())
     assert c1 - c0 < c2 - c1, (c1 - c0, c2 - c1)
 
 

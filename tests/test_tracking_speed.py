@@ -149,3 +149,59 @@ def test_projected_run_equals_projecting_each_point():
     un, wn = g.project(pn)
     np.testing.assert_allclose(_projected_run(g.principal_point, ue, we, un, wn, f), ref,
                                rtol=0, atol=1e-9)
+
+
+def _arc(rho_m, phi0_rad, omega_rad_s, x0_m=0.004):
+    return dict(x0_m=x0_m, rho_m=rho_m, phi0_rad=phi0_rad, t_ref_s=0.0, omega_rad_s=omega_rad_s)
+
+
+def test_passage_kernels_equal_the_numpy_reference():
+    """The passage search's numba paths (``fast=True``) and response means against the
+    numpy versions they replace (``layer_trail_paths(fast=False)``, ``sample_response``),
+    on a grid with runs, arcs before the exit and after the entry, dips and points
+    outside the response map."""
+    from tracking._layer_kernels import mean_response, points_box
+    from tracking.geometry import paper_like_geometry
+    from tracking.motion import layer_trail_paths, sample_response
+
+    g = paper_like_geometry(principal_point_px=(400.0, 620.0))
+    a, b = _arc(0.05, -2.0, 0.68), _arc(0.045, -2.9, 0.68, x0_m=-0.002)
+    args = (g, a, b, np.linspace(0.1, 0.5, 7), np.linspace(0.6, 1.1, 7), np.linspace(-20, 20, 5),
+            np.linspace(0.0, 1.2, 31))
+    ref, combos, ends = layer_trail_paths(*args, max_speed_m_s=2.3)
+    fast, combos_f, ends_f = layer_trail_paths(*args, max_speed_m_s=2.3, fast=True)
+    assert len(combos) > 20 and np.array_equal(combos, combos_f) and np.array_equal(ends, ends_f)
+    np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
+    uv = ref.reshape(len(combos), 1, 31, 2)
+    pts = uv[:, 0, :12].reshape(-1, 2)
+    np.testing.assert_array_equal(points_box(uv, 12)[0], np.r_[pts.min(axis=0), pts.max(axis=0)])
+    rng = np.random.default_rng(5)
+    lo = np.floor(pts.min(axis=0)).astype(int)
+    resp = rng.normal(0, 1, (60, 90)).astype(np.float32)     # covers part of the points only
+    origin = (lo[1] + 10, lo[0] + 10)
+    want = np.mean(sample_response(resp, origin, uv[:, 0, :12]), axis=1)
+    got = mean_response(resp.astype(np.float64), float(origin[0]), float(origin[1]),
+                        np.ascontiguousarray(uv[:, 0]), 12)
+    np.testing.assert_allclose(got, want, rtol=0, atol=1e-12)
+
+
+def test_arc_jacobian_equals_finite_differences():
+    """``motion.arc_jacobian`` (the rigid-rotation fits' analytic Jacobian) against
+    central differences of ``Geometry.project``, off-centre principal point, top and
+    oblique beams."""
+    from tracking.geometry import paper_like_geometry
+    from tracking.motion import _circle, arc_jacobian
+
+    for beam in ((0.0, 0.0, -1.0), (0.3, 0.2, -0.9)):
+        g = paper_like_geometry(principal_point_px=(400.0, 620.0), beam_direction=beam)
+        phi = np.linspace(-3.0, 3.0, 11)
+        uv, w, jac = arc_jacobian(g, 0.01, 0.05, phi)
+        u0, w0 = g.project(_circle(0.01, 0.05, phi))
+        np.testing.assert_allclose(uv, u0, rtol=0, atol=1e-9)
+        np.testing.assert_allclose(w, w0, rtol=0, atol=1e-15)
+        h = 1e-7
+        for k, d in enumerate(np.eye(3) * h):
+            up, wp = g.project(_circle(0.01 + d[0], 0.05 + d[1], phi + d[2]))
+            um, wm = g.project(_circle(0.01 - d[0], 0.05 - d[1], phi - d[2]))
+            num = np.concatenate([(up - um), (wp - wm)[:, None]], axis=1) / (2 * h)
+            np.testing.assert_allclose(jac[..., k], num, rtol=1e-5, atol=1e-3)

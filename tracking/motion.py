@@ -616,7 +616,7 @@ def check_omega(given, estimate, where):
 
 
 def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip_px,
-                      t_query_s, *, max_speed_m_s=None):
+                      t_query_s, *, max_speed_m_s=None, fast=False):
     """Image paths of a passage of the flowing layer, for a grid of exits, entries and dips.
 
     The tracer follows segment ``a``'s rotation until ``t_exit``, runs straight and at
@@ -634,6 +634,9 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
         Times at which the path is wanted.
     max_speed_m_s : float, optional
         Combinations whose straight run is faster are left out (e.g. ``2 sqrt(g R)``).
+    fast : bool
+        The paths formed by the numba kernel :func:`tracking._layer_kernels.trail_uv`
+        (the same formula point by point) instead of numpy's arrays (the reference).
 
     Returns
     -------
@@ -644,41 +647,37 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     ends : ndarray (m, 2, 3)
         The 3-D exit and entry points [m].
     """
-    te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
-                             np.asarray(dip_px, float), indexing="ij")
-    return layer_trail_combos(geometry, arc_a, arc_b, te.ravel(), tn.ravel(), dp.ravel(),
-                              t_query_s, max_speed_m_s=max_speed_m_s)
-
-
-def layer_trail_combos(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip_px,
-                       t_query_s, *, max_speed_m_s=None, return_kept=False):
-    """:func:`layer_trail_paths` for a list of combinations ``(t_exit_s[k], t_entry_s[k],
-    dip_px[k])`` (1-D arrays of one length) instead of a grid; the same returns, and with
-    ``return_kept`` the indices of the combinations kept."""
     g = geometry
     tq = np.asarray(t_query_s, float)
-    te, tn, dp = (np.asarray(a, float) for a in (t_exit_s, t_entry_s, dip_px))
+
+    te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
+                             np.asarray(dip_px, float), indexing="ij")
+    te, tn, dp = te.ravel(), tn.ravel(), dp.ravel()
     keep = tn > te + 1e-6
     pe, pn = segment_point(arc_a, te), segment_point(arc_b, tn)
     if max_speed_m_s is not None:
         keep &= np.linalg.norm(pn - pe, axis=1) <= max_speed_m_s * np.maximum(tn - te, 1e-9)
     te, tn, dp, pe, pn = te[keep], tn[keep], dp[keep], pe[keep], pn[keep]
-    kept = np.flatnonzero(keep)
-    f = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)      # (m, q)
     ue, we = g.project(pe)
     un, wn = g.project(pn)
-    uv = _projected_run(g.principal_point, ue, we, un, wn, f)
     d = un - ue
     nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(*d.T), 1e-9)[:, None]
-    uv += (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
     uv_a, _ = g.project(segment_point(arc_a, tq))
     uv_b, _ = g.project(segment_point(arc_b, tq))
+    if fast:
+        from ._layer_kernels import trail_uv
+
+        uv = trail_uv(te, tn, ue, we, un, wn, dp, np.ascontiguousarray(nrm), tq,
+                      np.ascontiguousarray(uv_a), np.ascontiguousarray(uv_b),
+                      np.asarray(g.principal_point, float))
+        return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
+    f = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)      # (m, q)
+    uv = _projected_run(g.principal_point, ue, we, un, wn, f)
+    uv += (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
     before = np.broadcast_to(tq[None, :] < te[:, None], f.shape)
     after = np.broadcast_to(tq[None, :] > tn[:, None], f.shape)
     uv[before] = np.broadcast_to(uv_a[None], uv.shape)[before]
     uv[after] = np.broadcast_to(uv_b[None], uv.shape)[after]
-    if return_kept:
-        return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1), kept
     return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
 
 

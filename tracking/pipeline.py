@@ -118,10 +118,10 @@ class TrackOptions:
         fitted neighbours' velocity; 0 refits every frame (the reference path).
     reference_post_pass : bool
         The stages after the pass as they were before they were made cheap (the
-        reference a test compares against): the flowing-layer passage scored on its
-        whole grid of exits, entries and dips (:meth:`_Run.recover_layer`; default
-        coarse to fine, :meth:`_Run._passage_search`) and the rigid-rotation fits
-        with finite-difference Jacobians (default analytic,
+        reference a test compares against): the flowing-layer passage grid's paths
+        and scores by numpy arrays (:meth:`_Run.recover_layer`; default the numba
+        kernels of :mod:`tracking._layer_kernels`, the same arithmetic) and the
+        rigid-rotation fits with finite-difference Jacobians (default analytic,
         :func:`tracking.motion.arc_jacobian`).
     track_name : str
     """
@@ -710,20 +710,14 @@ class _Run:
         m_px = g.source_to_detector_m / g.source_to_axis_m / g.pixel_size_m
         d_max = 6e-3 * m_px
         dips = np.linspace(-d_max, d_max, 2 * int(math.ceil(d_max / max(self.d_mid / 3, 1))) + 1)
-        if self.opt.reference_post_pass:
-            uv, combos, ends = layer_trail_paths(g, seg_a, seg_b, t_exit, t_entry, dips,
-                                                 tq.ravel(), max_speed_m_s=max_speed_m_s)
-            if not len(combos):
-                return 0, None
-            uv = uv.reshape(len(combos), len(frames), nq, 2)
-            wins = self._passage_windows(frames, uv[:, :, :n_sub], pad_px=0)
-            per_frame = self._passage_scores(frames, uv, n_sub, wins)
-        else:
-            found = self._passage_search(g, seg_a, seg_b, (t_exit, t_entry, dips), tq, frames,
-                                         n_sub, max_speed_m_s)
-            if found is None:
-                return 0, None
-            uv, combos, ends, per_frame = found
+        fast = not self.opt.reference_post_pass
+        uv, combos, ends = layer_trail_paths(g, seg_a, seg_b, t_exit, t_entry, dips,
+                                             tq.ravel(), max_speed_m_s=max_speed_m_s,
+                                             fast=fast)
+        if not len(combos):
+            return 0, None
+        uv = uv.reshape(len(combos), len(frames), nq, 2)
+        per_frame = self._passage_scores(frames, uv, n_sub, fast)
         score = per_frame.sum(axis=1)
         best = int(np.argmax(score))
         lost_k = np.array([int(np.flatnonzero(frames == i)[0]) for i in ref])
@@ -785,131 +779,51 @@ class _Run:
             self.low[lost] = True
         return n, info
 
-    def _passage_windows(self, frames, pts, pad_px):
-        """Per frame of a passage, the matched filter's response over the window that holds
-        every candidate's smear points ``pts (m, n_frames, q, 2)`` (widened by ``pad_px``):
-        ``(response, origin_rc, noise)``, or None where no window can be read."""
+    def _passage_scores(self, frames, uv, n_sub, fast):
+        """Per candidate and frame of a passage, the matched filter's response averaged
+        along the candidate's smear (its first ``n_sub`` points of ``uv (m, n_frames,
+        nq, 2)``) in units of that average's noise, ``(m, n_frames)``.
+
+        The response is taken over the window holding every candidate's points. The
+        first and last frame (the segments' own, on their arcs for nearly every
+        candidate: they would weigh a smear's length, not its place) score 0.
+        ``fast`` takes the box and the averages with the numba kernels of
+        :mod:`tracking._layer_kernels` (the same arithmetic as numpy's, the reference).
+        """
+        from ._layer_kernels import mean_response, points_box
+        from .motion import sample_response
+
         h = self.filter.half
-        wins = []
-        for k, i in enumerate(frames):
-            p = pts[:, k].reshape(-1, 2)
-            lo = np.floor(np.nanmin(p, axis=0)).astype(int) - h - 3 - int(pad_px)
-            hi = np.ceil(np.nanmax(p, axis=0)).astype(int) + h + 4 + int(pad_px)
+        if fast:
+            box = points_box(uv, n_sub)
+        else:
+            pts = uv[:, :, :n_sub].transpose(1, 0, 2, 3).reshape(len(frames), -1, 2)
+            box = np.column_stack([np.nanmin(pts, axis=1), np.nanmax(pts, axis=1)])
+        per_frame = np.zeros((len(uv), len(frames)))
+        for k in range(1, len(frames) - 1):
+            i = int(frames[k])
+            lo = np.floor(box[k, :2]).astype(int) - h - 3
+            hi = np.ceil(box[k, 2:]).astype(int) + h + 4
             c0, r0 = max(lo[0], 0), max(lo[1], 0)
             c1, r1 = min(hi[0], self.cols), min(hi[1], self.rows)
             if c1 - c0 < 2 * h + 4 or r1 - r0 < 2 * h + 4:
-                wins.append(None)
                 continue
             try:
-                raw = self.src.read_window(int(i), r0, r1, c0, c1)
+                raw = self.src.read_window(i, r0, r1, c0, c1)
             except FrameReadError:
-                wins.append(None)
                 continue
             resp = self.filter.response(self.corr.attenuation(raw, r0, c0))
-            wins.append((resp, (r0 + h, c0 + h), self.filter.noise(resp)))
-        return wins
-
-    def _passage_scores(self, frames, uv, n_sub, wins):
-        """Per candidate and frame, the matched filter's response averaged along the
-        candidate's smear in units of that average's noise, ``(m, n_frames)``; the first
-        and last frame (the segments' own, on their arcs for nearly every candidate: they
-        would weigh a smear's length, not its place) score 0."""
-        from .motion import sample_response
-
-        per_frame = np.zeros((len(uv), len(frames)))
-        for k in range(1, len(frames) - 1):
-            if wins[k] is None:
-                continue
-            resp, origin, sigma = wins[k]
+            sigma = self.filter.noise(resp)
             length = np.hypot(*(uv[:, k, -1] - uv[:, k, -3]).T)
             n_eff = np.maximum(1.0, length / self.d_mid)
-            per_frame[:, k] = (np.mean(sample_response(resp, origin, uv[:, k, :n_sub]), axis=1)
-                               / sigma * np.sqrt(n_eff))
+            if fast:
+                mean = mean_response(np.ascontiguousarray(resp, np.float64), float(r0 + h),
+                                     float(c0 + h), np.ascontiguousarray(uv[:, k]), n_sub)
+            else:
+                mean = np.mean(sample_response(resp, (r0 + h, c0 + h), uv[:, k, :n_sub]),
+                               axis=1)
+            per_frame[:, k] = mean / sigma * np.sqrt(n_eff)
         return per_frame
-
-    def _passage_search(self, g, seg_a, seg_b, axes, tq, frames, n_sub, max_speed_m_s,
-                        seeds=3, box=(2, 2, 3), rounds=6):
-        """The passage grid of :meth:`recover_layer` searched coarse to fine.
-
-        Every second exit and entry and every third dip of the grid first (their ends
-        included); from the ``seeds`` best local maxima of that coarse grid, steps to
-        the best of the 26 neighbours on the full grid until none is better (at most
-        ``rounds``); then the whole ``box`` (+-2 exits and entries, +-3 dips) about the
-        best, so that the likelihood-weighted spread and the second solution see the
-        best's neighbourhood as the full grid does. Returns ``uv, combos, ends,
-        per_frame`` of the candidates evaluated (as the full grid's rows), or None.
-        """
-        from scipy.ndimage import maximum_filter
-
-        from .motion import layer_trail_combos
-
-        shape = tuple(len(a) for a in axes)
-        nq = tq.shape[1]
-        rows = {}                                 # grid index -> row, or -1 when not kept
-        store = dict(uv=[], combos=[], ends=[], score=[])
-        totals = []                               # per row, the summed score
-        wins = None
-
-        def evaluate(keys):
-            nonlocal wins
-            keys = [k for k in dict.fromkeys(keys) if k not in rows]
-            if not keys:
-                return
-            idx = np.array(keys)
-            uv, combos, ends, kept = layer_trail_combos(
-                g, seg_a, seg_b, axes[0][idx[:, 0]], axes[1][idx[:, 1]], axes[2][idx[:, 2]],
-                tq.ravel(), max_speed_m_s=max_speed_m_s, return_kept=True)
-            for k in keys:
-                rows[k] = -1
-            if not len(combos):
-                return
-            uv = uv.reshape(len(combos), len(frames), nq, 2)
-            if wins is None:      # the coarse grid spans the whole grid's smears (ends kept)
-                wins = self._passage_windows(frames, uv[:, :, :n_sub], pad_px=self.d_mid)
-            base = len(store["score"])
-            for j, kk in enumerate(kept):
-                rows[keys[kk]] = base + j
-            store["uv"].append(uv)
-            store["combos"].append(combos)
-            store["ends"].append(ends)
-            store["score"].append(self._passage_scores(frames, uv, n_sub, wins))
-            totals.extend(store["score"][-1].sum(axis=1).tolist())
-
-        cstep = (2, 2, 3)
-        ce, cn, cd = (np.unique(np.r_[np.arange(0, shape[a], cstep[a]), shape[a] - 1])
-                      for a in range(3))
-        evaluate([(int(a), int(b), int(c)) for a in ce for b in cn for c in cd])
-        if not totals:
-            return None
-
-        def total(k):
-            r = rows.get(k, -1)
-            return -math.inf if r < 0 else totals[r]
-
-        def near(k, d):
-            ranges = [range(max(k[a] - d[a], 0), min(k[a] + d[a], shape[a] - 1) + 1)
-                      for a in range(3)]
-            return [(a, b, c) for a in ranges[0] for b in ranges[1] for c in ranges[2]]
-
-        # local maxima of the coarse grid (no better coarse neighbour), best first
-        grid = np.array([[[total((int(a), int(b), int(c))) for c in cd] for b in cn] for a in ce])
-        peak = np.isfinite(grid) & (grid >= maximum_filter(grid, size=3, mode="constant",
-                                                           cval=-np.inf))
-        order = np.argsort(-grid[peak], kind="stable")[:seeds]
-        peaks = [(int(ce[a]), int(cn[b]), int(cd[c])) for a, b, c in np.argwhere(peak)[order]]
-        ends_at = []
-        for k in peaks:
-            for _ in range(rounds):
-                evaluate(near(k, (1, 1, 1)))
-                best = max(near(k, (1, 1, 1)), key=total)
-                if best == k:
-                    break
-                k = best
-            ends_at.append(k)
-        best = max(ends_at, key=total)
-        evaluate(near(best, box))
-        return (np.concatenate(store["uv"]), np.concatenate(store["combos"]),
-                np.concatenate(store["ends"]), np.concatenate(store["score"]))
 
     def _fit_predicted(self, frames, uv_pred, smear, radius_px, snr, min_snr):
         """Fit frames at predicted positions with predicted smears (no detection step);
