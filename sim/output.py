@@ -55,8 +55,8 @@ import numpy as np
 from tumblerlab._version import __version__
 from tumblerlab.errors import TumblerError
 from tumblerlab.outputs import atomic_output
-from tumblerlab.trackfile import REQUIRED_COLUMNS, TrackMetadata, TrackWriter, \
-    committed_counts, list_sets, read_set
+from tumblerlab.trackfile import REQUIRED_COLUMNS, TrackMetadata, TrackSet, TrackWriter, \
+    committed_counts, list_sets, list_tracks, read_set, read_track
 
 __all__ = ["RunOutput", "DIAGNOSTIC_COLUMNS", "TRACK_COLUMNS", "provenance", "read_results",
            "read_diagnostics", "read_snapshot", "join_parts", "part_info"]
@@ -69,6 +69,10 @@ DIAGNOSTIC_COLUMNS = {
 }
 #: Optional track columns the simulation writes beyond t, x, y, z.
 TRACK_COLUMNS = ("frame", "vx", "vy", "vz")
+#: Largest HDF5 chunk of the bed-track set along time [samples]: longer chunks would
+#: reserve their whole length for every bed from the first sample (1.5 GB for 501
+#: samples of 61,586 beds), however short the part.
+BED_CHUNK_SAMPLES = 64
 
 
 def _git_commit():
@@ -462,19 +466,48 @@ def _track_periods(scene) -> dict:
 
 
 def _set_list(parts) -> list:
-    """The parts' track sets, in first-seen order; a part that keeps tracks alone (one
-    group per track, written before format 3) is refused."""
+    """The parts' track sets (``tracers``, ``beds``), in first-seen order."""
     sets = []
     for p in parts:
-        alone = committed_counts(p)["tracks"]
-        if alone:
-            raise TumblerError(f"{p}: its tracks are stored one group per track (written "
-                               f"before track-file format 3): --join needs parts with track "
-                               f"sets; continue that run with --resume instead")
-        for set_name in list_sets(p):
+        for set_name in _part_set_names(p):
             if set_name not in sets:
                 sets.append(set_name)
     return sets
+
+
+def _part_set_names(p) -> list:
+    names = list(list_sets(p))
+    if not names:                       # a part written before track sets: its groups
+        alone = committed_counts(p)["tracks"]
+        names = [n for n, test in (("tracers", lambda k: not k.startswith("bed_")),
+                                   ("beds", lambda k: k.startswith("bed_")))
+                 if any(test(k) for k in alone)]
+    return names
+
+
+def _part_set(p, set_name) -> TrackSet:
+    """A part's track set; for a part written before track sets (one group per track,
+    track-file format 2), the set built from its groups of that kind."""
+    if list_sets(p):
+        return read_set(p, set_name)
+    beds = set_name == "beds"
+    names = [n for n in list_tracks(p) if n.startswith("bed_") == beds]
+    tracks = [read_track(p, n) for n in names]
+    t = tracks[0].data["t"].to_numpy()
+    for tr in tracks[1:]:
+        if not np.array_equal(tr.data["t"].to_numpy(), t):
+            raise TumblerError(f"{p}: track '{tr.name}' is sampled at other times than "
+                               f"'{names[0]}': not one sampling schedule")
+    cols = [c for c in tracks[0].data.columns if c not in ("t", "frame")]
+    return TrackSet(
+        name=set_name, names=names, metadata={}, units=dict(tracks[0].units),
+        per_track={"tracer_diameter_m": np.array([tr.meta.tracer_diameter_m for tr in tracks]),
+                   "tracer_density_kg_m3": np.array([tr.meta.tracer_density_kg_m3
+                                                     for tr in tracks]),
+                   "extra.particle_id": np.array([int(tr.meta.extra.get("particle_id", -1))
+                                                  for tr in tracks], np.int64)},
+        shared={"t": t, "frame": tracks[0].data["frame"].to_numpy()},
+        columns={c: np.stack([tr.data[c].to_numpy() for tr in tracks], axis=1) for c in cols})
 
 
 def _kept_rows(frames, cut, start, period, where, nxt):
@@ -509,9 +542,9 @@ def _join_set(w, set_name, parts, cuts, starts, periods, kept):
     period = periods["tracer" if set_name == "tracers" else "bed"]
     pieces, first = [], None
     for k, p in enumerate(parts):
-        if set_name not in list_sets(p):
+        if set_name not in _part_set_names(p):
             continue
-        ts = read_set(p, set_name)
+        ts = _part_set(p, set_name)
         if first is None:
             first = (p, ts)
         elif ts.names != first[1].names:
@@ -528,7 +561,8 @@ def _join_set(w, set_name, parts, cuts, starts, periods, kept):
     w.create_set(set_name, ts.names, ts.metadata, ts.per_track,
                  columns=[c for c in [*ts.shared, *ts.columns] if c not in REQUIRED_COLUMNS],
                  shared_columns=[c for c in ts.shared if c != "t"],
-                 chunk_samples=int(min(4096, max(64, n_total))))
+                 chunk_samples=int(min(BED_CHUNK_SAMPLES if set_name == "beds" else 4096,
+                                       max(64, n_total))))
     for piece in pieces:
         if len(piece["t"]):
             w.append_set(set_name, **piece)

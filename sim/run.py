@@ -59,7 +59,7 @@ from . import build
 from .checkpoint import checkpoint_path, file_sha256, load_checkpoint, save_checkpoint
 from .fill import draw_diameters, measure_fill, settle_time_floor_s
 from .observables import SteadyDetector
-from .output import RunOutput, provenance
+from .output import BED_CHUNK_SAMPLES, RunOutput, provenance
 from .scene import Scene, parse_scene, scene_to_toml, time_step_limit_s
 from .state import RunState
 from .triggers import Periodic, interval_steps
@@ -77,7 +77,7 @@ PROBE_WARMUP_STEPS = 10
 
 #: HDF5 chunk along time of a part continued from a checkpoint [samples] (the floor of
 #: :meth:`sim.output.RunOutput.add_track_set`; 3.2 s of a bed track at 20 Hz).
-PART_CHUNK_SAMPLES = 64
+PART_CHUNK_SAMPLES = BED_CHUNK_SAMPLES
 
 #: Particle-steps per chunk of ``Engine.run``: bounds the delay before a
 #: signal is honoured (about a second at 10 million particle-steps per second).
@@ -489,13 +489,13 @@ class Run:
 
         The tracers' HDF5 chunks hold the whole rotation's samples (at most 4096), or
         ``part_samples`` for a part continued from a checkpoint, which holds only a
-        session's stretch. The beds' hold at most :data:`PART_CHUNK_SAMPLES` along time
-        (and as many beds as make 1 MB): chunks of a 25 s run's 501 samples would
+        session's stretch. The beds' hold at most :data:`sim.output.BED_CHUNK_SAMPLES`
+        along time (and as many beds as make 1 MB): chunks of a 25 s run's 501 samples would
         reserve 1.5 GB for the first sample of 61,586 beds, whatever the run's length.
         """
         sc = self.scene
         n_tr = sc.time.duration_s / sc.output.tracer_interval_s + 1
-        n_bt = min(sc.time.duration_s / sc.output.bed_track_interval_s + 1, PART_CHUNK_SAMPLES)
+        n_bt = min(sc.time.duration_s / sc.output.bed_track_interval_s + 1, BED_CHUNK_SAMPLES)
         if part_samples is not None:
             n_tr, n_bt = min(n_tr, part_samples), min(n_bt, part_samples)
         for set_name, expected in (("tracers", n_tr), ("beds", n_bt)):

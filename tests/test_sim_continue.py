@@ -28,7 +28,8 @@ from sim.scene import parse_scene
 from sim.tumbler import run_scene
 from tumblerlab.app.cli import main
 from tumblerlab.errors import TumblerError
-from tumblerlab.trackfile import TrackWriter, list_sets, list_tracks, read_track
+from tumblerlab.trackfile import TrackWriter, iter_tracks, list_sets, list_tracks, read_set, \
+    read_track
 
 #: TINY with friction (tangential springs in the state), stiff enough for the real engine
 #: (t_c = 1 ms, dt = t_c / 20), shorter (at most 0.12 s of settling, 0.08 s of rotation,
@@ -258,17 +259,30 @@ def test_a_checkpoint_taken_while_settling_continues_into_a_part_that_rotates(tm
     assert np.array_equal(da["t_s"], db["t_s"]) and np.array_equal(da["phase"], db["phase"])
 
 
-def test_join_refuses_a_part_that_keeps_tracks_alone(fake_part1, tmp_path, capsys):
-    """A part written before track sets (one group per track) is refused in one line."""
+def test_join_reads_a_part_written_before_track_sets(fake_part1, tmp_path):
+    """A part 1 that keeps one group per track (format 2) joins as its sets would."""
     scene, part1 = fake_part1
     part2 = tmp_path / "part2.h5"
     _run(SHORT, part2, api=FAKE, continue_from=checkpoint_path(part1))
-    with TrackWriter(part1, "a") as w:
-        w.create_track("bed_9999999", {"tracer_diameter_m": 2e-3})
-        w.append("bed_9999999", t=[0.0], x=[0.0], y=[0.0], z=[0.0])
-    err = _cli_error(capsys, "--join", part1, part2, "-o", tmp_path / "j.h5")
-    assert f"{part1}: its tracks are stored one group per track" in err
-    assert not (tmp_path / "j.h5").exists()
+    old = tmp_path / "old_part1.h5"
+    shutil.copyfile(part1, old)
+    sets = {name: read_set(old, name) for name in list_sets(old)}
+    with h5py.File(old, "a") as f:
+        del f["sets"]
+    with TrackWriter(old, "a") as w:                  # the same tracks, as groups
+        for ts in sets.values():
+            for j, name in enumerate(ts.names):
+                w.create_track(name, {k: v[j].item() for k, v in ts.per_track.items()},
+                               columns=TRACK_COLUMNS)
+                w.append(name, **ts.shared, **{c: a[:, j] for c, a in ts.columns.items()})
+    assert list_sets(old) == {} and len(list_tracks(old)) == len(list_tracks(part1))
+    new_join, old_join = tmp_path / "new.h5", tmp_path / "old.h5"
+    join_parts([part1, part2], new_join)
+    join_parts([old, part2], old_join)
+    assert list_sets(old_join) == list_sets(new_join)
+    for a, b in zip(iter_tracks(new_join), iter_tracks(old_join)):
+        assert a.name == b.name and a.meta.tracer_diameter_m == b.meta.tracer_diameter_m
+        np.testing.assert_array_equal(a.data.to_numpy(), b.data.to_numpy())
 
 
 def test_a_run_begun_before_track_sets_goes_on_writing_its_groups(tmp_path):
