@@ -19,8 +19,9 @@ For each recording (:data:`RECORDINGS`; default all, or the ``NAME``\ s given) i
    multi-page TIFF with its flat and dark frames;
 3. writes the truth beside it: the simulated path at every frame's
    mid-exposure (``truth_<name>.h5``, the track format) and its circulations
-   (``truth_<name>_circulations.csv``, from the 4 ms path, split with the demo's
-   options for simulated tracks).
+   (``truth_<name>_circulations.csv``: that path split with the demo's options for a
+   tracked recording, as the demo splits the tracked path; ``--circulations-only``
+   rewrites just these tables).
 
 The bed: ``rough`` (session 8) is one snapshot, static during the recording; the
 smooth recordings (session 9) use every snapshot of their run, one per 1/60 s
@@ -144,9 +145,6 @@ def render(name: str, run: Path):
     """Render recording ``name`` into ``xray_<name>.tif``; write its geometry and truth."""
     import h5py
 
-    from compare import track_circulations
-    from tumblerlab.app.pipelines.demo import DEMO_CIRCULATION
-    from tumblerlab.app.pipelines.options import circulation_options
     from tumblerlab.trackfile import read_track, write_track
 
     run_name, tracer, render_seed, moving, start_s = RECORDINGS[name]
@@ -191,14 +189,28 @@ def render(name: str, run: Path):
     cols = {"t": t_mid, "x": rec.mid_positions_m[:, 0], "y": rec.mid_positions_m[:, 1],
             "z": rec.mid_positions_m[:, 2]}
     write_track(HERE / f"truth_{name}.h5", "tracer", cols, truth_meta)
-    # the demo's options for simulated tracks (the bed slips against the smooth wall)
-    options, _ = circulation_options(DEMO_CIRCULATION, "demo options")
-    recorded = data[data["t"] >= start_s - 1e-9].reset_index(drop=True)
-    sim_track.data = recorded.assign(t=recorded["t"] - start_s)
-    circ = track_circulations(sim_track, options).table
-    circ.to_csv(HERE / f"truth_{name}_circulations.csv", index=False, float_format="%.9g")
-    complete = int((circ["status"] == "complete").sum())
+    complete = truth_circulations(name)
     return len(rec.t_s), complete, rec.extra["n_beads"], bed_text
+
+
+def truth_circulations(name: str) -> int:
+    """Write ``truth_<name>_circulations.csv``; return its number of complete circulations.
+
+    The truth path at the frames' mid-exposure (``truth_<name>.h5``: what a perfect
+    tracker would give) split with the demo's options for a tracked recording, as the demo
+    splits the tracked path. (Split at the run's 4 ms samples with the simulated tracks'
+    options, as until session 11, the rattle at the fixed bed's edge gave "complete"
+    circulations of 0.07-0.24 s, 2 in ``smooth3`` and 1 in ``rough``.)
+    """
+    from compare import track_circulations
+    from tumblerlab.app.pipelines.demo import DEMO_CIRCULATION
+    from tumblerlab.app.pipelines.options import circulation_options
+    from tumblerlab.trackfile import read_track
+
+    _, recorded_options = circulation_options(DEMO_CIRCULATION, "demo options")
+    circ = track_circulations(read_track(HERE / f"truth_{name}.h5"), recorded_options).table
+    circ.to_csv(HERE / f"truth_{name}_circulations.csv", index=False, float_format="%.9g")
+    return int((circ["status"] == "complete").sum())
 
 
 def main(argv=None):
@@ -208,10 +220,17 @@ def main(argv=None):
     ap.add_argument("--work", type=Path, default=HERE / "_work",
                     help="folder for the simulation runs (default data_samples/_work)")
     ap.add_argument("--reuse", action="store_true", help="keep finished runs in --work")
+    ap.add_argument("--circulations-only", action="store_true",
+                    help="only rewrite truth_<name>_circulations.csv from truth_<name>.h5 "
+                         "(no runs, no renders)")
     args = ap.parse_args(argv)
     unknown = sorted(set(args.names) - set(RECORDINGS))
     if unknown:
         ap.error(f"unknown recording {unknown[0]!r}: expected one of {', '.join(RECORDINGS)}")
+    if args.circulations_only:
+        for name in args.names or RECORDINGS:
+            print(f"{name}: {truth_circulations(name)} complete circulations in the truth")
+        return
     args.work.mkdir(parents=True, exist_ok=True)
     runs = {}
     for name in args.names or RECORDINGS:
