@@ -16,8 +16,9 @@ The evidence, all through ``compare.stats.block_intervals`` and ``block_differen
   the smooth recordings (:data:`SMOOTH_RUN` of ``make_samples.py``, from its snapshots).
   They give the scenes' smooth-minus-rough differences, with intervals;
 * **the recordings' truth**: ``truth_<name>_circulations.csv``, the circulations of the
-  simulated paths behind the bundled recordings, pooled per wall as the demo pools the
-  tracked ones: what a perfect tracker would give at the recordings' n.
+  simulated paths behind the bundled recordings at the frames' mid-exposure, split as the
+  demo splits a tracked recording and pooled per wall as it pools them: what a perfect
+  tracker would give at the recordings' n.
 
 The expected verdict per quantity (power: the t test's, noncentral t, of a 95 % interval
 excluding 0; :data:`POWER` required):
@@ -28,8 +29,9 @@ excluding 0; :data:`POWER` required):
   difference and it has :data:`POWER` at the recordings' truth's standard error and
   degrees of freedom, else ``cannot decide``;
 * smooth against rough, simulations: the same with the truth runs' standard errors scaled
-  to the demo's rotation time (a block standard error falls as one over the root of the
-  time; the degrees of freedom are the demo's whole blocks less one, Welch-Satterthwaite).
+  to each scene's rotation time in the demo (``sim_<wall>.toml``'s ``duration_s``; a block
+  standard error falls as one over the root of the time; the degrees of freedom are the
+  demo's whole blocks less one, Welch-Satterthwaite).
 
 ``cannot decide`` comes with the n that would decide (the smallest multiple with
 :data:`POWER`): more recordings like these (standard error over the root of the multiple,
@@ -228,8 +230,11 @@ def truth_spans_s() -> dict:
             "rough": TRUTH_DURATION_S - SPINUP_S}
 
 
-def simulation_rows(truth: dict, demo_rotation_s: float) -> list[dict]:
-    """Expected smooth-minus-rough verdicts of the demo's simulations (see module)."""
+def simulation_rows(truth: dict, demo_rotation_s: dict) -> list[dict]:
+    """Expected smooth-minus-rough verdicts of the demo's simulations (see module).
+
+    ``demo_rotation_s``: wall -> the demo's rotation time [s] of that wall's scene.
+    """
     from compare.stats import block_difference
 
     spans = truth_spans_s()
@@ -239,21 +244,24 @@ def simulation_rows(truth: dict, demo_rotation_s: float) -> list[dict]:
         d = block_difference(a, b, CONFIDENCE)
 
         def at(k, a=a, b=b):
-            """se and dof at k times the demo's rotation time."""
+            """se and dof at k times the demo's rotation times."""
             out = []
-            for r, span in ((a, spans["smooth"]), (b, spans["rough"])):
-                shrink = span / (k * demo_rotation_s)
-                out += [r["se"] * math.sqrt(shrink), max(math.floor(r["blocks"] / shrink) - 1, 0)]
+            for r, wall in ((a, "smooth"), (b, "rough")):
+                shrink = spans[wall] / (k * demo_rotation_s[wall])
+                out += [r["se"] * math.sqrt(shrink),
+                        max(math.floor(r["blocks"] / shrink + 1e-9) - 1, 0)]
             return welch(*out)
 
         se, dof = at(1.0)
         pw = power(d["difference"], se, dof)
         k = first_deciding(d["difference"], at)
         expected = "differ" if _resolved(d) and pw >= POWER else "cannot decide"
-        decides = (f"{k * demo_rotation_s:.0f} s of rotation per simulation"
+        decides = (f"{k * demo_rotation_s['smooth']:.3g} s (smooth) and "
+                   f"{k * demo_rotation_s['rough']:.3g} s (rough) of rotation"
                    if math.isfinite(k) else "over 400 times the demo's rotation")
+        demo = f"{demo_rotation_s['smooth']:g} s smooth, {demo_rotation_s['rough']:g} s rough"
         why = (f"truth runs ({spans['smooth']:g} s smooth, {spans['rough']:g} s rough): smooth - rough "
-               f"{_interval_text(q, d)}; at the demo's {demo_rotation_s:g} s: se "
+               f"{_interval_text(q, d)}; at the demo's {demo}: se "
                f"{_fmt(q, se)}, dof {dof:.2g}, power {pw:.2f}")
         if not _resolved(d):
             why += "; not resolved even by the truth runs"
@@ -310,8 +318,8 @@ def main(argv=None):
     import make_samples
     from tumblerlab import config
 
-    demo_s = float(config.read_toml(HERE / "sim_smooth.toml", "scene file")[1]["time"]
-                   ["duration_s"])
+    demo_s = {w: float(config.read_toml(HERE / f"sim_{w}.toml", "scene file")[1]["time"]
+                       ["duration_s"]) for w in ("smooth", "rough")}
     args.work.mkdir(parents=True, exist_ok=True)
     runs = {"rough": run_circulations(simulate(args.work, args.reuse)),
             "smooth": snapshot_circulations(make_samples.simulate(SMOOTH_RUN, args.work,

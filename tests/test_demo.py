@@ -59,6 +59,32 @@ def test_stage_pool_keeps_the_order_of_the_jobs():
     assert back[0] == scene and back[0].dt_s == pytest.approx(1e-3 / 30, rel=1e-12)
 
 
+def test_job_queue_puts_the_longest_simulation_first_and_the_other_last():
+    from tumblerlab.app.pipelines.demo import job_queue
+
+    tracks = [{"kind": "track", "name": n} for n in ("rough", "smooth", "smooth2")]
+    sims = [{"kind": "sim", "name": "smooth", "rotation_s": 14.0},
+            {"kind": "sim", "name": "rough", "rotation_s": 10.5}]
+    order = [(j["kind"], j["name"]) for j in job_queue(tracks, sims)]
+    assert order == [("sim", "smooth"), ("track", "rough"), ("track", "smooth"),
+                     ("sim", "rough"), ("track", "smooth2")]
+    longer_rough = [dict(sims[0], rotation_s=9.0), sims[1]]
+    assert job_queue(tracks, longer_rough)[0]["name"] == "rough"
+    assert job_queue([], sims) == sims and job_queue(tracks, []) == tracks
+
+
+def test_bundled_scenes_hold_three_time_blocks_per_wall():
+    """Each scene rotates for three whole blocks of two median periods (dof 2): the
+    median periods are those of the demo's 12 s runs (1.96 s smooth, 1.42 s rough), whose
+    last complete circulation started 0.7-1.6 s before the end (data_samples/README.md)."""
+    from compare.stats import BLOCK_PERIODS
+    from sim.scene import load_scene
+
+    for wall, period_s in (("smooth", 1.96), ("rough", 1.42)):
+        span_s = load_scene(SAMPLES / f"sim_{wall}.toml").time.duration_s - 1.6
+        assert 3 <= span_s / (BLOCK_PERIODS * period_s) < 4, wall
+
+
 class _Summary:
     def __init__(self, comparisons, cases=None):
         self.comparisons = comparisons
@@ -200,7 +226,13 @@ def test_demo_writes_report_and_simulations(demo):
     assert any(x.strip().startswith("as expected:") for x in lines)
     saved = json.loads((demo.out_dir / "demo_summary.json").read_text())
     assert len(saved["expected_verdicts"]) == len(exp)
-    assert set(saved["timings_s"]) == {"tracking", "simulation", "compare"}
+    assert set(saved["timings_s"]) == {"tracking and simulation", "compare"}
+    jobs = demo.jobs_s
+    assert list(jobs["job"]) == ["sim smooth", "track rough", "track smooth", "track smooth2",
+                                 "sim rough", "track smooth3"]     # job_queue's order, ties
+    assert (jobs["wall_s"] > 0).all() and (jobs["cpu_s"] > 0).all()
+    assert set(jobs["process"]) == {1}                          # jobs=1: in this process
+    assert any(x.startswith("jobs, in the order they started: sim smooth") for x in lines)
     from tumblerlab.trackfile import list_tracks
 
     for wall in ("smooth", "rough"):

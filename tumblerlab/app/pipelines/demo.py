@@ -25,8 +25,14 @@ The comparison takes its options through the same builders as ``tumbler compare`
 ``tumbler compare OUT/tracks -o REPORT`` with the flags of :func:`cli_equivalent`
 writes the same numbers. The console's headline is the report's summary (one draw).
 
-Each stage runs its jobs (a recording, a simulation) in :attr:`DemoSettings.jobs`
-processes, two on a two-core machine; every stage's wall time is printed.
+Tracking and simulation run as one queue of jobs (a recording to track, a scene to
+simulate) in :attr:`DemoSettings.jobs` processes, two on a two-core machine, in the order
+of :func:`job_queue`: on a cold Numba cache most of a recording's tracking time is the
+tracker's compilation (45 of 51 CPU s for one 540-frame recording, 2026-12-18), so one
+process compiles the engine and runs the longest simulation while the other compiles the
+tracker once, tracks every recording and then runs the other simulation with the engine
+from the cache. Every job is independent and single-threaded, so the results do not
+depend on the order. Each job's wall and CPU time and each stage's wall time are printed.
 
 The packages are used only through their public entry points and the track
 files they write.
@@ -47,7 +53,7 @@ import pandas as pd
 from tumblerlab.errors import TumblerError
 
 __all__ = ["DemoSettings", "DemoResult", "find_samples", "recordings", "run_demo",
-           "tracking_error", "read_expectations",
+           "tracking_error", "read_expectations", "job_queue",
            "demo_report", "expected_verdicts", "expected_lines", "EXPECTATIONS_FILE",
            "EXPECTATIONS",
            "DEMO_CIRCULATION", "DEMO_REPORT", "cli_equivalent", "PAPER_COLLISION_TIME_S"]
@@ -127,10 +133,10 @@ class DemoSettings:
         Track only the first frames of each recording (a quick run; the whole
         recording by default).
     jobs : int, optional
-        Processes per stage: each recording, and each simulation, is one job
-        (default: 2, or 1 on a one-core machine). With more than one, each
-        simulation runs on one engine thread unless ``threads`` says otherwise,
-        and the stages show no progress bars.
+        Processes for the queue of jobs (:func:`job_queue`): each recording, and each
+        simulation, is one job (default: 2, or 1 on a one-core machine). With more than
+        one, each simulation runs on one engine thread unless ``threads`` says
+        otherwise, and the jobs show no progress bars.
     bed_track_fraction : float, optional
         Share of the bed whose paths the simulations write (default: the scenes').
     qa : bool
@@ -165,6 +171,7 @@ class DemoResult:
     tracking: pd.DataFrame
     headline: pd.DataFrame
     timings_s: dict = field(default_factory=dict)
+    jobs_s: pd.DataFrame | None = None
     summary: object = None
     command: str = ""
     expected: pd.DataFrame | None = None
@@ -185,6 +192,10 @@ class DemoResult:
             lines += expected_lines(self.expected) + [""]
         if self.command:
             lines += ["the same comparison from the command line:", f"  {self.command}", ""]
+        if self.jobs_s is not None and len(self.jobs_s):
+            lines.append("jobs, in the order they started: " + "; ".join(
+                f"{r['job']} {r['wall_s']:.1f} s (CPU {r['cpu_s']:.1f} s, process "
+                f"{r['process']})" for r in self.jobs_s.to_dict("records")))
         total = sum(self.timings_s.values())
         lines.append("time [s]: " + ", ".join(f"{k} {v:.1f}" for k, v in self.timings_s.items())
                      + f"; total {total:.1f}")
@@ -299,7 +310,7 @@ def _map(fn, jobs: list, workers: int) -> list:
 
 
 def _track_one(job: dict) -> dict:
-    """Track one recording (one job of :func:`_track_recordings`)."""
+    """Track one recording (a ``track`` job of :func:`job_queue`)."""
     from tracking import track
 
     res = track(job["stack"], job["geometry"], job["out"], qa_dir=job["qa_dir"],
@@ -307,11 +318,10 @@ def _track_one(job: dict) -> dict:
     return {"path": Path(res.path), "frames_per_s": res.frames_per_s}
 
 
-def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
-    """Track every recording of ``samples``: name -> (wall, result of :func:`_track_one`)."""
-    recs = recordings(samples)
+def _track_jobs(samples: Path, tracks_dir: Path, settings: DemoSettings, log) -> list:
+    """One ``track`` job per recording of ``samples``, in name order."""
     jobs, with_qa = [], set()
-    for name, wall in recs.items():
+    for name, wall in recordings(samples).items():
         stack = samples / f"xray_{name}.tif"
         if settings.max_frames:
             work = tracks_dir.parent / "recordings"
@@ -319,7 +329,8 @@ def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, l
             stack = _first_frames(stack, settings.max_frames, work / stack.name)
         log(f"[track] {name} ({wall} wall): {stack.name}" + (
             f" (first {settings.max_frames} frames)" if settings.max_frames else ""))
-        jobs.append({"stack": stack, "geometry": samples / f"geometry_{name}.toml",
+        jobs.append({"kind": "track", "name": name, "wall": wall, "stack": stack,
+                     "geometry": samples / f"geometry_{name}.toml",
                      "out": tracks_dir / f"experiment_{name}.h5",
                      # QA figure and movie of each wall's first recording (a movie costs
                      # as much as tracking 60 frames)
@@ -329,47 +340,104 @@ def _track_recordings(samples: Path, tracks_dir: Path, settings: DemoSettings, l
                      "dark": samples / f"xray_{name}_dark.tif",
                      "progress": settings.progress and settings.workers() == 1})
         with_qa.add(wall)
-    results = _map(_track_one, jobs, settings.workers())
-    return {name: (wall, res) for (name, wall), res in zip(recs.items(), results)}
+    return jobs
 
 
 def _simulate_one(job: dict):
-    """Run one of the demo's simulations (one job of :func:`_run_simulations`)."""
+    """Run one of the demo's simulations (a ``sim`` job of :func:`job_queue`)."""
     from types import SimpleNamespace
 
-    from sim.scene import load_scene
     from sim.tumbler import run_scene
+
+    scene = _job_scene(job)
+    path = job["out"]
+    for stale in (path, Path(str(path) + ".checkpoint")):
+        stale.unlink(missing_ok=True)
+    res = run_scene(scene, path, duration_s=job["rotation_s"], threads=job["threads"],
+                    progress=job["progress"])
+    return scene, SimpleNamespace(results=dict(res.results), time_s=res.time_s)
+
+
+def _job_scene(job: dict):
+    """The scene of a ``sim`` job, with the settings' settling bound and tagged share."""
+    from sim.scene import load_scene
 
     scene = load_scene(job["scene"])
     if job["settle_max_s"] is not None:
         scene.settle.max_duration_s = min(scene.settle.max_duration_s, job["settle_max_s"])
     if job["bed_track_fraction"] is not None:
         scene.output.bed_track_fraction = float(job["bed_track_fraction"])
-    duration = job["duration_s"] or scene.time.duration_s
-    path = job["out"]
-    for stale in (path, Path(str(path) + ".checkpoint")):
-        stale.unlink(missing_ok=True)
-    res = run_scene(scene, path, duration_s=duration, threads=job["threads"],
-                    progress=job["progress"])
-    return scene, SimpleNamespace(results=dict(res.results), time_s=res.time_s)
+    return scene
 
 
-def _run_simulations(samples: Path, tracks_dir: Path, settings: DemoSettings, log):
-    """Run both scenes: wall -> (scene, run summary)."""
+def _sim_jobs(samples: Path, tracks_dir: Path, settings: DemoSettings, log) -> list:
+    """One ``sim`` job per wall's scene, with its rotation time [s] (``rotation_s``)."""
     workers = settings.workers()
     threads = settings.threads if settings.threads is not None else (1 if workers > 1
                                                                       else None)
     jobs = []
     for wall in WALLS:
-        log(f"[sim] {wall}: {SCENE_FILE.format(w=wall)}, " + (
-            f"{settings.sim_duration_s:g} s of rotation" if settings.sim_duration_s
-            else "the scene's rotation time"))
-        jobs.append({"scene": samples / SCENE_FILE.format(w=wall),
-                     "settle_max_s": settings.settle_max_s, "duration_s": settings.sim_duration_s,
-                     "bed_track_fraction": settings.bed_track_fraction,
-                     "out": tracks_dir / f"simulation_{wall}.h5", "threads": threads,
-                     "progress": settings.progress and workers == 1})
-    return dict(zip(WALLS, _map(_simulate_one, jobs, workers)))
+        job = {"kind": "sim", "name": wall, "wall": wall,
+               "scene": samples / SCENE_FILE.format(w=wall),
+               "settle_max_s": settings.settle_max_s,
+               "bed_track_fraction": settings.bed_track_fraction,
+               "out": tracks_dir / f"simulation_{wall}.h5", "threads": threads,
+               "progress": settings.progress and workers == 1}
+        job["rotation_s"] = settings.sim_duration_s or _job_scene(job).time.duration_s
+        log(f"[sim] {wall}: {SCENE_FILE.format(w=wall)}, {job['rotation_s']:g} s of rotation")
+        jobs.append(job)
+    return jobs
+
+
+def job_queue(track_jobs: list, sim_jobs: list) -> list:
+    """The order in which the demo's processes take their jobs.
+
+    The simulation of the longest rotation first, then every recording but the last (in
+    the order given), then the other simulations, then the last recording. With two
+    processes on a cold Numba cache, one compiles the engine (about 6 CPU s) and runs the
+    long simulation while the other compiles the tracker once (about 44 CPU s), tracks
+    the recordings and runs the other simulation with the engine from the cache the first
+    wrote; the last recording (about 5 CPU s once compiled) goes to whichever process is
+    free first. No kernel is compiled twice, and every job is independent of the others.
+    """
+    sims = sorted(sim_jobs, key=lambda j: -j["rotation_s"])    # stable: WALLS order on ties
+    tracks = list(track_jobs)
+    if not sims:
+        return tracks
+    return sims[:1] + tracks[:-1] + sims[1:] + tracks[-1:]
+
+
+def _run_job(job: dict) -> dict:
+    """Run one job of :func:`job_queue`; its result, wall and CPU time [s] and process id."""
+    import os
+
+    wall0, cpu0 = time.perf_counter(), time.process_time()
+    result = (_track_one if job["kind"] == "track" else _simulate_one)(job)
+    return {"result": result, "wall_s": time.perf_counter() - wall0,
+            "cpu_s": time.process_time() - cpu0, "pid": os.getpid()}
+
+
+def _run_queue(samples: Path, tracks_dir: Path, settings: DemoSettings, log) -> tuple:
+    """Track every recording and run both scenes in one queue (:func:`job_queue`).
+
+    Returns ``(tracked, sims, jobs)``: recording -> (wall, :func:`_track_one`'s result),
+    wall -> (scene, run summary), and a table of the jobs (``job``, ``wall_s``,
+    ``cpu_s``, ``process``: 1, 2, ... in the order the processes first appear).
+    """
+    queue = job_queue(_track_jobs(samples, tracks_dir, settings, log),
+                      _sim_jobs(samples, tracks_dir, settings, log))
+    done = _map(_run_job, queue, settings.workers())
+    pids = {}
+    for d in done:
+        pids.setdefault(d["pid"], len(pids) + 1)
+    jobs = pd.DataFrame([{"job": f"{j['kind']} {j['name']}", "wall_s": d["wall_s"],
+                          "cpu_s": d["cpu_s"], "process": pids[d["pid"]]}
+                         for j, d in zip(queue, done)])
+    tracked = {j["name"]: (j["wall"], d["result"]) for j, d in zip(queue, done)
+               if j["kind"] == "track"}
+    tracked = {name: tracked[name] for name in recordings(samples) if name in tracked}
+    sims = {j["wall"]: d["result"] for j, d in zip(queue, done) if j["kind"] == "sim"}
+    return tracked, {w: sims[w] for w in WALLS}, jobs
 
 
 def _scale_down_section(samples: Path, sims) -> tuple:
@@ -390,7 +458,7 @@ def _scale_down_section(samples: Path, sims) -> tuple:
     ratio = " or ".join(f"{t / PAPER_COLLISION_TIME_S:.3g}" for t in sorted(t_c))
     scene = next(iter(sims.values()))[0]
     d_ratio = scene.tumbler.radius_m * 2 / scene.bed.diameter_m
-    rotation_s = min(res.time_s for _, res in sims.values())
+    rotation = " and ".join(f"{res.time_s:g} s ({wall})" for wall, (_, res) in sims.items())
     tagged = scene.output.bed_track_fraction
     text = (
         "The paper's experiment (d'Ortona et al. 2015) turns a 14 cm sphere 30 % full of 2 mm "
@@ -405,9 +473,10 @@ def _scale_down_section(samples: Path, sims) -> tuple:
         f"{ratio} times the paper's {PAPER_COLLISION_TIME_S:g} s makes overlaps about "
         f"{ratio} times larger (still a few per cent of d) and changes the free-surface "
         "angle and circulation period by amounts that `tumbler study` measures; (4) the "
-        f"demo's simulations rotate {rotation_s:g} s from a freshly settled bed, the spin-up "
+        f"demo's simulations rotate {rotation} from a freshly settled bed, the spin-up "
         f"included, with {tagged:g} of the bed tagged, so their intervals rest on few time "
-        "blocks (the table of cases gives how many), where the "
+        "blocks of two periods (the smooth wall's, with its longer periods, rotates longer; "
+        "the table of cases gives how many blocks), where the "
         "recordings' runs rotate for 19 s (smooth, three tracers) and 25 s (rough); (5) "
         "the rough wall's particles are at the scene's "
         "bound of 6 mm. The demo therefore shows that the tool chain recovers a known flow "
@@ -619,10 +688,15 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
 
     options, experiment_options = circulation_options(DEMO_CIRCULATION, "demo options")
     t0 = time.perf_counter()
-    tracked = _track_recordings(samples, tracks_dir, settings, log)
-    timings["tracking"] = time.perf_counter() - t0
-    log(f"[track] done in {timings['tracking']:.1f} s")
+    tracked, sims, jobs = _run_queue(samples, tracks_dir, settings, log)
+    timings["tracking and simulation"] = time.perf_counter() - t0
+    for r in jobs.to_dict("records"):
+        log(f"[{r['job'].split()[0]}] {r['job'].split()[1]}: {r['wall_s']:.1f} s "
+            f"(CPU {r['cpu_s']:.1f} s, process {r['process']})")
+    log(f"[track, sim] done in {timings['tracking and simulation']:.1f} s")
 
+    t0 = time.perf_counter()
+    log("[compare] circulations and report")
     rows = []
     for name, (wall, res) in tracked.items():
         exp_track = read_track(res["path"], "tracer")
@@ -643,14 +717,6 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
                      "frames_per_s": res["frames_per_s"]})
     tracking_table = pd.DataFrame(rows)
     tracking_table.to_csv(out / "tracking_error.csv", index=False, float_format="%.6g")
-
-    t0 = time.perf_counter()
-    sims = _run_simulations(samples, tracks_dir, settings, log)
-    timings["simulation"] = time.perf_counter() - t0
-    log(f"[sim] done in {timings['simulation']:.1f} s")
-
-    t0 = time.perf_counter()
-    log("[compare] circulations and report")
     expectations = read_expectations(samples)
     report = demo_report(tracks_dir, out / "report", caveats=(DEMO_CAVEAT,), appendix=(
         _tracking_section(tracking_table), _scale_down_section(samples, sims)),
@@ -666,11 +732,12 @@ def run_demo(out_dir, settings: DemoSettings, log=print) -> DemoResult:
         "tracking": tracking_table.to_dict(orient="records"),
         "headline": headline.to_dict(orient="records"),
         "expected_verdicts": expected.to_dict(orient="records"), "timings_s": timings,
-        "command": command}, indent=2, default=float) + "\n")
+        "jobs": jobs.to_dict(orient="records"), "command": command}, indent=2,
+        default=float) + "\n")
     html = report.directory / "report.html"
     return DemoResult(out_dir=out, report_html=html, tracking=tracking_table, headline=headline,
-                      timings_s=timings, summary=report.summary, command=command,
-                      expected=expected)
+                      timings_s=timings, jobs_s=jobs, summary=report.summary,
+                      command=command, expected=expected)
 
 
 def demo_report(tracks_dir, report_dir, *, caveats=(), appendix=(), expected=None,
