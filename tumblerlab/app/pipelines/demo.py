@@ -372,6 +372,8 @@ def _job_scene(job: dict):
 
 def _sim_jobs(samples: Path, tracks_dir: Path, settings: DemoSettings, log) -> list:
     """One ``sim`` job per wall's scene, with its rotation time [s] (``rotation_s``)."""
+    from tumblerlab.config import read_toml
+
     workers = settings.workers()
     threads = settings.threads if settings.threads is not None else (1 if workers > 1
                                                                       else None)
@@ -383,7 +385,11 @@ def _sim_jobs(samples: Path, tracks_dir: Path, settings: DemoSettings, log) -> l
                "bed_track_fraction": settings.bed_track_fraction,
                "out": tracks_dir / f"simulation_{wall}.h5", "threads": threads,
                "progress": settings.progress and workers == 1}
-        job["rotation_s"] = settings.sim_duration_s or _job_scene(job).time.duration_s
+        # from the file, not load_scene: resolving "auto" runs the collision probe, which
+        # would compile the engine here, before the queue starts
+        given = read_toml(job["scene"], "scene file")[1].get("time", {}).get("duration_s")
+        job["rotation_s"] = settings.sim_duration_s or (
+            float(given) if given is not None else _job_scene(job).time.duration_s)
         log(f"[sim] {wall}: {SCENE_FILE.format(w=wall)}, {job['rotation_s']:g} s of rotation")
         jobs.append(job)
     return jobs
