@@ -14,8 +14,8 @@ def register(sub):
                                    "into one case) and write the comparison report; print "
                                    "its path, headline numbers, each verdict against what "
                                    "the truth behind the samples says it should be "
-                                   "(data_samples/expected_verdicts.csv) and each stage's "
-                                   "time.")
+                                   "(data_samples/expected_verdicts.csv) and each job's and "
+                                   "stage's time.")
     add_output(p, "folder", "output folder (default demo-out)", metavar="OUT", required=False,
                default="demo-out")
     p.add_argument("--samples", metavar="DIR",
@@ -25,9 +25,9 @@ def register(sub):
                     threads="engine threads of each simulation (default: 1 with --jobs 2 "
                             "or more, else all cores)")
     p.add_argument("--jobs", type=int, metavar="N",
-                   help="processes per stage: each recording and each simulation is one job "
-                        "(default 2, or 1 on a one-core machine); the stages' wall times "
-                        "are printed")
+                   help="processes for the queue of jobs: each recording and each simulation "
+                        "is one job, the longer simulation first (default 2, or 1 on a "
+                        "one-core machine); each job's wall and CPU time is printed")
     add_progress(p)
     p.set_defaults(func=run)
 
