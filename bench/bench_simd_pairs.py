@@ -13,7 +13,8 @@ in the same order as ``sim._kernels._pair_forces``, so the results are bit-ident
 counts ``vsqrtpd``/``vdivpd``/``vgatherqpd`` in the compiled pass, then times the two pair
 passes, and the whole frozen step with either, interleaved in one process (``--rounds``
 rounds of ``--calls`` calls each, median of the per-round CPU-time ratios, 1 thread).
-``--bed`` may be a bed ``.npz`` (``bench_kernels.make_engine``: ``--warmup`` steps turned)
+First, a probe of this machine's hardware gathers (the same indexed loop vectorised with
+``vgatherqpd`` and kept scalar). ``--bed`` may be a bed ``.npz`` (``bench_kernels.make_engine``: ``--warmup`` steps turned)
 or a run's checkpoint (the bed as it was, with its spins and wall).
 """
 
@@ -427,6 +428,41 @@ def pair_forces_soa(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot,
             trow[3 * i + 2] = bz
 
 
+@njit(cache=True, parallel=True)
+def _probe_vector(a, idx, out):
+    for _ in prange(1):
+        for k in range(idx.shape[0]):
+            i = idx[k]
+            out[k] = a[3 * i] * a[3 * i + 1] + a[3 * i + 2]
+
+
+@njit(cache=True, parallel=True)
+def _probe_scalar(a, idx, out):
+    for _ in prange(1):
+        for k in range(idx.shape[0]):
+            i = idx[k]
+            out[k] = a[3 * i] * a[3 * i + 1] + a[3 * i + 2]
+            if out[k] > 1e300:   # an early exit: LLVM leaves this loop scalar
+                break
+
+
+def gather_probe(n=10_000, m=200_000, calls=50):
+    """CPU ns per element of ``out[k] = a[3i] a[3i+1] + a[3i+2]``, ``i = idx[k]`` random:
+    the loop vectorised with hardware gathers against the same loop kept scalar."""
+    rng = np.random.default_rng(0)
+    a = rng.random(3 * n) + 1.0
+    idx = rng.integers(0, n, m).astype(np.uint64)
+    out = np.zeros(m)
+    res = {}
+    for name, f in (("vector (gathers)", _probe_vector), ("scalar", _probe_scalar)):
+        f(a, idx, out)
+        c0 = time.process_time()
+        for _ in range(calls):
+            f(a, idx, out)
+        res[name] = (time.process_time() - c0) / (calls * m) * 1e9
+    return res
+
+
 def scratch(eng):
     """``cp``, ``ci``, ``out`` and ``inp`` for the engine's current lists."""
     p = eng._pair_j.shape[0]
@@ -500,6 +536,8 @@ def main(argv=None):
     parser.add_argument("--calls", type=int, default=20)
     parser.add_argument("--chunk", type=int, default=CHUNK, help="particles per chunk")
     args = parser.parse_args(argv)
+    print("gather probe, CPU ns per element:",
+          {k: round(v, 1) for k, v in gather_probe().items()})
     from bench_kernels import pass_calls
 
     eng = engine_of(args)
