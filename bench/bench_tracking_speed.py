@@ -49,9 +49,7 @@ sys.path.insert(0, str(ROOT / "tests"))
 sys.path.insert(0, str(ROOT / "bench"))
 
 #: cProfile entries (file suffix, function) summed into each stage; cumulative times,
-#: so a stage includes what it calls (the stages overlap where one calls another; an
-#: entry listed twice where one calls the other, e.g. layer_trail_paths -> _combos, is
-#: counted twice)
+#: so a stage includes what it calls (the stages overlap where one calls another)
 STAGES = {
     "model fits (fit_batch)": [("_refine_kernels.py", "fit_batch")],
     "whole-frame searches (_full_search, incl. their fits)": [("pipeline.py", "_full_search")],
@@ -70,10 +68,11 @@ STAGES = {
         ("motion.py", "solid_body_windows")],
     "    of it flowing-layer passages (recover_layer, incl. their fits)": [
         ("pipeline.py", "recover_layer")],
-    "      of them the passage grid (_passage_search; absent before)": [
-        ("pipeline.py", "_passage_search")],
-    "      of them straight-run paths (layer_trail_paths/_combos)": [
-        ("motion.py", "layer_trail_paths"), ("motion.py", "layer_trail_combos")],
+    "      of them the grid's paths (layer_trail_paths)": [("motion.py", "layer_trail_paths")],
+    "      of them the grid's scores (_passage_scores; inline before)": [
+        ("pipeline.py", "_passage_scores")],
+    "      of them the grid's response samples (sample_response; numba after)": [
+        ("motion.py", "sample_response")],
     "    of it predicted-position fits (recover_predicted)": [
         ("pipeline.py", "recover_predicted")],
     "  of it gap filling": [("pipeline.py", "fill_gaps")],
