@@ -14,7 +14,8 @@ counts ``vsqrtpd``/``vdivpd``/``vgatherqpd`` in the compiled pass, then times th
 passes, and the whole frozen step with either, interleaved in one process (``--rounds``
 rounds of ``--calls`` calls each, median of the per-round CPU-time ratios, 1 thread).
 First, a probe of this machine's hardware gathers (the same indexed loop vectorised with
-``vgatherqpd`` and kept scalar). ``--bed`` may be a bed ``.npz`` (``bench_kernels.make_engine``: ``--warmup`` steps turned)
+``vgatherqpd`` and kept scalar). ``--bed`` may be a bed ``.npz``
+(``bench_kernels.make_engine``: ``--warmup`` steps turned)
 or a run's checkpoint (the bed as it was, with its spins and wall).
 """
 
@@ -39,7 +40,8 @@ CHUNK = 256
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def pair_forces_staged(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot, pout, touch,
-                       hist, frow, trow, kpm, cpm, ks_ratio, mu, dt, frictional, cp, ci, out, upto=3, chunk=CHUNK):
+                       hist, frow, trow, kpm, cpm, ks_ratio, mu, dt, frictional, cp, ci, out,
+                       upto=3, chunk=CHUNK):
     """``_pair_forces`` in three stages per chunk (module docstring); scratch ``cp``, ``ci``
     (uint64, one per listed pair) and ``out`` (10 rows, one column per listed pair)."""
     n = rad.shape[0]
@@ -96,7 +98,8 @@ def pair_forces_staged(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_sl
             mi = mass[i]
             mj = mass[j]
             meff = mi * mj / (mi + mj)
-            vn_pred = (vpred[3 * i] - vpred[3 * j]) * nx + (vpred[3 * i + 1] - vpred[3 * j + 1]) * ny \
+            vn_pred = (vpred[3 * i] - vpred[3 * j]) * nx \
+                + (vpred[3 * i + 1] - vpred[3 * j + 1]) * ny \
                 + (vpred[3 * i + 2] - vpred[3 * j + 2]) * nz
             vx = vel[3 * i] - vel[3 * j]
             vy = vel[3 * i + 1] - vel[3 * j + 1]
@@ -224,7 +227,8 @@ def pair_forces_staged(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_sl
 
 @njit(cache=True, parallel=True, error_model="numpy")
 def pair_forces_soa(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, col_slot, pout, touch,
-                       hist, frow, trow, kpm, cpm, ks_ratio, mu, dt, frictional, cp, ci, out, upto=3, chunk=CHUNK, inp=None):
+                       hist, frow, trow, kpm, cpm, ks_ratio, mu, dt, frictional, cp, ci, out,
+                       upto=3, chunk=CHUNK, inp=None):
     """As ``pair_forces_staged``, but stage 1 also copies each contact's inputs into
     ``inp`` (23 rows, one column per listed pair; scalar loads, affine stores), so that the
     law's loop reads only contiguous rows (no hardware gathers)."""

@@ -29,7 +29,8 @@ Three measurements, each in child processes of this command:
   child (imports, kernels loaded, a 500-particle engine stepped);
 * **the 0.25 mm rough wall** (``--fine``, one child): ``sim.roughwall``'s 1.1-million-particle
   wall of the 14 cm sphere, a small bed (``--fine-bed`` beds of the smooth unit nearest the
-  sphere's lowest point) stepped against it (peak memory, cost per step); then, in one process, that engine against one whose wall
+  sphere's lowest point) stepped against it (peak memory, cost per step); then, in one
+  process, that engine against one whose wall
   is only the patch of the same wall particles within ``--patch-m`` of the bed, interleaved:
   rebuilds (``Engine._rebuild``, i.e. the wall grid's cell lookup) and frozen steps, per bed
   particle. If the lookup scaled with the wall's particle count, the full wall would cost more
@@ -72,7 +73,8 @@ def read_state(path):
         with h5py.File(path, "r") as f:
             e = f["engine"]
             out = {k: e[k][()] for k in ("pos", "vel", "angv", "rad", "rho")}
-            out["time_s"] = float(e["time0_s"][()]) + int(e["step_count"][()]) * float(e["dt_s"][()])
+            out["time_s"] = (float(e["time0_s"][()])
+                             + int(e["step_count"][()]) * float(e["dt_s"][()]))
     except (OSError, KeyError) as exc:
         raise SystemExit(f"{path}: expected a tumbler sim checkpoint with engine/pos, vel, angv, "
                          f"rad, rho, time0_s, step_count and dt_s ({exc})") from None
@@ -86,7 +88,7 @@ def scene_of(path):
 
 
 def copies(arr, k, spacing_m, shift=False):
-    """``k`` copies of ``arr`` stacked; with ``shift``, copy ``c`` moved by ``c * spacing_m`` in x."""
+    """``k`` copies of ``arr`` stacked; with ``shift``, copy ``c`` moved ``c * spacing_m`` in x."""
     out = np.concatenate([arr] * k)
     if shift:
         out = out.copy()
@@ -208,7 +210,8 @@ def job_timing(args, job):
             calls = [pass_calls(eng, kernel) for kernel in ("drift", "pairs", "gather")]
             for call in calls:
                 call()
-            label = f"{k} cop{'y' if k == 1 else 'ies'}" + ("" if contacts else ", no wall contacts")
+            label = (f"{k} cop{'y' if k == 1 else 'ies'}"
+                     + ("" if contacts else ", no wall contacts"))
             rows.append({"wall": wall, "label": label, "k": k, "n_bed": eng.n_particles,
                          "n_wall": int(eng._wall_centres.shape[0]),
                          "per_particle": contact_split(eng)})
@@ -266,7 +269,8 @@ def job_fine(args, job):
     a = full._angle(full._step)
     c, s = np.cos(a), np.sin(a)
     bed = full._pos
-    rot = np.column_stack([bed[:, 0], c * bed[:, 1] + s * bed[:, 2], -s * bed[:, 1] + c * bed[:, 2]])
+    rot = np.column_stack([bed[:, 0], c * bed[:, 1] + s * bed[:, 2],
+                           -s * bed[:, 1] + c * bed[:, 2]])
     near = cKDTree(rot).query(centres, distance_upper_bound=args.patch_m)[0] < np.inf
     patch = engine(centres[near])
     patch.run(2 + args.mem_steps)   # the full engine's state, step for step
