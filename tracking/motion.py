@@ -128,7 +128,7 @@ def arc_jacobian(geometry: Geometry, x0_m, rho_m, phi_rad):
     jac = np.empty_like(jp)
     jac[..., 0] = jp[..., 0]
     jac[..., 1] = jp[..., 1] * c[..., None] + jp[..., 2] * s[..., None]
-    jac[..., 2] = (np.asarray(rho_m, float) * 1.0)[..., None] * (
+    jac[..., 2] = np.asarray(rho_m, float)[..., None] * (
         -jp[..., 1] * s[..., None] + jp[..., 2] * c[..., None])
     return uv, w, jac
 
