@@ -67,9 +67,9 @@ def points_box(uv, n_sub):
         for k in range(m):
             for j in range(n_sub):
                 u, v = uv[k, i, j, 0], uv[k, i, j, 1]
-                if u == u:
+                if not math.isnan(u):
                     lo0, hi0 = min(lo0, u), max(hi0, u)
-                if v == v:
+                if not math.isnan(v):
                     lo1, hi1 = min(lo1, v), max(hi1, v)
         out[i, 0], out[i, 1], out[i, 2], out[i, 3] = lo0, lo1, hi0, hi1
     return out
