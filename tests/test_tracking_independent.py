@@ -251,17 +251,13 @@ def test_cheap_post_pass_tracks_like_the_reference(top15, tmp_path):
     independent recording with flowing-layer passages: the same frames found, the same
     passages, segments and flags, positions within 0.05 px and 0.1 mm and errors within
     1 % (measured on the bench's recordings: positions equal to 1e-8 px, errors to 2e-8
-    relative), in less CPU time."""
-    import time
-
+    relative). Its speed is the bench's to show (bench/bench_tracking_speed.py), not a
+    test's: a CPU-time comparison fails on a loaded machine."""
     rec, res, d = top15
-    c0 = time.process_time()
     fast = track(rec.stack, d / "geom.toml", tmp_path / "fast.h5", flat=rec.flat,
                  dark=rec.dark, progress=False)
-    c1 = time.process_time()
     ref = track(rec.stack, d / "geom.toml", tmp_path / "ref.h5", flat=rec.flat, dark=rec.dark,
                 options=TrackOptions(reference_post_pass=True), progress=False)
-    c2 = time.process_time()
     cf, cr = fast.columns, ref.columns
     ff, fr = np.isfinite(cf["u_px"]), np.isfinite(cr["u_px"])
     assert fr.mean() >= 0.9
@@ -277,7 +273,6 @@ def test_cheap_post_pass_tracks_like_the_reference(top15, tmp_path):
     for k in ("sigma_x", "sigma_y", "sigma_z"):
         rel = np.abs(cf[k][ff] - cr[k][ff]) / cr[k][ff]
         assert rel.max() < 0.01, (k, rel.max())
-    assert c1 - c0 < c2 - c1, (c1 - c0, c2 - c1)
 
 
 def test_flowing_layer_frames_found_at_15fps_with_honest_depth(top15):
