@@ -564,6 +564,8 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     res.sigma_depth_m[sized] = np.hypot(res.sigma_depth_m[sized], rel * res.depth_m[sized])
     cal["size_systematic_rel"] = float(rel)
     cal.update(dip_scale_m=linfo["dip_scale_m"], n_layer_runs=linfo["n_runs"],
+               layer_size_noise_scale=linfo["layer_size_noise_scale"],
+               layer_size_noise_samples=linfo["layer_size_noise_samples"],
                omega_used_rad_s=om_bed)
     return res
 

@@ -44,7 +44,8 @@ from tumblerlab.errors import TumblerError
 from .geometry import Geometry
 
 __all__ = ["local_velocity", "exposure_smear", "solid_body_windows", "solid_body_frames",
-           "fit_arc", "layer_depth", "scan_omega", "physical_flags"]
+           "fit_arc", "layer_depth", "scan_omega", "physical_flags",
+           "size_noise_scale"]
 
 
 def local_velocity(values, valid, half=2, min_points=3):
@@ -470,6 +471,7 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False, *,
                t_ref_s=t_ref, rms_uv_px=float(np.sqrt(np.mean((uvp - uv) ** 2))),
                reduced_chi2=red, depth_fit=wp, sigma_depth_fit=np.sqrt(s_wfit ** 2 + s_dev ** 2),
                points=pts, image_residual_px=uvp - uv,
+               sigma_depth_cov=s_wfit, sigma_depth_dev=s_dev,
                omega_rad_s=float(sol.x[3]) if fit_omega else float(omega),
                omega_err_rad_s=float(math.sqrt(cov[3, 3])) if fit_omega else math.nan)
     return out
@@ -546,8 +548,35 @@ def layer_depth(geometry: Geometry, t_s, uv_px, w_size, s_size, segment, seg_poi
     wi = 1.0 / s_int[use] ** 2
     ws = np.where(np.isfinite(w_size[use]), 1.0 / np.maximum(s_size[use], 1e-6) ** 2, 0.0)
     dep[use] = (wi * interp[use] + ws * np.nan_to_num(w_size[use])) / (wi + ws)
-    sig[use] = 1.0 / np.sqrt(wi + ws)
-    return dep, sig, dict(dip_scale_m=c, n_runs=n_used)
+    # the weights are the fixed bed's size errors; in the layer the size is noisier (the
+    # smear): the error of that weighted mean with the layer's own size noise
+    k_size, n_d2 = size_noise_scale(w_size, s_size, use)
+    sig[use] = np.sqrt(wi + k_size ** 2 * ws) / (wi + ws)
+    return dep, sig, dict(dip_scale_m=c, n_runs=n_used, layer_size_noise_scale=k_size,
+                          layer_size_noise_samples=n_d2)
+
+
+def size_noise_scale(w_size, s_size, sel, *, min_samples=10):
+    """Scale of the size depths' errors over ``sel``, from their frame-to-frame scatter.
+
+    Over three consecutive selected frames the true depth is close to a straight
+    line in time (its curvature over two frame periods is a fraction of a mm,
+    the size depth's noise tens of mm), so the second difference
+    ``w[i-1] - 2 w[i] + w[i+1]`` is noise of variance
+    ``s[i-1]^2 + 4 s[i]^2 + s[i+1]^2``. Returns ``(k, n)``: the RMS of the
+    normalised second differences (at least 1; 1 with fewer than
+    ``min_samples`` of them) and their count.
+    """
+    w = np.asarray(w_size, float)
+    s = np.asarray(s_size, float)
+    ok = np.asarray(sel, bool) & np.isfinite(w) & np.isfinite(s)
+    trip = ok[:-2] & ok[1:-1] & ok[2:]
+    i = np.flatnonzero(trip) + 1
+    if len(i) < min_samples:
+        return 1.0, int(len(i))
+    d2 = w[i - 1] - 2 * w[i] + w[i + 1]
+    var = s[i - 1] ** 2 + 4 * s[i] ** 2 + s[i + 1] ** 2
+    return float(max(1.0, math.sqrt(np.mean(d2 ** 2 / var)))), int(len(i))
 
 
 def physical_flags(geometry: Geometry, t_s, positions_m, sigmas_m, fixed_bed, *,
