@@ -763,7 +763,9 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
     with the prior ``D = dip_m / 2 +- dip_m / sqrt(12)`` (anywhere from 0 to ``dip_m``);
     its error is kept at least the prior's (passages dip each their own way).
     The error adds the dip's error times ``sin(pi f)``, the distance between ray and run,
-    the ends' own depth errors and 0.3 mm.
+    the ends' own depth errors and 0.3 mm; a frame whose exposure holds the exit or
+    the entry also the path's depth span over the exposure over ``sqrt(12)`` (its
+    mid-exposure point lies anywhere along it, as across the beam).
 
     Parameters
     ----------
@@ -789,7 +791,7 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
     uv = np.asarray(uv_px, float)
     dep, sig = np.full(n, np.nan), np.full(n, np.nan)
     w_run, shape, dev_run = np.full(n, np.nan), np.zeros(n), np.zeros(n)
-    s_end = np.zeros(n)
+    s_end, s_span = np.zeros(n), np.zeros(n)
     trans = np.zeros(n, bool)
     src = g.source_position_m
     for j, p in enumerate(passages):
@@ -823,6 +825,12 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
             wk = float((q - src) @ d[k] / (d[k] @ d[k]))
             w_run[i] = wk
             dev_run[i] = float(np.linalg.norm(src + wk * d[k] - q))
+            if trans[i]:
+                # the exposure holds the exit or the entry: the mid-exposure point lies
+                # anywhere along the path over the exposure, in depth as across the beam
+                q0, q1 = (_passage_point(p, e, nn, te, tn, s0[i - la] + f_)
+                          for f_ in (0.0, exposure_s))
+                s_span[i] = abs(float((q1 - q0) @ g.beam)) / math.sqrt(12.0)
     have = np.isfinite(w_run)
     ws = np.asarray(w_size, float)
     ss = np.asarray(s_size, float)
@@ -843,5 +851,16 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
     dip, dip_err = num / den, max(1.0 / math.sqrt(den), s_a0)
     dep[have] = w_run[have] + dip * x[have]
     sig[have] = np.sqrt((dip_err * x[have]) ** 2 + dev_run[have] ** 2 + s_end[have] ** 2
-                        + 0.3e-3 ** 2)
+                        + s_span[have] ** 2 + 0.3e-3 ** 2)
     return dep, sig, trans, dict(dip_m=float(dip), dip_err_m=float(dip_err), n_size=int(ok.sum()))
+
+
+def _passage_point(p, exit_m, entry_m, t_exit, t_entry, t_s):
+    """A passage's 3-D point [m] at ``t_s``: segment ``a``'s arc before the exit,
+    the straight run (uniform in time) to the entry, segment ``b``'s arc after."""
+    if t_s <= t_exit:
+        return segment_point(p["seg_a"], t_s)
+    if t_s >= t_entry:
+        return segment_point(p["seg_b"], t_s)
+    f = (t_s - t_exit) / max(t_entry - t_exit, 1e-12)
+    return exit_m + f * (entry_m - exit_m)
