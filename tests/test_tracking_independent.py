@@ -322,3 +322,85 @@ def test_slipping_bed_is_found_with_its_own_rate(tmp_path):
     rates = np.asarray(tr.meta.extra["segment_omega_rad_s"])
     assert len(rates) == len(res.solid.segments)
     assert np.all(np.abs(rates - om_true) < 0.05 * om_true)
+
+
+@pytest.fixture(scope="module")
+def top30(tmp_path_factory):
+    d = tmp_path_factory.mktemp("ind30")
+    rec = xt.render_recording(d, camera=_camera(), rate_hz=30.0, n_frames=150, rng=5)
+    (d / "geom.toml").write_text(xt.geometry_toml(rec))
+    res = track(rec.stack, d / "geom.toml", d / "track.h5", flat=rec.flat, dark=rec.dark,
+                progress=False)
+    return rec, res
+
+
+def _ratio(err, sig):
+    """RMS of actual error / reported sigma per coordinate, and the sample count."""
+    return np.sqrt(np.mean((err / sig) ** 2, axis=0)), len(err)
+
+
+def _pooled(recordings, group):
+    """Errors and sigmas of ``group(res, found, low, fixed)`` pooled over recordings."""
+    errs, sigs = [], []
+    for rec, res in recordings:
+        err, sig, found, low = _errors(res, rec)
+        sel = group(res, found, low, res.columns["fixed_bed"] > 0)
+        errs.append(err[sel])
+        sigs.append(sig[sel])
+    return np.concatenate(errs), np.concatenate(sigs)
+
+
+def test_reported_sigmas_are_honest_on_independent_frames(top15, top30):
+    """Issue 19 item 3 (actual / reported between 0.7 and 1.5), asserted within 0.6-1.7.
+
+    The ratio's relative scatter from n independent samples is about ``1 / sqrt(2 n)``.
+    Lateral (x, y) over the unflagged samples of both recordings (about 270, correlated
+    from frame to frame: at least ~50 independent, scatter <= 10 %); the flowing layer's
+    x, y, z over every found frame off the fixed bed (about 30: scatter ~13 %); the margins
+    are >= 2.5 times that scatter around the measured values (x, y: 0.87, 1.07 over 270
+    unflagged samples; layer x, y, z: about 0.81, 1.12, 1.02 over 32 frames).
+    """
+    rec15, res15, _ = top15
+    recs = [(rec15, res15), top30]
+    err, sig = _pooled(recs, lambda res, found, low, fixed: found & ~low)
+    (rx, ry, _), n = _ratio(err, sig)
+    assert n >= 200
+    assert 0.6 < rx < 1.7 and 0.6 < ry < 1.7, (rx, ry, n)
+    err, sig = _pooled(recs, lambda res, found, low, fixed: found & ~fixed)
+    ratios, n = _ratio(err, sig)
+    assert n >= 20, n
+    assert np.all((0.6 < ratios) & (ratios < 1.7)), (ratios, n)
+
+
+def _segment_depth_ratios(rec, res):
+    """Per fixed-bed segment: RMS of actual / reported sigma_z (one sample each: the
+    depth's error is the segment's fitted rotation's, nearly constant along it)."""
+    err, sig, _, _ = _errors(res, rec)
+    fixed = res.columns["fixed_bed"] > 0
+    out = []
+    for s in res.solid.segments:
+        sel = np.zeros(len(fixed), bool)
+        sel[s["first_frame"]:s["last_frame"] + 1] = True
+        sel &= fixed
+        if sel.any():
+            out.append(math.sqrt(np.mean((err[sel, 2] / sig[sel, 2]) ** 2)))
+    return out
+
+
+def test_fixed_bed_depth_sigma_is_not_understated(top15, top30):
+    """The fixed bed's sigma_z is never too small: per segment (5 segments in all; the
+    depth error is one number per segment, so these are 5 samples, not ~270), the RMS
+    ratio is below 1.7 (measured 0.41, 0.45, 0.43 at 15 and 0.41, 0.01 at 30 frames/s in
+    these crops, RMS 0.38: conservative, see ``test_fixed_bed_depth_sigma_is_not_overstated``)."""
+    r = _segment_depth_ratios(*top15[:2]) + _segment_depth_ratios(*top30)
+    assert len(r) >= 4
+    assert math.sqrt(np.mean(np.square(r))) < 1.7, r
+
+
+@pytest.mark.xfail(strict=True, reason="issue 19 item 3 not met: the fixed bed's sigma_z "
+                   "adds the lateral residual excess (here measurement noise, counted "
+                   "in the fit's covariance already) as a 3-D deviation; about 2.5 times "
+                   "the actual error in these crops (docs/tracking.md, Uncertainties)")
+def test_fixed_bed_depth_sigma_is_not_overstated(top15, top30):
+    r = _segment_depth_ratios(*top15[:2]) + _segment_depth_ratios(*top30)
+    assert math.sqrt(np.mean(np.square(r))) > 0.6, r
