@@ -78,10 +78,11 @@ def test_bundled_scenes_hold_three_time_blocks_per_wall():
     median periods are those of the demo's 12 s runs (1.96 s smooth, 1.42 s rough), whose
     last complete circulation started 0.7-1.6 s before the end (data_samples/README.md)."""
     from compare.stats import BLOCK_PERIODS
-    from sim.scene import load_scene
+    from tumblerlab.config import read_toml
 
     for wall, period_s in (("smooth", 1.96), ("rough", 1.42)):
-        span_s = load_scene(SAMPLES / f"sim_{wall}.toml").time.duration_s - 1.6
+        scene = read_toml(SAMPLES / f"sim_{wall}.toml", "scene file")[1]
+        span_s = scene["time"]["duration_s"] - 1.6
         assert 3 <= span_s / (BLOCK_PERIODS * period_s) < 4, wall
 
 
