@@ -53,8 +53,8 @@ HERE = Path(__file__).resolve().parent
 ROOT = HERE.parent
 
 #: The rough wall's truth run: the demo's rough scene with this seed (the demo's is 7, the
-#: recordings' 101-103) and this rotation time [s] (the demo's is 12 s), the scene's share of
-#: the bed tracked.
+#: recordings' 101-103) and this rotation time [s] (the demo's rough scene rotates 10.5 s),
+#: the scene's share of the bed tracked.
 TRUTH_SEED = 201
 TRUTH_DURATION_S = 18.0
 #: The smooth wall's truth run: make_samples.py's run behind the smooth recordings (seed
