@@ -175,6 +175,15 @@ def run_rate(rate, args, out, view="top"):
     def ratios(sel):
         return [float(np.sqrt(np.mean((err[sel, k] / sig[sel, k]) ** 2))) if sel.any()
                 else math.nan for k in range(3)]
+    # the fixed bed's depth error is one number per segment (its fitted rotation's): the
+    # ratio per segment, and their RMS, is the honest sample (a handful, not hundreds)
+    seg_z = []
+    for s in (res.solid.segments if res.solid else []):
+        sel = np.zeros(len(found), bool)
+        sel[s["first_frame"]:s["last_frame"] + 1] = True
+        sel &= fixed
+        if sel.any():
+            seg_z.append(float(np.sqrt(np.mean((err[sel, depth_k] / sig[sel, depth_k]) ** 2))))
     circ_found, circ_true, drift_err, statuses = _circulation_check(res, rec)
     np.save(d / "truth_mid_positions.npy", truth)
     (d / "truth_circulations.json").write_text(json.dumps(rec.circulations))
@@ -195,6 +204,9 @@ def run_rate(rate, args, out, view="top"):
                rms_xyz_fixed_bed_mm=[rms(err[fixed, k]) for k in range(3)],
                rms_xyz_layer_mm=[rms(err[layer, k]) for k in range(3)],
                sigma_ratio_fixed_bed=ratios(fixed),
+               sigma_ratio_depth_per_segment=seg_z,
+               sigma_ratio_depth_segments_rms=(float(np.sqrt(np.mean(np.square(seg_z))))
+                                               if seg_z else math.nan),
                sigma_ratio_layer=ratios(layer),
                sigma_ratio_layer_unflagged=ratios(layer & ~low),
                unflagged_layer=int(np.sum(layer & ~low)),
