@@ -56,7 +56,7 @@ from tumblerlab._version import __version__
 from tumblerlab.errors import TumblerError
 from tumblerlab.outputs import atomic_output
 from tumblerlab.trackfile import REQUIRED_COLUMNS, TrackMetadata, TrackSet, TrackWriter, \
-    committed_counts, list_sets, list_tracks, read_set, read_track
+    committed_counts, iter_tracks, list_sets, read_set
 
 __all__ = ["RunOutput", "DIAGNOSTIC_COLUMNS", "TRACK_COLUMNS", "provenance", "read_results",
            "read_diagnostics", "read_snapshot", "join_parts", "part_info"]
@@ -485,22 +485,31 @@ def _part_set_names(p) -> list:
     return names
 
 
-def _part_set(p, set_name) -> TrackSet:
+def _part_set(p, set_name, cache) -> TrackSet:
     """A part's track set; for a part written before track sets (one group per track,
-    track-file format 2), the set built from its groups of that kind."""
+    track-file format 2), the set built from its groups of that kind (both kinds built
+    from one pass over the file, kept in ``cache``)."""
     if list_sets(p):
         return read_set(p, set_name)
-    beds = set_name == "beds"
-    names = [n for n in list_tracks(p) if n.startswith("bed_") == beds]
-    tracks = [read_track(p, n) for n in names]
+    if p not in cache:
+        kinds = {"tracers": [], "beds": []}
+        for tr in iter_tracks(p):
+            kinds["beds" if tr.name.startswith("bed_") else "tracers"].append(tr)
+        cache[p] = {k: _tracks_as_set(p, k, v) for k, v in kinds.items() if v}
+    return cache[p][set_name]
+
+
+def _tracks_as_set(p, set_name, tracks) -> TrackSet:
+    """Tracks of one sampling schedule as a :class:`TrackSet`."""
     t = tracks[0].data["t"].to_numpy()
     for tr in tracks[1:]:
         if not np.array_equal(tr.data["t"].to_numpy(), t):
             raise TumblerError(f"{p}: track '{tr.name}' is sampled at other times than "
-                               f"'{names[0]}': not one sampling schedule")
+                               f"'{tracks[0].name}': not one sampling schedule")
     cols = [c for c in tracks[0].data.columns if c not in ("t", "frame")]
     return TrackSet(
-        name=set_name, names=names, metadata={}, units=dict(tracks[0].units),
+        name=set_name, names=[tr.name for tr in tracks], metadata={},
+        units=dict(tracks[0].units),
         per_track={"tracer_diameter_m": np.array([tr.meta.tracer_diameter_m for tr in tracks]),
                    "tracer_density_kg_m3": np.array([tr.meta.tracer_density_kg_m3
                                                      for tr in tracks]),
@@ -529,14 +538,16 @@ def _write_joined(tmp, parts, handles, cuts, starts, periods, report):
     file_meta = TrackMetadata.from_attrs(dict(handles[-1].attrs), f"{parts[-1]}: metadata")
     kept = [0] * len(parts)
     sets = _set_list(parts)
+    cache = {}
     with TrackWriter(tmp, "w", file_metadata=file_meta) as w:
         for set_name in sets:
-            report["n_tracks"] += _join_set(w, set_name, parts, cuts, starts, periods, kept)
+            report["n_tracks"] += _join_set(w, set_name, parts, cuts, starts, periods, kept,
+                                            cache)
     for k, p in enumerate(parts):
         report["parts"].append({"file": str(p), "samples_kept": kept[k]})
 
 
-def _join_set(w, set_name, parts, cuts, starts, periods, kept):
+def _join_set(w, set_name, parts, cuts, starts, periods, kept, cache):
     """One track set of the joined file: each part's rows up to its cut, in order;
     returns its number of tracks."""
     period = periods["tracer" if set_name == "tracers" else "bed"]
@@ -544,7 +555,7 @@ def _join_set(w, set_name, parts, cuts, starts, periods, kept):
     for k, p in enumerate(parts):
         if set_name not in _part_set_names(p):
             continue
-        ts = _part_set(p, set_name)
+        ts = _part_set(p, set_name, cache)
         if first is None:
             first = (p, ts)
         elif ts.names != first[1].names:

@@ -43,7 +43,7 @@ def _join(folder: Path, chunk: int) -> float:
     t = time.perf_counter()
     with TrackWriter(folder / "joined.h5", "w", file_metadata=read_metadata(parts[0])) as w:
         _join_set(w, "beds", parts, [None, None], [-1, -1], {"bed": 1, "tracer": 1},
-                  [0, 0])
+                  [0, 0], {})
     return time.perf_counter() - t
 
 
