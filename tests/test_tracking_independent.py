@@ -43,14 +43,18 @@ def _errors(res, rec):
     return err, sig, found, low
 
 
-@pytest.fixture(scope="module")
-def top15(tmp_path_factory):
-    d = tmp_path_factory.mktemp("ind15")
-    rec = xt.render_recording(d, camera=_camera(), rate_hz=15.0, n_frames=150, rng=3)
+def _tracked_top_view(d, rate_hz, rng, qa=False):
+    """A 150-frame independent top-view recording in ``d``, tracked: (rec, result, d)."""
+    rec = xt.render_recording(d, camera=_camera(), rate_hz=rate_hz, n_frames=150, rng=rng)
     (d / "geom.toml").write_text(xt.geometry_toml(rec))
     res = track(rec.stack, d / "geom.toml", d / "track.h5", flat=rec.flat, dark=rec.dark,
-                qa_dir=d / "qa", progress=False)
+                qa_dir=d / "qa" if qa else None, progress=False)
     return rec, res, d
+
+
+@pytest.fixture(scope="module")
+def top15(tmp_path_factory):
+    return _tracked_top_view(tmp_path_factory.mktemp("ind15"), 15.0, 3, qa=True)
 
 
 def test_renderer_is_independent_of_the_fitter():
@@ -326,12 +330,7 @@ def test_slipping_bed_is_found_with_its_own_rate(tmp_path):
 
 @pytest.fixture(scope="module")
 def top30(tmp_path_factory):
-    d = tmp_path_factory.mktemp("ind30")
-    rec = xt.render_recording(d, camera=_camera(), rate_hz=30.0, n_frames=150, rng=5)
-    (d / "geom.toml").write_text(xt.geometry_toml(rec))
-    res = track(rec.stack, d / "geom.toml", d / "track.h5", flat=rec.flat, dark=rec.dark,
-                progress=False)
-    return rec, res
+    return _tracked_top_view(tmp_path_factory.mktemp("ind30"), 30.0, 5)[:2]
 
 
 def _ratio(err, sig):
