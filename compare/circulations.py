@@ -24,7 +24,9 @@ circulation
     against time (linear interpolation between the two bracketing samples when
     ``smoothing_s = 0``, otherwise a least-squares fit over the fixed-bed samples within
     ``smoothing_s`` of the crossing); the start's axial position and distance from the
-    axis come from the same fit. In solid-body motion all three are exact.
+    axis come from the same fit. In solid-body motion all three are exact. Of several
+    crossings near one start, the start is the one the tracer climbs the bed from
+    (``start_rearm_rad``, see :class:`CirculationOptions`).
 start position
     ``start_x_m``; ``start_depth_m``, the depth below the free surface measured
     vertically at ``y = 0`` from the flat surface at the fill level
@@ -47,7 +49,8 @@ Status of a circulation: ``complete`` (counted), ``partial`` (the track ends bef
 next start), ``gap`` (a step between valid samples longer than ``max_gap_s`` inside, lost
 samples included; a start may have been missed; shorter losses are bridged), ``no_flowing_layer`` (the tracer never left the bed), ``missed_start``
 (two passes through the flowing layer in more than 1.6 times the track's median period
-of single-pass circulations: a start was not seen). Only ``complete`` circulations enter
+of single-pass circulations, or two climbs of the bed above ``start_rearm_rad`` with a
+dip below the axis between them: a start was not seen). Only ``complete`` circulations enter
 the statistics; the number of passes is in ``flowing_passes``.
 """
 
@@ -103,6 +106,14 @@ class CirculationOptions:
     use_recorded_velocity : bool
         Classify with the track's ``vx, vy, vz`` columns, when present, finite and
         ``smoothing_s = 0`` (a DEM's exact velocities), instead of differences.
+    start_rearm_rad : float
+        Of several upward crossings of the azimuth through 0 near one start, the one
+        after which the tracer climbs the bed above this angle [rad] (before crossing
+        again) is the start, unless a gap or half a turn lies between them. Default 10
+        degrees: a tracer sliding at the bottom of the layer as it is buried moves the
+        azimuth by a few degrees (up to 5 in 4 ms DEM paths), while one in the fixed bed
+        climbs to at least ``arccos(|z_fill| / rho)`` before it leaves at the surface
+        (about 40 degrees at 30 % fill for ``rho = 0.36 R``).
     """
 
     bed_tolerance_m_s: float | None = None
@@ -111,6 +122,7 @@ class CirculationOptions:
     min_run_s: float | None = None
     max_gap_s: float | None = None
     use_recorded_velocity: bool = True
+    start_rearm_rad: float = math.radians(10.0)
 
     def validate(self, where="circulation options"):
         for name in ("bed_tolerance_m_s", "min_run_s", "max_gap_s"):
@@ -122,6 +134,9 @@ class CirculationOptions:
         if not 0 < self.bed_tolerance_fraction < 10:
             raise TumblerError(f"{where}: 'bed_tolerance_fraction' must lie in (0, 10); "
                                f"got {self.bed_tolerance_fraction!r}")
+        if not (math.isfinite(self.start_rearm_rad) and 0 <= self.start_rearm_rad < math.pi / 2):
+            raise TumblerError(f"{where}: 'start_rearm_rad' must lie in [0, pi/2) rad; "
+                               f"got {self.start_rearm_rad!r}")
         return self
 
 
@@ -269,7 +284,27 @@ def _relabel_short_runs(is_bed, t, gap_after, min_run_s, passes=3):
 
 # ------------------------------------------------------------------ starts
 
-def _find_starts(t, p, is_bed, gap_after, omega, smoothing_s):
+def _one_start_per_passage(cand, t, ang, gap_after, omega, rearm_rad):
+    """Keep the crossings that begin a circulation: the last one before the climb.
+
+    Noise, and a tracer still sliding at the bottom of the flowing layer as it is buried
+    (flickering between the classes), make the azimuth cross 0 several times near one
+    start. A crossing is kept only if the tracer then climbs the bed (azimuth above
+    ``rearm_rad``) before the next crossing, or a gap or half a turn lies between them,
+    or it is the last one.
+    """
+    half_turn_s = np.pi / abs(omega)
+    gaps = np.cumsum(gap_after)
+    keep = []
+    for c, c_next in zip(cand[:-1], cand[1:]):
+        climbed = ang[c + 1:c_next + 1].max() > rearm_rad
+        if climbed or gaps[c_next - 1] != gaps[c] or t[c_next] - t[c] > half_turn_s:
+            keep.append(c)
+    keep.append(cand[-1])
+    return np.asarray(keep)
+
+
+def _find_starts(t, p, is_bed, gap_after, omega, smoothing_s, rearm_rad):
     """Starts: ``(bracket index i, t_c, x_c, rho_c)`` with the crossing between i and i+1."""
     ang = angle_from_below_axis(p)
     rho = np.hypot(p[:, 1], p[:, 2])
@@ -278,14 +313,8 @@ def _find_starts(t, p, is_bed, gap_after, omega, smoothing_s):
                           & (a1 - a0 < np.pi))
     if cand.size == 0:
         return np.zeros(0, int), np.zeros(0), np.zeros(0), np.zeros(0)
-    # one start per passage: noise can make the azimuth cross 0 several times
-    half_turn_s = np.pi / abs(omega)
+    cand = _one_start_per_passage(cand, t, ang, gap_after, omega, rearm_rad)
     bed_run = np.cumsum(np.concatenate([[0], (is_bed[1:] != is_bed[:-1]) | gap_after[:-1]]))
-    keep = [cand[0]]
-    for c in cand[1:]:
-        if bed_run[c] != bed_run[keep[-1]] or t[c] - t[keep[-1]] > half_turn_s:
-            keep.append(c)
-    cand = np.asarray(keep)
     if smoothing_s <= 0:
         f = -a0[cand] / (a1[cand] - a0[cand])
         tc = t[cand] + f * (t[cand + 1] - t[cand])
@@ -406,12 +435,14 @@ def track_circulations(track: Track, options: CirculationOptions | None = None,
                                    velocities_m_s=v if instantaneous else None)
     min_run = opts.min_run_s if opts.min_run_s is not None else opts.smoothing_s
     is_bed = _relabel_short_runs(is_bed, t, gap_after, min_run)
-    brk, tc, xc, rc = _find_starts(t, p, is_bed, gap_after, omega, opts.smoothing_s)
+    brk, tc, xc, rc = _find_starts(t, p, is_bed, gap_after, omega, opts.smoothing_s,
+                                   opts.start_rearm_rad)
     ps = _smooth_positions(t, p, gap_after, opts.smoothing_s)
     if brk.size == 0:
         return CirculationResult(_empty_table(), t, ps, is_bed, np.zeros((0, 2), int), tol)
     half_width = 0 if instantaneous else _half_width(opts.smoothing_s, dt)
-    table, ranges = _measure(t, ps, is_bed, gap_after, brk, tc, xc, rc, meta, half_width)
+    table, ranges = _measure(t, ps, is_bed, gap_after, brk, tc, xc, rc, meta, half_width,
+                            opts.start_rearm_rad)
     return CirculationResult(table, t, ps, is_bed, ranges, tol)
 
 
@@ -425,7 +456,7 @@ def _fill_level(fill_fraction, radius_m):
     return fill_level_z(fill_fraction, radius_m)
 
 
-def _measure(t, p, is_bed, gap_after, brk, tc, xc, rc, meta, half_width):
+def _measure(t, p, is_bed, gap_after, brk, tc, xc, rc, meta, half_width, rearm_rad):
     n, m = t.size, brk.size
     radius = float(meta.tumbler_radius_m)
     z_fill = _fill_level(float(meta.fill_fraction), radius)
@@ -472,6 +503,9 @@ def _measure(t, p, is_bed, gap_after, brk, tc, xc, rc, meta, half_width):
     # below the axis was not seen (e.g. the tracer was classed flowing there)
     usual = np.nanmedian(period[:-1][passes[:-1] == 1]) if np.any(passes[:-1] == 1) else np.nan
     status[(passes >= 2) & (period > 1.6 * usual)] = "missed_start"
+    # or the tracer climbed the bed twice, with a dip below the axis between: it passed
+    # a start it was not seen to make (class flicker does not count here)
+    status[_climbs(p, cid, m, rearm_rad) >= 2] = "missed_start"
     status[gaps > 0] = "gap"
     status[-1] = "partial"
     for arr in (drift, disp, period):
@@ -486,6 +520,17 @@ def _measure(t, p, is_bed, gap_after, brk, tc, xc, rc, meta, half_width):
         "path_length_m": path_length, "flowing_passes": passes, "n_samples": n_samples,
     })
     return table, ranges
+
+
+def _climbs(p, cid, m, rearm_rad):
+    """Times each circulation's azimuth rises above ``rearm_rad`` after being below 0."""
+    ang = angle_from_below_axis(p)
+    event = np.where(ang < 0, -1, np.where(ang > rearm_rad, 1, 0))
+    last = np.maximum.accumulate(np.where(event != 0, np.arange(ang.size), 0))
+    state = event[last]
+    climb = np.flatnonzero((state[1:] == 1) & (state[:-1] == -1)) + 1
+    climb = climb[cid[climb] >= 0]
+    return np.bincount(cid[climb], minlength=m)
 
 
 def _flow_segment_weights(flow, gap_after, half_width):

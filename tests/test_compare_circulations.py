@@ -142,6 +142,73 @@ def test_hidden_start_is_flagged_not_counted():
     assert comp["period_s"].max() < 1.1 * k.truth["period_s"].max()
 
 
+def _slid_back(k, starts_s, angle_rad, after_s):
+    """Turn the path back about the axis by ``angle_rad`` from ``after_s`` past each start.
+
+    The slide takes 28 ms (a flowing-layer speed, so those samples class as flowing); the
+    bed then turns on, lagging, and catches up over 0.3 s a second later (slow enough to
+    stay fixed bed). With ``after_s`` just past a start this is a tracer still sliding at
+    the bottom of the layer as it is buried: the azimuth crosses 0 upward a second time.
+    """
+    def ramp(u):
+        u = np.clip(u, 0.0, 1.0)
+        return u * u * (3 - 2 * u)
+
+    t = k.t_s
+    lag = np.zeros(t.size)
+    for ts in starts_s:
+        lag += angle_rad * ramp((t - ts - after_s) / 0.028) * (1 - ramp((t - ts - 1.0) / 0.3))
+    c, s = np.cos(lag), np.sin(lag)
+    y, z = k.positions_m[:, 1].copy(), k.positions_m[:, 2].copy()
+    k.positions_m[:, 1] = c * y + s * z
+    k.positions_m[:, 2] = -s * y + c * z
+    return k
+
+
+def test_burial_slide_does_not_split_a_circulation():
+    """A start that re-crosses 0 while the tracer is buried counts once, at the last
+    crossing (the one the climb follows). Before the re-arm rule this track gave a 0.067 s
+    "complete" circulation (as the demo's 4 ms DEM paths did: 0.070 and 0.238 s)."""
+    k = kinematic_track(6, sample_rate_hz=250.0)
+    starts = k.truth["start_time_s"].to_numpy()
+    lag_rad = np.radians(6.0)
+    _slid_back(k, starts[3:4], lag_rad, after_s=0.012)
+    table = track_circulations(k.to_track()).table
+    comp = table[table["status"] == "complete"]
+    assert len(comp) == len(k.truth)
+    assert comp["period_s"].min() > 1.5
+    moved = np.abs(comp["start_time_s"].to_numpy() - starts)
+    # every start where it was, but the slid one: at the re-crossing, lag / omega later
+    shift_s = lag_rad / k.meta.omega_rad_s
+    assert np.all(np.delete(moved, 3) < 1e-3)
+    assert abs(moved[3] - shift_s) < 0.01
+    # the rule is what makes it: no re-arm angle gives the short one back
+    bare = track_circulations(k.to_track(), CirculationOptions(start_rearm_rad=0.0)).table
+    assert bare.loc[bare["status"] == "complete", "period_s"].min() < 0.1
+
+
+def test_missed_start_found_when_every_circulation_has_two_passes():
+    """Class flicker gives every circulation two passes (a 3 degree slide 0.1 s after
+    each start), so no single-pass period exists to compare with; a start hidden by
+    noise is still flagged, because the tracer climbed the bed twice in one circulation."""
+    k = kinematic_track(8, sample_rate_hz=250.0)
+    starts = k.truth["start_time_s"].to_numpy()
+    _slid_back(k, starts, np.radians(3.0), after_s=0.1)
+    near = np.abs(k.t_s - starts[4]) < 0.15
+    k.positions_m[near] += np.random.default_rng(0).normal(0, 5e-3, (near.sum(), 3))
+    table = track_circulations(k.to_track()).table
+    assert (table["status"] == "missed_start").sum() == 1
+    comp = table[table["status"] == "complete"]
+    assert len(comp) == 6
+    assert np.all(comp["flowing_passes"] >= 2)
+    assert comp["period_s"].max() < 1.1 * k.truth["period_s"].max()
+
+
+def test_rearm_angle_is_checked():
+    with pytest.raises(TumblerError, match="start_rearm_rad"):
+        CirculationOptions(start_rearm_rad=2.0).validate()
+
+
 def reference_measures(res, smoothing_s):
     """Slow, loop-by-loop bookkeeping of the vectorised per-circulation sums."""
     t, p, bed = res.t_s, res.positions_m, res.is_bed

@@ -26,6 +26,7 @@ dataclass and every default the dataclass's own.
 from __future__ import annotations
 
 import importlib
+import math
 from dataclasses import dataclass
 
 from tumblerlab.config import (check_table, choice, convert, describe, flag, integer,
@@ -129,6 +130,11 @@ CIRCULATION = _set(
     Option("max_gap_s", number(0.0, None, lo_open=True, unit="s",
                                doc="a time step longer than this [s] is a gap (default 5 "
                                    "sample intervals)"), None, metavar="S"),
+    Option("start_rearm_rad", number(0.0, math.pi / 2, hi_open=True, unit="rad",
+                                     doc="of several upward crossings below the axis near one "
+                                         "start, the one the tracer climbs above this angle "
+                                         "[rad] from is the start (default 0.1745, 10 deg)"),
+           math.radians(10.0), metavar="A"),
     Option("experiment_smoothing_s", number(0.0, None, unit="s",
                                             doc="smoothing window [s] for tracks whose source "
                                                 "is 'experiment' (default: smoothing_s)"),
