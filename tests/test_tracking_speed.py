@@ -205,3 +205,93 @@ def test_arc_jacobian_equals_finite_differences():
             um, wm = g.project(_circle(0.01 - d[0], 0.05 - d[1], phi - d[2]))
             num = np.concatenate([(up - um), (wp - wm)[:, None]], axis=1) / (2 * h)
             np.testing.assert_allclose(jac[..., k], num, rtol=1e-5, atol=1e-3)
+
+
+@pytest.fixture(scope="module")
+def layer_recording(tmp_path_factory):
+    """60 frames of an independent top-view recording at 15 frames/s whose tracer leaves
+    the fixed bed for the flowing layer (frames 40-46) and comes back: the first pass
+    loses it there (448 x 256 px crop at 0.6 mm, core ~5 px)."""
+    d = tmp_path_factory.mktemp("speed_layer")
+    cam = xt.Camera(shape=(448, 256), principal_px=(128.0 + 88.0, 224.0 - 3.0))
+    rec = xt.render_recording(d, camera=cam, rate_hz=15.0, n_frames=60, rng=3)
+    (d / "geom.toml").write_text(xt.geometry_toml(rec))
+    return rec, d
+
+
+def test_cheap_first_pass_tracks_like_the_reference(layer_recording):
+    """The first pass made cheap (a frame whose window search fails searched whole only
+    at the loss and then every ``acquire_every_frames``; fits converged to 1e-3 px and
+    stopped once 4 px from their start) against ``reference_first_pass`` (every such frame
+    searched whole, fits to 1e-4 px, never stopped), on independent frames with a
+    flowing-layer passage: the same frames found and flagged, fewer whole-frame searches,
+    unflagged positions within 0.02 px (measured 0.002) and flagged ones (weak layer
+    frames placed by the passage search) within 1.5 px (measured 0.86), the fixed bed's
+    depth within 0.01 mm of the reference's and both under 0.1 mm RMS (measured 0.032)."""
+    from tracking.pipeline import TrackOptions, track
+    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE
+
+    rec, d = layer_recording
+    runs = [track(rec.stack, d / "geom.toml", d / f"{name}.h5", flat=rec.flat, dark=rec.dark,
+                  options=TrackOptions(reference_first_pass=ref), progress=False)
+            for name, ref in (("fast", False), ("reference", True))]
+    (cf, cr), truth = (r.columns for r in runs), rec.mid_positions_m
+    found = np.isfinite(cf["u_px"])
+    assert found.mean() >= 0.95 and np.array_equal(found, np.isfinite(cr["u_px"]))
+    assert np.array_equal(cf["flags"], cr["flags"])
+    assert (runs[0].calibration["full_frame_searches"]
+            < runs[1].calibration["full_frame_searches"])
+    low = (cf["flags"] & FLAG_LOW_CONFIDENCE) > 0
+    duv = np.hypot(cf["u_px"] - cr["u_px"], cf["v_px"] - cr["v_px"])
+    assert duv[found & ~low].max() < 0.02, duv[found & ~low].max()
+    assert duv[found & low].max(initial=0.0) < 1.5
+    fixed = found & (cf["fixed_bed"] > 0)
+    assert fixed.sum() >= 40 and np.array_equal(fixed, found & (cr["fixed_bed"] > 0))
+    assert np.abs(cf["z"][fixed] - cr["z"][fixed]).max() < 1e-5
+    for c in (cf, cr):
+        assert np.sqrt(np.mean((c["z"][fixed] - truth[fixed, 2]) ** 2)) < 0.1e-3
+
+
+def test_wander_stop_and_tolerance_keep_the_fit_on_independent_windows(recording):
+    """The model fit's early stop (``wander_px`` 4) and looser tolerance (1e-3 px) against
+    the reference settings (1e-4 px, no stop) on 64 x 64 px windows of independent frames,
+    each fit started 0.5 px off the truth: the same status, positions within 0.01 px and
+    radii within 0.005 px, no more iterations; started 6 px off, both are refused (a fit
+    that moves more than 2 px is), the early stop after fewer iterations."""
+    from tracking.geometry import Geometry
+    from tracking.io import open_stack
+    from tracking.preprocess import load_reference_frame
+    from tracking.refine import FIT_OK, SphereFitter
+
+    rec, d = recording
+    g = Geometry.from_toml(d / "geom.toml")
+    uv_true, _ = g.project(rec.mid_positions_m)
+    with open_stack(rec.stack) as src:
+        corr = Corrector(src.shape, load_reference_frame(rec.flat, src.shape, "flat"),
+                         load_reference_frame(rec.dark, src.shape, "dark"))
+        wins = []
+        for i in range(0, len(src), 3):
+            r0, c0 = int(round(uv_true[i, 1])) - 32, int(round(uv_true[i, 0])) - 32
+            raw = src.read_window(i, r0, r0 + 64, c0, c0 + 64)
+            wins.append(((r0, c0), uv_true[i]) + corr.transmission(raw, r0, c0))
+    data, wbase = np.stack([w[2] for w in wins]), np.stack([w[3] for w in wins])
+    origins = np.array([w[0] for w in wins])
+    start = np.array([w[1] for w in wins]) + 0.5
+    bg0 = np.array([np.median(w[2][0]) for w in wins])
+    r0 = np.full(len(wins), 0.5 * g.apparent_diameter_px(g.source_to_axis_m))
+    # the frames' own smear: 30 frames/s, exposure = frame
+    smear = np.gradient(uv_true, axis=0)[::3]
+    fitter = SphereFitter(g)
+
+    def fit(uv, tol, wander):
+        fitter.tol_px, fitter.wander_px = tol, wander
+        return fitter.fit(data, wbase, origins, uv, r0, bg0, smear)
+    ref, fast = fit(start, 1e-4, 0.0), fit(start, 1e-3, 4.0)
+    assert np.all(ref.status == FIT_OK) and np.array_equal(ref.status, fast.status)
+    assert np.abs(fast.uv_px - ref.uv_px).max() < 0.01
+    assert np.abs(fast.radius_px - ref.radius_px).max() < 0.005
+    assert fast.iterations.sum() <= ref.iterations.sum()
+    far = start + np.array([6.0, 0.0])
+    ref_far, fast_far = fit(far, 1e-4, 0.0), fit(far, 1e-3, 4.0)
+    assert np.all(ref_far.status != FIT_OK) and np.all(fast_far.status != FIT_OK)
+    assert fast_far.iterations.sum() < ref_far.iterations.sum()

@@ -590,12 +590,15 @@ def _invert_diag(a_mat, out_diag):
 
 @njit(cache=True)
 def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
-            r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, out_err, sx=0.0, sy=0.0, mode=0):
+            r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, out_err, sx=0.0, sy=0.0, mode=0,
+            tol_px=1e-4, wander_px=0.0):
     """Levenberg-Marquardt fit of the model to one window; updates ``p`` in place.
 
     Returns ``(status, reduced chi-square, iterations)``; ``out_err`` gets
     the one-sigma errors of the parameters, scaled by the reduced chi-square.
-    ``mode``: how the exposure mean is taken (:func:`uses_table`).
+    ``mode``: how the exposure mean is taken (:func:`uses_table`). Converged when an
+    accepted step moves ``uc, vc, r`` by less than ``tol_px``; stopped as out of range
+    once the centre is more than ``wander_px`` from its start (0: never).
     """
     rows, cols = data.shape
     a_mat = np.empty((N_PARAMS, N_PARAMS))
@@ -661,11 +664,14 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
                 g_vec[a] = g_try[a]
                 for b in range(N_PARAMS):
                     a_mat[a, b] = a_try[a, b]
-            small = abs(step[0]) < 1e-4 and abs(step[1]) < 1e-4 and abs(step[2]) < 1e-4
+            small = abs(step[0]) < tol_px and abs(step[1]) < tol_px and abs(step[2]) < tol_px
             chi2 = chi2_try
             lam = max(lam * 0.2, 1e-7)
             if small:
                 status = FIT_OK
+                break
+            if wander_px > 0.0 and math.hypot(p[0] - p_start0, p[1] - p_start1) > wander_px:
+                status = FIT_OUT_OF_RANGE    # gone far from the start: it will not come back
                 break
         else:
             lam *= 10.0
@@ -697,7 +703,7 @@ def fit_one(data, wbase, v0, u0, p, bc, tau, eru, erv, cg, nodes, weights, h,
 @njit(cache=True, parallel=True, nogil=True)
 def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
               r_min, r_max, max_iter, n_tab, out_err, out_chi2, out_status, out_iter, smear,
-              mode=0):
+              mode=0, tol_px=1e-4, wander_px=0.0):
     """Fit every window of a batch in parallel (one window per thread at a time).
 
     Parameters
@@ -723,6 +729,8 @@ def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
     mode : int
         How the exposure mean is taken (:func:`uses_table`; 1 = the sampled
         reference).
+    tol_px, wander_px : float
+        Convergence tolerance and early-stop distance [px] (see :func:`fit_one`).
     """
     n = data.shape[0]
     for b in prange(n):
@@ -734,7 +742,7 @@ def fit_batch(data, wbase, origins, params, bc, tau, er, cg, nodes, weights, h,
         st, red, it = fit_one(data[b], wbase[b], float(origins[b, 0]), float(origins[b, 1]), p,
                               bc[b], tau, er[b, 0], er[b, 1], cg[b], nodes, weights, h,
                               r_min, r_max, max_iter, tab_h, tab_dh, tab_ds, err,
-                              smear[b, 0], smear[b, 1], mode)
+                              smear[b, 0], smear[b, 1], mode, tol_px, wander_px)
         for k in range(N_PARAMS):
             params[b, k] = p[k]
             out_err[b, k] = err[k]

@@ -116,6 +116,20 @@ class TrackOptions:
         The exposure refit (:meth:`_Run.refit_exposure`) keeps a frame's first
         fit when the smear it was fitted with is within this of the smear of its
         fitted neighbours' velocity; 0 refits every frame (the reference path).
+    fit_tol_px : float
+        A model fit has converged when an accepted step moves the centre and the
+        radius by less than this [px] (1e-4 the reference path; at 1e-3 the fits of
+        the speed bench move by at most 0.006 px, the radius by 0.002 px).
+    fit_wander_px : float
+        A model fit whose centre has moved farther than this from its start [px] is
+        stopped as out of range (a fit is refused beyond 2 px anyway); 0 never stops
+        one early (the reference path).
+    reference_first_pass : bool
+        The first pass as it was before it was made cheap (the reference a test
+        compares against): fits converged to 1e-4 px and never stopped early
+        (``fit_tol_px``, ``fit_wander_px``), and a frame whose window search around
+        a prediction fails always searched whole (default: the first such frame,
+        then every ``acquire_every_frames``, as while lost).
     reference_post_pass : bool
         The stages after the pass as they were before they were made cheap (the
         reference a test compares against): the flowing-layer passage grid's paths
@@ -144,6 +158,9 @@ class TrackOptions:
     layer_dip_max_m: float | None = None
     acquire_every_frames: int = 4
     refit_smear_tol_px: float = 0.5
+    fit_tol_px: float = 1e-3
+    fit_wander_px: float = 4.0
+    reference_first_pass: bool = False
     reference_post_pass: bool = False
     track_name: str = "tracer"
 
@@ -239,7 +256,7 @@ class _Run:
         self.layer_passages = []
         #: frames placed by a passage's model alone (no fit held): not used by the fixed bed
         self.from_passage = np.zeros(n, bool)
-        self.fitter = self._make_fitter(geometry)
+        self.fitter = self._make_fitter(geometry, options)
         d_min, d_max = geometry.diameter_range_px()
         if "opaque_diameter_m" in geometry.unspecified:
             d_max *= 2.0
@@ -253,10 +270,10 @@ class _Run:
         self.win = side + (side % 2)
         rows, cols = geometry.image_shape_px
         self.rows, self.cols = rows, cols
-        vv, uu = np.mgrid[0:rows, 0:cols]
         uc, vc = geometry.centre_px
         r_in = geometry.outline_radius_px() * geometry.tumbler_radius_m / geometry.outer_radius_m
-        self.mask = np.hypot(uu - uc, vv - vc) < 0.99 * r_in
+        self.mask = np.hypot(np.arange(cols)[None, :] - uc, np.arange(rows)[:, None] - vc) < \
+            0.99 * r_in
         # the whole-frame search runs on 2 x 2 binned frames when the shadow is wide enough
         self.bin = 2 if self.d_mid >= 8 else 1
         b = self.bin
@@ -276,8 +293,10 @@ class _Run:
         self._inflight = None
 
     @staticmethod
-    def _make_fitter(geometry):
+    def _make_fitter(geometry, options):
         fitter = SphereFitter(geometry)
+        if not options.reference_first_pass:
+            fitter.tol_px, fitter.wander_px = options.fit_tol_px, options.fit_wander_px
         if "opaque_diameter_m" in geometry.unspecified:
             # the core's size is to be estimated: allow 0.5 to 2 times the provisional one
             fitter.r_min *= 0.5
@@ -426,20 +445,23 @@ class _Run:
             cand, search = None, None
             if pred is not None and self._inside(pred[0]):
                 cand, search = self._window_search(i, *pred)
+            every = max(int(self.opt.acquire_every_frames), 1)
             if cand is None:
                 if pred is not None and self.acquired_at == i - 1:
                     self._drop_acquisition(i - 1)
-                # lost: whole-frame search at once after a loss, then every
-                # ``acquire_every_frames`` frames until found again
-                if pred is None and i < self.next_acquire:
+                # lost: whole-frame search at once after a loss (the first frame whose
+                # window search fails), then every ``acquire_every_frames`` frames until
+                # found again (the reference path: every frame that has a prediction)
+                if (pred is None or not self.opt.reference_first_pass) and \
+                        i < self.next_acquire:
                     return
                 found = self._full_search(i)
-                if pred is None:
-                    if found:
-                        self.acquired_at = i
-                    else:
-                        self.next_acquire = i + max(int(self.opt.acquire_every_frames), 1)
+                if pred is None and found:
+                    self.acquired_at = i
+                elif not found and (pred is None or not self.opt.reference_first_pass):
+                    self.next_acquire = i + every
                 return
+            self.next_acquire = 0
             uv = np.array([cand.u, cand.v])
             self.uv_det[i] = uv
             r0, c0, t, wbase, clipped = self._fit_window(i, uv, search)
@@ -1315,7 +1337,7 @@ def _solid_body(run, g, options, calib, warnings):
         g = g.replace(opaque_diameter_m=float(d_est),
                       unspecified=tuple(k for k in g.unspecified if k != "opaque_diameter_m"))
         run.g = g
-        run.fitter = run._make_fitter(g)
+        run.fitter = run._make_fitter(g, options)
         run.refit_exposure()
         found = np.isfinite(run.uv[:, 0]) & ~run.from_passage
         cols, w_size, s_w_size = run.columns(run.n)

@@ -70,6 +70,15 @@ class SphereFitter:
     geometry : Geometry
     max_iter : int
         Levenberg-Marquardt iterations per window.
+
+    Attributes
+    ----------
+    tol_px : float
+        Converged when an accepted step moves the centre and the radius by less
+        than this [px] (1e-4, the reference; the pipeline sets 1e-3).
+    wander_px : float
+        A fit whose centre moves farther than this from its start [px] is stopped as
+        out of range (it would be refused beyond 2 px at the end); 0 never stops.
     """
 
     #: default of :meth:`fit`'s ``sampled`` (benchmarks set it to time the reference)
@@ -89,6 +98,8 @@ class SphereFitter:
                                                                geometry.tumbler_radius_m))
                          / _H_PX) + 8
         self.max_iter = int(max_iter)
+        self.tol_px = 1e-4
+        self.wander_px = 0.0
 
     def blur_px(self, depth_m):
         """Model blur [px]: geometric blur plus the pixel box (variance 1/12)."""
@@ -163,7 +174,8 @@ class SphereFitter:
         rk.fit_batch(data, wbase, origins, params, bc, self.tau, er, cg, self.nodes, self.weights,
                      _H_PX, self.r_min, self.r_max, self.max_iter, self.n_tab, err, chi2, status,
                      iters, smear,
-                     1 if (self.sampled_default if sampled is None else sampled) else 0)
+                     1 if (self.sampled_default if sampled is None else sampled) else 0,
+                     float(self.tol_px), float(self.wander_px))
         return FitResult(uv_px=params[:, :2].copy(), radius_px=params[:, 2].copy(),
                          background=params[:, 3:9].copy(), offset=params[:, 9].copy(),
                          err=err, chi2=chi2, status=status,
