@@ -54,14 +54,20 @@ def test_float32_corrector_matches_float64_reference(polarity, with_flat):
                                    ref.binned_attenuation(raw, b), atol=2e-5)
 
 
-def test_filter2d_response_equals_match_template():
+def test_response_equals_direct_correlation():
+    """The matched filter's response (``cv2.matchTemplate``) against the correlation
+    summed directly over every template position, in float64."""
+    from numpy.lib.stride_tricks import sliding_window_view
+
     rng = np.random.default_rng(3)
     for d_px, shape in ((4.5, (300, 211)), (9.0, (97, 120))):
         filt = MatchedFilter(d_px)
         img = rng.normal(0.0, 1.0, shape).astype(np.float32)
-        fast, ref = filt.response(img), filt.response_reference(img)
-        assert fast.shape == ref.shape
-        np.testing.assert_allclose(fast, ref, atol=2e-5)
+        k = filt.kernel.astype(np.float64)
+        want = np.einsum("ijkl,kl->ij", sliding_window_view(img.astype(np.float64), k.shape), k)
+        got = filt.response(img)
+        assert got.shape == want.shape
+        np.testing.assert_allclose(got, want, atol=2e-5)
 
 
 def test_subsampled_noise_matches_reference_and_truth():

@@ -65,8 +65,8 @@ class MatchedFilter:
         Expected apparent diameter [px].
     """
 
-    #: the response by :meth:`response_reference` and its noise by :meth:`noise_reference`
-    #: (the slow references, for the tests' and the bench's A/B runs)
+    #: the response's noise by :meth:`noise_reference` (the slow reference, for the tests'
+    #: and the bench's A/B runs)
     reference = False
 
     def __init__(self, diameter_px: float):
@@ -84,21 +84,12 @@ class MatchedFilter:
         """Correlation with the template where it fits inside the image.
 
         Returns an array of shape ``(rows - 2 half, cols - 2 half)``; element
-        ``[i, j]`` belongs to pixel ``[i + half, j + half]``. By ``cv2.filter2D``
-        (1.4 times faster than ``cv2.matchTemplate`` on a 512 x 512 frame, equal to
-        float32 rounding; :meth:`response_reference` is the latter).
+        ``[i, j]`` belongs to pixel ``[i + half, j + half]``. By ``cv2.matchTemplate``
+        (``TM_CCORR``, float32): single-threaded on this machine 1.5-3.5 times less CPU
+        than ``cv2.filter2D`` (used before) for the 13-19 px templates of a window search
+        of 100-200 px, within 10 % either way for the 11 px template of a binned
+        whole-frame search (``bench/bench_tracking_speed.py``, BENCHMARKS.md).
         """
-        import cv2
-
-        if self.reference:
-            return self.response_reference(attenuation)
-        img = np.ascontiguousarray(attenuation, dtype=np.float32)
-        h = self.half
-        full = cv2.filter2D(img, -1, self.kernel, anchor=(h, h), borderType=cv2.BORDER_CONSTANT)
-        return full[h:img.shape[0] - h, h:img.shape[1] - h]
-
-    def response_reference(self, attenuation) -> np.ndarray:
-        """:meth:`response` by ``cv2.matchTemplate`` (the reference)."""
         import cv2
 
         img = np.ascontiguousarray(attenuation, dtype=np.float32)
