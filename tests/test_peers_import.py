@@ -79,12 +79,48 @@ def test_chunks_fit_the_import_so_short_imports_stay_small(tmp_path):
     import_dumps([dump], long, meta(), timestep_s=2e-6, chunk_snapshots=100, progress=False)
     with h5py.File(short) as a, h5py.File(long) as b:
         # 150 snapshots in one batch: one chunk of 150 samples (not 4096) per column
-        assert a["tracks/p1/x"].chunks == (150,) and a["tracks/p1/x"].shape == (150,)
-        # batches of 100: chunks of 100, the track still whole and in order
-        assert b["tracks/p1/x"].chunks == (100,) and b["tracks/p1/x"].shape == (150,)
+        # of the set of the particles present throughout
+        assert a["sets/atoms/x"].chunks[0] == 150 and a["sets/atoms/x"].shape[0] == 150
+        # batches of 100: chunks of 100, the tracks still whole and in order
+        assert b["sets/atoms/x"].chunks[0] == 100 and b["sets/atoms/x"].shape[0] == 150
     np.testing.assert_array_equal(read_track(long, "p1").data["x"],
                                   read_track(short, "p1").data["x"])
     assert short.stat().st_size < 200_000
+
+
+def test_deleted_atoms_are_lost_samples_and_inserted_ones_tracks_of_their_own(tmp_path):
+    """The first chunk's steady atoms (ids 1, 3, 10: names sorted as text, p1 < p10 < p3)
+    form the set; atom 3 deleted at step 3000 has those samples lost, atom 12 inserted
+    at step 2000 is a track of its own, and every reader returns what was dumped."""
+    import h5py
+
+    def rows(step):
+        r = [(10, 1, 0.001 * step / 1000, 0.02, -0.05, 0.1, 0, 0, 0.002)] + rows_at(step)
+        if step >= 3000:
+            r = [row for row in r if row[0] != 3]
+        if step >= 2000:
+            r.append((12, 1, 0.0, -0.01, -0.04, 0, 0.2, 0, 0.002))
+        return r[::-1]                       # ids out of order in the dump
+
+    dump = tmp_path / "run.dump"
+    dump.write_text("".join(snapshot(s, rows(s)) for s in range(0, 5000, 1000)))
+    out = tmp_path / "t.h5"
+    summary = import_dumps([dump], out, meta(), timestep_s=2e-6, types=[1],
+                           chunk_snapshots=2, progress=False)
+    assert summary["tracks"] == 4 and summary["samples"] == 3 * 5 - 2 + 3
+    with h5py.File(out) as f:
+        assert [n.decode() for n in f["sets/atoms/names"][:]] == ["p1", "p10", "p3"]
+        assert "p12" in f["tracks"]
+    tracks = read_tracks(out)
+    lost = (tracks["p3"].data["flags"].to_numpy() & 1) != 0
+    assert list(lost) == [False, False, False, True, True]
+    assert np.isnan(tracks["p3"].data["x"].to_numpy()[lost]).all()
+    np.testing.assert_allclose(tracks["p10"].data["x"], 0.001 * np.arange(5), atol=1e-15)
+    np.testing.assert_allclose(tracks["p10"].data["vx"], 0.1)
+    assert list(tracks["p12"].data["frame"]) == [2000, 3000, 4000]
+    np.testing.assert_allclose(tracks["p12"].data["vy"], 0.2)
+    assert tracks["p1"].meta.tracer_diameter_m == pytest.approx(0.003)
+    assert tracks["p12"].meta.tracer_diameter_m == pytest.approx(0.004)
 
 
 def test_axis_map_origin_scale_and_item_time(tmp_path):

@@ -18,7 +18,8 @@ A dump is a sequence of snapshots::
 Positions are read from ``x y z``, unwrapped ``xu yu zu`` or scaled ``xs ys zs``
 (converted with the box bounds, orthogonal boxes only). Files are read line by
 line and written to the track file in chunks, so a dump larger than memory
-imports with memory bounded by ``chunk_snapshots`` x tracked particles.
+imports with memory bounded by ``chunk_snapshots`` x tracked particles. The
+particles of the first chunk's every snapshot are written as one track set.
 
 A snapshot cut short at the end of a file (a run killed mid-write) is dropped
 with a warning; everything before it is imported. A malformed line anywhere
@@ -37,7 +38,7 @@ import numpy as np
 
 from tumblerlab import frame
 from tumblerlab.errors import TumblerError
-from tumblerlab.trackfile import TrackMetadata, TrackWriter
+from tumblerlab.trackfile import FLAG_LOST, TrackMetadata, TrackWriter
 
 __all__ = ["AxisMap", "DumpSnapshot", "read_dump", "import_dumps", "DumpWarning"]
 
@@ -234,6 +235,12 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
                  ids=None, types=None, chunk_snapshots=512, progress=True):
     """Convert dumps into a track file, one track ``p<id>`` per selected particle.
 
+    The particles present in every snapshot of the first chunk are stored as one track
+    set, ``atoms`` (track-file format 3: one dataset per column, shared ``t`` and
+    ``frame``); one that is missing from a later snapshot (an atom deleted) has that
+    sample lost (NaN, :data:`tumblerlab.trackfile.FLAG_LOST`). Particles that appear
+    later (inserted) are tracks of their own. Readers see the same tracks either way.
+
     Parameters
     ----------
     dump_paths : sequence of path
@@ -275,14 +282,14 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
     dump_paths = [Path(p) for p in dump_paths]
     if not dump_paths:
         raise TumblerError("no dump files given")
-    id_filter = None if ids is None else set(int(i) for i in ids)
-    type_filter = None if types is None else set(int(t) for t in types)
-    buffers: dict[int, list] = {}
+    id_filter = None if ids is None else np.array(sorted(int(i) for i in ids), np.int64)
+    type_filter = None if types is None else np.array(sorted(int(t) for t in types), np.int64)
     summary = {"snapshots": 0, "tracks": 0, "samples": 0, "truncated": False,
                "overlapping_snapshots": 0}
     last_step = None
     writer = TrackWriter(out_path, file_metadata=metadata)
-    created: set[int] = set()
+    out = _TrackSink(writer)
+    buffered: list[_Sample] = []
     bar = tqdm(desc="import", unit=" snapshots", disable=not progress)
     try:
         for path in dump_paths:
@@ -299,12 +306,13 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
                                            f"in time order")
                     last_step = snap.timestep
                     kept_here += 1
-                    _buffer_snapshot(snap, path, buffers, metadata, timestep_s, time_scale_s,
-                                     axis_map, rotating_frame, id_filter, type_filter)
+                    buffered.append(_sample(snap, path, metadata, timestep_s, time_scale_s,
+                                            axis_map, rotating_frame, id_filter, type_filter))
                     summary["snapshots"] += 1
                     bar.update()
-                    if summary["snapshots"] % chunk_snapshots == 0:
-                        summary["samples"] += _flush(writer, buffers, created)
+                    if len(buffered) == chunk_snapshots:
+                        summary["samples"] += out.write(buffered)
+                        buffered = []
             for w in caught:
                 summary["truncated"] = True
                 warnings.warn(w.message, DumpWarning, stacklevel=2)
@@ -318,21 +326,36 @@ def import_dumps(dump_paths, out_path, metadata: TrackMetadata, *, timestep_s=No
                               f"hold (a run continued from a restart file); the earlier ones "
                               f"were kept", DumpWarning, stacklevel=2)
             summary["overlapping_snapshots"] += len(overlap)
-        summary["samples"] += _flush(writer, buffers, created)
+        if buffered:
+            summary["samples"] += out.write(buffered)
     finally:
         bar.close()
         writer.close()
-    summary["tracks"] = len(created)
+    summary["tracks"] = out.n_tracks
     if summary["snapshots"] == 0:
         raise TumblerError(f"{dump_paths[0]}: no complete snapshot found")
     return summary
 
 
-def _buffer_snapshot(snap, path, buffers, metadata, timestep_s, time_scale_s, axis_map,
-                     rotating_frame, id_filter, type_filter):
+@dataclass
+class _Sample:
+    """One snapshot's selected particles, sorted by id, in the tumbler frame (SI)."""
+
+    t_s: float
+    step: int
+    ids: np.ndarray                      # (k,) int64, increasing
+    pos_m: np.ndarray                    # (k, 3)
+    vel_m_s: np.ndarray | None           # (k, 3)
+    diameter_m: np.ndarray | None        # (k,)
+    where: str
+
+
+def _sample(snap, path, metadata, timestep_s, time_scale_s, axis_map, rotating_frame,
+            id_filter, type_filter) -> _Sample:
     cols = snap.columns
+    where = f"{path}, line {snap.line}"
     if "id" not in cols:
-        raise TumblerError(f"{path}, line {snap.line}: the ATOMS columns {cols} have no 'id'")
+        raise TumblerError(f"{where}: the ATOMS columns {cols} have no 'id'")
     if snap.time is not None:
         t = snap.time * time_scale_s
     elif timestep_s is not None:
@@ -343,61 +366,124 @@ def _buffer_snapshot(snap, path, buffers, metadata, timestep_s, time_scale_s, ax
     ids = snap.table[:, cols.index("id")].astype(np.int64)
     keep = np.ones(len(ids), bool)
     if id_filter is not None:
-        keep &= np.isin(ids, list(id_filter))
+        keep &= np.isin(ids, id_filter)
     if type_filter is not None:
         if "type" not in cols:
-            raise TumblerError(f"{path}, line {snap.line}: selection by type needs a 'type' column")
-        keep &= np.isin(snap.table[:, cols.index("type")].astype(np.int64), list(type_filter))
-    pos = axis_map.apply(_positions(snap, path)[keep])
+            raise TumblerError(f"{where}: selection by type needs a 'type' column")
+        keep &= np.isin(snap.table[:, cols.index("type")].astype(np.int64), type_filter)
+    order = np.flatnonzero(keep)[np.argsort(ids[keep], kind="stable")]
+    if np.any(np.diff(ids[order]) == 0):
+        raise TumblerError(f"{where}: atom ids repeat within the snapshot")
+    pos = axis_map.apply(_positions(snap, path)[order])
     if rotating_frame:
         pos = frame.from_rotating_frame(pos, t, metadata.omega_rad_s)
     vel = None
     if all(c in cols for c in ("vx", "vy", "vz")):
-        v_dump = snap.table[keep][:, [cols.index(c) for c in ("vx", "vy", "vz")]]
+        v_dump = snap.table[order][:, [cols.index(c) for c in ("vx", "vy", "vz")]]
         vel = axis_map.scale_m * v_dump @ axis_map.matrix().T
         if rotating_frame:
             vel = frame.from_rotating_frame(vel, t, metadata.omega_rad_s)
             vel += frame.solid_body_velocity(pos, metadata.omega_rad_s)
     diam = None
     if "radius" in cols:
-        diam = 2 * axis_map.scale_m * snap.table[keep, cols.index("radius")]
+        diam = 2 * axis_map.scale_m * snap.table[order, cols.index("radius")]
     elif "diameter" in cols:
-        diam = axis_map.scale_m * snap.table[keep, cols.index("diameter")]
-    for k, pid in enumerate(ids[keep]):
-        row = (t, snap.timestep, pos[k], None if vel is None else vel[k],
-               None if diam is None else diam[k])
-        buffers.setdefault(int(pid), []).append(row)
+        diam = axis_map.scale_m * snap.table[order, cols.index("diameter")]
+    return _Sample(t, snap.timestep, ids[order], pos, vel, diam, where)
 
 
-def _flush(writer, buffers, created) -> int:
-    """Append every particle's buffered samples in one batch; returns the samples written.
+class _TrackSink:
+    """Writes buffered snapshots: the first chunk's steady particles as the set ``atoms``,
+    the others one track each."""
 
-    A particle's track is created at its first flush, with an HDF5 chunk as long as that
-    first batch (64 to 4096 samples): an import of a few hundred snapshots is then about
-    the size of its data, not one 4096-sample chunk per column per particle.
-    """
-    n = 0
-    batch = {}
-    for pid, rows in buffers.items():
-        if not rows:
-            continue
-        name = f"p{pid}"
-        has_vel = rows[0][3] is not None
-        if pid not in created:
-            over = {} if rows[0][4] is None else {"tracer_diameter_m": float(rows[0][4])}
-            writer.create_track(name, over, columns=["frame"] + (["vx", "vy", "vz"] if has_vel
-                                                                 else []),
-                                flush=False, chunk_samples=min(max(len(rows), 64), 4096))
-            created.add(pid)
-        pos = np.array([r[2] for r in rows])
-        cols = dict(t=np.array([r[0] for r in rows]), x=pos[:, 0], y=pos[:, 1], z=pos[:, 2],
-                    frame=np.array([r[1] for r in rows], np.int64))
-        if has_vel:
-            vel = np.array([r[3] for r in rows])
-            cols.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])
-        batch[name] = cols
-        n += len(rows)
-        rows.clear()
-    if batch:
-        writer.append_many(batch)
-    return n
+    SET = "atoms"
+
+    def __init__(self, writer: TrackWriter):
+        self.writer = writer
+        self.set_ids = None              # ids of the set's tracks, in its (name) order
+        self.has_vel = None
+        self.single: set[int] = set()    # particles stored as tracks of their own
+
+    @property
+    def n_tracks(self) -> int:
+        return (0 if self.set_ids is None else self.set_ids.size) + len(self.single)
+
+    def write(self, samples) -> int:
+        """Append the samples; returns how many particle samples were written."""
+        if self.has_vel is None:
+            self.has_vel = samples[0].vel_m_s is not None
+        for s in samples:
+            if (s.vel_m_s is not None) != self.has_vel:
+                raise TumblerError(f"{s.where}: the ATOMS columns change within the dump "
+                                   f"(vx, vy, vz {'missing' if self.has_vel else 'added'})")
+        if self.set_ids is None:
+            self._create_set(samples)
+        n = self._append_set(samples) if self.set_ids.size else 0
+        return n + self._append_single(samples)
+
+    def _create_set(self, samples):
+        steady = samples[0].ids
+        for s in samples[1:]:
+            steady = np.intersect1d(steady, s.ids, assume_unique=True)
+        names = np.array([f"p{i}" for i in steady], dtype=object)
+        order = np.argsort(names, kind="stable")
+        self.set_ids = steady[order]
+        if not self.set_ids.size:
+            return
+        first = samples[0]
+        per_track = {}
+        if first.diameter_m is not None:
+            per_track["tracer_diameter_m"] = first.diameter_m[np.searchsorted(first.ids,
+                                                                              self.set_ids)]
+        columns = ["flags", "frame"] + (["vx", "vy", "vz"] if self.has_vel else [])
+        self.writer.create_set(self.SET, list(names[order]), per_track=per_track,
+                               columns=columns, shared_columns=["frame"],
+                               chunk_samples=min(max(len(samples), 64), 4096))
+
+    def _append_set(self, samples) -> int:
+        k, m = len(samples), self.set_ids.size
+        pos = np.full((k, m, 3), np.nan)
+        vel = np.full((k, m, 3), np.nan) if self.has_vel else None
+        flags = np.full((k, m), FLAG_LOST, np.uint8)
+        for r, s in enumerate(samples):
+            at = np.searchsorted(s.ids, self.set_ids).clip(max=max(s.ids.size - 1, 0))
+            here = s.ids[at] == self.set_ids if s.ids.size else np.zeros(m, bool)
+            pos[r, here] = s.pos_m[at[here]]
+            flags[r, here] = 0
+            if vel is not None:
+                vel[r, here] = s.vel_m_s[at[here]]
+        cols = dict(t=np.array([s.t_s for s in samples]),
+                    frame=np.array([s.step for s in samples], np.int64),
+                    x=pos[..., 0], y=pos[..., 1], z=pos[..., 2], flags=flags)
+        if vel is not None:
+            cols.update(vx=vel[..., 0], vy=vel[..., 1], vz=vel[..., 2])
+        self.writer.append_set(self.SET, **cols)
+        return int(np.count_nonzero(flags == 0))
+
+    def _append_single(self, samples) -> int:
+        rows: dict[int, list] = {}
+        for s in samples:
+            other = ~np.isin(s.ids, self.set_ids, assume_unique=True)
+            for k in np.flatnonzero(other):
+                rows.setdefault(int(s.ids[k]), []).append((s, k))
+        batch = {}
+        for pid, picks in rows.items():
+            name = f"p{pid}"
+            if pid not in self.single:
+                s0, k0 = picks[0]
+                over = ({} if s0.diameter_m is None
+                        else {"tracer_diameter_m": float(s0.diameter_m[k0])})
+                self.writer.create_track(name, over, columns=["frame"] + (
+                    ["vx", "vy", "vz"] if self.has_vel else []), flush=False,
+                    chunk_samples=min(max(len(picks), 64), 4096))
+                self.single.add(pid)
+            pos = np.array([s.pos_m[k] for s, k in picks])
+            cols = dict(t=np.array([s.t_s for s, _ in picks]), x=pos[:, 0], y=pos[:, 1],
+                        z=pos[:, 2], frame=np.array([s.step for s, _ in picks], np.int64))
+            if self.has_vel:
+                vel = np.array([s.vel_m_s[k] for s, k in picks])
+                cols.update(vx=vel[:, 0], vy=vel[:, 1], vz=vel[:, 2])
+            batch[name] = cols
+        if batch:
+            self.writer.append_many(batch)
+        return sum(len(p) for p in rows.values())
