@@ -17,7 +17,10 @@ memory-mapped by the reader). In one run it measures:
    seconds and CPU-ms per frame per stage, and the bytes read from the recording per
    frame (what 300 frames/s would read per second);
 4. the unit costs of the two paths per frame: a whole-frame read + binned attenuation
-   (the search path) against one window read + correction (the window path).
+   (the search path) against one window read + correction (the window path);
+5. each thread's own CPU per stage (``time.thread_time`` around each stage's function:
+   the profile's process CPU time charges a main-thread stage with the fit worker's
+   time while it runs).
 
 Usage::
 
@@ -189,6 +192,73 @@ def profile_run(rec, d):
                 load_average=os.getloadavg())
 
 
+#: functions timed by :func:`thread_stages` (module, object, attribute, label); a stage
+#: holds what it calls, so the rows overlap
+THREAD_STAGES = [
+    ("tracking.pipeline", "_Run", "step", "first pass: step (window searches, whole-frame searches)"),
+    ("tracking.pipeline", "_Run", "_window_search", "  window searches (every stage)"),
+    ("tracking.pipeline", "_Run", "_full_search", "  whole-frame searches with their verification fits"),
+    ("tracking.pipeline", "_Run", "flush", "first pass: flush (queue, collect)"),
+    ("tracking.refine", "SphereFitter", "fit", "model fits (SphereFitter.fit)"),
+    ("tracking.pipeline", None, "_finish", "after the pass (_finish)"),
+    ("tracking.pipeline", "_Run", "fill_gaps", "  gap filling"),
+    ("tracking.pipeline", "_Run", "refit_exposure", "  exposure refit"),
+    ("tracking.pipeline", None, "_solid_body", "  solid-body stage"),
+    ("tracking.correct", None, "solid_body_depth", "    fixed-bed segments (solid_body_depth)"),
+    ("tracking.pipeline", "_Run", "recover_predicted", "  predicted-position searches and fits (gaps, segment ends, chords)"),
+    ("tracking.pipeline", "_Run", "recover_layer", "    flowing-layer passages"),
+    ("tracking.pipeline", "_Run", "_passage_scores", "      of them the grid's scores"),
+    ("tracking.pipeline", None, "estimate_outline", "setup: container outline"),
+    ("tracking.pipeline", None, "_reference", "setup: flat and dark"),
+    ("tracking.pipeline", "_Run", "__init__", "setup: run state"),
+]
+
+
+def thread_stages(rec, d):
+    """CPU-ms per frame per stage, each thread's own (``time.thread_time`` around each
+    function of :data:`THREAD_STAGES`): unlike the profile, a stage of the main thread
+    does not take in the fit worker's time while it runs. The model fits are split by
+    thread (the first pass's in the worker, the others in the main thread)."""
+    import functools
+    import importlib
+    import threading
+    from collections import defaultdict
+
+    from tracking.pipeline import track
+
+    spent, saved = defaultdict(float), []
+    for mod, obj, attr, label in THREAD_STAGES:
+        owner = importlib.import_module(mod)
+        owner = getattr(owner, obj) if obj else owner
+        fn = getattr(owner, attr)
+        saved.append((owner, attr, fn))
+
+        def timed(*a, _fn=fn, _label=label, **kw):
+            t0 = time.thread_time()
+            try:
+                return _fn(*a, **kw)
+            finally:
+                where = "" if threading.current_thread() is threading.main_thread() else \
+                    " [worker thread]"
+                spent[_label + where] += time.thread_time() - t0
+        setattr(owner, attr, functools.wraps(fn)(timed))
+    try:
+        kw = dict(flat=rec.flat, dark=rec.dark, progress=False)
+        track(rec.stack, d / "geom.toml", d / "stages_warm.h5", **kw)
+        spent.clear()
+        c0, m0 = time.process_time(), time.thread_time()
+        res = track(rec.stack, d / "geom.toml", d / "stages.h5", **kw)
+        cpu, main = time.process_time() - c0, time.thread_time() - m0
+    finally:
+        for owner, attr, fn in saved:
+            setattr(owner, attr, fn)
+    n = res.n_frames
+    return dict(cpu_ms_per_frame=1e3 * cpu / n, main_thread_cpu_ms_per_frame=1e3 * main / n,
+                stages_cpu_ms_per_frame={k: 1e3 * v / n for k, v in spent.items()},
+                full_frame_searches=res.calibration.get("full_frame_searches"),
+                load_average=os.getloadavg())
+
+
 def unit_costs(rec, d_mid, n=40):
     """Median ms per frame of the whole-frame search path (read, 2 x 2 binned attenuation,
     matched filter and its noise) and of the window path (an 80 x 80 px window read,
@@ -254,6 +324,8 @@ def main(argv=None):
         import tracking
 
         row = dict(profile=profile_run(rec, d), profiled_tree=tracking.__file__)
+        if hasattr(tracking.pipeline, "_finish"):
+            row["thread_stages"] = thread_stages(rec, d)
         from tracking.preprocess import Corrector
 
         if hasattr(Corrector, "default_dtype"):   # a tree before the float32 path has no A/B
