@@ -195,17 +195,17 @@ def profile_run(rec, d):
 #: functions timed by :func:`thread_stages` (module, object, attribute, label); a stage
 #: holds what it calls, so the rows overlap
 THREAD_STAGES = [
-    ("tracking.pipeline", "_Run", "step", "first pass: step (window searches, whole-frame searches)"),
+    ("tracking.pipeline", "_Run", "step", "first pass: step (window and whole-frame searches)"),
     ("tracking.pipeline", "_Run", "_window_search", "  window searches (every stage)"),
-    ("tracking.pipeline", "_Run", "_full_search", "  whole-frame searches with their verification fits"),
+    ("tracking.pipeline", "_Run", "_full_search", "  whole-frame searches, their fits"),
     ("tracking.pipeline", "_Run", "flush", "first pass: flush (queue, collect)"),
     ("tracking.refine", "SphereFitter", "fit", "model fits (SphereFitter.fit)"),
     ("tracking.pipeline", None, "_finish", "after the pass (_finish)"),
     ("tracking.pipeline", "_Run", "fill_gaps", "  gap filling"),
     ("tracking.pipeline", "_Run", "refit_exposure", "  exposure refit"),
     ("tracking.pipeline", None, "_solid_body", "  solid-body stage"),
-    ("tracking.correct", None, "solid_body_depth", "    fixed-bed segments (solid_body_depth)"),
-    ("tracking.pipeline", "_Run", "recover_predicted", "  predicted-position searches and fits (gaps, segment ends, chords)"),
+    ("tracking.correct", None, "solid_body_depth", "    fixed-bed segments"),
+    ("tracking.pipeline", "_Run", "recover_predicted", "  predicted-position searches, fits"),
     ("tracking.pipeline", "_Run", "recover_layer", "    flowing-layer passages"),
     ("tracking.pipeline", "_Run", "_passage_scores", "      of them the grid's scores"),
     ("tracking.pipeline", None, "estimate_outline", "setup: container outline"),
