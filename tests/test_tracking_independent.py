@@ -387,19 +387,20 @@ def _segment_depth_ratios(rec, res):
 
 
 def test_fixed_bed_depth_sigma_is_not_understated(top15, top30):
-    """The fixed bed's sigma_z is never too small: per segment (5 segments in all; the
+    """The fixed bed's sigma_z is not too small: per segment (5 segments in all; the
     depth error is one number per segment, so these are 5 samples, not ~270), the RMS
-    ratio is below 1.7 (measured 0.41, 0.45, 0.43 at 15 and 0.41, 0.01 at 30 frames/s in
-    these crops, RMS 0.38: conservative, see ``test_fixed_bed_depth_sigma_is_not_overstated``)."""
+    ratio is below 1.7 (measured 0.66, 1.20, 0.67 at 15 and 0.46, 0.01 at 30 frames/s in
+    these crops, RMS 0.71; for 5 samples of a right model the RMS lies within 0.48-1.49
+    nine times in ten)."""
     r = _segment_depth_ratios(*top15[:2]) + _segment_depth_ratios(*top30)
     assert len(r) >= 4
     assert math.sqrt(np.mean(np.square(r))) < 1.7, r
 
 
-@pytest.mark.xfail(strict=True, reason="issue 19 item 3 not met: the fixed bed's sigma_z "
-                   "adds the lateral residual excess (here measurement noise, counted "
-                   "in the fit's covariance already) as a 3-D deviation; about 2.5 times "
-                   "the actual error in these crops (docs/tracking.md, Uncertainties)")
 def test_fixed_bed_depth_sigma_is_not_overstated(top15, top30):
+    """Issue 19 item 3 for the fixed bed's depth: the segments' sandwich covariance and
+    only the residuals' excess that does not scale with the frames' own errors
+    (``tracking.motion.rattle_variance``; here about 0.05 of 0.2 px) give RMS 0.71 over
+    the 5 segments (it was 0.38 when the whole excess counted as a 3-D deviation)."""
     r = _segment_depth_ratios(*top15[:2]) + _segment_depth_ratios(*top30)
     assert math.sqrt(np.mean(np.square(r))) > 0.6, r

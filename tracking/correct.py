@@ -515,6 +515,7 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     res.sigma_depth_m = np.where(valid, s_cal, np.nan)
     seg_points = {}
     r_img = []
+    final = []
     for a, b, f0 in segs:
         span = om_bed * (t[b - 1] - t[a])
         f = fit_arc(g, t[a:b], uv[a:b], s_uv[a:b], w_cal[a:b], s_cal[a:b], om_bed,
@@ -531,6 +532,7 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
             f["depth_fit"] = np.full(b - a, med)
             f["sigma_depth_fit"] = np.full(b - a, 1.2533 * spread / math.sqrt(b - a))
         sid = len(res.segments)
+        final.append((a, b, f))
         res.depth_m[a:b] = f["depth_fit"]
         res.sigma_depth_m[a:b] = f["sigma_depth_fit"]
         res.in_fixed_bed[a:b] = True
@@ -552,6 +554,8 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
     r_img = np.concatenate(r_img)
     dof_frac = max(1 - 4 * len(segs) / max(r_img.size, 1), 0.5)
     cal["sigma_uv_scale"] = float(max(1.0, np.sqrt(np.mean(r_img ** 2) / dof_frac)))
+    if across:
+        _fixed_bed_depth_errors(g, res, final, s_uv, cal)
     ld, ls, linfo = layer_depth(g, t, uv, w_cal, s_cal, res.segment, seg_points)
     use = np.isfinite(ld) & ~res.in_fixed_bed & valid
     res.depth_m[use] = ld[use]
@@ -568,6 +572,25 @@ def solid_body_depth(geometry: Geometry, t_s, uv_px, sigma_uv_px, depth_m, sigma
                layer_size_noise_samples=linfo["layer_size_noise_samples"],
                omega_used_rad_s=om_bed)
     return res
+
+
+def _fixed_bed_depth_errors(g, res, final, s_uv, cal):
+    """The fixed bed's depth errors: each segment's fitted rotation's (its residuals'
+    sandwich covariance) and the tracer's own deviation from the circle, from the image
+    residuals' excess over the frames' own errors, pooled over the segments, less the
+    part that scales with those errors (measurement noise: a textured bed;
+    :func:`tracking.motion.rattle_variance`), taken as large along the depth as across."""
+    from .motion import depth_per_px, rattle_variance
+
+    resid = np.concatenate([f["image_residual_px"] for _, _, f in final])
+    own = np.concatenate([s_uv[a:b] for a, b, _ in final])
+    b2, info = rattle_variance(resid, own)
+    for a, b, f in final:
+        dev = math.sqrt(b2) * depth_per_px(g, f["depth_fit"])
+        res.sigma_depth_m[a:b] = np.hypot(f["sigma_depth_cov"], dev)
+    cal.update(fixed_bed_deviation_px=math.sqrt(b2),
+               fixed_bed_excess_px=math.sqrt(info["excess_px2"]),
+               fixed_bed_noise_scale=info["noise_scale"])
 
 
 def _check_given_omega(g, t, uv, s_uv, w, prior, valid, om, fraction, where, analytic=True):

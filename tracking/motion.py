@@ -45,7 +45,7 @@ from .geometry import Geometry
 
 __all__ = ["local_velocity", "exposure_smear", "solid_body_windows", "solid_body_frames",
            "fit_arc", "layer_depth", "scan_omega", "physical_flags",
-           "size_noise_scale"]
+           "size_noise_scale", "rattle_variance", "depth_per_px"]
 
 
 def local_velocity(values, valid, half=2, min_points=3):
@@ -393,6 +393,20 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False, *,
     points``) or ``None`` when the fit is singular. ``analytic`` gives the
     least-squares fit and the depth errors the analytic Jacobian
     (:func:`arc_jacobian`); ``False`` is the reference (finite differences).
+
+    The fitted depth's error has two parts. ``sigma_depth_cov``: the fitted
+    rotation's, from the frames' own residuals (the sandwich covariance
+    ``H (sum_t g_t g_t^T) H n / (n - p)``, ``g_t`` a frame's score, ``H`` the
+    inverse normal matrix): the residuals' scatter differs from frame to frame
+    (the smear, the bed's thickness along the ray), which the model
+    covariance, scaled by the mean scatter, does not follow. ``sigma_depth_dev``:
+    the residuals' excess over the frames' own errors ``s_uv``, taken as a 3-D
+    deviation of the tracer from the circle (a rattle, a creep), as large along
+    the depth as across it. That excess also holds measurement noise the fit's
+    own errors miss (a textured bed), so ``sigma_depth_fit`` (both in
+    quadrature) is an upper bound; :func:`tracking.correct.solid_body_depth`
+    keeps only the part of the excess that :func:`rattle_variance` attributes to
+    the tracer's motion.
     """
     from scipy.optimize import least_squares
 
@@ -457,16 +471,12 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False, *,
             _, w1 = g.project(model(sol.x + dp))
             _, w2 = g.project(model(sol.x - dp))
             jw[:, k] = (w1 - w2) / (2 * dp[k])
-    s_wfit = np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jw, cov, jw), 0))
-    # creep and rattle about the circle are seen laterally; taken as large along the depth.
-    # (A textured bed's measurement noise, larger than the fit's own errors, counts here
-    # too, though the depth is the arc's and that noise is in the covariance already: the
-    # depth errors are then conservative, about twice the actual ones at 15 frames/s on the
-    # independent bench. Counting only the residuals' slow part -- the frame-to-frame
-    # differences taken as noise -- halved that, but missed a rattle that is independent
-    # from frame to frame, 2.6 times, in tests/test_tracking.py; not done.)
+    s_wfit = _sandwich_sigma(sol.jac, r, nf, jw)
+    # creep and rattle about the circle are seen laterally; taken as large along the depth
+    # (an upper bound: a textured bed's measurement noise beyond the fit's own errors
+    # counts here too; see rattle_variance)
     lateral_px = np.sqrt(np.maximum(np.mean((uvp - uv) ** 2) - np.mean(s_uv ** 2), 0.0))
-    s_dev = lateral_px * g.pixel_size_m * wp / g.source_to_detector_m
+    s_dev = lateral_px * depth_per_px(g, wp)
     out = dict(x0_m=float(sol.x[0]), rho_m=float(abs(sol.x[1])), phi0_rad=float(sol.x[2]),
                t_ref_s=t_ref, rms_uv_px=float(np.sqrt(np.mean((uvp - uv) ** 2))),
                reduced_chi2=red, depth_fit=wp, sigma_depth_fit=np.sqrt(s_wfit ** 2 + s_dev ** 2),
@@ -475,6 +485,77 @@ def fit_arc(geometry: Geometry, t, uv, s_uv, w, s_w, omega, fit_omega=False, *,
                omega_rad_s=float(sol.x[3]) if fit_omega else float(omega),
                omega_err_rad_s=float(math.sqrt(cov[3, 3])) if fit_omega else math.nan)
     return out
+
+
+def depth_per_px(geometry: Geometry, depth_m):
+    """Size [m] in the object, at ``depth_m`` from the source, of one detector pixel."""
+    return geometry.pixel_size_m * np.asarray(depth_m, float) / geometry.source_to_detector_m
+
+
+def _sandwich_sigma(jac, resid, nf, jw):
+    """Per-frame error of a fitted quantity with gradient ``jw`` (nf, p) from the
+    sandwich covariance of a fit whose weighted residuals ``resid`` are ``nf`` frames'
+    two image rows (frame-major) followed by ``nf`` prior rows, ``jac`` their Jacobian."""
+    p = jac.shape[1]
+    score = (jac[:2 * nf] * resid[:2 * nf, None]).reshape(nf, 2, p).sum(axis=1) \
+        + jac[2 * nf:] * resid[2 * nf:, None]
+    try:
+        h = np.linalg.inv(jac.T @ jac)
+    except np.linalg.LinAlgError:
+        return np.full(len(jw), np.inf)
+    cov = h @ (score.T @ score) @ h * (nf / max(nf - p, 1))
+    return np.sqrt(np.maximum(np.einsum("ij,jk,ik->i", jw, cov, jw), 0))
+
+
+def rattle_variance(resid_px, sigma_px, *, k_se=2.0, min_samples=20):
+    """The part of the residuals' variance about rigid rotations that is not noise.
+
+    Each residual ``r`` about a segment's fitted rotation holds measurement noise,
+    which scales with that frame's own fit error ``s`` (Poisson noise and a textured
+    bed's misfit both enter it, through the image fit's reduced chi-square; the fit's
+    error understates it by a factor ``a`` on a textured bed), and the tracer's own
+    deviation from the circle (a rattle, a creep), which does not:
+    ``E[r^2] = a^2 s^2 + b^2``. ``b^2`` is fitted by least squares over every frame and
+    both image axes (heteroscedasticity-consistent errors) and taken at its upper
+    bound, ``b^2 + k_se`` standard errors, clipped to ``[0, excess]`` (the mean of
+    ``r^2 - s^2``): where the frames' own errors vary too little to tell the two apart,
+    the whole excess counts as motion (the conservative reading).
+
+    Parameters
+    ----------
+    resid_px, sigma_px : ndarray (m, 2)
+        Residuals and the frames' own errors, pooled over the segments.
+
+    Returns
+    -------
+    b2_px2 : float
+        Upper bound of the deviation's variance per image axis [px^2].
+    info : dict
+        ``noise_scale`` (``a``, NaN when not fitted), ``b2_px2`` and ``b2_err_px2`` (the
+        fit), ``excess_px2``, ``samples``.
+    """
+    y = np.asarray(resid_px, float).ravel() ** 2
+    x = np.asarray(sigma_px, float).ravel() ** 2
+    ok = np.isfinite(y) & np.isfinite(x)
+    y, x = y[ok], x[ok]
+    excess = max(float(np.mean(y - x)), 0.0) if y.size else 0.0
+    info = dict(noise_scale=math.nan, b2_px2=math.nan, b2_err_px2=math.nan,
+                excess_px2=excess, samples=int(y.size))
+    if y.size < min_samples or np.ptp(x) <= 0:
+        return excess, info
+    X = np.column_stack([x, np.ones_like(x)])
+    try:
+        h = np.linalg.inv(X.T @ X)
+    except np.linalg.LinAlgError:
+        return excess, info
+    c = h @ (X.T @ y)
+    e = y - X @ c
+    cov = h @ ((X * e[:, None] ** 2).T @ X) @ h
+    info.update(noise_scale=math.sqrt(max(c[0], 0.0)), b2_px2=float(c[1]),
+                b2_err_px2=float(math.sqrt(max(cov[1, 1], 0.0))))
+    if c[0] < 1.0:          # noise below the fit's own errors: no split, all excess
+        return excess, info
+    return min(max(float(c[1]) + k_se * info["b2_err_px2"], 0.0), excess), info
 
 
 def layer_depth(geometry: Geometry, t_s, uv_px, w_size, s_size, segment, seg_points, *,
