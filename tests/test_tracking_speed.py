@@ -227,15 +227,13 @@ def layer_recording(tmp_path_factory):
 
 def test_cheap_first_pass_tracks_like_the_reference(layer_recording):
     """The first pass made cheap (a frame whose window search fails searched whole only
-    at the loss and then every ``acquire_every_frames``; fits converged to 1e-3 px and
-    stopped once 4 px from their start) against ``reference_first_pass`` (every such frame
-    searched whole, fits to 1e-4 px, never stopped), on independent frames with a
+    at the loss and then every ``acquire_every_frames``; fits stopped once 4 px from their
+    start) against ``reference_first_pass`` (every such frame searched whole, fits never
+    stopped), on independent frames with a
     flowing-layer passage: the same frames found and flagged, fewer whole-frame searches,
-    unflagged positions within 0.02 px (measured 0.002) and flagged ones (weak layer
-    frames placed by the passage search) within 1.5 px (measured 0.86), the fixed bed's
-    depth within 0.01 mm of the reference's and both under 0.1 mm RMS (measured 0.032)."""
+    positions within 0.02 px (measured 0.0012), the fixed bed's depth within 0.01 mm of
+    the reference's and both under 0.1 mm RMS (measured 0.032)."""
     from tracking.pipeline import TrackOptions, track
-    from tumblerlab.trackfile import FLAG_LOW_CONFIDENCE
 
     rec, d = layer_recording
     runs = [track(rec.stack, d / "geom.toml", d / f"{name}.h5", flat=rec.flat, dark=rec.dark,
@@ -247,10 +245,8 @@ def test_cheap_first_pass_tracks_like_the_reference(layer_recording):
     assert np.array_equal(cf["flags"], cr["flags"])
     assert (runs[0].calibration["full_frame_searches"]
             < runs[1].calibration["full_frame_searches"])
-    low = (cf["flags"] & FLAG_LOW_CONFIDENCE) > 0
     duv = np.hypot(cf["u_px"] - cr["u_px"], cf["v_px"] - cr["v_px"])
-    assert duv[found & ~low].max() < 0.02, duv[found & ~low].max()
-    assert duv[found & low].max(initial=0.0) < 1.5
+    assert duv[found].max() < 0.02, duv[found].max()
     fixed = found & (cf["fixed_bed"] > 0)
     assert fixed.sum() >= 40 and np.array_equal(fixed, found & (cr["fixed_bed"] > 0))
     assert np.abs(cf["z"][fixed] - cr["z"][fixed]).max() < 1e-5
@@ -258,12 +254,13 @@ def test_cheap_first_pass_tracks_like_the_reference(layer_recording):
         assert np.sqrt(np.mean((c["z"][fixed] - truth[fixed, 2]) ** 2)) < 0.1e-3
 
 
-def test_wander_stop_and_tolerance_keep_the_fit_on_independent_windows(recording):
-    """The model fit's early stop (``wander_px`` 4) and looser tolerance (1e-3 px) against
-    the reference settings (1e-4 px, no stop) on 64 x 64 px windows of independent frames,
-    each fit started 0.5 px off the truth: the same status, positions within 0.01 px and
-    radii within 0.005 px, no more iterations; started 6 px off, both are refused (a fit
-    that moves more than 2 px is), the early stop after fewer iterations."""
+def test_wander_stop_keeps_the_fit_on_independent_windows(recording):
+    """The model fit's early stop (``wander_px`` 4 px) against the reference (no stop) on
+    64 x 64 px windows of independent frames, each fit started 0.5 px off the truth:
+    bit-identical (the stop never triggers); started 6 px off, both are refused (a fit
+    that moves more than 2 px is), the early stop after fewer iterations. A looser
+    tolerance (1e-3 px) keeps these fits within 0.01 px and 0.005 px in radius (it is not
+    the default: on a side view it let slowly converging fits off the tracer through)."""
     from tracking.geometry import Geometry
     from tracking.io import open_stack
     from tracking.preprocess import load_reference_frame
@@ -292,12 +289,13 @@ def test_wander_stop_and_tolerance_keep_the_fit_on_independent_windows(recording
     def fit(uv, tol, wander):
         fitter.tol_px, fitter.wander_px = tol, wander
         return fitter.fit(data, wbase, origins, uv, r0, bg0, smear)
-    ref, fast = fit(start, 1e-4, 0.0), fit(start, 1e-3, 4.0)
+    ref, fast, loose = fit(start, 1e-4, 0.0), fit(start, 1e-4, 4.0), fit(start, 1e-3, 4.0)
     assert np.all(ref.status == FIT_OK) and np.array_equal(ref.status, fast.status)
-    assert np.abs(fast.uv_px - ref.uv_px).max() < 0.01
-    assert np.abs(fast.radius_px - ref.radius_px).max() < 0.005
-    assert fast.iterations.sum() <= ref.iterations.sum()
+    assert np.array_equal(fast.uv_px, ref.uv_px) and np.array_equal(fast.err, ref.err)
+    assert np.array_equal(loose.status, ref.status)
+    assert np.abs(loose.uv_px - ref.uv_px).max() < 0.01
+    assert np.abs(loose.radius_px - ref.radius_px).max() < 0.005
     far = start + np.array([6.0, 0.0])
-    ref_far, fast_far = fit(far, 1e-4, 0.0), fit(far, 1e-3, 4.0)
+    ref_far, fast_far = fit(far, 1e-4, 0.0), fit(far, 1e-4, 4.0)
     assert np.all(ref_far.status != FIT_OK) and np.all(fast_far.status != FIT_OK)
     assert fast_far.iterations.sum() < ref_far.iterations.sum()

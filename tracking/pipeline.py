@@ -118,8 +118,10 @@ class TrackOptions:
         fitted neighbours' velocity; 0 refits every frame (the reference path).
     fit_tol_px : float
         A model fit has converged when an accepted step moves the centre and the
-        radius by less than this [px] (1e-4 the reference path; at 1e-3 the fits of
-        the speed bench move by at most 0.006 px, the radius by 0.002 px).
+        radius by less than this [px]. 1e-3 saves a sixth of the iterations (fits
+        within 0.004 px) but also lets slowly converging fits off the tracer through:
+        on the independent side view at 30 frames/s it accepted 4 more frames, two of
+        them 23-31 sigma off; so 1e-4.
     fit_wander_px : float
         A model fit whose centre has moved farther than this from its start [px] is
         stopped as out of range (a fit is refused beyond 2 px anyway); 0 never stops
@@ -127,9 +129,9 @@ class TrackOptions:
     reference_first_pass : bool
         The first pass as it was before it was made cheap (the reference a test
         compares against): fits converged to 1e-4 px and never stopped early
-        (``fit_tol_px``, ``fit_wander_px``), and a frame whose window search around
-        a prediction fails always searched whole (default: the first such frame,
-        then every ``acquire_every_frames``, as while lost).
+        (``fit_tol_px``, ``fit_wander_px`` ignored), and a frame whose window search
+        around a prediction fails always searched whole (default: the first such
+        frame, then every ``acquire_every_frames``, as while lost).
     reference_post_pass : bool
         The stages after the pass as they were before they were made cheap (the
         reference a test compares against): the flowing-layer passage grid's paths
@@ -158,7 +160,7 @@ class TrackOptions:
     layer_dip_max_m: float | None = None
     acquire_every_frames: int = 4
     refit_smear_tol_px: float = 0.5
-    fit_tol_px: float = 1e-3
+    fit_tol_px: float = 1e-4
     fit_wander_px: float = 4.0
     reference_first_pass: bool = False
     reference_post_pass: bool = False

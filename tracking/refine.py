@@ -75,7 +75,7 @@ class SphereFitter:
     ----------
     tol_px : float
         Converged when an accepted step moves the centre and the radius by less
-        than this [px] (1e-4, the reference; the pipeline sets 1e-3).
+        than this [px] (1e-4; see ``TrackOptions.fit_tol_px``).
     wander_px : float
         A fit whose centre moves farther than this from its start [px] is stopped as
         out of range (it would be refused beyond 2 px at the end); 0 never stops.
