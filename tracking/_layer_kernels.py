@@ -18,17 +18,15 @@ from numba import njit
 
 
 @njit(cache=True)
-def trail_uv(te, tn, ue, we, un, wn, dip, a_dip, w_dip, tq, uv_a, uv_b, pp):
+def trail_uv(te, tn, ue, we, un, wn, dip, nrm, tq, uv_a, uv_b, pp):
     """Image points ``(m, q, 2)`` of ``m`` passages at the times ``tq (q,)``.
 
     Passage ``k`` follows the arc ``a`` (images ``uv_a (q, 2)``) until ``te[k]``, runs
     straight from the 3-D exit point (image ``ue[k]``, depth ``we[k]``) to the entry
     point (``un[k]``, ``wn[k]``) at constant speed until ``tn[k]``, offset by
-    ``s = dip[k] sin(pi f)`` [m] along the free surface's downward normal (``f`` the
-    fraction of the run; the normal in projection ``a_dip[k]`` [px], ``w_dip[k]``), and
-    follows the arc ``b`` (``uv_b``) after. The point images at
-    ``pp + ((1 - f) we de + f wn dn + s a_dip) / ((1 - f) we + f wn + s w_dip)``
-    (``de, dn`` the ends' images less ``pp``).
+    ``dip[k] sin(pi f)`` along the image normal ``nrm[k]`` (``f`` the fraction of the
+    run), and follows the arc ``b`` (``uv_b``) after. The run's point at ``f`` images
+    at the mean of the ends' images weighted by ``(1 - f) we`` and ``f wn``.
     """
     m, q = te.shape[0], tq.shape[0]
     out = np.empty((m, q, 2))
@@ -47,10 +45,12 @@ def trail_uv(te, tn, ue, we, un, wn, dip, a_dip, w_dip, tq, uv_a, uv_b, pp):
             f = min(max((t - te[k]) / span, 0.0), 1.0)
             a = (1.0 - f) * we[k]
             b = f * wn[k]
+            inv = 1.0 / (a + b)
+            a *= inv
+            b *= inv
             s = dip[k] * math.sin(math.pi * f)
-            inv = 1.0 / (a + b + s * w_dip[k])
-            out[k, j, 0] = pp[0] + (a * de0 + b * dn0 + s * a_dip[k, 0]) * inv
-            out[k, j, 1] = pp[1] + (a * de1 + b * dn1 + s * a_dip[k, 1]) * inv
+            out[k, j, 0] = pp[0] + a * de0 + b * dn0 + s * nrm[k, 0]
+            out[k, j, 1] = pp[1] + a * de1 + b * dn1 + s * nrm[k, 1]
     return out
 
 

@@ -731,13 +731,8 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
 
     The tracer follows segment ``a``'s rotation until ``t_exit``, runs straight and at
     constant speed to segment ``b``'s rotation at ``t_entry`` (in 3-D, projected), dipping
-    below the free surface by ``D sin(pi f)`` (``f`` the fraction of the run) along the
-    surface's downward normal (perpendicular to the axis and to the run), and follows
-    ``b`` from then on. ``D = dip_px / M`` [m], ``M`` the image scale at the axis [px/m]
-    (``source_to_detector / source_to_axis / pixel_size``): the dip seen from the side,
-    across the run; seen from above, along it (the tracer below the surface lags the
-    straight run at first and catches up at the end) and along the beam. A negative
-    dip (above the free surface) is left out.
+    by ``dip_px`` (a perpendicular image offset, ``sin(pi f)`` along the run), and follows
+    ``b`` from then on.
 
     Parameters
     ----------
@@ -768,27 +763,27 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
                              np.asarray(dip_px, float), indexing="ij")
     te, tn, dp = te.ravel(), tn.ravel(), dp.ravel()
-    keep = (tn > te + 1e-6) & (dp >= 0)              # the tracer runs below the surface
+    keep = tn > te + 1e-6
     pe, pn = segment_point(arc_a, te), segment_point(arc_b, tn)
     if max_speed_m_s is not None:
         keep &= np.linalg.norm(pn - pe, axis=1) <= max_speed_m_s * np.maximum(tn - te, 1e-9)
     te, tn, dp, pe, pn = te[keep], tn[keep], dp[keep], pe[keep], pn[keep]
     ue, we = g.project(pe)
     un, wn = g.project(pn)
-    dip_m = dp * g.pixel_size_m * g.source_to_axis_m / g.source_to_detector_m
-    nrm, wd = _dip_direction(g, pe, pn, ue, we)
+    d = un - ue
+    nrm = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.maximum(np.hypot(*d.T), 1e-9)[:, None]
     uv_a, _ = g.project(segment_point(arc_a, tq))
     uv_b, _ = g.project(segment_point(arc_b, tq))
     if fast:
         from ._layer_kernels import trail_uv
 
-        uv = trail_uv(te, tn, ue, we, un, wn, dip_m, np.ascontiguousarray(nrm), wd, tq,
+        uv = trail_uv(te, tn, ue, we, un, wn, dp, np.ascontiguousarray(nrm), tq,
                       np.ascontiguousarray(uv_a), np.ascontiguousarray(uv_b),
                       np.asarray(g.principal_point, float))
         return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
     f = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)      # (m, q)
-    uv = _projected_run(g.principal_point, ue, we, un, wn, f,
-                        dip_m[:, None] * np.sin(np.pi * f), nrm, wd)
+    uv = _projected_run(g.principal_point, ue, we, un, wn, f)
+    uv += (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
     before = np.broadcast_to(tq[None, :] < te[:, None], f.shape)
     after = np.broadcast_to(tq[None, :] > tn[:, None], f.shape)
     uv[before] = np.broadcast_to(uv_a[None], uv.shape)[before]
@@ -796,41 +791,23 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
 
 
-def _dip_direction(g, pe, pn, ue, we):
-    """The free surface's downward unit normal ``n`` of each run ``E -> N`` (m, 3) in
-    projection: ``(A, w_n)``, ``A`` (m, 2) [px] and ``w_n`` (m,) [1] such that the point
-    ``E + s n`` images at ``pp + ((u_E - pp) w_E + s A) / (w_E + s w_n)`` (exact: a
-    cone-beam image is a ratio of linear functions of the point)."""
-    n = np.cross(np.array([1.0, 0.0, 0.0]), pn - pe)
-    n /= np.maximum(np.linalg.norm(n, axis=1), 1e-12)[:, None]
-    n *= np.where(n[:, 2] > 0, -1.0, 1.0)[:, None]            # below the surface
-    eps = 1e-3
-    u1, w1 = g.project(pe + eps * n)
-    pp = np.asarray(g.principal_point, float)
-    a = ((u1 - pp) * w1[:, None] - (ue - pp) * we[:, None]) / eps
-    return a, (w1 - we) / eps
-
-
-def _projected_run(pp, ue, we, un, wn, f, s=None, a_dip=None, w_dip=None):
-    """Image points (m, q, 2) of the 3-D points ``E + f (N - E) + s n`` of ``m`` runs.
+def _projected_run(pp, ue, we, un, wn, f):
+    """Image points (m, q, 2) of the 3-D points ``E + f (N - E)`` of ``m`` straight runs.
 
     A cone-beam projection maps a straight line to a straight line, the point at
     fraction ``f`` to the weighted mean of the ends' images (weights ``(1 - f) w_E``
     and ``f w_N``, their depths along the beam): the same as projecting each point
-    (:meth:`Geometry.project`), without forming them. ``s`` (m, q) [m] offsets the
-    points along each run's direction ``n`` given in projection (``a_dip, w_dip``,
-    :func:`_dip_direction`).
+    (:meth:`Geometry.project`), without forming them.
     """
     a = (1.0 - f) * we[:, None]
     b = f * wn[:, None]
+    inv = 1.0 / (a + b)
+    a *= inv
+    b *= inv
     de, dn = ue - pp, un - pp
-    den = a + b if s is None else a + b + s * w_dip[:, None]
     uv = np.empty(f.shape + (2,))
     for c in range(2):
-        num = a * de[:, None, c] + b * dn[:, None, c]
-        if s is not None:
-            num = num + s * a_dip[:, None, c]
-        uv[..., c] = pp[c] + num / den
+        uv[..., c] = pp[c] + a * de[:, None, c] + b * dn[:, None, c]
     return uv
 
 
