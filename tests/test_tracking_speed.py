@@ -226,13 +226,11 @@ def layer_recording(tmp_path_factory):
 
 
 def test_cheap_first_pass_tracks_like_the_reference(layer_recording):
-    """The first pass made cheap (a frame whose window search fails searched whole only
-    at the loss and then every ``acquire_every_frames``; fits stopped once 4 px from their
-    start) against ``reference_first_pass`` (every such frame searched whole, fits never
-    stopped), on independent frames with a
-    flowing-layer passage: the same frames found and flagged, fewer whole-frame searches,
-    positions within 0.02 px (measured 0.0012), the fixed bed's depth within 0.01 mm of
-    the reference's and both under 0.1 mm RMS (measured 0.032)."""
+    """The first pass made cheap (fits stopped once 4 px from their start) against
+    ``reference_first_pass`` (fits never stopped), on independent frames with a
+    flowing-layer passage: the same frames found and flagged, positions within 0.02 px
+    (measured 0.0012), the fixed bed's depth within 0.01 mm of the reference's and both
+    under 0.1 mm RMS (measured 0.032)."""
     from tracking.pipeline import TrackOptions, track
 
     rec, d = layer_recording
@@ -244,7 +242,7 @@ def test_cheap_first_pass_tracks_like_the_reference(layer_recording):
     assert found.mean() >= 0.95 and np.array_equal(found, np.isfinite(cr["u_px"]))
     assert np.array_equal(cf["flags"], cr["flags"])
     assert (runs[0].calibration["full_frame_searches"]
-            < runs[1].calibration["full_frame_searches"])
+            == runs[1].calibration["full_frame_searches"])
     duv = np.hypot(cf["u_px"] - cr["u_px"], cf["v_px"] - cr["v_px"])
     assert duv[found].max() < 0.02, duv[found].max()
     fixed = found & (cf["fixed_bed"] > 0)

@@ -129,9 +129,7 @@ class TrackOptions:
     reference_first_pass : bool
         The first pass as it was before it was made cheap (the reference a test
         compares against): fits converged to 1e-4 px and never stopped early
-        (``fit_tol_px``, ``fit_wander_px`` ignored), and a frame whose window search
-        around a prediction fails always searched whole (default: the first such
-        frame, then every ``acquire_every_frames``, as while lost).
+        (``fit_tol_px``, ``fit_wander_px`` ignored).
     reference_post_pass : bool
         The stages after the pass as they were before they were made cheap (the
         reference a test compares against): the flowing-layer passage grid's paths
@@ -451,16 +449,17 @@ class _Run:
             if cand is None:
                 if pred is not None and self.acquired_at == i - 1:
                     self._drop_acquisition(i - 1)
-                # lost: whole-frame search at once after a loss (the first frame whose
-                # window search fails), then every ``acquire_every_frames`` frames until
-                # found again (the reference path: every frame that has a prediction)
-                if (pred is None or not self.opt.reference_first_pass) and \
-                        i < self.next_acquire:
+                # a frame with a prediction whose window search failed is searched
+                # whole (at 10 frames/s searching it only every ``acquire_every_frames``
+                # lost 9 of 101 frames and a third of the layer's); lost (no prediction):
+                # whole-frame search at once after a loss, then every
+                # ``acquire_every_frames`` frames until found again
+                if pred is None and i < self.next_acquire:
                     return
                 found = self._full_search(i)
                 if pred is None and found:
                     self.acquired_at = i
-                elif not found and (pred is None or not self.opt.reference_first_pass):
+                elif not found and pred is None:
                     self.next_acquire = i + every
                 return
             self.next_acquire = 0
