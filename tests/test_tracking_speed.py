@@ -164,8 +164,8 @@ def _arc(rho_m, phi0_rad, omega_rad_s, x0_m=0.004):
 def test_passage_kernels_equal_the_numpy_reference():
     """The passage search's numba paths (``fast=True``) and response means against the
     numpy versions they replace (``layer_trail_paths(fast=False)``, ``sample_response``),
-    on a grid with runs, arcs before the exit and after the entry, dips and points
-    outside the response map."""
+    on a grid with runs (at constant speed and accelerating), arcs before the exit and
+    after the entry, dips and points outside the response map."""
     from tracking._layer_kernels import mean_response, points_box
     from tracking.geometry import paper_like_geometry
     from tracking.motion import layer_trail_paths, sample_response
@@ -174,8 +174,10 @@ def test_passage_kernels_equal_the_numpy_reference():
     a, b = _arc(0.05, -2.0, 0.68), _arc(0.045, -2.9, 0.68, x0_m=-0.002)
     args = (g, a, b, np.linspace(0.1, 0.5, 7), np.linspace(0.6, 1.1, 7), np.linspace(-20, 20, 5),
             np.linspace(0.0, 1.2, 31))
-    ref, combos, ends = layer_trail_paths(*args, max_speed_m_s=2.3)
-    fast, combos_f, ends_f = layer_trail_paths(*args, max_speed_m_s=2.3, fast=True)
+    alpha = (0.0, -0.3, 0.45)                   # constant speed and two accelerations
+    ref, combos, ends = layer_trail_paths(*args, alpha=alpha, max_speed_m_s=2.3)
+    fast, combos_f, ends_f = layer_trail_paths(*args, alpha=alpha, max_speed_m_s=2.3, fast=True)
+    assert set(np.unique(combos[:, 3])) == set(alpha)
     assert len(combos) > 20 and np.array_equal(combos, combos_f) and np.array_equal(ends, ends_f)
     np.testing.assert_allclose(fast, ref, rtol=0, atol=1e-9)
     uv = ref.reshape(len(combos), 1, 31, 2)

@@ -18,15 +18,17 @@ from numba import njit
 
 
 @njit(cache=True)
-def trail_uv(te, tn, ue, we, un, wn, dip, nrm, tq, uv_a, uv_b, pp):
+def trail_uv(te, tn, ue, we, un, wn, dip, alpha, nrm, tq, uv_a, uv_b, pp):
     """Image points ``(m, q, 2)`` of ``m`` passages at the times ``tq (q,)``.
 
     Passage ``k`` follows the arc ``a`` (images ``uv_a (q, 2)``) until ``te[k]``, runs
     straight from the 3-D exit point (image ``ue[k]``, depth ``we[k]``) to the entry
-    point (``un[k]``, ``wn[k]``) at constant speed until ``tn[k]``, offset by
-    ``dip[k] sin(pi f)`` along the image normal ``nrm[k]`` (``f`` the fraction of the
-    run), and follows the arc ``b`` (``uv_b``) after. The run's point at ``f`` images
-    at the mean of the ends' images weighted by ``(1 - f) we`` and ``f wn``.
+    point (``un[k]``, ``wn[k]``) until ``tn[k]``, covering the fraction
+    ``f = tau + alpha[k] tau (tau - 1)`` of it at the time fraction ``tau`` (constant
+    acceleration; constant speed for ``alpha = 0``), offset by ``dip[k] sin(pi f)``
+    along the image normal ``nrm[k]``, and follows the arc ``b`` (``uv_b``) after. The
+    run's point at ``f`` images at the mean of the ends' images weighted by
+    ``(1 - f) we`` and ``f wn``.
     """
     m, q = te.shape[0], tq.shape[0]
     out = np.empty((m, q, 2))
@@ -42,7 +44,8 @@ def trail_uv(te, tn, ue, we, un, wn, dip, nrm, tq, uv_a, uv_b, pp):
             if t > tn[k]:
                 out[k, j, 0], out[k, j, 1] = uv_b[j, 0], uv_b[j, 1]
                 continue
-            f = min(max((t - te[k]) / span, 0.0), 1.0)
+            tau = min(max((t - te[k]) / span, 0.0), 1.0)
+            f = tau + alpha[k] * tau * (tau - 1.0)
             a = (1.0 - f) * we[k]
             b = f * wn[k]
             inv = 1.0 / (a + b)

@@ -726,24 +726,27 @@ def check_omega(given, estimate, where):
 
 
 def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip_px,
-                      t_query_s, *, max_speed_m_s=None, fast=False):
+                      t_query_s, *, alpha=(0.0,), max_speed_m_s=None, fast=False):
     """Image paths of a passage of the flowing layer, for a grid of exits, entries and dips.
 
-    The tracer follows segment ``a``'s rotation until ``t_exit``, runs straight and at
-    constant speed to segment ``b``'s rotation at ``t_entry`` (in 3-D, projected), dipping
-    by ``dip_px`` (a perpendicular image offset, ``sin(pi f)`` along the run), and follows
-    ``b`` from then on.
+    The tracer follows segment ``a``'s rotation until ``t_exit``, runs straight to
+    segment ``b``'s rotation at ``t_entry`` (in 3-D, projected), dipping by ``dip_px`` (a
+    perpendicular image offset, ``sin(pi f)`` along the run), and follows ``b`` from then
+    on. Along the run the fraction covered is ``f = tau + alpha tau (tau - 1)`` of the
+    time fraction ``tau``: constant speed for ``alpha = 0``, a constant acceleration
+    ``2 alpha L / (t_entry - t_exit)^2`` otherwise (``|alpha| <= 1`` keeps it moving on).
 
     Parameters
     ----------
     arc_a, arc_b : dict
         Segments (``x0_m, rho_m, phi0_rad, t_ref_s, omega_rad_s``).
-    t_exit_s, t_entry_s, dip_px : ndarray
+    t_exit_s, t_entry_s, dip_px, alpha : ndarray
         Grid axes; every combination is one candidate.
     t_query_s : ndarray (q,)
         Times at which the path is wanted.
     max_speed_m_s : float, optional
-        Combinations whose straight run is faster are left out (e.g. ``2 sqrt(g R)``).
+        Combinations whose run is anywhere faster are left out (e.g. ``2 sqrt(g R)``;
+        the peak speed is ``(1 + |alpha|) L / (t_entry - t_exit)``).
     fast : bool
         The paths formed by the numba kernel :func:`tracking._layer_kernels.trail_uv`
         (the same formula point by point) instead of numpy's arrays (the reference).
@@ -752,22 +755,24 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     -------
     uv : ndarray (m, q, 2)
         Image positions of the ``m`` kept combinations.
-    combos : ndarray (m, 3)
-        Their ``t_exit, t_entry, dip_px``.
+    combos : ndarray (m, 4)
+        Their ``t_exit, t_entry, dip_px, alpha``.
     ends : ndarray (m, 2, 3)
         The 3-D exit and entry points [m].
     """
     g = geometry
     tq = np.asarray(t_query_s, float)
 
-    te, tn, dp = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
-                             np.asarray(dip_px, float), indexing="ij")
-    te, tn, dp = te.ravel(), tn.ravel(), dp.ravel()
+    te, tn, dp, al = np.meshgrid(np.asarray(t_exit_s, float), np.asarray(t_entry_s, float),
+                                 np.asarray(dip_px, float), np.asarray(alpha, float),
+                                 indexing="ij")
+    te, tn, dp, al = te.ravel(), tn.ravel(), dp.ravel(), al.ravel()
     keep = tn > te + 1e-6
     pe, pn = segment_point(arc_a, te), segment_point(arc_b, tn)
     if max_speed_m_s is not None:
-        keep &= np.linalg.norm(pn - pe, axis=1) <= max_speed_m_s * np.maximum(tn - te, 1e-9)
-    te, tn, dp, pe, pn = te[keep], tn[keep], dp[keep], pe[keep], pn[keep]
+        keep &= (np.linalg.norm(pn - pe, axis=1) * (1.0 + np.abs(al))
+                 <= max_speed_m_s * np.maximum(tn - te, 1e-9))
+    te, tn, dp, al, pe, pn = te[keep], tn[keep], dp[keep], al[keep], pe[keep], pn[keep]
     ue, we = g.project(pe)
     un, wn = g.project(pn)
     d = un - ue
@@ -777,18 +782,19 @@ def layer_trail_paths(geometry: Geometry, arc_a, arc_b, t_exit_s, t_entry_s, dip
     if fast:
         from ._layer_kernels import trail_uv
 
-        uv = trail_uv(te, tn, ue, we, un, wn, dp, np.ascontiguousarray(nrm), tq,
+        uv = trail_uv(te, tn, ue, we, un, wn, dp, al, np.ascontiguousarray(nrm), tq,
                       np.ascontiguousarray(uv_a), np.ascontiguousarray(uv_b),
                       np.asarray(g.principal_point, float))
-        return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
-    f = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)      # (m, q)
+        return uv, np.column_stack([te, tn, dp, al]), np.stack([pe, pn], axis=1)
+    tau = np.clip((tq[None, :] - te[:, None]) / (tn - te)[:, None], 0.0, 1.0)    # (m, q)
+    f = tau + al[:, None] * tau * (tau - 1.0)
     uv = _projected_run(g.principal_point, ue, we, un, wn, f)
     uv += (dp[:, None] * np.sin(np.pi * f))[..., None] * nrm[:, None, :]
     before = np.broadcast_to(tq[None, :] < te[:, None], f.shape)
     after = np.broadcast_to(tq[None, :] > tn[:, None], f.shape)
     uv[before] = np.broadcast_to(uv_a[None], uv.shape)[before]
     uv[after] = np.broadcast_to(uv_b[None], uv.shape)[after]
-    return uv, np.column_stack([te, tn, dp]), np.stack([pe, pn], axis=1)
+    return uv, np.column_stack([te, tn, dp, al]), np.stack([pe, pn], axis=1)
 
 
 def _projected_run(pp, ue, we, un, wn, f):
@@ -938,10 +944,12 @@ def passage_depth(geometry: Geometry, t_s, uv_px, exposure_s, frame_start_s, pas
 
 def _passage_point(p, exit_m, entry_m, t_exit, t_entry, t_s):
     """A passage's 3-D point [m] at ``t_s``: segment ``a``'s arc before the exit,
-    the straight run (uniform in time) to the entry, segment ``b``'s arc after."""
+    the straight run (fraction ``tau + alpha tau (tau - 1)`` of the time fraction
+    ``tau``, see :func:`layer_trail_paths`) to the entry, segment ``b``'s arc after."""
     if t_s <= t_exit:
         return segment_point(p["seg_a"], t_s)
     if t_s >= t_entry:
         return segment_point(p["seg_b"], t_s)
-    f = (t_s - t_exit) / max(t_entry - t_exit, 1e-12)
+    tau = (t_s - t_exit) / max(t_entry - t_exit, 1e-12)
+    f = tau + float(p.get("alpha", 0.0)) * tau * (tau - 1.0)
     return exit_m + f * (entry_m - exit_m)

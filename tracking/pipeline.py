@@ -106,6 +106,13 @@ class TrackOptions:
         to its next entry (a prior, uniform from 0; not refined by the data);
         default four bed-particle diameters (a flowing layer is some ten thick),
         8 mm when the case does not give them.
+    layer_alpha_max : float
+        Largest ``|alpha|`` of a flowing-layer passage's speed profile (the run's
+        fraction ``tau + alpha tau (tau - 1)`` at the time fraction ``tau``: a
+        constant acceleration, at most ``g`` along the run), searched around the best
+        constant-speed combination of the grid by the same score
+        (:meth:`_Run._refine_speed_profile`); 0 keeps every run at constant speed (its
+        exit, entry and dip are still refined).
     acquire_every_frames : int
         While the tracer is lost (no prediction), the first pass searches the
         frame whole only every this many frames; the frames between are left to
@@ -156,6 +163,7 @@ class TrackOptions:
     max_sigma_depth_m: float = 2e-3
     size_systematic: float = 0.02
     layer_dip_max_m: float | None = None
+    layer_alpha_max: float = 0.5
     acquire_every_frames: int = 4
     refit_smear_tol_px: float = 0.5
     fit_tol_px: float = 1e-4
@@ -690,14 +698,16 @@ class _Run:
     def recover_layer(self, seg_a, seg_b, la, fb, max_speed_m_s, n_sub=12):
         """Look for the tracer across the flowing layer between two fixed-bed segments.
 
-        The passage is one straight run at constant speed from segment ``a``'s
-        rotation (left at ``t_exit``) to segment ``b``'s (joined at ``t_entry``),
-        dipping below the chord (:func:`tracking.motion.layer_trail_paths`). Every
-        combination of exit, entry and dip on a grid (run no faster than
-        ``max_speed_m_s``) predicts each frame's smear; its score is the sum over the
-        frames ``la..fb`` of the matched filter's response averaged along the
+        The passage is one straight run from segment ``a``'s rotation (left at
+        ``t_exit``) to segment ``b``'s (joined at ``t_entry``), dipping below the chord,
+        at a constant acceleration (:func:`tracking.motion.layer_trail_paths`). Every
+        combination of exit, entry and dip on a grid at constant speed (run no faster
+        than ``max_speed_m_s``) predicts each frame's smear; its score is the sum over
+        the frames ``la..fb`` of the matched filter's response averaged along the
         predicted smear (the response to the smeared shadow, by linearity), in units
-        of that average's noise. The best combination's smears start the
+        of that average's noise. Around the best, the acceleration, exit, entry and dip
+        are refined by the same score (:meth:`_refine_speed_profile`). The best
+        combination's smears start the
         exposure-model fits of the lost frames. A second combination, as good within
         ``0.9`` of the score but placing some frame a diameter away, makes the
         passage ambiguous: its frames are kept flagged low-confidence.
@@ -740,9 +750,17 @@ class _Run:
         if not len(combos):
             return 0, None
         uv = uv.reshape(len(combos), len(frames), nq, 2)
-        per_frame = self._passage_scores(frames, uv, n_sub, fast)
+        maps = {}
+        per_frame = self._passage_scores(frames, uv, n_sub, fast, maps)
         score = per_frame.sum(axis=1)
         best = int(np.argmax(score))
+        t_step = float(t_exit[1] - t_exit[0])
+        if maps:
+            uv, combos, ends, per_frame, t_step = self._refine_speed_profile(
+                seg_a, seg_b, frames, tq, t_exit, t_entry, uv, combos, ends, per_frame,
+                best, max_speed_m_s, n_sub, fast, maps)
+            score = per_frame.sum(axis=1)
+            best = int(np.argmax(score))
         lost_k = np.array([int(np.flatnonzero(frames == i)[0]) for i in ref])
         mids = uv[:, lost_k, -2]                                  # (m, n_lost, 2)
         smear = uv[best, lost_k, -1] - uv[best, lost_k, -3]
@@ -763,12 +781,13 @@ class _Run:
         wts = np.exp(loglik - loglik[best])
         spread = np.sqrt(np.sum(wts[:, None, None] * (mids - mids[best][None]) ** 2, axis=0)
                          / np.sum(wts))
-        # at least a tenth of a diameter, and half a step of the exit/entry grid along the
-        # smear (the grid's own resolution)
-        step = float(t_exit[1] - t_exit[0]) / max(T, 1e-9)
+        # at least a tenth of a diameter, and half the finest exit/entry step searched
+        # (the grid's, refined by the pattern search) along the smear
+        step = t_step / max(T, 1e-9)
         spread = np.maximum(spread, np.hypot(0.1 * self.d_mid, 0.5 * step * np.abs(smear)))
         info = dict(score=float(score[best]), second_score=second, t_exit_s=float(combos[best, 0]),
                     t_entry_s=float(combos[best, 1]), dip_px=float(combos[best, 2]),
+                    alpha=float(combos[best, 3]),
                     exit_m=ends[best, 0], entry_m=ends[best, 1], frames=(int(la), int(fb)),
                     ambiguous=bool(ambiguous), detected=bool(detected),
                     frame_snr=snr_lost.tolist(), lost=lost, uv_lost=mids[best],
@@ -802,7 +821,72 @@ class _Run:
             self.low[lost] = True
         return n, info
 
-    def _passage_scores(self, frames, uv, n_sub, fast):
+    def _refine_speed_profile(self, seg_a, seg_b, frames, tq, t_exit, t_entry, uv, combos,
+                              ends, per_frame, best, max_speed_m_s, n_sub, fast, maps,
+                              n_iter=5):
+        """The passage grid's candidates with a speed profile along the run, refined
+        around the best constant-speed one (:meth:`recover_layer`).
+
+        ``alpha`` (the run's fraction ``tau + alpha tau (tau - 1)``, a constant
+        acceleration ``2 alpha L / T^2`` over the run's length ``L`` and time ``T``) is
+        scanned with the best exit, entry and dip, in steps that move the run's middle
+        by a third of a diameter in the image, up to ``TrackOptions.layer_alpha_max`` and
+        to what gravity allows (``|2 alpha L / T^2| <= g``). Then a pattern search: the
+        3 x 3 x 3 x 3 neighbours of the best (exit, entry, dip, alpha; one grid step,
+        one alpha step), moving to the best, halving the steps when the centre stays
+        best, ``n_iter`` times (the grid's steps are too coarse to place the run's ends
+        to a fraction of a frame). Every candidate is scored on the grid's windows
+        (``maps``, see :meth:`_passage_scores`). Returns the grid's ``uv, combos, ends,
+        per_frame`` with the new candidates appended.
+        """
+        from .motion import layer_trail_paths
+
+        g = self.g
+        te, tn, dip = (float(v) for v in combos[best, :3])
+        length_m = float(np.linalg.norm(ends[best, 1] - ends[best, 0]))
+        img, _ = g.project(ends[best])
+        length_px = float(np.hypot(*(img[1] - img[0])))
+        a_max = min(self.opt.layer_alpha_max,
+                    9.81 * (tn - te) ** 2 / (2.0 * max(length_m, 1e-9)))
+        a_step = 4.0 * (self.d_mid / 3.0) / max(length_px, 1.0)
+        n_a = int(a_max / a_step)
+        dips = np.unique(combos[:, 2])
+        d_lim = float(np.max(np.abs(dips)))
+        steps = np.array([t_exit[1] - t_exit[0], t_entry[1] - t_entry[0],
+                          dips[1] - dips[0] if len(dips) > 1 else self.d_mid / 3.0,
+                          a_step if n_a >= 1 else 0.0])
+        lo = np.array([t_exit[0], t_entry[0], -d_lim, -a_max])
+        hi = np.array([t_exit[-1], t_entry[-1], d_lim, a_max])
+        parts = [(uv, combos, ends, per_frame)]
+        nf, nq = uv.shape[1], uv.shape[2]
+
+        def add(axes):
+            axes = [np.unique(np.clip(a, l, h)) for a, l, h in zip(axes, lo, hi)]
+            u, c, e = layer_trail_paths(g, seg_a, seg_b, axes[0], axes[1], axes[2], tq.ravel(),
+                                        alpha=axes[3], max_speed_m_s=max_speed_m_s, fast=fast)
+            if len(c):
+                u = u.reshape(len(c), nf, nq, 2)
+                parts.append((u, c, e, self._passage_scores(frames, u, n_sub, fast, maps)))
+
+        def current_best():
+            sc = np.concatenate([p[3].sum(axis=1) for p in parts])
+            return np.concatenate([p[1] for p in parts])[int(np.argmax(sc))]
+
+        if n_a >= 1:
+            add([[te], [tn], [dip], a_step * np.arange(-n_a, n_a + 1)])
+        centre = current_best()
+        for _ in range(n_iter):
+            add([centre[k] + steps[k] * np.array([-1.0, 0.0, 1.0]) for k in range(4)])
+            new = current_best()
+            if np.array_equal(new, centre):
+                steps = 0.5 * steps
+            centre = new
+        out = [np.concatenate([p[k] for p in parts]) for k in range(4)]
+        _, first = np.unique(out[1], axis=0, return_index=True)     # each candidate once
+        keep = np.sort(first)
+        return tuple(a[keep] for a in out) + (float(steps[0]),)
+
+    def _passage_scores(self, frames, uv, n_sub, fast, maps=None):
         """Per candidate and frame of a passage, the matched filter's response averaged
         along the candidate's smear (its first ``n_sub`` points of ``uv (m, n_frames,
         nq, 2)``) in units of that average's noise, ``(m, n_frames)``.
@@ -812,12 +896,19 @@ class _Run:
         candidate: they would weigh a smear's length, not its place) score 0.
         ``fast`` takes the box and the averages with the numba kernels of
         :mod:`tracking._layer_kernels` (the same arithmetic as numpy's, the reference).
+        ``maps`` (a dict, filled when empty): per frame the response, its origin and
+        its noise, so that later candidates are scored on the same windows (a window's
+        noise estimate depends on what it holds; scores from other windows would not
+        compare).
         """
         from ._layer_kernels import mean_response, points_box
         from .motion import sample_response
 
         h = self.filter.half
-        if fast:
+        reuse = bool(maps)
+        if reuse:
+            box = None
+        elif fast:
             box = points_box(uv, n_sub)
         else:
             pts = uv[:, :, :n_sub].transpose(1, 0, 2, 3).reshape(len(frames), -1, 2)
@@ -825,18 +916,17 @@ class _Run:
         per_frame = np.zeros((len(uv), len(frames)))
         for k in range(1, len(frames) - 1):
             i = int(frames[k])
-            lo = np.floor(box[k, :2]).astype(int) - h - 3
-            hi = np.ceil(box[k, 2:]).astype(int) + h + 4
-            c0, r0 = max(lo[0], 0), max(lo[1], 0)
-            c1, r1 = min(hi[0], self.cols), min(hi[1], self.rows)
-            if c1 - c0 < 2 * h + 4 or r1 - r0 < 2 * h + 4:
-                continue
-            try:
-                raw = self.src.read_window(i, r0, r1, c0, c1)
-            except FrameReadError:
-                continue
-            resp = self.filter.response(self.corr.attenuation(raw, r0, c0))
-            sigma = self.filter.noise(resp)
+            if reuse:
+                if k not in maps:
+                    continue
+                resp, r0, c0, sigma = maps[k]
+            else:
+                got = self._response_window(i, box[k], h)
+                if got is None:
+                    continue
+                resp, r0, c0, sigma = got
+                if maps is not None:
+                    maps[k] = got
             length = np.hypot(*(uv[:, k, -1] - uv[:, k, -3]).T)
             n_eff = np.maximum(1.0, length / self.d_mid)
             if fast:
@@ -847,6 +937,23 @@ class _Run:
                                axis=1)
             per_frame[:, k] = mean / sigma * np.sqrt(n_eff)
         return per_frame
+
+    def _response_window(self, i, box, h):
+        """The matched filter's response over frame ``i``'s window around ``box``
+        (``u_min, v_min, u_max, v_max``), its origin ``r0, c0`` and its noise; None
+        where the window is too small or unreadable."""
+        lo = np.floor(box[:2]).astype(int) - h - 3
+        hi = np.ceil(box[2:]).astype(int) + h + 4
+        c0, r0 = max(lo[0], 0), max(lo[1], 0)
+        c1, r1 = min(hi[0], self.cols), min(hi[1], self.rows)
+        if c1 - c0 < 2 * h + 4 or r1 - r0 < 2 * h + 4:
+            return None
+        try:
+            raw = self.src.read_window(i, r0, r1, c0, c1)
+        except FrameReadError:
+            return None
+        resp = self.filter.response(self.corr.attenuation(raw, r0, c0))
+        return resp, r0, c0, self.filter.noise(resp)
 
     def _fit_predicted(self, frames, uv_pred, smear, radius_px, snr, min_snr):
         """Fit frames at predicted positions with predicted smears (no detection step);
@@ -1409,6 +1516,7 @@ def _apply_passages(run, g, sol, calib):
     # frame's fit a smear along which it is poorly held: their lateral errors take in the
     # distance to the passage's own position
     fitted = found & ~run.from_passage
+    scale = _passage_spread_scale(run, passages, fitted & ~sol.in_fixed_bed & ~trans)
     for p in passages:
         la, fb = p["frames"]
         idx = np.arange(la, fb + 1)
@@ -1425,6 +1533,11 @@ def _apply_passages(run, g, sol, calib):
     # a position from the passage's model carries the model's own error, which the fixed
     # bed's image residuals (``sigma_uv_scale``, applied to every fit) do not scale
     run.err[run.from_passage, :2] /= max(calib.get("sigma_uv_scale", 1.0), 1.0)
+    if scale is not None:
+        # and the model's own misfit, as the layer frames fitted on their own show it
+        run.err[run.from_passage, :2] *= scale[0]
+        calib.update(layer_spread_scale_u=float(scale[0][0]),
+                     layer_spread_scale_v=float(scale[0][1]), layer_spread_scale_frames=scale[1])
     use = np.isfinite(dep) & found & (~sol.in_fixed_bed | trans)
     sol.depth_m[use] = dep[use]
     sol.sigma_depth_m[use] = sig[use]
@@ -1432,6 +1545,29 @@ def _apply_passages(run, g, sol, calib):
     sol.segment[trans] = -1
     sol.in_layer = use if sol.in_layer is None else (sol.in_layer | use)
     calib.update(layer_frames_from_passages=int(use.sum()), layer_dip_prior_m=dip)
+
+
+def _passage_spread_scale(run, passages, inner, min_frames=3):
+    """How the passages' own errors (their likelihood spreads) compare with the layer
+    frames fitted on their own: per image coordinate ``k`` with ``k^2`` the mean over
+    those frames of ``((fit - model)^2 - fit error^2) / spread^2``, at least 1,
+    ``((2,), n)``; None below ``min_frames`` frames.
+
+    A fitted frame measures its position independently of the passage's model (a
+    straight run at a constant acceleration, a simplification of a tracer's path
+    through the layer), so its distance to the model shows the model's error, which
+    the likelihood spread, taken within the model, does not hold.
+    """
+    q = []
+    for p in passages:
+        for k, i in enumerate(p["lost"]):
+            if inner[i] and np.all(np.isfinite(run.err[i, :2])):
+                j = i - p["frames"][0]
+                dev = run.uv[i] - p["uv_model"][j]
+                q.append((dev ** 2 - run.err[i, :2] ** 2) / np.asarray(p["spread"][k]) ** 2)
+    if len(q) < min_frames:
+        return None
+    return np.sqrt(np.maximum(np.mean(q, axis=0), 1.0)), len(q)
 
 
 def _recover_along_motion(run, g, sol, rounds=4):
