@@ -837,7 +837,8 @@ class _Run:
         best, ``n_iter`` times (the grid's steps are too coarse to place the run's ends
         to a fraction of a frame). Every candidate is scored on the grid's windows
         (``maps``, see :meth:`_passage_scores`). Returns the grid's ``uv, combos, ends,
-        per_frame`` with the new candidates appended.
+        per_frame`` with the new candidates appended (of ``uv`` only the last three
+        query times, the exposures' start, middle and end).
         """
         from .motion import layer_trail_paths
 
@@ -857,7 +858,9 @@ class _Run:
                           a_step if n_a >= 1 else 0.0])
         lo = np.array([t_exit[0], t_entry[0], -d_lim, -a_max])
         hi = np.array([t_exit[-1], t_entry[-1], d_lim, a_max])
-        parts = [(uv, combos, ends, per_frame)]
+        # of the paths only the exposures' start, middle and end (the last three query
+        # times) are used after the scores: the grid's full paths are not copied
+        parts = [(uv[:, :, -3:], combos, ends, per_frame)]
         nf, nq = uv.shape[1], uv.shape[2]
 
         def add(axes):
@@ -866,7 +869,8 @@ class _Run:
                                         alpha=axes[3], max_speed_m_s=max_speed_m_s, fast=fast)
             if len(c):
                 u = u.reshape(len(c), nf, nq, 2)
-                parts.append((u, c, e, self._passage_scores(frames, u, n_sub, fast, maps)))
+                parts.append((u[:, :, -3:], c, e,
+                              self._passage_scores(frames, u, n_sub, fast, maps)))
 
         def current_best():
             sc = np.concatenate([p[3].sum(axis=1) for p in parts])
@@ -953,7 +957,7 @@ class _Run:
         except FrameReadError:
             return None
         resp = self.filter.response(self.corr.attenuation(raw, r0, c0))
-        return resp, r0, c0, self.filter.noise(resp)
+        return np.ascontiguousarray(resp, np.float64), r0, c0, self.filter.noise(resp)
 
     def _fit_predicted(self, frames, uv_pred, smear, radius_px, snr, min_snr):
         """Fit frames at predicted positions with predicted smears (no detection step);
