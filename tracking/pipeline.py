@@ -717,7 +717,9 @@ class _Run:
         n_recovered : int
         info : dict or None
             ``score``, ``second_score`` (a distinct combination), ``t_exit_s``,
-            ``t_entry_s``, ``dip_px``, ``exit_m``, ``entry_m``, ``frames``.
+            ``t_entry_s``, ``dip_px``, ``alpha`` (the run's acceleration, see
+            :func:`tracking.motion.layer_trail_paths`), ``exit_m``, ``entry_m``,
+            ``frames``.
         """
         from .motion import layer_trail_paths
 
