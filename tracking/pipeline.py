@@ -786,6 +786,7 @@ class _Run:
         # at least a tenth of a diameter, and half the finest exit/entry step searched
         # (the grid's, refined by the pattern search) along the smear
         step = t_step / max(T, 1e-9)
+        spread_raw = spread
         spread = np.maximum(spread, np.hypot(0.1 * self.d_mid, 0.5 * step * np.abs(smear)))
         info = dict(score=float(score[best]), second_score=second, t_exit_s=float(combos[best, 0]),
                     t_entry_s=float(combos[best, 1]), dip_px=float(combos[best, 2]),
@@ -794,7 +795,8 @@ class _Run:
                     ambiguous=bool(ambiguous), detected=bool(detected),
                     frame_snr=snr_lost.tolist(), lost=lost, uv_lost=mids[best],
                     seg_a=seg_a, seg_b=seg_b, uv_model=uv[best, :, -2],
-                    smear_model=uv[best, :, -1] - uv[best, :, -3], spread=spread)
+                    smear_model=uv[best, :, -1] - uv[best, :, -3], spread=spread,
+                    spread_raw=spread_raw)
         if not detected:
             return 0, info
         # a fit must stay within three of the passage's own errors (a bead beside the
@@ -1519,31 +1521,37 @@ def _apply_passages(run, g, sol, calib):
     calib.update(layer_dip_estimate_m=pinfo["dip_m"], layer_dip_estimate_err_m=pinfo["dip_err_m"],
                  layer_dip_size_frames=pinfo["n_size"])
     # a transition frame's fit models a straight smear over an arc and a run, a layer
-    # frame's fit a smear along which it is poorly held: their lateral errors take in the
-    # distance to the passage's own position
+    # frame's fit a smear along which it is poorly held: their errors along the smear take
+    # in the distance to the passage's own position (across it the fit is well held: its
+    # own error); a measured distance in px, not scaled by the fixed bed's residuals
+    s_uv = max(calib.get("sigma_uv_scale", 1.0), 1.0)
     fitted = found & ~run.from_passage
-    scale = _passage_spread_scale(run, passages, fitted & ~sol.in_fixed_bed & ~trans)
+    misfit = _passage_misfit(run, passages, fitted & ~sol.in_fixed_bed & ~trans, s_uv)
     for p in passages:
         la, fb = p["frames"]
         idx = np.arange(la, fb + 1)
         sel = fitted[idx] & (~sol.in_fixed_bed[idx] | trans[idx])
-        for i, uvm in zip(idx[sel], p["uv_model"][sel]):
-            run.err[i, :2] = np.hypot(run.err[i, :2], np.abs(run.uv[i] - uvm))
+        for i, uvm, sm in zip(idx[sel], p["uv_model"][sel], p["smear_model"][sel]):
+            dev = (run.uv[i] - uvm) / s_uv
+            a = _smear_direction(sm, run.d_mid)
+            if a is None:
+                run.err[i, :2] = np.hypot(run.err[i, :2], np.abs(dev))
+            else:
+                run.err[i, :2] = np.sqrt(run.err[i, :2] ** 2 + (dev @ a) ** 2 * a ** 2)
         # a frame straddling the exit or the entry: anywhere along the passage's smear
         for i, sm in zip(idx, p["smear_model"]):
             if trans[i] and fitted[i]:
                 run.err[i, :2] = np.hypot(run.err[i, :2], np.maximum(
                     np.abs(sm), np.abs(run.smear[i])) / math.sqrt(12.0))
                 run.low[i] = True
+        # a position from the passage alone: its likelihood spread, along and across
+        for k, i in enumerate(p["lost"]):
+            if run.from_passage[i]:
+                run.err[i, :2] = _passage_error(p, k, misfit, run.d_mid) / s_uv
     calib["layer_transition_frames"] = int(np.sum(trans & found))
-    # a position from the passage's model carries the model's own error, which the fixed
-    # bed's image residuals (``sigma_uv_scale``, applied to every fit) do not scale
-    run.err[run.from_passage, :2] /= max(calib.get("sigma_uv_scale", 1.0), 1.0)
-    if scale is not None:
-        # and the model's own misfit, as the layer frames fitted on their own show it
-        run.err[run.from_passage, :2] *= scale[0]
-        calib.update(layer_spread_scale_u=float(scale[0][0]),
-                     layer_spread_scale_v=float(scale[0][1]), layer_spread_scale_frames=scale[1])
+    if misfit is not None:
+        calib.update(layer_spread_scale_along=misfit[0], layer_misfit_across_px=misfit[1],
+                     layer_misfit_frames=misfit[2])
     use = np.isfinite(dep) & found & (~sol.in_fixed_bed | trans)
     sol.depth_m[use] = dep[use]
     sol.sigma_depth_m[use] = sig[use]
@@ -1553,27 +1561,75 @@ def _apply_passages(run, g, sol, calib):
     calib.update(layer_frames_from_passages=int(use.sum()), layer_dip_prior_m=dip)
 
 
-def _passage_spread_scale(run, passages, inner, min_frames=3):
-    """How the passages' own errors (their likelihood spreads) compare with the layer
-    frames fitted on their own: per image coordinate ``k`` with ``k^2`` the mean over
-    those frames of ``((fit - model)^2 - fit error^2) / spread^2``, at least 1,
-    ``((2,), n)``; None below ``min_frames`` frames.
+def _smear_direction(smear_px, d_px):
+    """Unit vector along a smear (2,), or None where it is shorter than a diameter
+    (no direction along which a fit is poorly held)."""
+    length = float(np.hypot(*smear_px))
+    return None if not length >= d_px else np.asarray(smear_px, float) / length
 
-    A fitted frame measures its position independently of the passage's model (a
-    straight run at a constant acceleration, a simplification of a tracer's path
-    through the layer), so its distance to the model shows the model's error, which
-    the likelihood spread, taken within the model, does not hold.
+
+def _along_across(sigma_uv, a):
+    """Per-coordinate errors ``sigma_uv`` (2,) seen along ``a`` and across it."""
+    var = np.asarray(sigma_uv, float) ** 2
+    return math.sqrt(var @ a ** 2), math.sqrt(var @ a[::-1] ** 2)
+
+
+def _passage_error(p, k, misfit, d_px):
+    """The image error (2,) [px] of lost frame ``k`` of passage ``p`` written from the
+    passage's model alone (:meth:`_Run.recover_layer`).
+
+    Along the predicted smear, the floored likelihood spread (the run's timing), times
+    the along scale of :func:`_passage_misfit`; across it, the likelihood spread with
+    the model's across misfit that the fitted layer frames show added in quadrature
+    (the floor of a tenth of a diameter where fewer frames were fitted). Returned per
+    image coordinate, the marginal of the two.
+    """
+    a = _smear_direction(p["smear_model"][p["lost"][k] - p["frames"][0]], d_px)
+    floored = np.asarray(p["spread"][k], float)
+    if a is None or misfit is None:
+        return floored * (1.0 if misfit is None else misfit[0])
+    s_a, _ = _along_across(floored, a)
+    _, s_c = _along_across(p["spread_raw"][k], a)
+    s_a *= misfit[0]
+    s_c = math.hypot(s_c, misfit[1])
+    n = a[::-1] * np.array([-1.0, 1.0])
+    return np.sqrt(s_a ** 2 * a ** 2 + s_c ** 2 * n ** 2)
+
+
+def _passage_misfit(run, passages, inner, sigma_uv_scale, min_frames=3):
+    """The passages' model misfit as the layer frames fitted on their own show it.
+
+    A frame fitted in the flowing layer measures its position independently of the
+    passage's model (a straight run at a constant acceleration, a simplification of a
+    tracer's path through the layer) wherever the fit is well held: across its smear.
+    There the mean over those frames of ``dev_c^2 - sigma_c^2`` (``dev`` fit minus
+    model, ``sigma`` the fit's reported error) is the model's own across variance,
+    which the likelihood spread, taken within the model, does not hold. Along the
+    smear the fit is poorly held and starts from the model's position, so its distance
+    to the model understates the model's error there: it only scales the spread up,
+    ``k^2`` the mean of ``(dev_a^2 - sigma_a^2) / spread_a^2`` (at least 1).
+
+    Returns
+    -------
+    (k_along, misfit_across_px, n_frames) or None
+        None below ``min_frames`` frames with a smear of a diameter or more.
     """
     q = []
     for p in passages:
         for k, i in enumerate(p["lost"]):
-            if inner[i] and np.all(np.isfinite(run.err[i, :2])):
-                j = i - p["frames"][0]
-                dev = run.uv[i] - p["uv_model"][j]
-                q.append((dev ** 2 - run.err[i, :2] ** 2) / np.asarray(p["spread"][k]) ** 2)
+            j = i - p["frames"][0]
+            a = _smear_direction(p["smear_model"][j], run.d_mid)
+            if a is None or not inner[i] or not np.all(np.isfinite(run.err[i, :2])):
+                continue
+            dev = run.uv[i] - p["uv_model"][j]
+            n = a[::-1] * np.array([-1.0, 1.0])
+            s_a, s_c = _along_across(run.err[i, :2] * sigma_uv_scale, a)
+            spread_a, _ = _along_across(p["spread"][k], a)
+            q.append((((dev @ a) ** 2 - s_a ** 2) / spread_a ** 2, (dev @ n) ** 2 - s_c ** 2))
     if len(q) < min_frames:
         return None
-    return np.sqrt(np.maximum(np.mean(q, axis=0), 1.0)), len(q)
+    m = np.mean(q, axis=0)
+    return math.sqrt(max(m[0], 1.0)), math.sqrt(max(m[1], 0.0)), len(q)
 
 
 def _recover_along_motion(run, g, sol, rounds=4):
