@@ -40,8 +40,8 @@ def passage30(tmp_path_factory):
 def test_layer_lateral_errors_are_honest(passage30):
     """Actual error / reported sigma (RMS over the frames off the fixed bed) within
     0.7-1.5 in x and 0.55-1.5 in y. Measured on this recording: 14 frames (12 truly in
-    the layer), x 0.82 and y 0.72 (0.52 and 0.48 with the code before, 60143d2's
-    tracking); the model's across misfit 0.16 px from the fitted layer frames."""
+    the layer), x 0.81 and y 0.72 (0.52 and 0.48 with the code before, 60143d2's
+    tracking); the model's across misfit 0.28 px from the fitted layer frames."""
     rec, res = passage30
     c = res.columns
     found = np.isfinite(c["x"])

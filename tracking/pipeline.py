@@ -1526,7 +1526,7 @@ def _apply_passages(run, g, sol, calib):
     # own error); a measured distance in px, not scaled by the fixed bed's residuals
     s_uv = max(calib.get("sigma_uv_scale", 1.0), 1.0)
     fitted = found & ~run.from_passage
-    misfit = _passage_misfit(run, passages, fitted & ~sol.in_fixed_bed & ~trans, s_uv)
+    misfit = _passage_misfit(run, passages, fitted & ~sol.in_fixed_bed & ~trans)
     for p in passages:
         la, fb = p["frames"]
         idx = np.arange(la, fb + 1)
@@ -1596,16 +1596,18 @@ def _passage_error(p, k, misfit, d_px):
     return np.sqrt(s_a ** 2 * a ** 2 + s_c ** 2 * n ** 2)
 
 
-def _passage_misfit(run, passages, inner, sigma_uv_scale, min_frames=3):
+def _passage_misfit(run, passages, inner, min_frames=3):
     """The passages' model misfit as the layer frames fitted on their own show it.
 
     A frame fitted in the flowing layer measures its position independently of the
     passage's model (a straight run at a constant acceleration, a simplification of a
     tracer's path through the layer) wherever the fit is well held: across its smear.
     There the mean over those frames of ``dev_c^2 - sigma_c^2`` (``dev`` fit minus
-    model, ``sigma`` the fit's reported error) is the model's own across variance,
-    which the likelihood spread, taken within the model, does not hold. Along the
-    smear the fit is poorly held and starts from the model's position, so its distance
+    model, ``sigma`` the fit's own error, before the fixed bed's ``sigma_uv_scale``:
+    where that scale is large, as on coarse samples, subtracting the scaled error would
+    leave no misfit; so the estimate errs on the large side) is the model's own across
+    variance, which the likelihood spread, taken within the model, does not hold. Along
+    the smear the fit is poorly held and starts from the model's position, so its distance
     to the model understates the model's error there: it only scales the spread up,
     ``k^2`` the mean of ``(dev_a^2 - sigma_a^2) / spread_a^2`` (at least 1).
 
@@ -1623,7 +1625,7 @@ def _passage_misfit(run, passages, inner, sigma_uv_scale, min_frames=3):
                 continue
             dev = run.uv[i] - p["uv_model"][j]
             n = a[::-1] * np.array([-1.0, 1.0])
-            s_a, s_c = _along_across(run.err[i, :2] * sigma_uv_scale, a)
+            s_a, s_c = _along_across(run.err[i, :2], a)
             spread_a, _ = _along_across(p["spread"][k], a)
             q.append((((dev @ a) ** 2 - s_a ** 2) / spread_a ** 2, (dev @ n) ** 2 - s_c ** 2))
     if len(q) < min_frames:
