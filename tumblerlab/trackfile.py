@@ -57,17 +57,20 @@ import json
 import math
 import os
 import re
+import sys
 from contextlib import contextmanager
 from dataclasses import dataclass, field
 from datetime import datetime, timezone
 from pathlib import Path
-from typing import Iterator, Mapping
+from typing import TYPE_CHECKING, Iterator, Mapping
 
 import numpy as np
-import pandas as pd
 
 from ._version import __version__
 from .errors import TrackFileError
+
+if TYPE_CHECKING:     # pandas is imported where a track is read (0.5 s a process)
+    import pandas as pd
 
 __all__ = [
     "FORMAT_NAME",
@@ -816,7 +819,8 @@ def _set_names(group, where) -> list[str]:
 def write_track(path, name: str, data, metadata: TrackMetadata, mode: str = "w",
                 column_units: Mapping[str, str] | None = None):
     """Write one whole track (a DataFrame or a mapping of columns) to ``path``."""
-    if isinstance(data, pd.DataFrame):
+    pd = sys.modules.get("pandas")    # a DataFrame needs pandas imported: not imported for it
+    if pd is not None and isinstance(data, pd.DataFrame):
         cols = {c: data[c].to_numpy() for c in data.columns}
     else:
         cols = {c: np.asarray(v) for c, v in data.items()}
@@ -976,6 +980,8 @@ def _read_group(f, path, name, file_attrs=None) -> Track:
         data[col] = _read_column(ds, n, where, col)
         units[col] = _unit(ds)
     _validate_samples(data, where, meta)
+    import pandas as pd
+
     return Track(name=name, data=pd.DataFrame(data), meta=meta, units=units)
 
 
@@ -1054,6 +1060,8 @@ class _SetReader:
             self._block = (j0, j1, block)
         data = {col: self.shared[col] if col in self.shared
                 else np.ascontiguousarray(block[col][:, j - j0]) for col in self.units}
+        import pandas as pd
+
         return Track(name=name, data=pd.DataFrame(data, copy=False),
                      meta=self.metadata(name), units=dict(self.units))
 
