@@ -7,9 +7,10 @@ pass over the transposed list (``_gather_and_kick``), so that every particle's s
 by one thread in a fixed order whatever the thread count. LAMMPS's serial
 ``gran/hooke/history`` instead subtracts the force from ``f[j]`` in the pair loop. This
 script measures what the records and the transposed pass cost at one thread: the variant
-(``direct_pair_forces`` below) uses the engine's own contact law (``sim._kernels._contact``),
-writes both sides' sums into the row arrays, and the engine's ``_gather_and_kick`` then runs
-with an empty transposed list (walls, gravity, closing half-kick only). Both variants start
+``direct`` (``chunked_pair_forces`` below with one chunk) uses the engine's own contact law
+(``sim._kernels._contact``), writes both sides' sums into the row arrays, and the engine's
+``_gather_and_kick`` then runs with an empty transposed list (walls, gravity, closing
+half-kick only). The variants start
 from copies of the same springs; the forces and torques they give are compared (they differ
 by the order of the sums only, i.e. round-off). A profiling tool for the engine's
 maintainers (it calls private kernels)::
@@ -38,91 +39,6 @@ from sim._kernels import _contact
 
 import bench_kernels as bk
 from bench_size_flatness import read_bed
-
-
-@njit(cache=True, error_model="numpy")
-def direct_pair_forces(pos, vel, vpred, angv, rad, mass, row_ptr, pair_j, hist, frow, trow,
-                       kpm, cpm, ks_ratio, mu, dt, frictional):
-    """The engine's pair pass (``_pair_forces``) with both sides summed in the loop."""
-    n = pos.shape[0]
-    for i in range(n):
-        frow[i, 0] = 0.0
-        frow[i, 1] = 0.0
-        frow[i, 2] = 0.0
-        trow[i, 0] = 0.0
-        trow[i, 1] = 0.0
-        trow[i, 2] = 0.0
-    for i in range(n):
-        xi, yi, zi = pos[i, 0], pos[i, 1], pos[i, 2]
-        ri = rad[i]
-        mi = mass[i]
-        ax = 0.0
-        ay = 0.0
-        az = 0.0
-        bx = 0.0
-        by = 0.0
-        bz = 0.0
-        for p in range(row_ptr[i], row_ptr[i + 1]):
-            j = pair_j[p]
-            dx = xi - pos[j, 0]
-            dy = yi - pos[j, 1]
-            dz = zi - pos[j, 2]
-            d2 = dx * dx + dy * dy + dz * dz
-            rs = ri + rad[j]
-            if d2 >= rs * rs:
-                if frictional and (hist[p, 0] != 0.0 or hist[p, 1] != 0.0 or hist[p, 2] != 0.0):
-                    hist[p, 0] = 0.0
-                    hist[p, 1] = 0.0
-                    hist[p, 2] = 0.0
-                continue
-            d = np.sqrt(d2)
-            nx = dx / d
-            ny = dy / d
-            nz = dz / d
-            delta = rs - d
-            mj = mass[j]
-            meff = mi * mj / (mi + mj)
-            vn_pred = (vpred[i, 0] - vpred[j, 0]) * nx + (vpred[i, 1] - vpred[j, 1]) * ny \
-                + (vpred[i, 2] - vpred[j, 2]) * nz
-            vx = vel[i, 0] - vel[j, 0]
-            vy = vel[i, 1] - vel[j, 1]
-            vz = vel[i, 2] - vel[j, 2]
-            hd = 0.5 * delta
-            if frictional:
-                ai = ri - hd
-                aj = rad[j] - hd
-                wx = ai * angv[i, 0] + aj * angv[j, 0]
-                wy = ai * angv[i, 1] + aj * angv[j, 1]
-                wz = ai * angv[i, 2] + aj * angv[j, 2]
-                vx -= wy * nz - wz * ny
-                vy -= wz * nx - wx * nz
-                vz -= wx * ny - wy * nx
-            fx, fy, fz, tx, ty, tz = _contact(nx, ny, nz, delta, vx, vy, vz, vn_pred, meff, kpm,
-                                              cpm, ks_ratio, mu, dt, hist, p, frictional)
-            ax += fx
-            ay += fy
-            az += fz
-            frow[j, 0] -= fx
-            frow[j, 1] -= fy
-            frow[j, 2] -= fz
-            if frictional:
-                qx = ny * tz - nz * ty
-                qy = nz * tx - nx * tz
-                qz = nx * ty - ny * tx
-                a = ri - hd
-                bx -= a * qx
-                by -= a * qy
-                bz -= a * qz
-                b = rad[j] - hd
-                trow[j, 0] -= b * qx
-                trow[j, 1] -= b * qy
-                trow[j, 2] -= b * qz
-        frow[i, 0] += ax
-        frow[i, 1] += ay
-        frow[i, 2] += az
-        trow[i, 0] += bx
-        trow[i, 1] += by
-        trow[i, 2] += bz
 
 
 @njit(cache=True, parallel=True, error_model="numpy")
@@ -294,12 +210,16 @@ def _variants(eng, chunk):
         gather(a, e._col_ptr)
         return a["force"], a["torque"]
 
+    all_within = np.full(e._pair_j.shape[0], -1, dtype=np.int64)
+
     def direct():
+        # one chunk holding every particle: every pair summed in the loop, serially
         a = dir_state
-        direct_pair_forces(e._pos, a["vel"], e._vpred, a["angv"], e._rad, e._mass, e._row_ptr,
-                           e._pair_j, a["hist"], a["frow"], a["trow"],
-                           law.stiffness_per_mass, law.damping_per_mass, law.ks_over_kn,
-                           law.mu_particle, e.dt_s, e._fric)
+        chunked_pair_forces(e._pos, a["vel"], e._vpred, a["angv"], e._rad, e._mass,
+                            e._row_ptr, e._pair_j, all_within, max(n, 1), pout_x, touch_x,
+                            a["hist"], a["frow"], a["trow"], law.stiffness_per_mass,
+                            law.damping_per_mass, law.ks_over_kn, law.mu_particle, e.dt_s,
+                            e._fric)
         gather(a, no_cols)
         return a["force"], a["torque"]
 
